@@ -1,0 +1,204 @@
+"""The clinician-editable set-up file: one TOML per patient set-up, read with tomllib.
+
+``load_config(path)`` returns a typed, validated :class:`Config` or raises :class:`ConfigError`
+whose message names the file, the key and what is wrong. See docs/config.md for every key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+from .fixtures import Box
+
+MODES = ("paper",)
+DEFAULT_ARM = Path(__file__).resolve().parent.parent / "configs" / "arms" / "mpl_right.toml"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    mode: str = "paper"
+    damping: float = 0.005                 # λ of eq. 9, metres; 0 selects eq. 5
+    max_joint_velocity: np.ndarray = field(  # rad/s, one per joint or a single value (file: deg/s)
+        default_factory=lambda: np.array([np.deg2rad(120.0)])
+    )
+    position_gain: float = 2.0             # k_v of eq. 7, 1/s
+    rate: float = 50.0                     # control loop rate, Hz
+
+
+@dataclass(frozen=True)
+class FixtureConfig:
+    slowdown_distance: float = 0.10   # d*, eq. 10, metres
+    pushback_distance: float = 0.025  # d_c*, eq. 11, metres
+    pushback_speed: float = 1.0       # m/s multiplying eq. 11
+
+
+@dataclass(frozen=True)
+class Config:
+    path: Path
+    controller: ControllerConfig
+    fixtures: FixtureConfig
+    workspace: Box
+    keepouts: tuple[Box, ...]
+    arm_file: Path
+    start_q: np.ndarray | None  # radians, or None for the arm's home pose
+
+
+class _Reader:
+    """Typed access to one TOML table that remembers where it is, for error messages."""
+
+    def __init__(self, path: Path, where: str, table: Any):
+        self.path, self.where = path, where
+        if not isinstance(table, dict):
+            self.fail("", f"must be a table, got {type(table).__name__}")
+        self.table = table
+
+    def fail(self, key: str, what: str) -> None:
+        name = f"{self.where}.{key}" if key and self.where else (key or self.where or "(top level)")
+        raise ConfigError(f"{self.path}: {name}: {what}")
+
+    def only(self, allowed: set[str]) -> None:
+        extra = sorted(set(self.table) - allowed)
+        if extra:
+            self.fail(extra[0], f"unknown key; allowed here: {', '.join(sorted(allowed))}")
+
+    def has(self, key: str) -> bool:
+        return key in self.table
+
+    def number(self, key: str, default: float | None = None) -> float:
+        if key not in self.table:
+            if default is None:
+                self.fail(key, "missing")
+            return float(default)  # type: ignore[arg-type]
+        v = self.table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(key, f"must be a number, got {v!r}")
+        if not math.isfinite(v):
+            self.fail(key, f"must be finite, got {v!r}")
+        return float(v)
+
+    def positive(self, key: str, default: float | None = None, allow_zero: bool = False) -> float:
+        v = self.number(key, default)
+        if v < 0 or (v == 0 and not allow_zero):
+            self.fail(key, f"must be {'≥ 0' if allow_zero else '> 0'}, got {v!r}")
+        return v
+
+    def string(self, key: str, default: str | None = None) -> str:
+        if key not in self.table:
+            if default is None:
+                self.fail(key, "missing")
+            return default  # type: ignore[return-value]
+        v = self.table[key]
+        if not isinstance(v, str) or not v:
+            self.fail(key, f"must be a non-empty string, got {v!r}")
+        return v
+
+    def vector(self, key: str, n: int | None, default: Any = None) -> np.ndarray:
+        """A list of finite numbers; of length n, or of any non-zero length when n is None."""
+        if key not in self.table:
+            if default is None:
+                self.fail(key, "missing")
+            return np.asarray(default, dtype=float)
+        v = self.table[key]
+        if not isinstance(v, list) or not v or (n is not None and len(v) != n):
+            self.fail(key, f"must be a list of {n or 'one or more'} numbers, got {v!r}")
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                self.fail(key, f"must hold numbers only, got {x!r}")
+            if not math.isfinite(x):
+                self.fail(key, f"must hold finite numbers, got {x!r}")
+        return np.asarray(v, dtype=float)
+
+    def sub(self, key: str, required: bool = True) -> "_Reader":
+        if key not in self.table:
+            if required:
+                self.fail(key, "missing table")
+            return _Reader(self.path, key, {})
+        return _Reader(self.path, key if not self.where else f"{self.where}.{key}", self.table[key])
+
+
+def _box(r: _Reader, name: str) -> Box:
+    lo, hi = r.vector("min", 3), r.vector("max", 3)
+    bad = [i for i in range(3) if not lo[i] < hi[i]]
+    if bad:
+        i = bad[0]
+        r.fail("min", f"min must be < max on every axis; on {'xyz'[i]}: {lo[i]} ≥ {hi[i]}")
+    return Box(name, lo, hi)
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a set-up file; raise ConfigError naming file, key and problem."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    top = _Reader(path, "", raw)
+    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start"})
+
+    c = top.sub("controller")
+    c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate"})
+    mode = c.string("mode", "paper")
+    if mode not in MODES:
+        c.fail("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
+    if c.has("max_joint_velocity") and isinstance(c.table["max_joint_velocity"], list):
+        vmax_deg = c.vector("max_joint_velocity", None)
+    else:
+        vmax_deg = np.array([c.positive("max_joint_velocity", 120.0)])
+    if np.any(vmax_deg <= 0):
+        c.fail("max_joint_velocity", f"must be > 0 deg/s, got {vmax_deg.tolist()}")
+    controller = ControllerConfig(
+        mode=mode,
+        damping=c.positive("damping", allow_zero=True),
+        max_joint_velocity=np.deg2rad(vmax_deg),
+        position_gain=c.positive("position_gain", 2.0),
+        rate=c.positive("rate", 50.0),
+    )
+
+    f = top.sub("fixtures")
+    f.only({"slowdown_distance", "pushback_distance", "pushback_speed"})
+    fixtures = FixtureConfig(
+        slowdown_distance=f.positive("slowdown_distance"),
+        pushback_distance=f.positive("pushback_distance"),
+        pushback_speed=f.positive("pushback_speed", allow_zero=True),
+    )
+    if fixtures.pushback_distance >= fixtures.slowdown_distance:
+        f.fail("pushback_distance", f"d_c* = {fixtures.pushback_distance} must be < d* = "
+               f"{fixtures.slowdown_distance} (slowdown_distance)")
+
+    w = top.sub("workspace")
+    w.only({"name", "min", "max"})
+    workspace = _box(w, w.string("name", "workspace"))
+
+    keepouts: list[Box] = []
+    raw_k = raw.get("keepout", [])
+    if not isinstance(raw_k, list):
+        top.fail("keepout", "must be an array of tables ([[keepout]])")
+    for i, t in enumerate(raw_k):
+        k = _Reader(path, f"keepout[{i}]", t)
+        k.only({"name", "min", "max"})
+        name = k.string("name")
+        if name == workspace.name or name in [b.name for b in keepouts]:
+            k.fail("name", f"{name!r} is used twice")
+        box = _box(k, name)
+        if np.all(box.lo <= workspace.lo) and np.all(box.hi >= workspace.hi):
+            k.fail("min", f"keep-out {name!r} swallows the whole workspace")
+        keepouts.append(box)
+
+    a = top.sub("arm", required=False)
+    a.only({"file"})
+    arm_file = (path.parent / a.string("file")).resolve() if a.has("file") else DEFAULT_ARM
+
+    s = top.sub("start", required=False)
+    s.only({"q_deg"})
+    start_q = np.deg2rad(s.vector("q_deg", None)) if s.has("q_deg") else None
+
+    return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q)

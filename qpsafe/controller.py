@@ -1,0 +1,115 @@
+"""The safety filter one tick at a time: config → arm → fixtures → law → joint limits → command.
+
+``SafetyController.step(q, v_des, dt)`` returns joint velocities (rad/s) and leaves a
+:class:`TickRecord` in ``last``. Bad input has one defined answer (docs/controller.md):
+
+* wrong shapes, or dt not a finite positive number → ``ValueError`` (a caller's bug);
+* a non-finite q or v_des (a sensor or decoder fault) → the zero command, ``fault`` set, logged;
+* q outside the joint limits → the command is computed, but no joint may move further out;
+* a non-finite joint command from the law (should not happen) → the zero command, ``fault`` set.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from .arm import Arm, load_arm
+from .config import MODES, Config
+from .fixtures import compile_planes
+from .laws.paper import PaperParams, paper_velocity
+from .laws.resolved_rate import joint_velocity
+from .limits import scale_to_velocity_limits, stop_at_position_limits
+
+log = logging.getLogger("qpsafe")
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What one tick saw and did."""
+
+    mode: str
+    p: np.ndarray                 # control-point (endpoint) position, frame 0
+    v_des: np.ndarray             # the user's desired velocity
+    v_cmd: np.ndarray             # the law's limited velocity (eq. 12 in paper mode)
+    qdot: np.ndarray              # the joint command returned
+    distance: np.ndarray          # d_e per planar element
+    slowing: np.ndarray           # per element: slow-down applied
+    pushing: np.ndarray           # per element: push-back applied
+    velocity_scale: float         # factor applied for the joint velocity limits (1 = none)
+    position_clamped: np.ndarray  # per joint: clipped at a Table I limit
+    fault: str | None             # why the tick fell back to the zero command, or a warning
+
+
+class SafetyController:
+    """The filter. ``mode`` selects the law and may change between ticks."""
+
+    def __init__(self, cfg: Config, mode: str | None = None, arm: Arm | None = None):
+        self.cfg = cfg
+        self.arm = arm if arm is not None else load_arm(cfg.arm_file)
+        self.planes = compile_planes(cfg.workspace, list(cfg.keepouts))
+        self.paper = PaperParams(
+            cfg.fixtures.slowdown_distance, cfg.fixtures.pushback_distance, cfg.fixtures.pushback_speed
+        )
+        n = self.arm.nq
+        vmax = cfg.controller.max_joint_velocity
+        if vmax.size not in (1, n):
+            raise ValueError(f"{cfg.path}: controller.max_joint_velocity has {vmax.size} values, the arm {n} joints")
+        self.vmax = np.broadcast_to(vmax, (n,)).copy()
+        self.damping = cfg.controller.damping
+        self._frames = [self.arm.named["endpoint"]]
+        self._mode = ""
+        self.mode = mode or cfg.controller.mode
+        self.last: TickRecord | None = None
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @mode.setter
+    def mode(self, value: str) -> None:
+        if value not in MODES:
+            raise ValueError(f"unknown mode {value!r}; available: {', '.join(MODES)}")
+        self._mode = value
+
+    # ---------------------------------------------------------------------------------------------
+    def step(self, q: np.ndarray, v_des: np.ndarray, dt: float) -> np.ndarray:
+        """One tick: joint velocities (nq,) for the desired endpoint velocity v_des (3,) over dt."""
+        q = np.asarray(q, dtype=float)
+        v_des = np.asarray(v_des, dtype=float)
+        n = self.arm.nq
+        if q.shape != (n,):
+            raise ValueError(f"q must have shape ({n},), got {q.shape}")
+        if v_des.shape != (3,):
+            raise ValueError(f"v_des must have shape (3,), got {v_des.shape}")
+        if not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v_des))):
+            return self._stop(q, v_des, "non-finite q or v_des")
+
+        fault = None
+        if not self.arm.within_limits(q):
+            fault = "q outside the joint limits"
+            log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
+
+        pos, jac = self.arm.kinematics(q, self._frames)
+        p, J = pos[0], jac[0]
+        res = paper_velocity(p, v_des, self.planes, self.paper)
+        qdot = joint_velocity(J, res.v_cmd, self.damping)
+        qdot, scale = scale_to_velocity_limits(qdot, self.vmax)
+        qdot, clamped = stop_at_position_limits(qdot, q, self.arm.q_min, self.arm.q_max, dt)
+        if not np.all(np.isfinite(qdot)):
+            return self._stop(q, v_des, "non-finite joint command")
+        self.last = TickRecord(self._mode, p, v_des, res.v_cmd, qdot, res.distance, res.slowing,
+                               res.pushing, scale, clamped, fault)
+        return qdot.copy()
+
+    def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str) -> np.ndarray:
+        log.warning("qpsafe: %s: zero command", why)
+        n, f = self.arm.nq, self.planes.count
+        nan3 = np.full(3, np.nan)
+        self.last = TickRecord(self._mode, nan3, v_des, np.zeros(3), np.zeros(n), np.full(f, np.nan),
+                               np.zeros(f, bool), np.zeros(f, bool), 0.0, np.zeros(n, bool), why)
+        return np.zeros(n)

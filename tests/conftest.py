@@ -1,0 +1,66 @@
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qpsafe
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+
+BASE_TOML = """
+[controller]
+mode = "paper"
+damping = 0.005
+
+[fixtures]
+slowdown_distance = 0.10
+pushback_distance = 0.025
+pushback_speed = 1.0
+
+[workspace]
+min = [0.0, -0.40, -0.50]
+max = [0.60, 0.30, 0.25]
+
+[[keepout]]
+name = "head"
+min = [-0.15, -0.02, -0.46]
+max = [0.12, 0.28, -0.26]
+"""
+
+
+@pytest.fixture(scope="session")
+def arm():
+    return qpsafe.mpl_arm()
+
+
+@pytest.fixture
+def write_config(tmp_path):
+    """Write a TOML text to a file and return its path."""
+
+    def write(text: str, name: str = "setup.toml") -> Path:
+        p = tmp_path / name
+        p.write_text(textwrap.dedent(text))
+        return p
+
+    return write
+
+
+@pytest.fixture
+def base_config(write_config):
+    return write_config(BASE_TOML)
+
+
+@pytest.fixture(scope="session")
+def seated():
+    return qpsafe.load_config(CONFIGS / "seated.toml")
+
+
+def random_q(arm, rng, n):
+    return rng.uniform(arm.q_min, arm.q_max, size=(n, arm.nq))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

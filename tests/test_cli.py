@@ -1,0 +1,60 @@
+"""The main job: `qpsafe run` on the shipped set-ups and command scripts."""
+
+import csv
+
+import pytest
+
+from qpsafe.cli import main
+from qpsafe.errors import ConfigError
+from qpsafe.loop import load_commands
+
+from .conftest import CONFIGS
+
+SERIES = ["series1_boundary", "series2_along", "series3_circumvent"]
+
+
+@pytest.mark.parametrize("setup", ["seated", "lying"])
+@pytest.mark.parametrize("series", SERIES)
+def test_run_writes_log_and_plot(tmp_path, capsys, setup, series):
+    out = tmp_path / "out"
+    rc = main(["run", "--config", str(CONFIGS / f"{setup}.toml"), "--mode", "paper",
+               "--commands", str(CONFIGS / "commands" / f"{series}.csv"), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert "closest" in text and "workspace" in text and "head" in text
+    assert (out / "path.png").stat().st_size > 10_000
+    with open(out / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) > 100 and "clear_head" in rows[0]
+    breached = any(float(r["clear_head"]) < 0 or float(r["clear_workspace"]) < 0 for r in rows)
+    assert rc == (1 if breached else 0)
+
+
+def test_run_reports_config_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller]\nmode = 3\n")
+    rc = main(["run", "--config", str(bad), "--commands", str(CONFIGS / "commands" / "series1_boundary.csv")])
+    assert rc == 2
+    assert "controller.mode" in capsys.readouterr().err
+
+
+def test_command_script_errors(tmp_path):
+    f = tmp_path / "c.csv"
+    f.write_text("t,vx,vy\n0,1,2\n")
+    with pytest.raises(ConfigError, match="header"):
+        load_commands(f)
+    f.write_text("t,vx,vy,vz\n0,1,2,x\n")
+    with pytest.raises(ConfigError, match="not numbers"):
+        load_commands(f)
+    f.write_text("t,vx,vy,vz\n0,0,0,0\n1,0,0,0\n0.5,0,0,0\n")
+    with pytest.raises(ConfigError, match="increase"):
+        load_commands(f)
+
+
+def test_target_scripts_use_eq7(tmp_path, capsys):
+    f = tmp_path / "targets.csv"
+    f.write_text("t,x,y,z\n0,0.45,0.0,-0.1\n3,0.45,0.0,-0.1\n")
+    out = tmp_path / "o"
+    assert main(["run", "--config", str(CONFIGS / "seated.toml"), "--commands", str(f), "--out", str(out)]) == 0
+    with open(out / "log.csv") as fh:
+        last = list(csv.DictReader(fh))[-1]
+    assert abs(float(last["x"]) - 0.45) < 0.01 and abs(float(last["z"]) + 0.1) < 0.01

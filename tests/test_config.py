@@ -1,0 +1,105 @@
+"""load_config: the shipped set-ups load; every class of error names file, key and problem."""
+
+import numpy as np
+import pytest
+
+import qpsafe
+
+from .conftest import BASE_TOML, CONFIGS
+
+
+@pytest.mark.parametrize("name", ["seated.toml", "lying.toml"])
+def test_shipped_configs_load_and_start_in_open_space(name, arm):
+    cfg = qpsafe.load_config(CONFIGS / name)
+    assert cfg.controller.mode == "paper"
+    assert cfg.fixtures.slowdown_distance == 0.10 and cfg.fixtures.pushback_distance == 0.025
+    names = {k.name for k in cfg.keepouts}
+    assert "head" in names and "torso" in names and "mount" in names
+    assert arm.within_limits(cfg.start_q)
+    p = arm.endpoint(cfg.start_q)
+    assert -cfg.workspace.signed_distance(p) >= 0.10
+    assert all(k.signed_distance(p) >= 0.10 for k in cfg.keepouts)
+
+
+def test_base_values(base_config):
+    cfg = qpsafe.load_config(base_config)
+    assert cfg.controller.damping == 0.005
+    np.testing.assert_allclose(cfg.controller.max_joint_velocity, np.deg2rad(120))
+    assert cfg.keepouts[0].name == "head"
+
+
+def bad(write_config, old, new, *match):
+    text = BASE_TOML.replace(old, new) if old else BASE_TOML + new
+    assert text != BASE_TOML
+    path = write_config(text)
+    with pytest.raises(qpsafe.ConfigError) as exc:
+        qpsafe.load_config(path)
+    msg = str(exc.value)
+    assert str(path) in msg
+    for m in match:
+        assert m in msg, msg
+    return msg
+
+
+def test_unknown_key(write_config):
+    bad(write_config, "damping = 0.005", "damping = 0.005\ndampng = 1", "controller.dampng", "unknown key")
+
+
+def test_unknown_table(write_config):
+    bad(write_config, None, "\n[extra]\nx = 1\n", "extra", "unknown key")
+
+
+def test_missing_key(write_config):
+    bad(write_config, "pushback_distance = 0.025\n", "", "fixtures.pushback_distance", "missing")
+
+
+def test_missing_table(write_config):
+    bad(write_config, "[workspace]\nmin = [0.0, -0.40, -0.50]\nmax = [0.60, 0.30, 0.25]\n", "", "workspace", "missing")
+
+
+def test_wrong_type(write_config):
+    bad(write_config, "damping = 0.005", 'damping = "small"', "controller.damping", "number")
+    bad(write_config, "damping = 0.005", "damping = true", "controller.damping", "number")
+
+
+def test_non_finite(write_config):
+    bad(write_config, "pushback_speed = 1.0", "pushback_speed = nan", "fixtures.pushback_speed", "finite")
+    bad(write_config, "max = [0.60, 0.30, 0.25]", "max = [0.60, inf, 0.25]", "workspace.max", "finite")
+
+
+def test_min_not_below_max(write_config):
+    bad(write_config, "max = [0.12, 0.28, -0.26]", "max = [0.12, -0.02, -0.26]", "keepout[0].min", "on y")
+
+
+def test_pushback_not_below_slowdown(write_config):
+    bad(write_config, "pushback_distance = 0.025", "pushback_distance = 0.10", "pushback_distance", "must be <")
+
+
+def test_non_positive_distance(write_config):
+    bad(write_config, "slowdown_distance = 0.10", "slowdown_distance = 0.0", "slowdown_distance", "> 0")
+    bad(write_config, "damping = 0.005", "damping = -0.1", "controller.damping", "≥ 0")
+
+
+def test_keepout_swallows_workspace(write_config):
+    bad(write_config, None, '\n[[keepout]]\nname = "room"\nmin = [-1, -1, -1]\nmax = [1, 1, 1]\n', "swallows")
+
+
+def test_duplicate_keepout_name(write_config):
+    bad(write_config, None, '\n[[keepout]]\nname = "head"\nmin = [0, 0, 0]\nmax = [0.1, 0.1, 0.1]\n', "used twice")
+
+
+def test_wrong_vector_length(write_config):
+    bad(write_config, "max = [0.60, 0.30, 0.25]", "max = [0.60, 0.30]", "workspace.max", "3 numbers")
+
+
+def test_unknown_mode(write_config):
+    bad(write_config, 'mode = "paper"', 'mode = "magic"', "controller.mode", "paper")
+
+
+def test_invalid_toml(write_config):
+    bad(write_config, "[controller]", "[controller", "not valid TOML")
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(qpsafe.ConfigError, match="cannot read"):
+        qpsafe.load_config(tmp_path / "nope.toml")
