@@ -64,8 +64,8 @@ def print_summary(rows: list[FixtureSummary], title: str) -> None:
     from rich.table import Table
 
     table = Table(title=title)
-    for col in ("fixture", "closest [cm]", "slow-down [s]", "push-back [s]", "speed slow [cm/s]",
-                "speed push [cm/s]", "speed open [cm/s]", "breach"):
+    for col in ("fixture", "closest (cm)", "slow-down (s)", "push-back (s)", "speed slow (cm/s)",
+                "speed push (cm/s)", "speed open (cm/s)", "breach"):
         table.add_column(col, justify="right")
     for r in rows:
         f = lambda v: "—" if np.isnan(v) else f"{100 * v:.1f}"  # noqa: E731
