@@ -16,8 +16,9 @@ import numpy as np
 
 from .errors import ConfigError
 from .fixtures import Box
+from .laws.qp import QPParams
 
-MODES = ("paper",)
+MODES = ("paper", "qp")
 DEFAULT_ARM = Path(__file__).resolve().parent.parent / "configs" / "arms" / "mpl_right.toml"
 
 
@@ -48,6 +49,19 @@ class Config:
     keepouts: tuple[Box, ...]
     arm_file: Path
     start_q: np.ndarray | None  # radians, or None for the arm's home pose
+    qp: QPParams = field(default_factory=QPParams)
+    control_points: tuple["ControlPointConfig", ...] = field(
+        default_factory=lambda: (ControlPointConfig("endpoint"),)
+    )
+
+
+@dataclass(frozen=True)
+class ControlPointConfig:
+    """A [[control_point]] table: a frame the QP keeps clear of the fixtures (docs/config.md)."""
+
+    frame: str                # "endpoint", "wrist", "elbow" or any frame of the arm model
+    radius: float = 0.0       # metres, folded into the QP margin for this point
+    workspace: bool = True    # also kept inside the workspace box
 
 
 class _Reader:
@@ -87,6 +101,18 @@ class _Reader:
         v = self.number(key, default)
         if v < 0 or (v == 0 and not allow_zero):
             self.fail(key, f"must be {'≥ 0' if allow_zero else '> 0'}, got {v!r}")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self.table.get(key, default)
+        if not isinstance(v, bool):
+            self.fail(key, f"must be true or false, got {v!r}")
+        return v
+
+    def integer(self, key: str, default: int) -> int:
+        v = self.table.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            self.fail(key, f"must be a whole number ≥ 1, got {v!r}")
         return v
 
     def string(self, key: str, default: str | None = None) -> str:
@@ -142,7 +168,7 @@ def load_config(path: str | Path) -> Config:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
     top = _Reader(path, "", raw)
-    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start"})
+    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point"})
 
     c = top.sub("controller")
     c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate"})
@@ -201,4 +227,55 @@ def load_config(path: str | Path) -> Config:
     s.only({"q_deg"})
     start_q = np.deg2rad(s.vector("q_deg", None)) if s.has("q_deg") else None
 
-    return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q)
+    qp = _qp_section(top.sub("qp", required=False))
+    points = _control_points(top, path, raw.get("control_point"), qp)
+    return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points)
+
+
+def _qp_section(r: _Reader) -> QPParams:
+    """[qp]: every key optional, defaults in QPParams (docs/config.md, docs/qp.md)."""
+    r.only({"gamma", "margin", "joint_margin", "solver", "max_iterations", "time_budget_ms", "tolerance"})
+    d = QPParams()
+    gamma = r.positive("gamma", d.gamma)
+    if gamma > 1.0:
+        r.fail("gamma", f"must be in (0, 1], got {gamma!r}")
+    margin = r.positive("margin", d.margin, allow_zero=True)
+    if margin > 1.0:
+        r.fail("margin", f"must be ≤ 1 m (the monitor's proven range), got {margin!r}")
+    joint_margin = r.positive("joint_margin", np.rad2deg(d.joint_margin), allow_zero=True)
+    if joint_margin > 10.0:
+        r.fail("joint_margin", f"must be ≤ 10 deg, got {joint_margin!r}")
+    solver = r.string("solver", d.solver)
+    if solver != "proxsuite":
+        import qpsolvers
+
+        if solver not in qpsolvers.available_solvers:
+            r.fail("solver", f"must be 'proxsuite' or an installed qpsolvers backend "
+                   f"({', '.join(qpsolvers.available_solvers)}), got {solver!r}")
+    budget = r.positive("time_budget_ms", d.time_budget * 1e3)
+    tol = r.positive("tolerance", d.eps_abs)
+    if tol > 1e-6:
+        r.fail("tolerance", f"must be ≤ 1e-6, got {tol!r}")
+    return QPParams(gamma=gamma, margin=margin, joint_margin=float(np.deg2rad(joint_margin)), solver=solver,
+                    max_iterations=r.integer("max_iterations", d.max_iterations),
+                    time_budget=budget * 1e-3, eps_abs=tol)
+
+
+def _control_points(top: _Reader, path: Path, raw: Any, qp: QPParams) -> tuple[ControlPointConfig, ...]:
+    """[[control_point]] tables; none given: the endpoint alone, radius 0, kept in the workspace."""
+    if raw is None:
+        return (ControlPointConfig("endpoint"),)
+    if not isinstance(raw, list) or not raw:
+        top.fail("control_point", "must be a non-empty array of tables ([[control_point]])")
+    out: list[ControlPointConfig] = []
+    for i, t in enumerate(raw):
+        r = _Reader(path, f"control_point[{i}]", t)
+        r.only({"frame", "radius", "workspace"})
+        frame = r.string("frame")
+        if frame in [c.frame for c in out]:
+            r.fail("frame", f"{frame!r} is listed twice")
+        radius = r.positive("radius", 0.0, allow_zero=True)
+        if qp.margin + radius > 1.0:
+            r.fail("radius", f"margin + radius = {qp.margin + radius} m must be ≤ 1 m (the monitor's proven range)")
+        out.append(ControlPointConfig(frame, radius, r.boolean("workspace", True)))
+    return tuple(out)

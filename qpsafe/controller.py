@@ -7,6 +7,9 @@
 * a non-finite q or v_des (a sensor or decoder fault) → the zero command, ``fault`` set, logged;
 * q outside the joint limits → the command is computed, but no joint may move further out;
 * a non-finite joint command from the law (should not happen) → the zero command, ``fault`` set.
+
+QP mode (``mode="qp"``, :mod:`qpsafe.qpmode`) runs the barrier QP behind the runtime monitor and its
+fallback; ``last.path`` and ``last.why`` say which branch produced the command (docs/qp.md).
 """
 
 from __future__ import annotations
@@ -18,10 +21,13 @@ import numpy as np
 
 from .arm import Arm, load_arm
 from .config import MODES, Config
+from .errors import ConfigError
 from .fixtures import compile_planes
 from .laws.paper import PaperParams, paper_velocity
+from .laws.qp import ControlPoint
 from .laws.resolved_rate import joint_velocity
 from .limits import scale_to_velocity_limits, stop_at_position_limits
+from .qpmode import QPMode
 
 log = logging.getLogger("qpsafe")
 
@@ -41,6 +47,13 @@ class TickRecord:
     velocity_scale: float         # factor applied for the joint velocity limits (1 = none)
     position_clamped: np.ndarray  # per joint: clipped at a Table I limit
     fault: str | None             # why the tick fell back to the zero command, or a warning
+    # -- which path produced the command (QP mode; paper mode: path "paper") --------------------
+    path: str = "paper"           # "paper" | "qp" | "fallback" | "recovery" | "stop"
+    why: str | None = None        # why the QP answer was not used as is
+    fallback_scale: float = 1.0   # s of the fallback s·q̇ (1: the QP answer as is)
+    solver_status: str = ""       # the QP solver's status
+    iterations: int = 0           # the QP solver's iterations
+    min_slack: float = float("nan")  # min over rows of γ(d − m) − g·q̇·dt; < 0 = a row broken
 
 
 class SafetyController:
@@ -60,6 +73,15 @@ class SafetyController:
         self.vmax = np.broadcast_to(vmax, (n,)).copy()
         self.damping = cfg.controller.damping
         self._frames = [self.arm.named["endpoint"]]
+        points = []
+        for cp in cfg.control_points:
+            try:
+                fid = self.arm.frame_id(cp.frame)
+            except KeyError as exc:
+                raise ConfigError(f"{cfg.path}: control_point {cp.frame!r}: {exc.args[0]}") from None
+            points.append(ControlPoint(cp.frame, fid, cp.radius, cp.workspace))
+        self.qp = QPMode(self.arm, cfg.qp, points, self.damping, self.vmax, cfg.workspace.lo,
+                         cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts])
         self._mode = ""
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None
@@ -94,6 +116,8 @@ class SafetyController:
             fault = "q outside the joint limits"
             log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
 
+        if self._mode == "qp":
+            return self._step_qp(q, v_des, float(dt), fault)
         pos, jac = self.arm.kinematics(q, self._frames)
         p, J = pos[0], jac[0]
         res = paper_velocity(p, v_des, self.planes, self.paper)
@@ -106,10 +130,29 @@ class SafetyController:
                                res.pushing, scale, clamped, fault)
         return qdot.copy()
 
+    def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None) -> np.ndarray:
+        """QP mode: barrier QP → monitor → fallback / recovery (qpsafe.qpmode, docs/qp.md)."""
+        qp = self.qp
+        pos, jac = self.arm.kinematics(q, qp.frames)
+        out = qp.tick(q, v_des, dt, pos, jac)
+        qdot = out.qdot
+        if not np.all(np.isfinite(qdot)):   # cannot happen (the monitor rejects NaN); kept as a guard
+            return self._stop(q, v_des, "non-finite joint command")
+        f = self.planes.count
+        p = out.p_end
+        no = np.zeros(f, bool)
+        if out.path == "stop" and fault is None:
+            fault = out.why
+        self.last = TickRecord(self._mode, p, v_des, jac[qp.end_index] @ qdot, qdot, self.planes.distance(p),
+                               no, no, 1.0, np.zeros(self.arm.nq, bool), fault, out.path, out.why,
+                               out.scale, out.status, out.iterations, out.min_slack)
+        return qdot
+
     def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str) -> np.ndarray:
         log.warning("qpsafe: %s: zero command", why)
         n, f = self.arm.nq, self.planes.count
         nan3 = np.full(3, np.nan)
         self.last = TickRecord(self._mode, nan3, v_des, np.zeros(3), np.zeros(n), np.full(f, np.nan),
-                               np.zeros(f, bool), np.zeros(f, bool), 0.0, np.zeros(n, bool), why)
+                               np.zeros(f, bool), np.zeros(f, bool), 0.0, np.zeros(n, bool), why,
+                               "stop", why, 0.0)
         return np.zeros(n)

@@ -1,0 +1,228 @@
+"""QP mode: the fixtures as discrete-time barrier rows of one small QP, solved with ProxSuite.
+
+Decision variable q̇ ∈ Rⁿ (n = 7 on the MPL). With J the endpoint's translational Jacobian (eq. 6)
+and V the user's desired endpoint velocity,
+
+    minimise    ‖J q̇ − V‖² + λ² ‖q̇‖²                       (λ = controller.damping)
+    subject to  g_r q̇ ≤ (γ (d_r − m_r) − δ) / dt            every face row r (below)
+                max(−q̇_max, −(γ (q − q_min) − δ)/dt) ≤ q̇ ≤ min(q̇_max, (γ (q_max − q) − δ)/dt)
+
+With no row active the minimiser is (JᵀJ + λ²I)⁻¹JᵀV = Jᵀ(JJᵀ + λ²I)⁻¹V: eq. 8 with eq. 9.
+
+Face rows are the discrete barrier h_{k+1} ≥ (1 − γ) h_k of h = d − m, linearised through J:
+for a planar element with unit normal v̂ (into the prohibited side) and distance d = b − v̂·p,
+d_{k+1} ≈ d_k − v̂ᵀJ q̇ dt, so the row is v̂ᵀJ_c q̇ · dt ≤ γ (d − m) with g = v̂ᵀJ_c.
+
+* keep-in (workspace) box: all six faces, for every control point kept in the workspace;
+* keep-out box: ONE face per box and control point, the one with the largest signed distance
+  d_e = b_e − v̂_e·p. The outside of a box is not convex, so no set of linear rows describes it;
+  the max-face row is a convex inner approximation chosen afresh every tick. It stays safe when
+  the chosen face changes: the barrier of the outside is H(p) = max_e d_e(p) − m (> 0 exactly
+  outside the box grown by m; max_e d_e never exceeds the Euclidean distance, so H ≥ 0 implies a
+  clearance ≥ m). The row on the face e* that attains the max gives
+  d_{e*,k+1} − m ≥ (1 − γ)(d_{e*,k} − m) = (1 − γ) H_k, and H_{k+1} ≥ d_{e*,k+1} − m, hence
+  H_{k+1} ≥ (1 − γ) H_k whichever face is chosen next tick. (Linearisation error of the arm's
+  kinematics is what the margin and the runtime monitor's nonlinear check are for.)
+
+δ (``TIGHTEN``, 1 nm) tightens every row by more than the solver's primal tolerance, so that an
+answer that ProxSuite calls solved also passes the monitor's exact row check.
+
+``rows()`` builds the rows into preallocated arrays; :class:`ProxQP` holds the one dense ProxSuite
+problem made at start-up (``update`` + warm start per tick); :class:`QpSolversQP` sends the same
+problem through qpsolvers for cross-checks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+TIGHTEN = 1e-9        # δ: metres (rad for joint rows) taken off every row's right-hand side
+INF = 1e20            # "no lower bound" for ProxSuite rows
+
+
+@dataclass(frozen=True)
+class QPParams:
+    """The [qp] section (docs/config.md)."""
+
+    gamma: float = 0.1            # γ ∈ (0, 1]: fraction of the remaining distance one tick may use
+    margin: float = 0.02          # m, metres, kept from every fixture (plus each control point's radius)
+    joint_margin: float = 0.0     # radians kept from the Table I limits
+    solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
+    max_iterations: int = 200     # solver iteration budget
+    time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
+    eps_abs: float = 1e-9         # solver tolerance
+
+
+@dataclass(frozen=True)
+class ControlPoint:
+    """A frame of the arm that the QP keeps out of every keep-out (and in the workspace if asked)."""
+
+    name: str
+    frame_id: int
+    radius: float = 0.0           # metres, added to the margin m for this point
+    workspace: bool = True        # also kept inside the workspace box
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    x: np.ndarray          # (n,) proposed q̇ (may be non-finite only if the solver misbehaved)
+    ok: bool               # the solver reports solved
+    status: str
+    iterations: int
+    seconds: float
+
+
+class RowSet:
+    """The linear rows of one tick, preallocated: G (R, n), d (R,), m (R,), labels.
+
+    Row r reads g_r q̇ dt ≤ γ (d_r − m_r). Rows 0..R-1 are the face rows; the joint rows are kept
+    apart as the boxes q̇ ≤ (γ (q_max − q − m_j))/dt and −q̇ ≤ (γ (q − q_min − m_j))/dt.
+    """
+
+    def __init__(self, points: list[ControlPoint], ws_lo: np.ndarray, ws_hi: np.ndarray,
+                 ko_lo: np.ndarray, ko_hi: np.ndarray, ko_names: list[str], margin: float, n: int):
+        self.points = points
+        self.ws_lo, self.ws_hi = np.asarray(ws_lo, float), np.asarray(ws_hi, float)
+        self.ko_lo = np.asarray(ko_lo, float).reshape(-1, 3)
+        self.ko_hi = np.asarray(ko_hi, float).reshape(-1, 3)
+        k, K = len(points), len(self.ko_lo)
+        self.ws_points = [i for i, c in enumerate(points) if c.workspace]
+        R = 6 * len(self.ws_points) + K * k
+        self.count = R
+        self.G = np.zeros((R, n))
+        self.d = np.zeros(R)
+        self.m = np.array([margin + points[i].radius for i in self.ws_points for _ in range(6)]
+                          + [margin + c.radius for c in points for _ in range(K)])
+        self.labels: list[str] = []
+        for i in self.ws_points:
+            self.labels += [f"{points[i].name}@workspace:{s}{a}" for a in "xyz" for s in "+-"]
+        self.ko_labels = [[f"{c.name}@{ko_names[j]}" for j in range(K)] for c in points]
+        self.labels += [lab for row in self.ko_labels for lab in row]
+        self.face = np.zeros((k, K), dtype=int)   # chosen keep-out face 0..5 (+x,+y,+z,-x,-y,-z)
+        self._K = K
+
+    def build(self, P: np.ndarray, Jc: np.ndarray) -> None:
+        """Fill G and d from the control points' positions P (k, 3) and Jacobians Jc (k, 3, n)."""
+        G, d = self.G, self.d
+        r = 0
+        for i in self.ws_points:
+            J, p = Jc[i], P[i]
+            for a in range(3):
+                G[r] = J[a]                       # +a face: v̂ = +e_a, d = hi_a − p_a
+                d[r] = self.ws_hi[a] - p[a]
+                G[r + 1] = -J[a]                  # −a face: v̂ = −e_a, d = p_a − lo_a
+                d[r + 1] = p[a] - self.ws_lo[a]
+                r += 2
+        K = self._K
+        if K:
+            # per point and box the six outside distances: p − hi (faces +x,+y,+z), lo − p (−x,−y,−z)
+            D = np.concatenate((P[:, None, :] - self.ko_hi[None], self.ko_lo[None] - P[:, None, :]), axis=2)
+            face = np.argmax(D, axis=2)
+            self.face = face
+            dmax = np.take_along_axis(D, face[:, :, None], axis=2)[:, :, 0]
+            d[r:] = dmax.ravel()
+            for i in range(len(self.points)):
+                J = Jc[i]
+                for j in range(K):
+                    f = int(face[i, j])
+                    # + face: d = p_a − hi_a, v̂ = −e_a → g = −J_a;  − face: d = lo_a − p_a → g = +J_a
+                    if f < 3:
+                        np.negative(J[f], out=G[r])
+                    else:
+                        G[r] = J[f - 3]
+                    r += 1
+
+
+def eq9_hessian(J: np.ndarray, damping: float, H: np.ndarray, g: np.ndarray, v: np.ndarray) -> None:
+    """H = JᵀJ + λ²I and g = −JᵀV in place: the cost ‖J q̇ − V‖² + λ²‖q̇‖² (up to a constant)/2."""
+    np.dot(J.T, J, out=H)
+    H.flat[:: H.shape[0] + 1] += damping * damping
+    np.dot(J.T, v, out=g)
+    np.negative(g, out=g)
+
+
+class ProxQP:
+    """One ProxSuite dense QP, made once: ``solve`` updates it and warm-starts from the last answer."""
+
+    name = "proxsuite"
+
+    def __init__(self, n: int, n_in: int, p: QPParams):
+        import proxsuite
+
+        self._proxqp = proxsuite.proxqp
+        self.n, self.n_in = n, n_in
+        self.qp = proxsuite.proxqp.dense.QP(n, 0, n_in, True)
+        s = self.qp.settings
+        s.eps_abs = p.eps_abs
+        s.eps_rel = 0.0
+        s.max_iter = p.max_iterations
+        s.verbose = False
+        s.compute_timings = False
+        s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        self.l = np.full(n_in, -INF)
+        self._ready = False
+
+    def solve(self, H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray,
+              lb: np.ndarray, ub: np.ndarray) -> SolveResult:
+        t0 = time.perf_counter()
+        qp = self.qp
+        try:
+            if not self._ready:
+                qp.init(H, g, None, None, C if self.n_in else None, self.l if self.n_in else None,
+                        u if self.n_in else None, lb, ub)
+                self._ready = True
+            elif self.n_in:
+                qp.update(H=H, g=g, C=C, u=u, l_box=lb, u_box=ub)
+            else:
+                qp.update(H=H, g=g, l_box=lb, u_box=ub)
+            qp.solve()
+        except Exception as exc:  # noqa: BLE001 — an untrusted solver: any failure is a fallback
+            self._ready = False
+            return SolveResult(np.full(self.n, np.nan), False, f"exception: {exc}", 0, time.perf_counter() - t0)
+        info = qp.results.info
+        ok = info.status == self._solved
+        if not ok:
+            self._ready = False  # rebuild from scratch next tick, no warm start from a bad answer
+        return SolveResult(qp.results.x, ok, info.status.name, int(info.iter), time.perf_counter() - t0)
+
+
+class QpSolversQP:
+    """The same problem through ``qpsolvers.solve_qp`` (daqp, quadprog, osqp, proxqp, ...)."""
+
+    def __init__(self, solver: str, n: int, n_in: int, p: QPParams):
+        import qpsolvers
+
+        if solver not in qpsolvers.available_solvers:
+            raise ValueError(f"qpsolvers has no solver {solver!r}; installed: {', '.join(qpsolvers.available_solvers)}")
+        self._solve_qp = qpsolvers.solve_qp
+        self.name = solver
+        self.n, self.n_in = n, n_in
+        tol = p.eps_abs
+        self.opts: dict = {
+            "osqp": {"eps_abs": tol, "eps_rel": 0.0, "polishing": True, "max_iter": 100000},
+            "proxqp": {"eps_abs": tol, "eps_rel": 0.0},
+            "clarabel": {"tol_feas": tol, "tol_gap_abs": tol, "tol_gap_rel": 0.0},
+        }.get(solver, {})
+
+    def solve(self, H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray,
+              lb: np.ndarray, ub: np.ndarray) -> SolveResult:
+        t0 = time.perf_counter()
+        try:
+            x = self._solve_qp(H, g, C if self.n_in else None, u if self.n_in else None,
+                               lb=lb, ub=ub, solver=self.name, **self.opts)
+        except Exception as exc:  # noqa: BLE001
+            return SolveResult(np.full(self.n, np.nan), False, f"exception: {exc}", 0, time.perf_counter() - t0)
+        if x is None:
+            return SolveResult(np.full(self.n, np.nan), False, "no solution", 0, time.perf_counter() - t0)
+        return SolveResult(np.asarray(x, float), True, "solved", 0, time.perf_counter() - t0)
+
+
+def make_solver(p: QPParams, n: int, n_in: int) -> ProxQP | QpSolversQP:
+    """The solver named by ``[qp] solver``."""
+    if p.solver == "proxsuite":
+        return ProxQP(n, n_in, p)
+    return QpSolversQP(p.solver, n, n_in, p)
