@@ -1,0 +1,96 @@
+(** * What the per-tick model error E must cover.
+
+    The QP's row is written with the linearised motion d(q + qdot dt) ~ d(q) - g.qdot dt,
+    g = n^T J(q), on measured data.  The true distance D_k = d(q_k) moves by
+
+        D_{k+1} = D_k - a_k + e_k,    e_k = e_lin + e_grad + e_track        (and d_hat = D + zeta)
+
+    - e_lin: linearisation over one tick — proven below ([linearisation_error]): at most K h^2
+      where h = |qdot| dt and K bounds how fast the directional derivative of d changes along the
+      step (a Lipschitz constant of q -> n^T J(q); for a unit normal, that of the Jacobian).
+    - e_grad: the row's g is computed (numpy, Pinocchio) from the measured state, not the true
+      n^T J(q): a named hypothesis [gradient_error].
+    - e_track: the joints do not move exactly qdot dt in one tick: a named hypothesis [tracking].
+    - zeta: the distance the row uses is perceived (fixture registration, kinematic calibration):
+      a named hypothesis [percept].
+
+    [budget_invariant]: with E_lin + E_grad + E_track + gamma Z <= gamma m the true distance
+    stays >= 0 at every tick. *)
+
+From Coq Require Import Reals Lra Psatz.
+From QPSafe Require Import Invariance.
+Open Scope R_scope.
+
+(** ** Linearisation over one tick (proven) *)
+Section Linearisation.
+
+(** phi t = d(q + t Delta) along the tick's step Delta = qdot dt, phi' its derivative;
+    phi 0 = d(q), phi 1 = d(q + qdot dt), phi' 0 = grad d(q) . Delta = - (the row's left side). *)
+Variables phi phi' : R -> R.
+Variables K h : R.
+Hypothesis phi_derivable : forall t, 0 <= t <= 1 -> derivable_pt_lim phi t (phi' t).
+(** The derivative of d along the step changes by at most K t h^2 between 0 and t
+    (|grad d(q + t Delta) - grad d(q)| <= K t |Delta| and |Delta| <= h). *)
+Hypothesis gradient_lipschitz_along_step : forall t, 0 <= t <= 1 -> Rabs (phi' t - phi' 0) <= K * t * h ^ 2.
+
+Theorem linearisation_error : Rabs (phi 1 - phi 0 - phi' 0) <= K * h ^ 2.
+Proof.
+  destruct (MVT_cor2 phi phi' 0 1 Rlt_0_1 phi_derivable) as (c & Hc & Hc01).
+  replace (phi 1 - phi 0 - phi' 0) with (phi' c - phi' 0) by (rewrite Hc; ring).
+  eapply Rle_trans; [apply gradient_lipschitz_along_step; lra|].
+  assert (0 <= K * h ^ 2).
+  { pose proof (gradient_lipschitz_along_step 0 ltac:(lra)) as H0.
+    pose proof (gradient_lipschitz_along_step 1 ltac:(lra)) as H1.
+    pose proof (Rabs_pos (phi' 1 - phi' 0)). lra. }
+  nra.
+Qed.
+
+End Linearisation.
+
+(** ** The error budget of one row (trajectory form) *)
+Section Budget.
+
+Variables gamma m : R.
+(** D k = d(q_k) the true distance; Dpred k = d(q_k + qdot_k dt), where the commanded step would
+    take it; dhat k the perceived distance the row uses; a k the row's left side, computed on the
+    row's g; a_true k = n^T J(q_k) qdot_k dt, the same with the true gradient. *)
+Variables D Dpred dhat a a_true : nat -> R.
+Variables E_lin E_grad E_track Z : R.
+
+Hypothesis gamma_range : 0 <= gamma <= 1.
+Hypothesis linearisation : forall k, Rabs (Dpred k - (D k - a_true k)) <= E_lin.
+Hypothesis gradient_error : forall k, Rabs (a_true k - a k) <= E_grad.
+Hypothesis tracking : forall k, Rabs (D (S k) - Dpred k) <= E_track.
+Hypothesis percept : forall k, Rabs (dhat k - D k) <= Z.
+Hypothesis row : forall k, a k <= gamma * (dhat k - m).
+Hypothesis budget : E_lin + E_grad + E_track + gamma * Z <= gamma * m.
+
+Theorem budget_invariant : 0 <= D O -> forall k, 0 <= D k.
+Proof.
+  intros H0 k. induction k as [|k IH]; [exact H0|].
+  pose proof (linearisation k) as H1. pose proof (gradient_error k) as H2.
+  pose proof (tracking k) as H3. pose proof (percept k) as H4. pose proof (row k) as H5.
+  apply abs_le_inv in H1, H2, H3, H4.
+  assert (gamma * (dhat k - D k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+  nra.
+Qed.
+
+End Budget.
+
+(** The linearisation hypothesis of the budget, from the proven bound: E_lin = K H^2 when every
+    tick's step satisfies the hypotheses of [linearisation_error] with h_k <= H. *)
+Corollary linearisation_budget (phi phi' : nat -> R -> R) (K H : R) (h : nat -> R)
+    (D Dpred a_true : nat -> R) :
+  0 <= K ->
+  (forall k t, 0 <= t <= 1 -> derivable_pt_lim (phi k) t (phi' k t)) ->
+  (forall k t, 0 <= t <= 1 -> Rabs (phi' k t - phi' k 0) <= K * t * h k ^ 2) ->
+  (forall k, 0 <= h k <= H) ->
+  (forall k, phi k 0 = D k /\ phi k 1 = Dpred k /\ phi' k 0 = - a_true k) ->
+  forall k, Rabs (Dpred k - (D k - a_true k)) <= K * H ^ 2.
+Proof.
+  intros HK Hd HL Hh Hphi k. destruct (Hphi k) as (E0 & E1 & E2).
+  replace (Dpred k - (D k - a_true k)) with (phi k 1 - phi k 0 - phi' k 0)
+    by (rewrite E0, E1, E2; ring).
+  eapply Rle_trans; [apply (linearisation_error (phi k) (phi' k) K (h k)); auto|].
+  destruct (Hh k). apply Rmult_le_compat_l; [exact HK|]. apply pow_incr. lra.
+Qed.
