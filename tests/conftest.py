@@ -64,3 +64,13 @@ def random_q(arm, rng, n):
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Print the largest constraint violations the QP tests recorded (tests/qp_record.py)."""
+    from . import qp_record
+
+    if qp_record.WORST["ticks checked"]:
+        terminalreporter.write_sep("-", "QP mode: largest constraint violation seen by the tests")
+        for k, v in qp_record.WORST.items():
+            terminalreporter.write_line(f"{k}: {v:.3g}")

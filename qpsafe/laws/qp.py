@@ -53,7 +53,7 @@ class QPParams:
     solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
     max_iterations: int = 200     # solver iteration budget
     time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
-    eps_abs: float = 1e-9         # solver tolerance
+    eps_abs: float = 1e-12        # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,8 @@ class ProxQP:
         s.compute_timings = False
         s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        self._warm = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.l = np.full(n_in, -INF)
         self._ready = False
 
@@ -180,14 +182,22 @@ class ProxQP:
             else:
                 qp.update(H=H, g=g, l_box=lb, u_box=ub)
             qp.solve()
+            iters = int(qp.results.info.iter)
+            if qp.results.info.status != self._solved:
+                # A warm start from a far-away previous answer can end in a false "infeasible"
+                # (seen on independent random problems): retry once from scratch in the same tick.
+                qp.settings.initial_guess = self._cold
+                try:
+                    qp.solve()
+                finally:
+                    qp.settings.initial_guess = self._warm
+                iters += int(qp.results.info.iter)
         except Exception as exc:  # noqa: BLE001 — an untrusted solver: any failure is a fallback
             self._ready = False
             return SolveResult(np.full(self.n, np.nan), False, f"exception: {exc}", 0, time.perf_counter() - t0)
         info = qp.results.info
         ok = info.status == self._solved
-        if not ok:
-            self._ready = False  # rebuild from scratch next tick, no warm start from a bad answer
-        return SolveResult(qp.results.x, ok, info.status.name, int(info.iter), time.perf_counter() - t0)
+        return SolveResult(qp.results.x, ok, info.status.name, iters, time.perf_counter() - t0)
 
 
 class QpSolversQP:

@@ -1,0 +1,113 @@
+"""The monitor around row_holds: range check, the q̇ = 0 rule, the row order, the clearances."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from qpsafe.monitor import (CONSTANTS, TickRows, barriers, clamp_distance, first_failing_row, in_range,
+                            row_dt, row_holds, rows_in_range, zero_accepted)
+from qpsafe.fixtures import box_signed_distance
+
+C = CONSTANTS
+
+
+def random_rows(rng, n=7, R=5, scale=1.0):
+    G = (rng.uniform(-2.05, 2.05, (R, n)) * scale).tolist()
+    return TickRows(G, rng.uniform(-4.05, 4.05, R).tolist(), rng.uniform(-0.01, 1.01, R).tolist(),
+                    rng.uniform(-4.02, 4.02, n).tolist(), rng.uniform(-4.02, 4.02, n).tolist(),
+                    float(rng.uniform(-0.01, 1.01)), [4.0] * n, float(rng.choice([0.0005, 0.002, 0.02, 0.2])),
+                    float(rng.uniform(-0.01, 1.01)))
+
+
+def test_rows_in_range_equals_in_range_on_every_row(rng):
+    agree = {True: 0, False: 0}
+    for _ in range(3000):
+        rows = random_rows(rng, scale=rng.choice([0.5, 1.0]))
+        qd = rng.uniform(-4.02, 4.02, 7) * rng.choice([0.5, 1.0])
+        qd = qd.tolist()
+        every = (all(in_range(g, qd, rows.dt, rows.d[r], rows.m[r], rows.gamma) for r, g in enumerate(rows.G))
+                 and all(in_range([1.0], [x], rows.dt, rows.d_up[i], rows.m_joint, rows.gamma) for i, x in enumerate(qd))
+                 and all(in_range([-1.0], [x], rows.dt, rows.d_down[i], rows.m_joint, rows.gamma) for i, x in enumerate(qd))
+                 and all(abs(x) <= C.qdot_abs_max for x in qd))
+        got = rows_in_range(rows, qd)
+        assert got == every
+        agree[got] += 1
+    assert agree[True] > 20 and agree[False] > 20   # both outcomes exercised
+
+
+def test_nan_is_out_of_range():
+    rows = TickRows([[0.1] * 7], [0.5], [0.02], [1.0] * 7, [1.0] * 7, 0.0, [4.0] * 7, 0.02, 0.1)
+    assert rows_in_range(rows, [0.0] * 7)
+    assert not rows_in_range(rows, [0.0] * 6 + [float("nan")])
+    assert first_failing_row(rows, [0.0] * 6 + [float("nan")]) == "inputs outside the proven ranges"
+
+
+@given(st.floats(-4, 4), st.floats(0, 1), st.floats(0, 1))
+@settings(max_examples=400, deadline=None)
+def test_zero_accepted_is_row_holds_at_zero(d, m, gamma):
+    want = row_holds([0.3, -1.2, 0.0, 2.0, 0.5, -0.7, 1.1], [0.0] * 7, 0.02, d, m, gamma)
+    assert bool(zero_accepted(np.array([d]), np.array([m]), gamma)[0]) == want
+
+
+def test_zero_accepted_edge():
+    # exactly on the margin: fl(γ (d − m)) − eps < 0 → not accepted (the edge case of docs/qp.md)
+    assert not zero_accepted(np.array([0.02]), np.array([0.02]), 0.1)[0]
+    assert zero_accepted(np.array([0.02 + 1e-9]), np.array([0.02]), 0.1)[0]
+
+
+def test_first_failing_row_names_the_row_and_matches_the_exact_row(rng):
+    fails = 0
+    for _ in range(2000):
+        n = 7
+        G = rng.uniform(-1, 1, (4, n))
+        qd = rng.uniform(-1, 1, n)
+        dt = 0.02
+        d = rng.uniform(-0.05, 0.3, 4)
+        rows = TickRows(G.tolist(), d.tolist(), [0.02] * 4, [1.0] * n, [1.0] * n, 0.0, [2.0] * n, dt, 0.2)
+        why = first_failing_row(rows, qd.tolist())
+        exact = (G @ qd) * dt <= 0.2 * (d - 0.02)
+        if why is None:
+            assert exact.all()   # accepted ⇒ the real-number rows hold (here up to numpy's rounding)
+        else:
+            fails += 1
+            r = int(why.split()[-1])
+            assert not row_holds(G[r].tolist(), qd.tolist(), dt, d[r], 0.02, 0.2)
+    assert fails > 100
+
+
+def test_joint_rows_and_velocity_limits():
+    rows = TickRows([], [], [], [0.01] * 7, [0.01] * 7, 0.0, [1.0] * 7, 0.02, 0.5)
+    assert first_failing_row(rows, [0.0] * 7) is None
+    # q̇ dt ≤ γ (q_max − q): 0.25 rad/s · 0.02 s = 0.005 ≤ 0.5·0.01 → on the edge; 0.26 fails
+    assert first_failing_row(rows, [0.24] + [0.0] * 6) is None
+    assert first_failing_row(rows, [0.26] + [0.0] * 6) == "joint 1 upper limit row"
+    assert first_failing_row(rows, [0.0, -0.26] + [0.0] * 5) == "joint 2 lower limit row"
+    assert first_failing_row(rows, [0.0] * 6 + [1.5]) == "joint 7 velocity limit"
+
+
+def test_dt_rule():
+    assert row_dt(C.dt_max * 1.01) is None
+    assert row_dt(1e-5) == C.dt_min          # a shorter tick is checked over dt_min: stricter
+    assert row_dt(0.02) == 0.02
+
+
+def test_clamp_only_makes_accepting_stricter(rng):
+    d = rng.uniform(-10, 10, 1000)
+    dc = clamp_distance(d)
+    assert np.all(np.abs(dc) <= C.d_abs_max)
+    assert np.all(dc[d > 0] <= d[d > 0])      # a positive distance is never raised
+    assert np.all((dc < 0) == (d < 0))        # violated rows stay violated
+
+
+def test_barriers_match_box_distance(rng):
+    lo, hi = np.array([0.1, -0.2, -0.3]), np.array([0.3, 0.1, 0.0])
+    ws_lo, ws_hi = np.array([-1.0, -1, -1]), np.array([1.0, 1, 1])
+    P = rng.uniform(-0.8, 0.8, (200, 3))
+    B = barriers(P, np.zeros(200), np.ones(200, bool), ws_lo, ws_hi, lo[None], hi[None])
+    sd = box_signed_distance(P, lo, hi)
+    assert np.all((B[:, 1] >= 0) == (sd >= 0))
+    assert np.all(B[:, 1] <= sd + 1e-15)                     # max-face distance ≤ Euclidean
+    np.testing.assert_allclose(B[:, 0], -box_signed_distance(P, ws_lo, ws_hi))
+    B2 = barriers(P, np.full(200, 0.05), np.zeros(200, bool), ws_lo, ws_hi, lo[None], hi[None])
+    assert np.all(np.isinf(B2[:, 0])) and np.allclose(B2[:, 1], B[:, 1] - 0.05)

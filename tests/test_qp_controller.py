@@ -1,0 +1,334 @@
+"""QP mode in the controller: rows hold after every tick, degenerate cases end in the fallback,
+wrist and elbow control points, bad input. Every tick is re-checked here independently of
+qpsafe.monitor (rows re-derived from the boxes, true distances from Pinocchio at q + q̇·dt)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import qpsafe
+from qpsafe.fixtures import Box
+
+from . import qp_record
+from .conftest import CONFIGS
+
+PATHS = {"qp", "fallback", "recovery", "stop"}
+
+
+def face_distance_max(p, box):
+    """max over the six faces of the outside distance (> 0 iff outside the box)."""
+    return float(np.max(np.concatenate((p - box.hi, box.lo - p))))
+
+
+def independent_check(ctl, q, qd, dt):
+    """Re-derive every row of the tick and the true clearances; return whether the state was safe."""
+    cfg, arm, p = ctl.cfg, ctl.arm, ctl.cfg.qp
+    assert np.all(np.isfinite(qd)) and qd.shape == (arm.nq,)
+    assert np.all(np.abs(qd) <= ctl.vmax + 1e-12)
+    g, m0, dtr = p.gamma, p.margin, max(dt, 2.0 ** -10)
+    rows = []   # (lhs, rhs) with lhs = g·q̇·dt, rhs = γ(d − m)
+    for cp in cfg.control_points:
+        x = arm.position(q, cp.frame)
+        J = arm.jacobian(q, cp.frame)
+        m = m0 + cp.radius
+        if cp.workspace:
+            for a in range(3):
+                rows.append((J[a] @ qd * dtr, g * (min(cfg.workspace.hi[a] - x[a], 4.0) - m)))
+                rows.append((-J[a] @ qd * dtr, g * (min(x[a] - cfg.workspace.lo[a], 4.0) - m)))
+        for box in cfg.keepouts:
+            dist = np.concatenate((x - box.hi, box.lo - x))
+            e = int(np.argmax(dist))
+            vhat = np.zeros(3)
+            vhat[e % 3] = -1.0 if e < 3 else 1.0
+            rows.append((vhat @ J @ qd * dtr, g * (min(dist[e], 4.0) - m)))
+    for i in range(arm.nq):
+        rows.append((qd[i] * dtr, g * (min(arm.q_max[i] - q[i], 4.0) - p.joint_margin)))
+        rows.append((-qd[i] * dtr, g * (min(q[i] - arm.q_min[i], 4.0) - p.joint_margin)))
+    lhs, rhs = np.array(rows).T
+    safe = bool(np.all(rhs > 1e-12))
+    qn = q + qd * dt
+    intrusion, breach = -np.inf, -np.inf
+    for cp in cfg.control_points:
+        xn, x0 = arm.position(qn, cp.frame), arm.position(q, cp.frame)
+        dists = [face_distance_max(xn, b) for b in cfg.keepouts]
+        now = [face_distance_max(x0, b) for b in cfg.keepouts]
+        if cp.workspace:
+            dists.append(float(np.min(np.concatenate((cfg.workspace.hi - xn, xn - cfg.workspace.lo)))))
+            now.append(float(np.min(np.concatenate((cfg.workspace.hi - x0, x0 - cfg.workspace.lo)))))
+        for dn, d0 in zip(dists, now):
+            if d0 >= cp.radius:          # not breached now: must not be breached next
+                breach = max(breach, cp.radius - dn)
+            else:                         # already breached: must not get worse
+                assert dn >= d0 - 1e-12, (cp.frame, d0, dn)
+            if d0 >= m0 + cp.radius:
+                intrusion = max(intrusion, m0 + cp.radius - dn)
+    qp_record.WORST["ticks checked"] += 1
+    qp_record.note("breach at q + q̇·dt (m)", breach)
+    assert breach <= 0.0, breach                   # no fixture breached that was not already
+    if safe:
+        viol = float(np.max(lhs - rhs))
+        qp_record.note("linear row, safe state (m)", viol)
+        assert viol <= 0.0, viol
+        assert ctl.last.path in ("qp", "fallback"), ctl.last.why
+        qp_record.note("margin intrusion at q + q̇·dt (m)", intrusion)
+    else:
+        assert ctl.last.path in ("recovery", "stop"), ctl.last.path
+        bad = rhs <= 1e-12
+        assert np.all(lhs[bad] <= 0.0)             # violated rows: only away
+        assert np.all(lhs[~bad] <= rhs[~bad] + 1e-15)
+    return safe
+
+
+def workspace_states(ctl, rng, n):
+    arm, cfg = ctl.arm, ctl.cfg
+    out = []
+    while len(out) < n:
+        q = rng.uniform(arm.q_min, arm.q_max)
+        if cfg.workspace.contains(arm.endpoint(q)):
+            out.append(q)
+    return out
+
+
+@pytest.fixture(scope="module")
+def seated_qp():
+    return qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+
+
+def test_no_row_violated_after_any_tick_on_random_states(seated_qp, rng):
+    ctl = seated_qp
+    paths = {}
+    for q in workspace_states(ctl, rng, 600):
+        dt = float(rng.choice([0.002, 0.01, 0.02, 0.1]))
+        v = rng.uniform(-1.0, 1.0, 3)
+        qd = ctl.step(q, v, dt)
+        independent_check(ctl, q, qd, dt)
+        paths[ctl.last.path] = paths.get(ctl.last.path, 0) + 1
+    assert paths.get("qp", 0) > 100 and paths.get("recovery", 0) > 10, paths
+
+
+@pytest.mark.parametrize("setup", ["seated", "lying"])
+@pytest.mark.parametrize("rate", [10.0, 50.0, 500.0])
+def test_closed_loop_random_walk_never_breaches(setup, rate, rng):
+    cfg = qpsafe.load_config(CONFIGS / f"{setup}.toml")
+    ctl = qpsafe.SafetyController(cfg, mode="qp")
+    q, dt = cfg.start_q.copy(), 1.0 / rate
+    v = np.zeros(3)
+    paths: dict[str, int] = {}
+    ticks = int(6.0 * rate) if rate < 500 else 1500
+    for k in range(ticks):
+        if k % max(1, int(0.5 * rate)) == 0:
+            v = rng.uniform(-0.6, 0.6, 3)         # a new push every half second, often into a fixture
+        qd = ctl.step(q, v, dt)
+        independent_check(ctl, q, qd, dt)          # rows hold, nothing breached
+        q = q + qd * dt
+        paths[ctl.last.path] = paths.get(ctl.last.path, 0) + 1
+    # Linearisation error may leave a point a fraction of a millimetre inside its margin (then a
+    # recovery tick moves it out); it never breaches, and the QP answer is used on most ticks.
+    assert paths.get("stop", 0) == 0 and paths["qp"] > 0.8 * ticks, paths
+
+
+def make(write_config, body, **qp):
+    text = """
+        [controller]
+        mode = "qp"
+        damping = 0.005
+        [fixtures]
+        slowdown_distance = 0.10
+        pushback_distance = 0.025
+        pushback_speed = 1.0
+        [workspace]
+        min = [0.0, -0.40, -0.50]
+        max = [0.60, 0.30, 0.25]
+    """ + body
+    cfg = qpsafe.load_config(write_config(text))
+    if qp:
+        cfg = dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, **qp))
+    return qpsafe.SafetyController(cfg)
+
+
+def test_start_inside_a_box_recovers(write_config, arm):
+    q0 = arm.home.copy()
+    p = arm.endpoint(q0)
+    body = f"""
+        [[keepout]]
+        name = "block"
+        min = [{p[0] - 0.05}, {p[1] - 0.05}, {p[2] - 0.02}]
+        max = [{p[0] + 0.05}, {p[1] + 0.05}, {p[2] + 0.10}]
+    """
+    ctl = make(write_config, body)
+    box = ctl.cfg.keepouts[0]
+    q, dt = q0.copy(), 0.02
+    depth = face_distance_max(p, box)
+    recovering = 0
+    for _ in range(200):
+        qd = ctl.step(q, np.array([0.0, 0.0, 0.2]), dt)     # the user pushes deeper in
+        safe = independent_check(ctl, q, qd, dt)
+        q = q + qd * dt
+        new = face_distance_max(arm.endpoint(q), box)
+        if not safe:                                          # inside the box or its margin
+            recovering += 1
+            assert ctl.last.path == "recovery", ctl.last.why
+            assert new > depth                                # only away, every tick
+        depth = new
+    assert recovering > 5
+    assert depth >= ctl.cfg.qp.margin - 1e-3                  # out, and past the margin
+
+
+def test_two_boxes_pinching_a_gap(write_config, arm):
+    q0 = arm.home.copy()
+    p = arm.endpoint(q0)
+    # two boxes 3 cm apart along z around the hand: a gap narrower than twice the 2 cm margin
+    body = f"""
+        [[keepout]]
+        name = "left"
+        min = [{p[0] - 0.2}, {p[1] - 0.2}, {p[2] - 0.3}]
+        max = [{p[0] + 0.2}, {p[1] + 0.2}, {p[2] - 0.015}]
+        [[keepout]]
+        name = "right"
+        min = [{p[0] - 0.2}, {p[1] - 0.2}, {p[2] + 0.015}]
+        max = [{p[0] + 0.2}, {p[1] + 0.2}, {p[2] + 0.3}]
+    """
+    ctl = make(write_config, body)
+    q, dt = q0.copy(), 0.02
+    seen = set()
+    for k in range(150):
+        v = np.array([0.0, 0.0, 0.3 if k % 40 < 20 else -0.3])
+        qd = ctl.step(q, v, dt)
+        independent_check(ctl, q, qd, dt)
+        seen.add(ctl.last.path)
+        q = q + qd * dt
+    assert seen <= PATHS and seen & {"recovery", "stop"}
+    x = arm.endpoint(q)
+    assert all(face_distance_max(x, b) >= 0.0 for b in ctl.cfg.keepouts)   # never inside
+
+
+def test_joint_limit_against_a_face(write_config, arm, rng):
+    # elbow at its Table I minimum (0°, straight), hand 3 cm from the workspace's -y face
+    q0 = np.deg2rad([60.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    p = arm.endpoint(q0)
+    body = f"""
+        [workspace]
+        min = [{p[0] - 0.5}, {p[1] - 0.03}, {p[2] - 0.5}]
+        max = [{p[0] + 0.3}, {p[1] + 0.5}, {p[2] + 0.5}]
+    """
+    text_ctl = make(write_config, "").cfg
+    cfg = dataclasses.replace(text_ctl, workspace=Box("workspace", p - [0.5, 0.03, 0.5], p + [0.3, 0.5, 0.5]))
+    ctl = qpsafe.SafetyController(cfg, mode="qp")
+    q, dt = q0.copy(), 0.02
+    for _ in range(150):
+        qd = ctl.step(q, np.array([0.1, -0.4, 0.0]), dt)
+        independent_check(ctl, q, qd, dt)
+        q = q + qd * dt
+    assert q[3] >= arm.q_min[3] - 1e-12
+    assert body
+
+
+def test_singular_pose_is_finite_and_safe(write_config, arm, rng):
+    q = np.zeros(arm.nq)
+    q[0] = np.deg2rad(90)                      # arm straight out forward: J loses rank along x
+    q[3] = 1e-3                                # (the elbow's limit is 0: stay just inside it)
+    p = arm.endpoint(q)
+    cfg = make(write_config, "").cfg
+    cfg = dataclasses.replace(cfg, workspace=Box("workspace", p - 0.3, p + 0.05 + [0.3, 0, 0]))
+    ctl = qpsafe.SafetyController(cfg, mode="qp")
+    for damping in (0.005, 0.0):
+        ctl.qp.damping = damping if damping > 0 else 1e-4
+        for _ in range(50):
+            v = rng.uniform(-1, 1, 3)
+            v[0] = abs(v[0])                    # pull along the singular direction
+            qd = ctl.step(q, v, 0.02)
+            assert independent_check(ctl, q, qd, 0.02)
+
+
+def test_joint_outside_its_limit_moves_back(seated_qp):
+    q = seated_qp.cfg.start_q.copy()
+    q[3] = seated_qp.arm.q_max[3] + 0.01        # elbow 0.6° past its limit
+    qd = seated_qp.step(q, np.array([0.0, 0.0, 0.0]), 0.02)
+    assert seated_qp.last.path == "recovery" and "joint 4" in seated_qp.last.why
+    assert qd[3] < 0
+    independent_check(seated_qp, q, qd, 0.02)
+
+
+def test_bad_input_in_qp_mode(seated_qp):
+    q = seated_qp.cfg.start_q.copy()
+    qd = seated_qp.step(np.full(7, np.nan), np.zeros(3), 0.02)
+    assert np.all(qd == 0) and seated_qp.last.fault
+    qd = seated_qp.step(q, np.array([np.inf, 0, 0]), 0.02)
+    assert np.all(qd == 0) and seated_qp.last.path == "stop"
+    qd = seated_qp.step(q, np.array([0.1, 0, 0]), 0.2)         # 5 Hz: above the proven dt range
+    assert np.all(qd == 0) and seated_qp.last.path == "stop" and "dt" in seated_qp.last.why
+    qd = seated_qp.step(q, np.array([1e6, 0, 0]), 0.02)         # absurd request: limited, finite
+    assert np.all(np.isfinite(qd)) and np.all(np.abs(qd) <= seated_qp.vmax)
+    independent_check(seated_qp, q, qd, 0.02)
+
+
+def test_solver_failure_goes_to_the_fallback(seated_qp, monkeypatch):
+    from qpsafe.laws.qp import SolveResult
+
+    ctl = qpsafe.SafetyController(seated_qp.cfg, mode="qp")
+    q = ctl.cfg.start_q
+    for x, status in ((np.full(7, np.nan), "exception: boom"), (np.full(7, 3.0), "PROXQP_MAX_ITER_REACHED")):
+        monkeypatch.setattr(ctl.qp.solver, "solve", lambda *a, x=x, s=status: SolveResult(x, False, s, 0, 0.0))
+        qd = ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02)
+        assert ctl.last.path == "fallback" and status in ctl.last.why
+        independent_check(ctl, q, qd, 0.02)
+    # a solver that says "solved" but returns a row-breaking answer: the monitor catches it
+    monkeypatch.setattr(ctl.qp.solver, "solve", lambda *a: SolveResult(np.full(7, 2.0), True, "PROXQP_SOLVED", 1, 0.0))
+    q2 = q.copy()
+    qd = ctl.step(q2, np.array([0.3, 0.0, 0.0]), 0.1)
+    assert ctl.last.path == "fallback" and ctl.last.fallback_scale < 1
+    independent_check(ctl, q2, qd, 0.1)
+    # over the time budget
+    monkeypatch.setattr(ctl.qp.solver, "solve", lambda *a: SolveResult(np.zeros(7), True, "PROXQP_SOLVED", 1, 1.0))
+    ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02)
+    assert ctl.last.path == "fallback" and "budget" in ctl.last.why
+
+
+def test_elbow_and_wrist_points_are_guarded(write_config, arm):
+    """A box where the elbow goes but the hand does not: paper mode lets the elbow in, QP does not."""
+    q0 = arm.home.copy()
+    goal = arm.endpoint(q0) + np.array([-0.05, -0.25, 0.10])     # hand down, out and back
+    free = make(write_config, "")
+    free.mode = "paper"
+    q, hand, elbow = q0.copy(), [], []
+    for _ in range(150):
+        q = q + free.step(q, 2.0 * (goal - arm.endpoint(q)), 0.02) * 0.02
+        hand.append(arm.endpoint(q))
+        elbow.append(arm.position(q, "elbow"))
+    e_mid = elbow[40]                              # a box around the elbow's path, half way
+    box = f"""
+        [[keepout]]
+        name = "post"
+        min = [{e_mid[0] - 0.03}, {e_mid[1] - 0.03}, {e_mid[2] - 0.03}]
+        max = [{e_mid[0] + 0.03}, {e_mid[1] + 0.03}, {e_mid[2] + 0.03}]
+        [[control_point]]
+        frame = "endpoint"
+        [[control_point]]
+        frame = "wrist"
+        radius = 0.03
+        workspace = false
+        [[control_point]]
+        frame = "elbow"
+        radius = 0.04
+        workspace = false
+    """
+    ctl = make(write_config, box)
+    post = ctl.cfg.keepouts[0]
+    # the hand's path stays clear of the post (beyond the slow-down distance): only the elbow meets it
+    assert min(face_distance_max(x, post) for x in hand) > 0.1
+    for mode in ("paper", "qp"):
+        ctl.mode = mode
+        q, dt = q0.copy(), 0.02
+        closest = np.inf
+        for _ in range(150):
+            v = 2.0 * (goal - arm.endpoint(q))   # eq. 7 toward the hand's goal
+            qd = ctl.step(q, v, dt)
+            if mode == "qp":
+                independent_check(ctl, q, qd, dt)
+            q = q + qd * dt
+            closest = min(closest, face_distance_max(arm.position(q, "elbow"), post))
+        if mode == "paper":
+            assert closest < 0.0                 # the literal law guards the hand only
+        else:
+            assert closest >= 0.04               # the elbow's radius is kept

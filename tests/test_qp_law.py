@@ -1,0 +1,140 @@
+"""QP law: eq. 9 when unconstrained, the barrier rows, and ProxSuite against every qpsolvers backend."""
+
+import numpy as np
+import pytest
+import qpsolvers
+
+import qpsafe
+from qpsafe.fixtures import Box, compile_planes
+from qpsafe.laws.qp import ControlPoint, ProxQP, QPParams, QpSolversQP, RowSet, eq9_hessian
+from qpsafe.laws.resolved_rate import joint_velocity
+
+BACKENDS = [s for s in ("daqp", "quadprog", "osqp", "proxqp") if s in qpsolvers.available_solvers]
+
+
+def test_unconstrained_qp_is_eq9(arm, rng):
+    n = arm.nq
+    qp = ProxQP(n, 2, QPParams())
+    H, g = np.zeros((n, n)), np.zeros(n)
+    C = rng.normal(size=(2, n))
+    for _ in range(200):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        J = arm.jacobian(q)
+        v = rng.uniform(-0.5, 0.5, 3)
+        lam = rng.choice([0.005, 0.05])
+        eq9_hessian(J, lam, H, g, v)
+        res = qp.solve(H, g, C, np.full(2, 1e6), np.full(n, -1e6), np.full(n, 1e6))
+        assert res.ok
+        np.testing.assert_allclose(res.x, joint_velocity(J, v, lam), atol=1e-6, rtol=0)
+
+
+def test_controller_in_open_space_commands_eq9(write_config, arm, rng):
+    path = write_config("""
+        [controller]
+        mode = "qp"
+        damping = 0.01
+        max_joint_velocity = 200.0
+        [fixtures]
+        slowdown_distance = 0.10
+        pushback_distance = 0.025
+        pushback_speed = 1.0
+        [workspace]
+        min = [-2.0, -2.0, -2.0]
+        max = [2.0, 2.0, 2.0]
+        [qp]
+        gamma = 1.0
+        margin = 0.0
+    """)
+    ctl = qpsafe.SafetyController(qpsafe.load_config(path))
+    assert ctl.mode == "qp"
+    checked = 0
+    for _ in range(300):
+        q = rng.uniform(arm.q_min + 0.3, arm.q_max - 0.3)
+        v = rng.uniform(-0.05, 0.05, 3)
+        ref = joint_velocity(arm.jacobian(q), v, 0.01)
+        if np.max(np.abs(ref)) > 0.5:      # keep every box and joint row inactive
+            continue
+        qd = ctl.step(q, v, 0.02)
+        assert ctl.last.path == "qp", ctl.last.why
+        np.testing.assert_allclose(qd, ref, atol=1e-6, rtol=0)
+        checked += 1
+    assert checked > 100
+
+
+def random_feasible(rng, n=7, m=12):
+    J = rng.normal(size=(3, n)) * 0.3
+    H, g = np.zeros((n, n)), np.zeros(n)
+    eq9_hessian(J, 0.01, H, g, rng.normal(size=3))
+    C = rng.normal(size=(m, n)) * 0.3
+    u = rng.uniform(0.01, 0.5, m)          # x = 0 is feasible: a safe state
+    lb, ub = -rng.uniform(0.1, 2.0, n), rng.uniform(0.1, 2.0, n)
+    return H, g, C, u, lb, ub
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_proxsuite_agrees_with_qpsolvers(backend, rng):
+    assert BACKENDS, "no qpsolvers backend installed"
+    prox = ProxQP(7, 12, QPParams())
+    other = QpSolversQP(backend, 7, 12, QPParams())
+    active = declined = 0
+    for _ in range(100):
+        H, g, C, u, lb, ub = random_feasible(rng)
+        a, b = prox.solve(H, g, C, u, lb, ub), other.solve(H, g, C, u, lb, ub)
+        assert a.ok, a.status               # ours (warm start, cold retry) solves every one
+        if not b.ok:
+            # qpsolvers' own proxqp (a fresh object per call) declines about 1 in 100 of these
+            # feasible problems; that is the backend's answer, and QP mode would fall back on it.
+            declined += 1
+            continue
+        np.testing.assert_allclose(a.x, b.x, atol=1e-6, rtol=0)
+        active += int(np.any(C @ a.x > u - 1e-7) or np.any(a.x > ub - 1e-7) or np.any(a.x < lb + 1e-7))
+    assert declined <= (3 if backend == "proxqp" else 0)
+    assert active > 30                      # the constraints do bind, on many problems
+
+
+def test_unknown_backend():
+    with pytest.raises(ValueError, match="no solver"):
+        QpSolversQP("nonesuch", 7, 1, QPParams())
+
+
+def test_solver_option_routes_through_qpsolvers(seated, rng):
+    import dataclasses
+
+    cfg = dataclasses.replace(seated, qp=dataclasses.replace(seated.qp, solver=BACKENDS[0]))
+    a = qpsafe.SafetyController(seated, mode="qp")
+    b = qpsafe.SafetyController(cfg, mode="qp")
+    assert b.qp.solver.name == BACKENDS[0]
+    q = seated.start_q
+    for _ in range(50):
+        v = rng.uniform(-0.5, 0.5, 3)
+        np.testing.assert_allclose(a.step(q, v, 0.02), b.step(q, v, 0.02), atol=1e-6)
+        assert a.last.path == b.last.path
+
+
+def test_rows_are_vhat_J_and_keepout_face_is_the_farthest(arm, rng):
+    ws = Box("ws", np.array([0.0, -0.4, -0.5]), np.array([0.6, 0.3, 0.25]))
+    ko = [Box("a", np.array([0.1, -0.1, -0.3]), np.array([0.3, 0.1, -0.1])),
+          Box("b", np.array([-0.3, -1.0, -0.1]), np.array([-0.1, -0.1, 0.1]))]
+    planes = compile_planes(ws, ko)
+    pts = [ControlPoint("endpoint", arm.named["endpoint"], 0.0, True),
+           ControlPoint("elbow", arm.named["elbow"], 0.05, False)]
+    rows = RowSet(pts, ws.lo, ws.hi, np.array([b.lo for b in ko]), np.array([b.hi for b in ko]), ["a", "b"], 0.02, arm.nq)
+    assert rows.count == 6 + 2 * 2
+    for _ in range(100):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        P, Jc = arm.kinematics(q, [c.frame_id for c in pts])
+        rows.build(P, Jc)
+        # workspace rows of the endpoint = the workspace planar elements: g = v̂ᵀJ, d = b − v̂·p
+        np.testing.assert_allclose(rows.G[:6], planes.vhat[:6] @ Jc[0], atol=1e-15)
+        np.testing.assert_allclose(rows.d[:6], planes.distance(P[0])[:6], atol=1e-15)
+        for i in range(2):
+            for j, box in enumerate(ko):
+                r = 6 + 2 * i + j
+                faces = slice(6 + 6 * j, 12 + 6 * j)
+                dist = planes.distance(P[i])[faces]
+                e = int(np.argmax(dist))
+                assert rows.d[r] == pytest.approx(dist[e], abs=1e-15)
+                np.testing.assert_allclose(rows.G[r], planes.vhat[faces][e] @ Jc[i], atol=1e-15)
+                # the chosen face's distance is > 0 exactly when the point is outside the box
+                assert (rows.d[r] > 0) == (box.signed_distance(P[i]) > 0)
+        np.testing.assert_allclose(rows.m, [0.02] * 6 + [0.02, 0.02, 0.07, 0.07])
