@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SERIES := series1_boundary series2_along series3_circumvent
 
-.PHONY: run test bench clean
+.PHONY: run test bench clean proofs
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -19,12 +19,27 @@ run: $(STAMP)
 	    --commands configs/commands/$$s.csv || status=1; \
 	done; exit $$status
 
-# Every test.
-test: $(STAMP)
+# Every test (the Coq proofs are built first: tests/test_proofs.py checks their assumptions).
+test: $(STAMP) proofs
 	$(PY) -m pytest
+
+# The machine-checked proofs of proofs/ (docs/safety-case.md). Installs Coq 8.16 with Flocq,
+# Interval, Coquelicot and Gappa from Debian's packages when coqc or a library is missing.
+COQ_PKGS := coq libcoq-flocq libcoq-interval libcoq-coquelicot gappa libcoq-gappa
+SUDO     := $(if $(filter 0,$(shell id -u)),,sudo)
+proofs:
+	@missing=0; command -v coqc >/dev/null && command -v coq_makefile >/dev/null \
+	  && command -v gappa >/dev/null || missing=1; \
+	if [ $$missing = 0 ]; then w=$$(coqc -where); \
+	  for l in Flocq Interval Coquelicot Gappa; do [ -d "$$w/user-contrib/$$l" ] || missing=1; done; fi; \
+	if [ $$missing = 1 ]; then echo "installing Coq and its libraries: $(COQ_PKGS)"; \
+	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y $(COQ_PKGS); fi
+	cd proofs && coq_makefile -f _CoqProject -o Makefile.coq && $(MAKE) --no-print-directory -f Makefile.coq
 
 bench: $(STAMP)
 	$(VENV)/bin/qpsafe bench --config configs/seated.toml
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis
+	if [ -f proofs/Makefile.coq ]; then $(MAKE) -C proofs -f Makefile.coq clean; fi
+	rm -f proofs/Makefile.coq proofs/Makefile.coq.conf

@@ -1,4 +1,4 @@
-"""The ``qpsafe`` command: run (the main job) and bench."""
+"""The ``qpsafe`` command: run (the main job), bench and prove."""
 
 from __future__ import annotations
 
@@ -50,6 +50,12 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _prove(args: argparse.Namespace) -> int:
+    from .prove import main as prove_main
+
+    return prove_main(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="qpsafe", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -68,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--ticks", type=int, default=5000)
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(fn=_bench)
+
+    pr = sub.add_parser("prove", help="build the Coq proofs of proofs/ and print each theorem's status")
+    pr.add_argument("--clean", action="store_true", help="remove the build outputs first (clean-tree build time)")
+    pr.add_argument("-v", "--verbose", action="store_true", help="also print each theorem's statement")
+    pr.set_defaults(fn=_prove)
 
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(message)s")

@@ -1,0 +1,212 @@
+"""`qpsafe prove`: build the Coq proofs of proofs/ and print each main theorem with its status.
+
+Steps: ``coq_makefile -f _CoqProject -o Makefile.coq`` and ``make -f Makefile.coq`` in proofs/
+(timed), a scan of the sources for ``Admitted``/``admit``/``Axiom`` (outside comments), and one
+``coqc`` pass of ``Print Assumptions`` over every theorem of :data:`THEOREMS`. A theorem is
+*proved* when Coq knows it and its assumptions are at most the standard axioms of Coq's real
+numbers (:data:`STANDARD_AXIOMS`). docs/safety-case.md maps each theorem to the code it covers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+PROOFS = Path(__file__).resolve().parent.parent / "proofs"
+LOGICAL = "QPSafe"  # -R . QPSafe in proofs/_CoqProject
+
+# The axioms behind Coq's standard library of real numbers (Reals: classical Dedekind reals,
+# functional extensionality) and the excluded middle that Flocq and Reals' own lemmas use.
+STANDARD_AXIOMS = frozenset({
+    "ClassicalDedekindReals.sig_not_dec",
+    "ClassicalDedekindReals.sig_forall_dec",
+    "FunctionalExtensionality.functional_extensionality_dep",
+    "Classical_Prop.classic",
+})
+
+
+@dataclass(frozen=True)
+class Theorem:
+    module: str      # the .v file's module name under proofs/
+    name: str
+    statement: str   # one line, for the table and docs/safety-case.md
+
+
+THEOREMS: tuple[Theorem, ...] = (
+    Theorem("Invariance", "half_space_invariant",
+            "d_{k+1} = d_k - a_k + e_k, a_k <= gamma (d_k - m), |e_k| <= E <= gamma m, d_0 >= 0 => d_k >= 0 for all k"),
+    Theorem("Invariance", "rows_invariant", "the same for every row of a finite list at once"),
+    Theorem("Invariance", "face_invariant", "one planar element under p' = p + dt v + w: dist >= 0 kept"),
+    Theorem("Invariance", "keep_in_invariant", "keep-in box: all six face rows every tick => p_k in the box for all k"),
+    Theorem("Invariance", "keep_out_invariant",
+            "keep-out box: the row of the face of largest signed distance, re-chosen each tick => p_k never inside"),
+    Theorem("Invariance", "joint_limit_invariant", "joint position row qdot dt <= gamma (q_max - q - m) => q_k <= q_max"),
+    Theorem("Errors", "linearisation_error", "|d(q + qdot dt) - d(q) - grad d . qdot dt| <= K h^2 (mean value theorem)"),
+    Theorem("Errors", "budget_invariant",
+            "E_lin + E_grad + E_track + gamma Z <= gamma m (named hypotheses) => true distance >= 0 for all k"),
+    Theorem("Errors", "linearisation_budget", "E_lin = K H^2 from per-tick step bounds h_k <= H"),
+    Theorem("Monitor", "monitor_row_sound",
+            "binary64 row_holds accepts (any eps in [2^-45, 1]) => (sum g_i qdot_i) dt <= gamma (d - m)"),
+    Theorem("Monitor", "monitor_row_sound_constants", "the same at eps = 2^-40 over the ranges of proofs/constants.toml"),
+    Theorem("Monitor", "row_exact_d_mono", "clamping d down keeps an accepted row sound"),
+    Theorem("Monitor", "row_exact_dt_mono", "raising dt keeps it sound when the sum or gamma (d - m) is >= 0"),
+    Theorem("Fallback", "max_scale_passes", "s* = min(1, min_{a>0} r/a) is in [0, 1] and passes every row (r >= 0)"),
+    Theorem("Fallback", "max_scale_largest", "every s in [0, 1] passing every row is <= s*"),
+    Theorem("Fallback", "zero_command_accepted", "binary64: qdot = 0 is accepted iff 0 <= fl(fl(gamma fl(d - m)) - eps)"),
+    Theorem("Fallback", "fallback_passes_every_row", "safe state => the fallback's command passes every row (binary64)"),
+    Theorem("Safety", "monitored_invariant",
+            "monitor accepts every tick, inputs in range, error budget => true distance >= 0 for all k"),
+    Theorem("Safety", "fallback_exact_rows", "safe state => the fallback's command satisfies every exact row"),
+    Theorem("PaperLaw", "slowdown_approach_speed", "slow-down zone: approach speed alpha sqrt(d/d*), within [0, alpha]"),
+    Theorem("PaperLaw", "paper_step_safe",
+            "(alpha dt)^2 <= d* s dt and 2 (alpha dt)^2 <= d* d_c* => one tick does not cross the plane"),
+    Theorem("PaperLaw", "paper_invariant", "the same along a trajectory, any alpha_k <= alpha_max"),
+    Theorem("PaperLaw", "slowdown_alone_crosses", "without push-back: one tick from d = (alpha dt)^2/(4 d*) crosses"),
+    Theorem("PaperLaw", "counterexample_fast", "seated set-up, 50 Hz, alpha = 4 m/s: from d = 2.5 cm to -1.5 cm"),
+    Theorem("PaperLaw", "counterexample_weak_pushback", "s = 1 cm/s, alpha = 1 m/s: from 1 mm past the plane"),
+    Theorem("PaperLaw", "paper_no_recovery_past_plane", "d < 0: eq. 12 adds nothing, d only falls"),
+    Theorem("PaperLaw", "paper_edge_wedge_breach", "beside a keep-out edge: no footprint, V_cmd = V_des, into the box"),
+)
+
+_FORBIDDEN = re.compile(r"\b(Admitted|admit|Axiom|Axioms|Conjecture|Parameter|Parameters)\b")
+
+
+def strip_comments(text: str) -> str:
+    """Coq source without its (nested) comments; string literals are not used in proofs/."""
+    out, depth, i = [], 0, 0
+    while i < len(text):
+        if text.startswith("(*", i):
+            depth, i = depth + 1, i + 2
+        elif depth and text.startswith("*)", i):
+            depth, i = depth - 1, i + 2
+        else:
+            if not depth:
+                out.append(text[i])
+            i += 1
+    return "".join(out)
+
+
+def forbidden_uses(text: str) -> list[str]:
+    """The Admitted / admit / Axiom-like words of a Coq source outside its comments."""
+    return _FORBIDDEN.findall(strip_comments(text))
+
+
+def sources(root: Path = PROOFS) -> list[Path]:
+    """The .v files listed in _CoqProject, in order."""
+    lines = (root / "_CoqProject").read_text().split()
+    return [root / x for x in lines if x.endswith(".v")]
+
+
+class ProofToolError(RuntimeError):
+    pass
+
+
+def _need(tool: str) -> str:
+    path = shutil.which(tool)
+    if path is None:
+        raise ProofToolError(f"{tool} not found: `make proofs` installs Coq, Flocq, Interval, Coquelicot and Gappa")
+    return path
+
+
+_TIMED = re.compile(r"^(\w+)\.vo \(real: ([0-9.]+)", re.M)
+
+
+def build(root: Path = PROOFS, clean: bool = False) -> tuple[float, dict[str, float]]:
+    """coq_makefile + make in proofs/ (``clean``: remove every build output first).
+
+    Returns the seconds taken and, per module compiled this time, its coqc seconds (TIMED=1).
+    """
+    _need("coq_makefile")
+    _need("coqc")
+    gen = ["coq_makefile", "-f", "_CoqProject", "-o", "Makefile.coq"]
+    subprocess.run(gen, cwd=root, check=True, capture_output=True, text=True)
+    if clean:
+        subprocess.run(["make", "-f", "Makefile.coq", "clean"], cwd=root, check=True, capture_output=True)
+    t0 = time.perf_counter()
+    subprocess.run(gen, cwd=root, check=True, capture_output=True, text=True)
+    res = subprocess.run(["make", "-f", "Makefile.coq", "TIMED=1"], cwd=root, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ProofToolError("proof build failed:\n" + res.stdout[-4000:] + res.stderr[-4000:])
+    per_file = {m: float(t) for m, t in _TIMED.findall(res.stdout + res.stderr)}
+    return time.perf_counter() - t0, per_file
+
+
+def parse_assumptions(output: str) -> list[set[str] | None]:
+    """Split a coqc run of several ``Print Assumptions`` into one set of axiom names per theorem.
+
+    Each block is ``Closed under the global context`` (empty set) or ``Axioms:`` followed by
+    entries ``name : type`` whose continuation lines are indented.
+    """
+    blocks: list[set[str] | None] = []
+    for line in output.splitlines():
+        if line.startswith("Closed under the global context"):
+            blocks.append(set())
+        elif line.startswith("Axioms:"):
+            blocks.append(set())
+        elif blocks and line and not line[0].isspace():
+            name = line.split(" : ", 1)[0].split()[0]
+            blocks[-1].add(name)
+    return blocks
+
+
+def assumptions(theorems: tuple[Theorem, ...] = THEOREMS, root: Path = PROOFS) -> dict[str, set[str]]:
+    """``Print Assumptions`` of each theorem (built proofs needed): full name -> axiom names."""
+    coqc = _need("coqc")
+    modules = sorted({t.module for t in theorems})
+    body = [f"From {LOGICAL} Require {' '.join(modules)}."]
+    body += [f"Print Assumptions {LOGICAL}.{t.module}.{t.name}." for t in theorems]
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "PrintAssumptions.v"
+        f.write_text("\n".join(body) + "\n")
+        res = subprocess.run([coqc, "-q", "-R", str(root), LOGICAL, str(f)], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise ProofToolError("Print Assumptions failed:\n" + res.stdout[-4000:] + res.stderr[-4000:])
+    blocks = parse_assumptions(res.stdout)
+    if len(blocks) != len(theorems):
+        raise ProofToolError(f"expected {len(theorems)} Print Assumptions answers, got {len(blocks)}:\n{res.stdout}")
+    return {f"{t.module}.{t.name}": b for t, b in zip(theorems, blocks)}
+
+
+def status_of(axioms: set[str]) -> tuple[bool, str]:
+    extra = sorted(axioms - STANDARD_AXIOMS)
+    if extra:
+        return False, "ASSUMES " + ", ".join(extra)
+    return True, "proved" if axioms else "proved, closed"
+
+
+def main(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    try:
+        bad = {p.name: forbidden_uses(p.read_text()) for p in sources()}
+        bad = {k: v for k, v in bad.items() if v}
+        seconds, per_file = build(clean=args.clean)
+        found = assumptions()
+    except (ProofToolError, subprocess.CalledProcessError) as exc:
+        console.print(f"qpsafe prove: {exc}", markup=False)
+        return 1
+    table = Table(title=f"proofs/ — {'clean ' if args.clean else ''}build {seconds:.1f} s")
+    for col in ("theorem", "file", "file build", "status") + (("statement",) if args.verbose else ()):
+        table.add_column(col)
+    ok_all = not bad
+    for t in THEOREMS:
+        ok, text = status_of(found[f"{t.module}.{t.name}"])
+        ok_all &= ok
+        took = f"{per_file[t.module]:.2f} s" if t.module in per_file else "up to date"
+        row = [t.name, f"proofs/{t.module}.v", took, text if ok else f"[red]{text}[/red]"]
+        table.add_row(*row, *((t.statement,) if args.verbose else ()))
+    console.print(table)
+    console.print(f"proved = known to Coq, assumptions at most the standard axioms of Coq's reals: {', '.join(sorted(STANDARD_AXIOMS))}", markup=False)
+    if bad:
+        console.print(f"FORBIDDEN in sources: {bad}", markup=False)
+    console.print(f"{len(THEOREMS)} theorems, {'all proved' if ok_all else 'NOT all proved'}; "
+                  f"build {seconds:.1f} s", markup=False)
+    return 0 if ok_all else 1

@@ -1,0 +1,215 @@
+"""Binding the proofs to the code: the same constants, the proven evaluation order, the
+theorem's claim held against exact rationals, and the ranges enforced.
+
+proofs/Monitor.v, monitor_row_sound_constants: over the ranges of proofs/constants.toml,
+row_holds(g, qdot, dt, d, m, gamma) accepting implies the exact (Σ g_i q̇_i)·dt ≤ γ·(d − m).
+"""
+
+import ast
+import inspect
+import math
+import random
+import re
+import textwrap
+import tomllib
+from fractions import Fraction as Q
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from qpsafe import monitor
+from qpsafe.monitor import CONSTANTS as C
+from qpsafe.monitor import in_range, row_holds
+from qpsafe.prove import PROOFS
+
+TOML = tomllib.loads((PROOFS / "constants.toml").read_text())["monitor"]
+
+
+def coq_definitions() -> dict[str, str]:
+    """NAME -> VALUE of every one-line ``Definition NAME : TYPE := VALUE.`` in proofs/Constants.v."""
+    text = (PROOFS / "Constants.v").read_text()
+    return dict(re.findall(r"^Definition (\w+) : \w+ := (-?\d+)\.$", text, re.M))
+
+
+def exact_row(g, qdot, dt, d, m, gamma) -> bool:
+    """(Σ g_i q̇_i)·dt ≤ γ·(d − m) in exact rational arithmetic on the floats' exact values."""
+    s = sum((Q(a) * Q(b) for a, b in zip(g, qdot)), Q(0))
+    return s * Q(dt) <= Q(gamma) * (Q(d) - Q(m))
+
+
+# -- the constants -------------------------------------------------------------------------------
+
+def test_coq_states_the_numbers_of_constants_toml():
+    coq = coq_definitions()
+    assert set(coq) >= {"eps_log2", "max_terms", "g_abs_max", "qdot_abs_max", "dt_min_log2", "dt_max_log2",
+                        "d_abs_max", "m_min", "m_max", "gamma_min", "gamma_max", "eps_proven_log2"}
+    assert TOML["eps"] == 2.0 ** int(coq["eps_log2"])
+    assert TOML["dt_min"] == 2.0 ** int(coq["dt_min_log2"])
+    assert TOML["dt_max"] == 2.0 ** int(coq["dt_max_log2"])
+    for key in ("max_terms", "g_abs_max", "qdot_abs_max", "d_abs_max", "m_min", "m_max", "gamma_min", "gamma_max"):
+        assert TOML[key] == int(coq[key]), key
+    # the allowance the code uses lies in the interval the general theorem proves: [2^-45, 1]
+    assert 2.0 ** int(coq["eps_proven_log2"]) <= TOML["eps"] <= 1.0
+
+
+def test_the_code_reads_the_same_file():
+    assert C == monitor.load_constants(PROOFS / "constants.toml")
+    assert inspect.signature(row_holds).parameters["eps"].default == TOML["eps"] == C.eps
+
+
+def test_the_coq_range_uses_every_constant():
+    text = (PROOFS / "Monitor.v").read_text()
+    body = re.search(r"Definition in_range .*?\.\n", text, re.S).group(0)
+    for name in ("max_terms", "g_abs_max", "qdot_abs_max", "dt_min", "dt_max", "d_abs_max", "m_min", "m_max",
+                 "gamma_min", "gamma_max"):
+        assert re.search(rf"\b{name}\b", body), name
+    main = re.search(r"Theorem monitor_row_sound_constants .*?Proof\.", text, re.S).group(0)
+    assert "in_range" in main and re.search(r"\beps\b", main)
+
+
+# -- the proven evaluation order -----------------------------------------------------------------
+
+PROVEN_BODY = """
+s = 0.0
+for i in range(len(g)):
+    s = s + g[i] * qdot[i]
+lhs = s * dt
+rhs = gamma * (d - m)
+return lhs <= rhs - eps
+"""
+
+
+def test_row_holds_evaluates_in_the_proven_order():
+    fn = ast.parse(textwrap.dedent(inspect.getsource(row_holds))).body[0]
+    body = [n for n in fn.body if not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant))]
+    want = ast.parse(PROVEN_BODY).body
+    assert [ast.dump(n) for n in body] == [ast.dump(n) for n in want]
+
+
+# -- accept implies the exact row -----------------------------------------------------------------
+
+def in_range_inputs():
+    n = st.integers(0, C.max_terms)
+    g = st.floats(-C.g_abs_max, C.g_abs_max)
+    q = st.floats(-C.qdot_abs_max, C.qdot_abs_max)
+    return n.flatmap(lambda k: st.tuples(
+        st.lists(g, min_size=k, max_size=k), st.lists(q, min_size=k, max_size=k),
+        st.floats(C.dt_min, C.dt_max), st.floats(-C.d_abs_max, C.d_abs_max),
+        st.floats(C.m_min, C.m_max), st.floats(C.gamma_min, C.gamma_max)))
+
+
+@given(in_range_inputs())
+@settings(max_examples=3000, deadline=None)
+def test_accept_implies_exact_row(args):
+    assert in_range(*args)
+    if row_holds(*args):
+        assert exact_row(*args)
+
+
+def near_boundary(rnd: random.Random, tight: bool):
+    """Inputs in range whose exact row is within a few ulps of equality (γ = 1, m = 0: rhs = d)."""
+    n = rnd.randint(1, C.max_terms)
+    g = [rnd.uniform(-C.g_abs_max, C.g_abs_max) for _ in range(n)]
+    q = [rnd.uniform(-C.qdot_abs_max, C.qdot_abs_max) for _ in range(n)]
+    dt = rnd.choice([C.dt_min, C.dt_max, rnd.uniform(C.dt_min, C.dt_max)])
+    exact = sum((Q(a) * Q(b) for a, b in zip(g, q)), Q(0)) * Q(dt)
+    d = float(exact)
+    for _ in range(rnd.randint(0, 3) if tight else 0):
+        d = math.nextafter(d, -math.inf)
+    if not tight:
+        d += rnd.choice([-1, 1]) * rnd.uniform(0.5, 4) * C.eps
+    return g, q, dt, max(-C.d_abs_max, min(C.d_abs_max, d)), 0.0, 1.0
+
+
+def test_near_boundary_accept_implies_exact_row():
+    rnd = random.Random(5)
+    accepted = rejected = 0
+    for k in range(20000):
+        args = near_boundary(rnd, tight=k % 2 == 0)
+        assert in_range(*args)
+        if row_holds(*args):
+            accepted += 1
+            assert exact_row(*args), args
+        else:
+            rejected += 1
+    assert accepted > 1000 and rejected > 1000
+
+
+def test_without_eps_the_oracle_finds_accepted_violations():
+    """The same oracle catches the monitor with eps = 0: the allowance is needed, the test can fail."""
+    rnd = random.Random(7)
+    bad = 0
+    for _ in range(20000):
+        args = near_boundary(rnd, tight=True)
+        if row_holds(*args, eps=0.0) and not exact_row(*args):
+            bad += 1
+            assert not row_holds(*args)  # the proven eps refuses every one of them
+    assert bad > 0
+
+
+def test_a_clear_margin_is_accepted():
+    """Not a vacuous monitor: an exact margin of 2 eps or more is always accepted."""
+    rnd = random.Random(9)
+    for _ in range(5000):
+        g, q, dt, _, _, _ = near_boundary(rnd, tight=True)
+        exact = sum((Q(a) * Q(b) for a, b in zip(g, q)), Q(0)) * Q(dt)
+        d = math.nextafter(float(exact + 2 * Q(C.eps)), math.inf)
+        if abs(d) <= C.d_abs_max:
+            assert row_holds(g, q, dt, d, 0.0, 1.0)
+
+
+EDGE_G = [-C.g_abs_max, -1.0, -0.0, 0.0, 5e-324, 1.0, C.g_abs_max]
+EDGE_Q = [-C.qdot_abs_max, -1e-300, 0.0, 0.5, C.qdot_abs_max]
+
+
+def test_edge_inputs():
+    rnd = random.Random(11)
+    for _ in range(20000):
+        n = rnd.choice([0, 1, C.max_terms, rnd.randint(0, C.max_terms)])
+        g = [rnd.choice(EDGE_G) for _ in range(n)]
+        q = [rnd.choice(EDGE_Q) for _ in range(n)]
+        dt = rnd.choice([C.dt_min, C.dt_max])
+        d = rnd.choice([-C.d_abs_max, -0.0, 0.0, 1e-12, C.eps, 2 * C.eps, C.d_abs_max])
+        m = rnd.choice([C.m_min, C.m_max, 0.5])
+        gamma = rnd.choice([C.gamma_min, C.gamma_max, 1e-3])
+        args = (g, q, dt, d, m, gamma)
+        assert in_range(*args)
+        if row_holds(*args):
+            assert exact_row(*args), args
+
+
+# -- outside the proven ranges: refused ----------------------------------------------------------
+
+GOOD = ([1.0] * 3, [1.0] * 3, 0.02, 0.5, 0.1, 0.5)
+
+
+def _with(i, value):
+    args = list(GOOD)
+    args[i] = value
+    return tuple(args)
+
+
+def _just_outside(lo, hi):
+    return [math.nextafter(lo, -math.inf), math.nextafter(hi, math.inf), math.nan, math.inf, -math.inf]
+
+
+@pytest.mark.parametrize("args", [
+    *[_with(2, x) for x in _just_outside(C.dt_min, C.dt_max)],
+    *[_with(3, x) for x in _just_outside(-C.d_abs_max, C.d_abs_max)],
+    *[_with(4, x) for x in _just_outside(C.m_min, C.m_max)],
+    *[_with(5, x) for x in _just_outside(C.gamma_min, C.gamma_max)],
+    *[_with(0, [1.0, 1.0, x]) for x in _just_outside(-C.g_abs_max, C.g_abs_max)],
+    *[_with(1, [1.0, 1.0, x]) for x in _just_outside(-C.qdot_abs_max, C.qdot_abs_max)],
+    _with(0, [1.0] * 2),                                        # lengths differ
+    ([0.0] * (C.max_terms + 1), [0.0] * (C.max_terms + 1), 0.02, 0.5, 0.1, 0.5),   # too many terms
+])
+def test_outside_the_proven_ranges_is_refused(args):
+    assert not in_range(*args)
+
+
+def test_the_bounds_themselves_are_in_range():
+    n = C.max_terms
+    assert in_range(*GOOD)
+    assert in_range([C.g_abs_max] * n, [-C.qdot_abs_max] * n, C.dt_max, -C.d_abs_max, C.m_max, C.gamma_max)
+    assert in_range([-C.g_abs_max] * n, [C.qdot_abs_max] * n, C.dt_min, C.d_abs_max, C.m_min, C.gamma_min)

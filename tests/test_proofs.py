@@ -1,0 +1,67 @@
+"""The Coq proofs of proofs/ build, contain no Admitted/admit/Axiom, and every main theorem's
+``Print Assumptions`` lists only the standard axioms of Coq's real numbers."""
+
+import re
+
+import pytest
+
+from qpsafe import prove
+from qpsafe.prove import PROOFS, STANDARD_AXIOMS, THEOREMS
+
+
+def test_every_v_file_is_in_the_build():
+    listed = {p.name for p in prove.sources()}
+    on_disk = {p.name for p in PROOFS.glob("*.v")}
+    assert on_disk == listed
+
+
+@pytest.mark.parametrize("path", sorted(PROOFS.glob("*.v")), ids=lambda p: p.name)
+def test_no_admitted_admit_or_axiom(path):
+    assert prove.forbidden_uses(path.read_text()) == []
+
+
+def test_the_scan_finds_what_it_forbids():
+    assert prove.forbidden_uses("Lemma a : True. Admitted.") == ["Admitted"]
+    assert prove.forbidden_uses("Lemma a : 1 = 1. Proof. admit. Qed.") == ["admit"]
+    assert prove.forbidden_uses("Axiom x : False.") == ["Axiom"]
+    assert prove.forbidden_uses("Parameter p : nat.") == ["Parameter"]
+    # comments (nested too) do not count, code after them does
+    assert prove.forbidden_uses("(* Admitted (* Axiom *) admit *) Lemma a : True. Proof. exact I. Qed.") == []
+    assert prove.forbidden_uses("(* a (* b *) c *) Admitted.") == ["Admitted"]
+
+
+def test_theorem_list_names_theorems_of_the_sources():
+    for t in THEOREMS:
+        text = (PROOFS / f"{t.module}.v").read_text()
+        assert re.search(rf"^(Theorem|Lemma|Corollary) {t.name}\b", text, re.M), t
+
+
+def test_parse_assumptions_reads_both_answers_and_flags_foreign_axioms():
+    out = ("Closed under the global context\n"
+           "Axioms:\nClassical_Prop.classic : forall P : Prop, P \\/ ~ P\n"
+           "ClassicalDedekindReals.sig_forall_dec\n  : forall P : nat -> Prop,\n    P 0\n"
+           "Axioms:\nMy.cheat : False\n")
+    blocks = prove.parse_assumptions(out)
+    assert blocks == [set(), {"Classical_Prop.classic", "ClassicalDedekindReals.sig_forall_dec"}, {"My.cheat"}]
+    assert prove.status_of(blocks[1])[0] and not prove.status_of(blocks[2])[0]
+
+
+@pytest.fixture(scope="module")
+def assumptions():
+    prove.build()
+    return prove.assumptions()
+
+
+def test_whitelist_is_the_standard_real_number_axioms():
+    assert STANDARD_AXIOMS == {
+        "ClassicalDedekindReals.sig_not_dec",
+        "ClassicalDedekindReals.sig_forall_dec",
+        "FunctionalExtensionality.functional_extensionality_dep",
+        "Classical_Prop.classic",
+    }
+
+
+@pytest.mark.parametrize("t", THEOREMS, ids=lambda t: f"{t.module}.{t.name}")
+def test_print_assumptions_only_standard_axioms(assumptions, t):
+    axioms = assumptions[f"{t.module}.{t.name}"]
+    assert axioms <= STANDARD_AXIOMS, axioms - STANDARD_AXIOMS
