@@ -65,3 +65,14 @@ def test_whitelist_is_the_standard_real_number_axioms():
 def test_print_assumptions_only_standard_axioms(assumptions, t):
     axioms = assumptions[f"{t.module}.{t.name}"]
     assert axioms <= STANDARD_AXIOMS, axioms - STANDARD_AXIOMS
+
+
+def test_qpsafe_prove_command(capsys):
+    from qpsafe.cli import main
+
+    rc = main(["prove", "--clean", "-v"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert f"{len(THEOREMS)} theorems, all proved" in out and "clean build" in out
+    for t in THEOREMS:
+        assert t.name[:20] in out
