@@ -80,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     pr.add_argument("-v", "--verbose", action="store_true", help="also print each theorem's statement")
     pr.set_defaults(fn=_prove)
 
+    from .fuzz.cli import add_parsers as add_fuzz_parsers  # fuzz, replay, fuzz-bench (issue 4)
+
+    add_fuzz_parsers(sub)
+
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(message)s")
     try:

@@ -1,0 +1,137 @@
+"""``qpsafe fuzz``, ``qpsafe replay`` and ``qpsafe fuzz-bench`` (registered by qpsafe.cli)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ..config import MODES
+
+
+def add_parsers(sub) -> None:
+    f = sub.add_parser("fuzz", help="adversarial campaign: search for command sequences that breach a fixture")
+    f.add_argument("--config", required=True, help="set-up file, e.g. configs/seated.toml")
+    f.add_argument("--mode", choices=MODES, required=True, help="the mode under test")
+    f.add_argument("--time", type=float, required=True, help="seconds of search (rounds in flight then finish)")
+    f.add_argument("--seed", type=int, default=0, help="seed of the first round (default 0)")
+    f.add_argument("--db", help="Hypothesis example database directory, replayed first and grown")
+    f.add_argument("--report", help="write the JSON report here")
+    f.add_argument("--workers", type=int, default=1, help="processes on this machine (or Dask tasks in flight)")
+    f.add_argument("--scheduler", help="Dask distributed scheduler, tcp://host:port")
+    f.add_argument("--shrink-seconds", type=float, default=20.0, help="bound on shrinking per round")
+    f.add_argument("--no-variations", action="store_true", help="only the set-up as given (no extra boxes)")
+    f.add_argument("--quiet", action="store_true", help="no progress display")
+    f.set_defaults(fn=_fuzz)
+
+    r = sub.add_parser("replay", help="re-run a fuzz case (or every case of a fuzz report) and draw it")
+    r.add_argument("case", help="CASE.json (or a report written by qpsafe fuzz --report)")
+    r.add_argument("--out", help="PNG path for one case, folder for a report (default out/replay-NAME)")
+    r.set_defaults(fn=_replay)
+
+    b = sub.add_parser("fuzz-bench", help="closed-loop ticks per second per core, and time to first breach")
+    b.add_argument("--configs", nargs="+", default=["configs/seated.toml", "configs/lying.toml"])
+    b.add_argument("--ticks", type=int, default=3000, help="ticks per throughput measurement")
+    b.add_argument("--budget", type=float, default=60.0, help="seconds allowed to find a first paper-mode breach")
+    b.add_argument("--seeds", type=int, default=3, help="fresh campaigns per config for the time to first breach")
+    b.set_defaults(fn=_bench)
+
+
+def _fuzz(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .campaign import run_campaign, write_report
+
+    if args.workers < 1:
+        raise SystemExit("qpsafe fuzz: --workers must be ≥ 1")
+    console = Console(width=140)
+    prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
+                    TextColumn("{task.fields[info]}"), console=console, disable=args.quiet)
+    with prog:
+        task = prog.add_task(f"fuzz {Path(args.config).name} · {args.mode}", total=args.time, info="starting")
+
+        def progress(res, elapsed):
+            prog.update(task, completed=min(elapsed, args.time),
+                        info=f"{res.examples} examples · {res.ticks} ticks · {len(res.breaches)} breach classes")
+
+        res = run_campaign(args.config, args.mode, args.time, seed=args.seed, db_dir=args.db,
+                           workers=args.workers, scheduler=args.scheduler, shrink_seconds=args.shrink_seconds,
+                           variations=not args.no_variations, on_progress=progress)
+    print_result(console, res)
+    if args.report:
+        write_report(args.report, res)
+        console.print(f"wrote {args.report}")
+    return 1 if res.breached else 0
+
+
+def print_result(console, res) -> None:
+    from rich.table import Table
+
+    rate = f"{res.ticks / res.worker_seconds:.0f}" if res.worker_seconds else "—"
+    console.print(f"{res.config} · {res.mode} mode: {res.examples} examples, {res.ticks} ticks in {res.rounds} "
+                  f"rounds on {res.workers} worker(s), {res.wall_seconds:.1f} s ({rate} ticks/s per worker)")
+    for e in res.errors:
+        console.print(f"[red]error:[/red] {e}")
+    if not res.breaches:
+        console.print("[green]no breach found[/green]")
+        return
+    t = Table(title=f"breaches ({res.mode} mode), one minimal case per class")
+    for col in ("class", "point", "fixture", "by (mm)", "tick", "segments", "found at (s)", "replays"):
+        t.add_column(col)
+    for b in res.breaches:
+        v = b["violation"]
+        amount = f"{1000 * v['amount']:.2f}" if v["kind"] in ("keepout", "workspace") else f"{v['amount']:.3g}"
+        t.add_row(b["class"], v["point"], v["what"], amount, str(v["tick"]), str(len(b["case"]["segments"])),
+                  f"{b['found_at_seconds']:.1f}", "yes" if b.get("replays") else "[red]NO[/red]")
+    console.print(t)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from .case import Case
+    from .replay import draw_case, run_case
+
+    console = Console(width=140)
+    path = Path(args.case)
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"{path}: cannot read: {exc}") from exc
+    if "breaches" in raw:   # a campaign report: every case in it
+        cases = [(f"{path.stem}-{i}-{b['class'].replace('/', '-')}", Case.from_json(b["case"]))
+                 for i, b in enumerate(raw["breaches"])]
+        folder = Path(args.out or Path("out") / f"replay-{path.stem}")
+        pngs = [folder / f"{name}.png" for name, _ in cases]
+    else:
+        cases = [(path.stem, Case.from_json(raw))]
+        pngs = [Path(args.out) if args.out else Path("out") / f"replay-{path.stem}.png"]
+    status = 0
+    for (name, case), png in zip(cases, pngs):
+        out = run_case(case)
+        png.parent.mkdir(parents=True, exist_ok=True)
+        mine = out.counting(case.mode)
+        first = mine[0] if mine else None
+        title = (f"{name} · {case.mode} mode · {out.ticks} ticks · "
+                 + (f"{first.key}: {first.point} in {first.what} by {1000 * first.amount:.2f} mm at tick {first.tick}"
+                    if first else "no breach"))
+        draw_case(case, out, png, title)
+        console.print(title)
+        for v in mine[:10]:
+            console.print(f"  tick {v.tick} (t = {v.t:.3f} s, τ = {v.tau:.3f}): {v.key}: {v.point or '-'} / {v.what} "
+                          f"by {v.amount:.4g}")
+        if len(mine) > 10:
+            console.print(f"  … {len(mine) - 10} more violations")
+        console.print(f"wrote {png}")
+        status = max(status, 1 if mine else 0)
+    return status
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import print_bench, run_bench
+
+    print_bench(run_bench(args.configs, ticks=args.ticks, budget=args.budget, seeds=args.seeds))
+    return 0
