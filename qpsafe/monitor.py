@@ -97,6 +97,25 @@ class TickRows:
     vmax: list[float]         # |q̇_i| ≤ vmax_i
     dt: float                 # the dt the rows use (max(dt, dt_min))
     gamma: float
+    static_ok: bool | None = None   # the q̇-independent half of the range check, once per tick
+
+
+def static_in_range(G: np.ndarray, d: np.ndarray, m: np.ndarray, d_up: np.ndarray, d_down: np.ndarray,
+                    m_joint: float, dt: float, gamma: float, c: MonitorConstants = CONSTANTS) -> bool:
+    """The part of all(in_range(row)) that does not depend on q̇, in numpy, once per tick.
+
+    NaN fails every comparison here, as in in_range. Checked against in_range in the tests.
+    """
+    n = G.shape[1] if G.ndim == 2 else len(d_up)
+    return bool(
+        n <= c.max_terms
+        and c.dt_min <= dt <= c.dt_max
+        and c.gamma_min <= gamma <= c.gamma_max
+        and c.m_min <= m_joint <= c.m_max
+        and (G.size == 0 or np.abs(G).max() <= c.g_abs_max)
+        and np.all(np.abs(d) <= c.d_abs_max) and np.all((m >= c.m_min) & (m <= c.m_max))
+        and np.all(np.abs(d_up) <= c.d_abs_max) and np.all(np.abs(d_down) <= c.d_abs_max)
+    )
 
 
 def clamp_distance(d: np.ndarray, c: MonitorConstants = CONSTANTS) -> np.ndarray:
@@ -122,6 +141,8 @@ def rows_in_range(rows: TickRows, qdot: Vector, c: MonitorConstants = CONSTANTS)
         return False
     if not all(abs(x) <= c.qdot_abs_max for x in qdot):   # written so that NaN fails too
         return False
+    if rows.static_ok is not None:
+        return rows.static_ok and all(len(g) == n for g in rows.G)
     if not c.m_min <= rows.m_joint <= c.m_max:
         return False
     for g in rows.G:
@@ -163,6 +184,49 @@ def zero_accepted(d: np.ndarray, m: np.ndarray | float, gamma: float, c: Monitor
     row_holds in tests/test_monitor.py). The current state is *safe* iff every row accepts q̇ = 0.
     """
     return (gamma * (d - m)) - c.eps >= 0.0
+
+
+class Clearances:
+    """The true clearances of every control point to every fixture as one affine map of the points.
+
+    e = A·vec(P) + c stacks, per point kept in the workspace, its six inside face distances, and per
+    point and keep-out the six outside face distances. ``of(P)`` returns, in a fixed layout:
+    min over the workspace faces minus the radius (per workspace point), then max over each keep-out's
+    faces minus the radius (per point and box). The same numbers as :func:`barriers` (tested).
+    """
+
+    def __init__(self, radius: np.ndarray, in_ws: np.ndarray, ws_lo: np.ndarray, ws_hi: np.ndarray,
+                 ko_lo: np.ndarray, ko_hi: np.ndarray):
+        k, K = len(radius), len(ko_lo)
+        rows, off = [], []
+        ws_pts = [i for i in range(k) if in_ws[i]]
+        for i in ws_pts:
+            for a in range(3):
+                for sign, b in ((1.0, ws_hi[a]), (-1.0, -ws_lo[a])):   # hi_a − p_a ; p_a − lo_a
+                    r = np.zeros(3 * k)
+                    r[3 * i + a] = -sign
+                    rows.append(r)
+                    off.append(b)
+        for i in range(k):
+            for j in range(K):
+                for a in range(3):
+                    for sign, b in ((1.0, -ko_hi[j][a]), (-1.0, ko_lo[j][a])):   # p_a − hi_a ; lo_a − p_a
+                        r = np.zeros(3 * k)
+                        r[3 * i + a] = sign
+                        rows.append(r)
+                        off.append(b)
+        self.A = np.array(rows).reshape(-1, 3 * k)
+        self.c = np.array(off, float)
+        self.n_ws = 6 * len(ws_pts)
+        self.r_ws = np.asarray(radius, float)[ws_pts]
+        self.r_ko = np.repeat(np.asarray(radius, float), K)
+
+    def of(self, P: np.ndarray) -> np.ndarray:
+        e = self.A @ P.ravel()
+        e += self.c
+        ws = e[: self.n_ws].reshape(-1, 6).min(axis=1) - self.r_ws
+        ko = e[self.n_ws:].reshape(-1, 6).max(axis=1) - self.r_ko
+        return np.concatenate((ws, ko))
 
 
 def barriers(P: np.ndarray, radius: np.ndarray, in_ws: np.ndarray, ws_lo: np.ndarray, ws_hi: np.ndarray,

@@ -100,8 +100,9 @@ def test_unknown_backend():
 def test_solver_option_routes_through_qpsolvers(seated, rng):
     import dataclasses
 
-    cfg = dataclasses.replace(seated, qp=dataclasses.replace(seated.qp, solver=BACKENDS[0]))
-    a = qpsafe.SafetyController(seated, mode="qp")
+    # (a generous time budget: on a loaded machine a late solve would only change the path's name)
+    cfg = dataclasses.replace(seated, qp=dataclasses.replace(seated.qp, solver=BACKENDS[0], time_budget=10.0))
+    a = qpsafe.SafetyController(dataclasses.replace(seated, qp=dataclasses.replace(seated.qp, time_budget=10.0)), mode="qp")
     b = qpsafe.SafetyController(cfg, mode="qp")
     assert b.qp.solver.name == BACKENDS[0]
     q = seated.start_q

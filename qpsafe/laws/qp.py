@@ -53,7 +53,7 @@ class QPParams:
     solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
     max_iterations: int = 200     # solver iteration budget
     time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
-    eps_abs: float = 1e-12        # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
+    eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0), then polished
 
 
 @dataclass(frozen=True)
@@ -78,20 +78,24 @@ class SolveResult:
 class RowSet:
     """The linear rows of one tick, preallocated: G (R, n), d (R,), m (R,), labels.
 
-    Row r reads g_r q̇ dt ≤ γ (d_r − m_r). Rows 0..R-1 are the face rows; the joint rows are kept
-    apart as the boxes q̇ ≤ (γ (q_max − q − m_j))/dt and −q̇ ≤ (γ (q − q_min − m_j))/dt.
+    Row r reads g_r q̇ dt ≤ γ (d_r − m_r). Rows 0..R-1 are the face rows: first six per control
+    point kept in the workspace (+x, −x, +y, −y, +z, −z), then one per control point and keep-out
+    (point-major). The joint rows are kept apart as the boxes of the QP.
+    Every distance is affine in the stacked positions vec(P): e = A·vec(P) + c, one matrix-vector
+    product per tick; g_r = ±(row a of J_c), a gather of the stacked Jacobians.
     """
 
     def __init__(self, points: list[ControlPoint], ws_lo: np.ndarray, ws_hi: np.ndarray,
                  ko_lo: np.ndarray, ko_hi: np.ndarray, ko_names: list[str], margin: float, n: int):
         self.points = points
-        self.ws_lo, self.ws_hi = np.asarray(ws_lo, float), np.asarray(ws_hi, float)
-        self.ko_lo = np.asarray(ko_lo, float).reshape(-1, 3)
-        self.ko_hi = np.asarray(ko_hi, float).reshape(-1, 3)
-        k, K = len(points), len(self.ko_lo)
+        ws_lo, ws_hi = np.asarray(ws_lo, float), np.asarray(ws_hi, float)
+        ko_lo = np.asarray(ko_lo, float).reshape(-1, 3)
+        ko_hi = np.asarray(ko_hi, float).reshape(-1, 3)
+        k, K = len(points), len(ko_lo)
         self.ws_points = [i for i, c in enumerate(points) if c.workspace]
-        R = 6 * len(self.ws_points) + K * k
-        self.count = R
+        R_ws = 6 * len(self.ws_points)
+        R = R_ws + K * k
+        self.count, self.n_ws = R, R_ws
         self.G = np.zeros((R, n))
         self.d = np.zeros(R)
         self.m = np.array([margin + points[i].radius for i in self.ws_points for _ in range(6)]
@@ -99,41 +103,49 @@ class RowSet:
         self.labels: list[str] = []
         for i in self.ws_points:
             self.labels += [f"{points[i].name}@workspace:{s}{a}" for a in "xyz" for s in "+-"]
-        self.ko_labels = [[f"{c.name}@{ko_names[j]}" for j in range(K)] for c in points]
-        self.labels += [lab for row in self.ko_labels for lab in row]
-        self.face = np.zeros((k, K), dtype=int)   # chosen keep-out face 0..5 (+x,+y,+z,-x,-y,-z)
+        self.labels += [f"{c.name}@{ko_names[j]}" for c in points for j in range(K)]
+        # workspace rows: +a face d = hi_a − p_a, g = +J_a;  −a face d = p_a − lo_a, g = −J_a
+        idx, sgn, off = [], [], []
+        for i in self.ws_points:
+            for a in range(3):
+                idx += [3 * i + a, 3 * i + a]
+                sgn += [1.0, -1.0]
+                off += [ws_hi[a], -ws_lo[a]]
+        self._idx = np.array(idx + [0] * (K * k), dtype=np.intp)
+        self._sgn = np.array(sgn + [0.0] * (K * k))
+        self._off_ws = np.array(off)
+        # keep-out faces, per point and box, six each: (p_a − hi_a, lo_a − p_a) for a = x, y, z
+        A = np.zeros((6 * K * k, 3 * k))
+        c = np.zeros(6 * K * k)
+        r = 0
+        for i in range(k):
+            for j in range(K):
+                for a in range(3):
+                    A[r, 3 * i + a], c[r] = 1.0, -ko_hi[j, a]
+                    A[r + 1, 3 * i + a], c[r + 1] = -1.0, ko_lo[j, a]
+                    r += 2
+        self._A, self._c = A, c
+        self._base = np.repeat(3 * np.arange(k), K)       # 3·(point index) per keep-out row
+        self._ar = np.arange(K * k)
+        self.face = np.zeros(K * k, dtype=np.intp)        # chosen face 0..5: +x, −x, +y, −y, +z, −z
         self._K = K
 
     def build(self, P: np.ndarray, Jc: np.ndarray) -> None:
         """Fill G and d from the control points' positions P (k, 3) and Jacobians Jc (k, 3, n)."""
-        G, d = self.G, self.d
-        r = 0
-        for i in self.ws_points:
-            J, p = Jc[i], P[i]
-            for a in range(3):
-                G[r] = J[a]                       # +a face: v̂ = +e_a, d = hi_a − p_a
-                d[r] = self.ws_hi[a] - p[a]
-                G[r + 1] = -J[a]                  # −a face: v̂ = −e_a, d = p_a − lo_a
-                d[r + 1] = p[a] - self.ws_lo[a]
-                r += 2
-        K = self._K
-        if K:
-            # per point and box the six outside distances: p − hi (faces +x,+y,+z), lo − p (−x,−y,−z)
-            D = np.concatenate((P[:, None, :] - self.ko_hi[None], self.ko_lo[None] - P[:, None, :]), axis=2)
-            face = np.argmax(D, axis=2)
+        Pf = P.reshape(-1)
+        Js = Jc.reshape(-1, Jc.shape[-1])
+        R_ws = self.n_ws
+        if R_ws:
+            np.subtract(self._off_ws, self._sgn[:R_ws] * Pf[self._idx[:R_ws]], out=self.d[:R_ws])
+        if self._K:
+            E = (self._A @ Pf + self._c).reshape(-1, 6)
+            face = E.argmax(axis=1)
             self.face = face
-            dmax = np.take_along_axis(D, face[:, :, None], axis=2)[:, :, 0]
-            d[r:] = dmax.ravel()
-            for i in range(len(self.points)):
-                J = Jc[i]
-                for j in range(K):
-                    f = int(face[i, j])
-                    # + face: d = p_a − hi_a, v̂ = −e_a → g = −J_a;  − face: d = lo_a − p_a → g = +J_a
-                    if f < 3:
-                        np.negative(J[f], out=G[r])
-                    else:
-                        G[r] = J[f - 3]
-                    r += 1
+            self.d[R_ws:] = E[self._ar, face]
+            # + face (even): v̂ = −e_a → g = −J_a;  − face (odd): v̂ = +e_a → g = +J_a
+            self._idx[R_ws:] = self._base + (face >> 1)
+            self._sgn[R_ws:] = (face & 1) * 2.0 - 1.0
+        np.multiply(Js[self._idx], self._sgn[:, None], out=self.G)
 
 
 def eq9_hessian(J: np.ndarray, damping: float, H: np.ndarray, g: np.ndarray, v: np.ndarray) -> None:
@@ -154,7 +166,10 @@ class ProxQP:
 
         self._proxqp = proxsuite.proxqp
         self.n, self.n_in = n, n_in
-        self.qp = proxsuite.proxqp.dense.QP(n, 0, n_in, True)
+        # PrimalDualLDLT explicitly: "Automatic" picks PrimalLDLT when n_in > n, which here is 2-3x
+        # slower per solve and has a long tail (measured on the seated set-up's 18 rows).
+        dense = proxsuite.proxqp.dense
+        self.qp = dense.QP(n, 0, n_in, True, dense.HessianType.Dense, dense.DenseBackend.PrimalDualLDLT)
         s = self.qp.settings
         s.eps_abs = p.eps_abs
         s.eps_rel = 0.0
@@ -197,7 +212,53 @@ class ProxQP:
             return SolveResult(np.full(self.n, np.nan), False, f"exception: {exc}", 0, time.perf_counter() - t0)
         info = qp.results.info
         ok = info.status == self._solved
-        return SolveResult(qp.results.x, ok, info.status.name, iters, time.perf_counter() - t0)
+        x = qp.results.x
+        if ok:
+            x = polish(H, g, C, u, lb, ub, x, qp.results.z)
+        return SolveResult(x, ok, info.status.name, iters, time.perf_counter() - t0)
+
+
+def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+           x: np.ndarray, z: np.ndarray, tol: float = 1e-4) -> np.ndarray:
+    """Refine a first-order answer on its active set: the KKT system solved exactly (as OSQP's polish).
+
+    ProxSuite's residuals are ≤ eps_abs, so its x is off by up to eps_abs / λ² (λ² the smallest
+    eigenvalue of H: 2.5e-5 for λ = 5 mm). With the active set A (dual > 0, slack < tol) read off
+    its answer, [[H, Aᵀ], [A, 0]] [x; ν] = [−g; b] gives the exact optimum of that face. The
+    refined x is kept only if it is primal feasible (to 1e-13) and ν ≥ 0 (dual feasible): then it is
+    the optimum of the QP; otherwise the solver's own answer is returned unchanged.
+    """
+    n, m = len(x), len(u)
+    zr, zb = z[:m], z[m:]
+    act = (zr > 1e-9) & (u - C @ x < tol) if m else np.zeros(0, bool)
+    up = (zb > 1e-9) & (ub - x < tol)
+    lo = (zb < -1e-9) & (x - lb < tol)
+    k = int(act.sum() + up.sum() + lo.sum())
+    if k == 0:
+        xp = np.linalg.solve(H, -g)
+    elif k > n:
+        return x
+    else:
+        A = np.zeros((k, n))
+        b = np.zeros(k)
+        na = int(act.sum())
+        A[:na], b[:na] = C[act], u[act]
+        iu, il = np.flatnonzero(up), np.flatnonzero(lo)
+        A[np.arange(na, na + len(iu)), iu] = 1.0
+        b[na:na + len(iu)] = ub[iu]
+        A[np.arange(na + len(iu), k), il] = -1.0
+        b[na + len(iu):] = -lb[il]
+        K = np.zeros((n + k, n + k))
+        K[:n, :n], K[:n, n:], K[n:, :n] = H, A.T, A
+        try:
+            sol = np.linalg.solve(K, np.concatenate((-g, b)))
+        except np.linalg.LinAlgError:
+            return x
+        xp, nu = sol[:n], sol[n:]
+        if not np.all(nu >= -1e-10):
+            return x
+    ok = np.all(xp <= ub + 1e-13) and np.all(xp >= lb - 1e-13) and (m == 0 or np.all(C @ xp <= u + 1e-13))
+    return xp if ok and np.all(np.isfinite(xp)) else x
 
 
 class QpSolversQP:
@@ -213,8 +274,8 @@ class QpSolversQP:
         self.n, self.n_in = n, n_in
         tol = p.eps_abs
         self.opts: dict = {
-            "osqp": {"eps_abs": tol, "eps_rel": 0.0, "polishing": True, "max_iter": 100000},
-            "proxqp": {"eps_abs": tol, "eps_rel": 0.0},
+            "osqp": {"eps_abs": tol, "eps_rel": 0.0, "polishing": True, "max_iter": 100000, "verbose": False},
+            "proxqp": {"eps_abs": min(tol, 1e-12), "eps_rel": 0.0},   # no polish here: tighter instead
             "clarabel": {"tol_feas": tol, "tol_gap_abs": tol, "tol_gap_rel": 0.0},
         }.get(solver, {})
 
