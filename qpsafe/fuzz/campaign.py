@@ -108,6 +108,7 @@ class RoundResult:
     quiet: dict[str, int]
     errors: list[str]
     first_found: float | None = None      # seconds from the round's start to its first breach
+    valid: int = 0                        # examples with a valid start (what max_examples counts)
 
 
 def _breaches(exc: BaseException) -> tuple[list[Breach], list[str]]:
@@ -164,7 +165,7 @@ def run_round(r: Round) -> RoundResult:
     logging.getLogger("qpsafe").setLevel(logging.ERROR)
     engine.MAX_SHRINKING_SECONDS = r.shrink_seconds  # bound shrinking; the best case so far is kept
     t0 = time.perf_counter()
-    e0, k0, q0 = STATS.examples, STATS.ticks, dict(STATS.quiet)
+    e0, k0, q0, v0 = STATS.examples, STATS.ticks, dict(STATS.quiet), STATS.valid
     STATS.first_found = None
     replayed = replay_snapshot(r.spec, r.snapshot)
     rec = Recording()
@@ -177,7 +178,7 @@ def run_round(r: Round) -> RoundResult:
     quiet = {k: v - q0.get(k, 0) for k, v in STATS.quiet.items() if v - q0.get(k, 0)}
     return RoundResult(_worker_name(), out, replayed, rec.entries(), STATS.examples - e0, STATS.ticks - k0,
                        time.perf_counter() - t0, quiet, errors,
-                       None if STATS.first_found is None else STATS.first_found - t0)
+                       None if STATS.first_found is None else STATS.first_found - t0, STATS.valid - v0)
 
 
 # -- executors -----------------------------------------------------------------------------------------
@@ -335,7 +336,7 @@ def run_campaign(config: str | Path, mode: str, seconds: float, *, seed: int = 0
     ex: Any = _Dask(scheduler, workers if workers > 1 else None) if scheduler else (
         _Pool(workers) if workers > 1 else _Inline())
     res.workers = ex.slots
-    rate = 25.0             # examples per second per worker, refined as rounds come back
+    rate = 4.0              # valid examples per second per worker, refined as rounds come back
     pending: list = []
     started: dict[int, float] = {}
     n = 0
@@ -365,8 +366,8 @@ def run_campaign(config: str | Path, mode: str, seconds: float, *, seed: int = 0
             res.errors += rr.errors
             for k, v in rr.quiet.items():
                 res.quiet[k] = res.quiet.get(k, 0) + v
-            if rr.seconds > 0 and rr.examples and not rr.found:
-                rate = 0.5 * rate + 0.5 * rr.examples / rr.seconds
+            if rr.seconds > 0 and rr.valid and not rr.found:
+                rate = 0.5 * rate + 0.5 * rr.valid / rr.seconds
             for item in rr.found:
                 add(item, rr.worker, "search")
             for k, vals in rr.entries.items():

@@ -58,6 +58,7 @@ class Stats:
     """Counters of one process (read by the campaign after each round)."""
 
     examples: int = 0
+    valid: int = 0           # examples whose set-up passed (a valid start pose)
     ticks: int = 0
     quiet: dict[str, int] = field(default_factory=dict)   # known or other-mode violations seen
     first_found: float | None = None                      # perf_counter() of the first Breach raised
@@ -108,6 +109,7 @@ class FuzzMachine(RuleBasedStateMachine):
                          extra, label, kind)
         self.segments: list[Segment] = []
         self.seeds = 0
+        STATS.valid += 1
 
     # -- running segments ----------------------------------------------------------------------------
     def segment(self, ticks: int, note: str, v=(0.0, 0.0, 0.0), target=None, gain=0.0, cap=0.0) -> Segment:
