@@ -27,6 +27,7 @@ import json
 import logging
 import os
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -164,6 +165,9 @@ def run_round(r: Round) -> RoundResult:
 
     logging.getLogger("qpsafe").setLevel(logging.ERROR)
     engine.MAX_SHRINKING_SECONDS = r.shrink_seconds  # bound shrinking; the best case so far is kept
+    # On a Dask worker, the worker's own threads draw from the global `random` module while a
+    # strategy runs; Hypothesis then warns about `random` in strategies. Ours never use it.
+    warnings.filterwarnings("ignore", message="Do not use the `random` module inside strategies")
     t0 = time.perf_counter()
     e0, k0, q0, v0 = STATS.examples, STATS.ticks, dict(STATS.quiet), STATS.valid
     STATS.first_found = None
