@@ -67,12 +67,13 @@ def test_print_assumptions_only_standard_axioms(assumptions, t):
     assert axioms <= STANDARD_AXIOMS, axioms - STANDARD_AXIOMS
 
 
-def test_qpsafe_prove_command(capsys):
+def test_qpsafe_prove_command(capsys, monkeypatch):
     from qpsafe.cli import main
 
+    monkeypatch.setenv("COLUMNS", "300")   # rich: a table wide enough for whole names
     rc = main(["prove", "--clean", "-v"])
     out = capsys.readouterr().out
     assert rc == 0
     assert f"{len(THEOREMS)} theorems, all proved" in out and "clean build" in out
     for t in THEOREMS:
-        assert t.name[:20] in out
+        assert t.name in out
