@@ -9,7 +9,7 @@ SERIES := series1_boundary series2_along series3_circumvent
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,fuzz]'
 	touch $(STAMP)
 
 # The main job: the paper's three test series on the seated set-up, summary + log + plot each.

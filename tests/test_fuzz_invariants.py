@@ -1,0 +1,127 @@
+"""The fuzz campaign's invariants: the between-tick bound, the limits, the monitor, the tolerance."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import qpsafe
+from qpsafe.fuzz.case import Case, Segment
+from qpsafe.fuzz.invariants import TOLERANCE, Checker, monitor_bypassed, reach_bounds
+from qpsafe.fuzz.plant import Tick
+from qpsafe.fuzz.replay import run_case
+
+from .conftest import CONFIGS
+
+SEATED = CONFIGS / "seated.toml"
+TEXT = SEATED.read_text()
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return qpsafe.load_config(SEATED)
+
+
+@pytest.fixture(scope="module")
+def checker(cfg):
+    return Checker(cfg, qpsafe.mpl_arm())
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=14, max_size=14), st.sampled_from(["endpoint", "wrist", "elbow"]))
+def test_reach_bound_holds_for_every_pose_pair(u, frame):
+    """|p(qa) − p(qb)| ≤ Σ R_i |Δq_i|: the bound the between-tick check rests on."""
+    arm = qpsafe.mpl_arm()
+    qa = arm.q_min + (np.array(u[:7]) + 1) / 2 * (arm.q_max - arm.q_min)
+    qb = arm.q_min + (np.array(u[7:]) + 1) / 2 * (arm.q_max - arm.q_min)
+    R = reach_bounds(arm, arm.named[frame])
+    gap = np.linalg.norm(arm.position(qa, frame) - arm.position(qb, frame))
+    assert gap <= R @ np.abs(qa - qb) + 1e-12
+
+
+def test_reach_bound_is_tight_enough_to_be_useful():
+    arm = qpsafe.mpl_arm()
+    R = reach_bounds(arm, arm.named["endpoint"])
+    assert 0.6 < R[0] < 0.75 and R[6] < 0.11  # shoulder: the whole arm; wrist flexion: the hand
+
+
+def test_thin_box_between_ticks_is_caught(cfg, arm):
+    """A 2 mm plate stepped over in one 10 Hz tick: neither tick is inside it, the path is."""
+    p = arm.endpoint(cfg.start_q)
+    plate = ("plate", (p[0] + 0.03, p[1] - 0.1, p[2] - 0.1), (p[0] + 0.032, p[1] + 0.1, p[2] + 0.1))
+    case = Case(str(SEATED), TEXT, "paper", tuple(cfg.start_q), (Segment(1, "paper", 10.0, v=(1.0, 0, 0)),),
+                extra_keepouts=(plate,))
+    out = run_case(case)
+    assert out.ticks == 1
+    tunnel = [v for v in out.violations if v.what == "plate" and v.point == "endpoint"]
+    assert tunnel and tunnel[0].tau < 1.0 and tunnel[0].key == "keepout/between-ticks/tunnel"
+    assert out.p[-1][0] > p[0] + 0.032  # the tick ended beyond the plate
+    # the same tick without the plate breaches nothing
+    assert not [v for v in run_case(Case(str(SEATED), TEXT, "paper", tuple(cfg.start_q), case.segments)).violations
+                if v.point == "endpoint"]
+
+
+def _tick(q, q_next, qdot, record=None, mode="paper"):
+    return Tick(0, 0.0, 0, mode, q, q_next, q, np.zeros(3), qdot, 0.02, 0.02, record)
+
+
+def test_joint_limits_and_finite_outputs(cfg, checker):
+    q = np.array(cfg.start_q)
+    arm = checker.arm
+    over = q.copy()
+    over[3] = arm.q_max[3] + 1e-6
+    kinds = {v.kind for v in checker.check(_tick(q, over, np.zeros(7)))}
+    assert "joint-position" in kinds
+    fast = np.zeros(7)
+    fast[0] = 2.2  # > 120°/s
+    assert "joint-velocity" in {v.kind for v in checker.check(_tick(q, q, fast))}
+    nan = np.zeros(7)
+    nan[2] = np.nan
+    assert {v.kind for v in checker.check(_tick(q, q, nan))} == {"non-finite"}
+    assert checker.check(_tick(q, q, np.zeros(7))) == []
+
+
+def test_tolerance_is_one_nanometre_and_applies(cfg, checker):
+    """A control point 2 nm inside the workspace's far face is a breach, 0.5 nm is forgiven."""
+    assert TOLERANCE == 1e-9
+    ws = next(f for f in checker.points[0].fixtures if f.keep_in)
+    p = np.array([ws.hi[0] + 2e-9, 0.0, 0.0])
+    assert ws.clearance(p) < -TOLERANCE
+    assert ws.clearance(np.array([ws.hi[0] + 0.5e-9, 0.0, 0.0])) >= -TOLERANCE
+
+
+class _Rec:
+    def __init__(self, path, why=None, min_slack=0.0):
+        self.path, self.why, self.min_slack = path, why, min_slack
+
+
+def test_monitor_bypass_is_flagged():
+    assert monitor_bypassed(_Rec("paper"), "paper") is None
+    assert monitor_bypassed(_Rec("qp"), "qp") is None
+    assert monitor_bypassed(_Rec("fallback", "linear check"), "qp") is None
+    assert monitor_bypassed(_Rec("raw-solver"), "qp")
+    assert monitor_bypassed(_Rec("qp", "rejected"), "qp")
+    assert monitor_bypassed(_Rec("fallback"), "qp")
+    assert monitor_bypassed(_Rec("qp", None, -1e-6), "qp")
+    assert monitor_bypassed(_Rec("qp"), "paper")
+
+
+def test_case_json_round_trip(cfg, tmp_path):
+    case = Case("configs/seated.toml", TEXT, "paper", tuple(cfg.start_q),
+                (Segment(5, "paper", 50.0, v=(0.1, 0, 0), jitter=0.1, seed=3),
+                 Segment(3, "paper", 20.0, target=(0.3, 0, 0), gain=2.0, cap=0.5)),
+                extra_keepouts=(("thin", (0.3, 0.0, 0.0), (0.31, 0.1, 0.1)),), variation="thin")
+    path = tmp_path / "c.json"
+    case.save(path)
+    back = Case.load(path)
+    assert back == case
+    a, b = run_case(case), run_case(back)
+    np.testing.assert_array_equal(a.p, b.p)  # deterministic, jitter included
+
+
+def test_case_outside_its_bounds_is_refused(cfg):
+    case = Case("configs/seated.toml", TEXT, "paper", tuple(cfg.start_q), (Segment(5, "paper", 2000.0),))
+    with pytest.raises(qpsafe.ConfigError, match="rate"):
+        Case.from_json(case.to_json())
