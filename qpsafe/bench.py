@@ -1,12 +1,23 @@
 """Per-tick latency of the filter: a script that prints figures (never a timed test).
 
-States are drawn once (random joint poses within the limits whose endpoint lies in the workspace,
-random desired velocities up to 0.5 m/s), then every law is timed on the same states, interleaved
-tick by tick so that machine noise falls on all of them alike.
+One closed-loop trajectory of the MPL is drawn first (QP mode, 50 Hz by default; the desired
+velocity changes every half second, half of the time toward a random point of the workspace, half
+of the time a random push of up to 0.5 m/s, often into a fixture). Then every law is timed on the
+same (q, V_des) states, interleaved tick by tick so that machine noise falls on all alike:
+
+* paper mode (eq. 10-12, eq. 9, limits), and its Pinocchio kinematics alone;
+* QP mode with the persistent ProxSuite object (rows, solve, monitor, fallback), and its kinematics;
+* QP mode with the same problem through each installed qpsolvers backend;
+* pink (``pin-pink``, the ``bench`` extra): the same MPL model, a FrameTask on the endpoint whose
+  target moves by V_des·dt, its ``PositionBarrier`` on the workspace box, and its configuration and
+  velocity limits (``solve_ik`` on daqp, and on proxqp).
+
+``breakdown`` times the stages of the QP tick separately (one more pass, not interleaved).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -15,8 +26,11 @@ import numpy as np
 from .config import Config
 from .controller import SafetyController
 
+PINK_SOLVERS = ("daqp", "proxqp")
+
 
 def sample_states(ctl: SafetyController, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Independent random joint poses whose endpoint lies in the workspace, random V_des ≤ 0.5 m/s."""
     rng = np.random.default_rng(seed)
     arm, ws = ctl.arm, ctl.cfg.workspace
     qs, vs = [], []
@@ -26,6 +40,28 @@ def sample_states(ctl: SafetyController, n: int, seed: int = 0) -> tuple[np.ndar
             qs.append(q)
             vs.append(rng.uniform(-0.5, 0.5, 3))
     return np.array(qs), np.array(vs)
+
+
+def trajectory(cfg: Config, n: int, seed: int = 0, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """n consecutive closed-loop states (q_k, V_des,k) of QP mode from the set-up's start pose."""
+    rng = np.random.default_rng(seed)
+    ctl = SafetyController(cfg, mode="qp")
+    dt = dt or 1.0 / cfg.controller.rate
+    q = (ctl.arm.home if cfg.start_q is None else cfg.start_q).copy()
+    ws = cfg.workspace
+    hold = max(1, int(round(0.5 / dt)))
+    qs, vs = np.empty((n, ctl.arm.nq)), np.empty((n, 3))
+    target, push = None, np.zeros(3)
+    for k in range(n):
+        if k % hold == 0:
+            if rng.random() < 0.5:
+                target, push = rng.uniform(ws.lo, ws.hi), None
+            else:
+                target, push = None, rng.uniform(-0.5, 0.5, 3)
+        v = push if target is None else np.clip(2.0 * (target - ctl.arm.endpoint(q)), -0.5, 0.5)
+        qs[k], vs[k] = q, v
+        q = q + ctl.step(q, v, dt) * dt
+    return qs, vs
 
 
 def time_ticks(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: np.ndarray,
@@ -44,24 +80,146 @@ def time_ticks(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: n
     return out
 
 
+def pink_tick(ctl: SafetyController, dt: float, solver: str) -> Callable[[np.ndarray, np.ndarray], object] | None:
+    """pink's differential IK on the same MPL problem, or None if pink is not installed."""
+    try:
+        import pink
+        import pinocchio as pin
+        from pink.barriers import PositionBarrier
+        from pink.limits import ConfigurationLimit, VelocityLimit
+        from pink.tasks import FrameTask
+    except ImportError:
+        return None
+    model = pin.Model(ctl.arm.model)            # a copy: pink reads the velocity limits from it
+    model.velocityLimit = ctl.vmax.copy()
+    conf = pink.Configuration(model, model.createData(), ctl.arm.home)
+    frame = model.frames[ctl.arm.named["endpoint"]].name
+    task = FrameTask(frame, position_cost=1.0, orientation_cost=0.0)
+    # pink's barrier is continuous-time, ḣ ≥ −gain·h: gain = γ/dt is the same per-tick rate
+    barrier = PositionBarrier(frame, p_min=ctl.cfg.workspace.lo, p_max=ctl.cfg.workspace.hi,
+                              gain=ctl.cfg.qp.gamma / dt)
+    limits = [ConfigurationLimit(model), VelocityLimit(model)]
+    damping = ctl.damping ** 2
+    failures = [0]
+
+    def tick(q: np.ndarray, v: np.ndarray) -> object:
+        conf.update(q)
+        target = conf.get_transform_frame_to_world(frame).copy()
+        target.translation = target.translation + v * dt
+        task.set_target(target)
+        try:
+            return pink.solve_ik(conf, [task], dt, solver=solver, damping=damping, limits=limits,
+                                 barriers=[barrier], safety_break=False)
+        except pink.exceptions.NoSolutionFound:
+            failures[0] += 1
+            return None
+
+    tick.failures = failures  # type: ignore[attr-defined]
+    return tick
+
+
 def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.ndarray]:
+    """All laws on one trajectory, interleaved; the keys are the table's rows."""
+    import qpsolvers
+
     dt = 1.0 / cfg.controller.rate
+    qs, vs = trajectory(cfg, ticks, seed, dt)
     paper = SafetyController(cfg, mode="paper")
-    qs, vs = sample_states(paper, ticks, seed)
+    qp = SafetyController(cfg, mode="qp")
     fns: dict[str, Callable[[np.ndarray, np.ndarray], object]] = {
         "paper mode (FK, J, eq. 10-12, eq. 9, limits)": lambda q, v: paper.step(q, v, dt),
-        "  of which kinematics (Pinocchio FK + J)": lambda q, v: paper.arm.kinematics(q, paper._frames),
+        "  of which kinematics (Pinocchio FK + J, endpoint)": lambda q, v: paper.arm.kinematics(q, paper._frames),
+        "qp mode, ProxSuite (FK, J, rows, solve, monitor)": lambda q, v: qp.step(q, v, dt),
+        f"  of which kinematics ({len(qp.qp.frames)} points)": lambda q, v: qp.arm.kinematics(q, qp.qp.frames),
     }
-    return time_ticks(fns, qs, vs)
+    for name in ("daqp", "quadprog", "osqp", "proxqp"):
+        if name in qpsolvers.available_solvers:
+            c = SafetyController(dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, solver=name)), mode="qp")
+            fns[f"qp mode, qpsolvers {name}"] = lambda q, v, c=c: c.step(q, v, dt)
+    for s in PINK_SOLVERS:
+        t = pink_tick(qp, dt, s)
+        if t is not None and s in qpsolvers.available_solvers:
+            fns[f"pink 4 {s} (PositionBarrier box + limits)"] = t
+    out = time_ticks(fns, qs, vs)
+    out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
+    out["__stages__"] = breakdown(cfg, qs, vs)  # type: ignore[assignment]
+    return out
 
 
-def print_bench(results: dict[str, np.ndarray]) -> None:
+def _paths(ctl: SafetyController, qs: np.ndarray, vs: np.ndarray, dt: float) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for q, v in zip(qs, vs):
+        ctl.step(q, v, dt)
+        counts[ctl.last.path] = counts.get(ctl.last.path, 0) + 1
+    return counts
+
+
+def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
+    """Median µs of each stage of the QP tick (stages timed by wrapping them; one pass)."""
+    from . import qpmode
+
+    dt = 1.0 / cfg.controller.rate
+    ctl = SafetyController(cfg, mode="qp")
+    m = ctl.qp
+    clock = time.perf_counter_ns
+    acc: dict[str, float] = {}
+
+    def wrap(name: str, fn: Callable) -> Callable:
+        def inner(*a, **k):
+            t0 = clock()
+            r = fn(*a, **k)
+            acc[name] = acc.get(name, 0.0) + (clock() - t0) / 1000.0
+            return r
+        return inner
+
+    saved = qpmode.first_failing_row
+    ctl.arm.kinematics = wrap("kinematics (Pinocchio, all points)", ctl.arm.kinematics)  # type: ignore[method-assign]
+    m.rows.build = wrap("barrier rows (faces, max-face choice)", m.rows.build)  # type: ignore[method-assign]
+    m.solver.solve = wrap("ProxSuite update + solve + polish", m.solver.solve)  # type: ignore[method-assign]
+    m._clear = wrap("monitor: FK at q + q̇·dt, clearances", m._clear)  # type: ignore[method-assign]
+    qpmode.first_failing_row = wrap("monitor: row_holds on every row", saved)
+    per: dict[str, list[float]] = {}
+    try:
+        for q, v in zip(qs, vs):
+            acc.clear()
+            t0 = clock()
+            ctl.step(q, v, dt)
+            total = (clock() - t0) / 1000.0
+            for k, t in acc.items():
+                per.setdefault(k, []).append(t)
+            per.setdefault("rest (input checks, QP data, record)", []).append(total - sum(acc.values()))
+            per.setdefault("whole tick", []).append(total)
+    finally:
+        qpmode.first_failing_row = saved
+    return {k: float(np.median(v)) for k, v in per.items()}
+
+
+def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None = None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"per-tick latency, µs ({len(next(iter(results.values())))} ticks)")
-    for col in ("path", "median", "p99", "max"):
+    paths = results.pop("__paths__", None)  # type: ignore[arg-type]
+    stages = results.pop("__stages__", None) or stages  # type: ignore[arg-type]
+    n = len(next(iter(results.values())))
+    ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
+    ref = float(np.median(results[ref_name])) if ref_name else None
+    table = Table(title=f"per-tick latency, µs ({n} ticks, one trajectory, interleaved)")
+    for col in ("path", "median", "p99", "max", "pink daqp ÷ this"):
         table.add_column(col, justify="right" if col != "path" else "left")
     for name, t in results.items():
-        table.add_row(name, f"{np.median(t):.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}")
-    Console(width=120).print(table)
+        med = float(np.median(t))
+        ratio = "" if ref is None or name.startswith("  ") else f"{ref / med:.2f}×"
+        table.add_row(name, f"{med:.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}", ratio)
+    console = Console(width=130)
+    console.print(table)
+    if ref is None:
+        console.print("pink is not installed: `pip install -e '.[bench]'` (make bench does it)")
+    if paths:
+        console.print("QP mode paths on this trajectory: " + ", ".join(f"{k} {v}" for k, v in sorted(paths.items())))
+    if stages:
+        st = Table(title="where the QP tick's time goes (median µs per stage, separate pass)")
+        st.add_column("stage")
+        st.add_column("median", justify="right")
+        for k, v in stages.items():
+            st.add_row(k, f"{v:.1f}")
+        console.print(st)

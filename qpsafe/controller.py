@@ -15,6 +15,7 @@ fallback; ``last.path`` and ``last.why`` say which branch produced the command (
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,7 @@ class SafetyController:
         self.vmax = np.broadcast_to(vmax, (n,)).copy()
         self.damping = cfg.controller.damping
         self._frames = [self.arm.named["endpoint"]]
+        self._q_lo, self._q_hi = self.arm.q_min - 1e-9, self.arm.q_max + 1e-9   # within_limits' tol
         points = []
         for cp in cfg.control_points:
             try:
@@ -106,13 +108,13 @@ class SafetyController:
             raise ValueError(f"q must have shape ({n},), got {q.shape}")
         if v_des.shape != (3,):
             raise ValueError(f"v_des must have shape (3,), got {v_des.shape}")
-        if not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v_des))):
+        if not (np.isfinite(q).all() and np.isfinite(v_des).all()):
             return self._stop(q, v_des, "non-finite q or v_des")
 
         fault = None
-        if not self.arm.within_limits(q):
+        if not ((q >= self._q_lo).all() and (q <= self._q_hi).all()):   # Arm.within_limits, cheaper
             fault = "q outside the joint limits"
             log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
 

@@ -98,6 +98,7 @@ class TickRows:
     dt: float                 # the dt the rows use (max(dt, dt_min))
     gamma: float
     static_ok: bool | None = None   # the q̇-independent half of the range check, once per tick
+    n: int = -1                     # the row length static_in_range saw (with static_ok)
 
 
 def static_in_range(G: np.ndarray, d: np.ndarray, m: np.ndarray, d_up: np.ndarray, d_down: np.ndarray,
@@ -109,12 +110,13 @@ def static_in_range(G: np.ndarray, d: np.ndarray, m: np.ndarray, d_up: np.ndarra
     n = G.shape[1] if G.ndim == 2 else len(d_up)
     return bool(
         n <= c.max_terms
+        and len(d_up) == len(d_down) == n
         and c.dt_min <= dt <= c.dt_max
         and c.gamma_min <= gamma <= c.gamma_max
         and c.m_min <= m_joint <= c.m_max
         and (G.size == 0 or np.abs(G).max() <= c.g_abs_max)
-        and np.all(np.abs(d) <= c.d_abs_max) and np.all((m >= c.m_min) & (m <= c.m_max))
-        and np.all(np.abs(d_up) <= c.d_abs_max) and np.all(np.abs(d_down) <= c.d_abs_max)
+        and (d.size == 0 or (np.abs(d).max() <= c.d_abs_max and m.min() >= c.m_min and m.max() <= c.m_max))
+        and np.abs(d_up).max() <= c.d_abs_max and np.abs(d_down).max() <= c.d_abs_max
     )
 
 
@@ -141,8 +143,8 @@ def rows_in_range(rows: TickRows, qdot: Vector, c: MonitorConstants = CONSTANTS)
         return False
     if not all(abs(x) <= c.qdot_abs_max for x in qdot):   # written so that NaN fails too
         return False
-    if rows.static_ok is not None:
-        return rows.static_ok and all(len(g) == n for g in rows.G)
+    if rows.static_ok is not None:            # set by static_in_range, which also checked len(g) == n
+        return rows.static_ok and rows.n == n
     if not c.m_min <= rows.m_joint <= c.m_max:
         return False
     for g in rows.G:
@@ -220,6 +222,14 @@ class Clearances:
         self.n_ws = 6 * len(ws_pts)
         self.r_ws = np.asarray(radius, float)[ws_pts]
         self.r_ko = np.repeat(np.asarray(radius, float), K)
+        self._r_ws6 = np.repeat(self.r_ws, 6)
+
+    def all_clear(self, P: np.ndarray) -> bool:
+        """Whether every clearance of ``of(P)`` is ≥ 0 (the same test, fewer operations)."""
+        e = self.A @ P.ravel()
+        e += self.c
+        nw = self.n_ws
+        return bool((e[:nw] >= self._r_ws6).all() and (e[nw:].reshape(-1, 6).max(axis=1) >= self.r_ko).all())
 
     def of(self, P: np.ndarray) -> np.ndarray:
         e = self.A @ P.ravel()

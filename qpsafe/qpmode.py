@@ -98,7 +98,7 @@ class QPMode:
         return self.clear_map.of(P)
 
     def _clear(self, q_next: np.ndarray) -> bool:
-        return bool(self.clearances(self.positions(q_next)).min(initial=np.inf) >= 0.0)
+        return self.clear_map.all_clear(self.positions(q_next))
 
     # -- one tick -------------------------------------------------------------------------------------
     def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray, jac: np.ndarray) -> QPOutcome:
@@ -137,7 +137,7 @@ class QPMode:
         d_face, d_up, d_down = D[:R], D[R:R + n], D[R + n:]
         static_ok = static_in_range(rows.G, d_face, rows.m, d_up, d_down, p.joint_margin, dtr, gamma)
         trows = TickRows(rows.G.tolist(), d_face.tolist(), self.m_list, d_up.tolist(), d_down.tolist(),
-                         p.joint_margin, self.vmax_list, dtr, gamma, static_ok)
+                         p.joint_margin, self.vmax_list, dtr, gamma, static_ok, n)
         if safe:
             return self._safe_path(q, x, finite, res, trows, h, dtr, p_end)
         return self._recovery(q, x, finite, res, trows, zero_ok, h, P, dtr, p_end)
@@ -218,7 +218,7 @@ class QPMode:
         rec = TickRows(trows.G, [trows.m[r] if not ok_face[r] else trows.d[r] for r in range(R)],
                        trows.m, [trows.m_joint if not ok_up[i] else trows.d_up[i] for i in range(n)],
                        [trows.m_joint if not ok_down[i] else trows.d_down[i] for i in range(n)],
-                       trows.m_joint, trows.vmax, trows.dt, trows.gamma, trows.static_ok)
+                       trows.m_joint, trows.vmax, trows.dt, trows.gamma, trows.static_ok, trows.n)
         floor = np.minimum(self.clearances(P), 0.0)
 
         def accept(v: np.ndarray) -> bool:

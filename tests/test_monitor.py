@@ -1,12 +1,14 @@
 """The monitor around row_holds: range check, the q̇ = 0 rule, the row order, the clearances."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qpsafe.monitor import (CONSTANTS, TickRows, barriers, clamp_distance, first_failing_row, in_range,
-                            row_dt, row_holds, rows_in_range, zero_accepted)
+from qpsafe.monitor import (CONSTANTS, Clearances, TickRows, barriers, clamp_distance, first_failing_row, in_range,
+                            row_dt, row_holds, rows_in_range, static_in_range, zero_accepted)
 from qpsafe.fixtures import box_signed_distance
 
 C = CONSTANTS
@@ -32,6 +34,10 @@ def test_rows_in_range_equals_in_range_on_every_row(rng):
                  and all(abs(x) <= C.qdot_abs_max for x in qd))
         got = rows_in_range(rows, qd)
         assert got == every
+        fast = dataclasses.replace(rows, n=7, static_ok=static_in_range(
+            np.array(rows.G), np.array(rows.d), np.array(rows.m), np.array(rows.d_up), np.array(rows.d_down),
+            rows.m_joint, rows.dt, rows.gamma))
+        assert rows_in_range(fast, qd) == every          # the once-per-tick numpy half agrees too
         agree[got] += 1
     assert agree[True] > 20 and agree[False] > 20   # both outcomes exercised
 
@@ -111,3 +117,18 @@ def test_barriers_match_box_distance(rng):
     np.testing.assert_allclose(B[:, 0], -box_signed_distance(P, ws_lo, ws_hi))
     B2 = barriers(P, np.full(200, 0.05), np.zeros(200, bool), ws_lo, ws_hi, lo[None], hi[None])
     assert np.all(np.isinf(B2[:, 0])) and np.allclose(B2[:, 1], B[:, 1] - 0.05)
+
+
+def test_clearances_map_equals_barriers(rng):
+    radius = np.array([0.0, 0.03, 0.05])
+    in_ws = np.array([True, False, True])
+    ws_lo, ws_hi = np.array([0.0, -0.4, -0.5]), np.array([0.6, 0.3, 0.25])
+    ko_lo = np.array([[-0.15, -0.02, -0.46], [-0.2, -0.6, -0.58]])
+    ko_hi = np.array([[0.12, 0.28, -0.26], [0.1, -0.02, -0.14]])
+    cm = Clearances(radius, in_ws, ws_lo, ws_hi, ko_lo, ko_hi)
+    for _ in range(200):
+        P = rng.uniform(-0.7, 0.7, (3, 3)) * rng.choice([0.3, 1.0])
+        ref = barriers(P, radius, in_ws, ws_lo, ws_hi, ko_lo, ko_hi)
+        want = np.concatenate((ref[in_ws, 0], ref[:, 1:].ravel()))
+        np.testing.assert_allclose(cm.of(P), want, atol=1e-15)
+        assert cm.all_clear(P) == bool(np.all(want >= 0))

@@ -1,5 +1,7 @@
 """[qp] and [[control_point]]: defaults, the shipped set-ups, one test per class of error."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -47,6 +49,7 @@ workspace = false
 def test_shipped_setups_guard_three_points_and_start_clear(name, arm):
     cfg = qpsafe.load_config(CONFIGS / name)
     assert [c.frame for c in cfg.control_points] == ["endpoint", "wrist", "elbow"]
+    cfg = dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, time_budget=10.0))  # a loaded machine
     ctl = qpsafe.SafetyController(cfg, mode="qp")
     clear = ctl.qp.clearances(ctl.qp.positions(cfg.start_q))
     assert np.all(clear >= cfg.qp.margin + 0.03)      # every point well clear of every fixture

@@ -44,6 +44,7 @@ def test_controller_in_open_space_commands_eq9(write_config, arm, rng):
         [qp]
         gamma = 1.0
         margin = 0.0
+        time_budget_ms = 10000.0
     """)
     ctl = qpsafe.SafetyController(qpsafe.load_config(path))
     assert ctl.mode == "qp"

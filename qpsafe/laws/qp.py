@@ -255,10 +255,10 @@ def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.nd
         except np.linalg.LinAlgError:
             return x
         xp, nu = sol[:n], sol[n:]
-        if not np.all(nu >= -1e-10):
+        if not (nu >= -1e-10).all():
             return x
-    ok = np.all(xp <= ub + 1e-13) and np.all(xp >= lb - 1e-13) and (m == 0 or np.all(C @ xp <= u + 1e-13))
-    return xp if ok and np.all(np.isfinite(xp)) else x
+    ok = ((xp <= ub + 1e-13).all() and (xp >= lb - 1e-13).all() and (m == 0 or (C @ xp <= u + 1e-13).all()))
+    return xp if ok else x          # (a NaN fails the comparisons)
 
 
 class QpSolversQP:
@@ -274,7 +274,7 @@ class QpSolversQP:
         self.n, self.n_in = n, n_in
         tol = p.eps_abs
         self.opts: dict = {
-            "osqp": {"eps_abs": tol, "eps_rel": 0.0, "polishing": True, "max_iter": 100000, "verbose": False},
+            "osqp": {"eps_abs": min(tol, 1e-12), "eps_rel": 0.0, "max_iter": 1000000},  # polish prints
             "proxqp": {"eps_abs": min(tol, 1e-12), "eps_rel": 0.0},   # no polish here: tighter instead
             "clarabel": {"tol_feas": tol, "tol_gap_abs": tol, "tol_gap_rel": 0.0},
         }.get(solver, {})
