@@ -36,7 +36,12 @@ proofs:
 	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y $(COQ_PKGS); fi
 	cd proofs && coq_makefile -f _CoqProject -o Makefile.coq && $(MAKE) --no-print-directory -f Makefile.coq
 
-bench: $(STAMP)
+# The benchmark compares with pink, a bench-only extra: install it first.
+$(VENV)/.installed-bench: $(STAMP)
+	$(PY) -m pip install -q -e '.[test,bench]'
+	touch $@
+
+bench: $(VENV)/.installed-bench
 	$(VENV)/bin/qpsafe bench --config configs/seated.toml
 
 clean:
