@@ -10,6 +10,7 @@ numbers (:data:`STANDARD_AXIOMS`). docs/safety-case.md maps each theorem to the 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -158,21 +159,33 @@ def parse_assumptions(output: str) -> list[set[str] | None]:
 
 
 def assumptions(theorems: tuple[Theorem, ...] = THEOREMS, root: Path = PROOFS) -> dict[str, set[str]]:
-    """``Print Assumptions`` of each theorem (built proofs needed): full name -> axiom names."""
+    """``Print Assumptions`` of each theorem (built proofs needed): full name -> axiom names.
+
+    The theorems are split over one coqc process per CPU (each answer takes about half a second).
+    """
     coqc = _need("coqc")
-    modules = sorted({t.module for t in theorems})
-    body = [f"From {LOGICAL} Require {' '.join(modules)}."]
-    body += [f"Print Assumptions {LOGICAL}.{t.module}.{t.name}." for t in theorems]
+    jobs = max(1, min(os.cpu_count() or 1, len(theorems)))
+    chunks = [theorems[i::jobs] for i in range(jobs)]
+    found: dict[str, set[str]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        f = Path(tmp) / "PrintAssumptions.v"
-        f.write_text("\n".join(body) + "\n")
-        res = subprocess.run([coqc, "-q", "-R", str(root), LOGICAL, str(f)], capture_output=True, text=True)
-    if res.returncode != 0:
-        raise ProofToolError("Print Assumptions failed:\n" + res.stdout[-4000:] + res.stderr[-4000:])
-    blocks = parse_assumptions(res.stdout)
-    if len(blocks) != len(theorems):
-        raise ProofToolError(f"expected {len(theorems)} Print Assumptions answers, got {len(blocks)}:\n{res.stdout}")
-    return {f"{t.module}.{t.name}": b for t, b in zip(theorems, blocks)}
+        procs = []
+        for i, chunk in enumerate(chunks):
+            modules = sorted({t.module for t in chunk})
+            body = [f"From {LOGICAL} Require {' '.join(modules)}."]
+            body += [f"Print Assumptions {LOGICAL}.{t.module}.{t.name}." for t in chunk]
+            f = Path(tmp) / f"PrintAssumptions{i}.v"
+            f.write_text("\n".join(body) + "\n")
+            procs.append(subprocess.Popen([coqc, "-q", "-R", str(root), LOGICAL, str(f)], stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True))
+        for chunk, proc in zip(chunks, procs):
+            out, err = proc.communicate()
+            if proc.returncode != 0:
+                raise ProofToolError("Print Assumptions failed:\n" + out[-4000:] + err[-4000:])
+            blocks = parse_assumptions(out)
+            if len(blocks) != len(chunk):
+                raise ProofToolError(f"expected {len(chunk)} Print Assumptions answers, got {len(blocks)}:\n{out}")
+            found.update({f"{t.module}.{t.name}": b for t, b in zip(chunk, blocks)})
+    return found
 
 
 def status_of(axioms: set[str]) -> tuple[bool, str]:
