@@ -278,3 +278,55 @@ Proof.
   split; [unfold in_open_box; simpl; lra|]. split; [exact Hv|].
   rewrite Hv. unfold in_open_box, step, vadd, vscale; simpl. lra.
 Qed.
+
+(** ** The law's guarantee is on V_cmd; eq. 9 realises something else near a singularity
+
+    A point that one joint moves along (1, 1) (an arm near a singular pose: one reachable
+    direction), the plane y = 0 with the allowed side y < 0 (d = -y, v_hat = (0, 1)), and the user
+    sliding along the plane, V_des = (2, 0) m/s: alpha = 0, so the law slows nothing and only
+    pushes back.  Eq. 9 with damping lambda gives
+        qdot = J^T (J J^T + lambda^2 I)^-1 V_cmd,   realised velocity J qdot,
+    whose component toward the plane is (V_x + V_y) / (2 + lambda^2): the sideways command is
+    turned into an approach.  With the seated set-up's d*, d_c*, s, lambda = 0.005 and 50 Hz, two
+    ticks from d = d_c* = 2.5 cm cross the plane. *)
+
+(** Eq. 9 for J = (1, 1)^T: the explicit inverse of J J^T + lambda^2 I = [[1+l2, 1], [1, 1+l2]]. *)
+Definition eq9_qdot (lambda vx vy : R) : R :=
+  let l2 := lambda ^ 2 in let det := (1 + l2) ^ 2 - 1 in
+  1 * (((1 + l2) * vx - vy) / det) + 1 * ((- vx + (1 + l2) * vy) / det).
+
+Lemma eq9_qdot_value (lambda vx vy : R) : 0 < lambda ->
+  eq9_qdot lambda vx vy = (vx + vy) / (2 + lambda ^ 2).
+Proof.
+  intros Hl. unfold eq9_qdot. assert (0 < lambda ^ 2) by (apply pow_lt; lra).
+  field. split; nra.
+Qed.
+
+(** One tick: V_cmd = V_des + (- slow - push) v_hat, realised J qdot, d' = d - dt (v_hat . J qdot). *)
+Definition sliding_next (ds dc s lambda dt vx d : R) : R :=
+  let alpha := 0 in
+  let vcy := 0 + (- slow_term ds alpha d - push_term dc s d) in
+  let qd := eq9_qdot lambda vx vcy in
+  d - dt * (1 * qd).
+
+Theorem resolved_rate_turns_sliding_into_crossing :
+  let ds := / 10 in let dc := / 40 in let s := 1 in let lambda := / 200 in let dt := / 50 in
+  let d1 := sliding_next ds dc s lambda dt 2 dc in
+  0 < d1 < dc /\ sliding_next ds dc s lambda dt 2 d1 < 0.
+Proof.
+  intros ds dc s lambda dt d1.
+  assert (Hslow : forall d, slow_term ds 0 d = 0).
+  { intros d. unfold slow_term. destruct (Rle_dec 0 d); [|reflexivity].
+    destruct (Rlt_dec d ds); [|reflexivity]. destruct (Rle_dec 0 0); [ring|reflexivity]. }
+  assert (Hpush0 : push_term dc s dc = 0).
+  { unfold push_term. destruct (Rle_dec 0 dc); [|reflexivity]. destruct (Rlt_dec dc dc); [lra|reflexivity]. }
+  assert (Hd1 : d1 = / 40 - / 50 * (2 / (2 + (/ 200) ^ 2))).
+  { unfold d1, sliding_next. rewrite Hslow, Hpush0, eq9_qdot_value by (unfold lambda; lra).
+    unfold dc, dt, lambda. field. }
+  assert (Hrange : 0 < d1 < dc) by (rewrite Hd1; unfold dc; split; field_simplify; lra).
+  split; [exact Hrange|].
+  assert (Hpush1 : push_term dc s d1 = s * ((dc - d1) / dc) ^ 2).
+  { unfold push_term. destruct (Rle_dec 0 d1); [|lra]. destruct (Rlt_dec d1 dc); [reflexivity|lra]. }
+  unfold sliding_next. rewrite Hslow, Hpush1, eq9_qdot_value by (unfold lambda; lra).
+  rewrite Hd1. unfold dc, dt, s, lambda. field_simplify; lra.
+Qed.

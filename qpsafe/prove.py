@@ -75,6 +75,8 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("PaperLaw", "counterexample_weak_pushback", "s = 1 cm/s, alpha = 1 m/s: from 1 mm past the plane"),
     Theorem("PaperLaw", "paper_no_recovery_past_plane", "d < 0: eq. 12 adds nothing, d only falls"),
     Theorem("PaperLaw", "paper_edge_wedge_breach", "beside a keep-out edge: no footprint, V_cmd = V_des, into the box"),
+    Theorem("PaperLaw", "resolved_rate_turns_sliding_into_crossing",
+            "eq. 9 near a singular pose turns sliding along a plane (alpha = 0) into a crossing in two ticks"),
 )
 
 _FORBIDDEN = re.compile(r"\b(Admitted|admit|Axiom|Axioms|Conjecture|Parameter|Parameters)\b")
