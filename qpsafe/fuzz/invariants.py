@@ -310,7 +310,7 @@ def classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
     uncontrolled-point    a control point the mode's law does not consider (paper: not the endpoint);
     wedge                 the measured point lay in no footprint of that box's faces (edge/corner);
     pushed                another fixture's push-back (eq. 11) was acting on that tick;
-    joint-limits          the velocity scaling or a position stop changed q̇'s direction;
+    joint-limits          a joint's position stop clipped q̇, which changes the endpoint's direction;
     overshoot             a face of the box was acting, yet one tick's step was longer than the
                           distance left (eq. 10–11 at a finite α·dt).
     """
@@ -348,10 +348,10 @@ def classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
             others = sorted({planes.names[r] for r in planes.region[pushing & ~rows]})
             detail["pushed_by"] = others
             return _with(v, "pushed", detail)
-    scale = getattr(rec, "velocity_scale", 1.0)
+    detail["velocity_scale"] = float(getattr(rec, "velocity_scale", 1.0))
     clamped = getattr(rec, "position_clamped", None)
-    if scale < 1.0 or (clamped is not None and np.any(clamped)):
-        detail["velocity_scale"] = float(scale)
+    if clamped is not None and np.any(clamped):   # (the velocity scaling keeps the direction)
+        detail["clamped_joints"] = [int(i) + 1 for i in np.flatnonzero(clamped)]
         return _with(v, "joint-limits", detail)
     return _with(v, "overshoot", detail)
 

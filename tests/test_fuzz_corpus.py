@@ -1,0 +1,62 @@
+"""The committed corpus of counterexamples (tests/corpus/*.json), run as plain tests.
+
+* A paper-mode case is a documented breach of the literal law (docs/fuzzing.md): it must still
+  happen, with the same class, on the same tick, by the same amount.
+* The same case with every segment run in QP mode must breach nothing (QP mode closes it).
+* A QP-mode case is a regression test of a QP bug the campaigns found: it must breach nothing.
+  A case whose fix has not landed carries ``"xfail"`` (the reason) and is a strict xfail.
+"""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from qpsafe.fuzz.case import Case
+from qpsafe.fuzz.replay import run_case
+
+CORPUS = sorted((Path(__file__).parent / "corpus").glob("*.json"))
+PAPER = [p for p in CORPUS if json.loads(p.read_text())["mode"] == "paper"]
+QP = [p for p in CORPUS if json.loads(p.read_text())["mode"] == "qp"]
+
+
+def _param(path: Path):
+    reason = json.loads(path.read_text()).get("xfail")
+    marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+    return pytest.param(path, id=path.stem, marks=marks)
+
+
+def in_qp_mode(case: Case) -> Case:
+    segs = tuple(dataclasses.replace(s, mode="qp") for s in case.segments)
+    return dataclasses.replace(case, mode="qp", segments=segs, breach=None)
+
+
+def test_corpus_is_not_empty():
+    assert len(PAPER) >= 5
+
+
+@pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
+def test_paper_breach_still_happens(path):
+    case = Case.load(path)
+    expected = case.breach
+    assert expected is not None
+    found = [v for v in run_case(case).counting("paper") if v.key == expected["class"]
+             and v.point == expected["point"] and v.what == expected["what"]]
+    assert found, f"{path.name}: the documented {expected['class']} breach no longer happens"
+    v = found[0]
+    assert v.tick == expected["tick"]
+    assert v.amount == pytest.approx(expected["amount"], rel=1e-6, abs=1e-9)
+
+
+@pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
+def test_paper_breach_is_closed_in_qp_mode(path):
+    out = run_case(in_qp_mode(Case.load(path)))
+    assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
+
+
+if QP:  # (no QP-mode counterexample has been found so far: then there is nothing to run)
+    @pytest.mark.parametrize("path", [_param(p) for p in QP])
+    def test_qp_regression_case_is_safe(path):
+        out = run_case(Case.load(path))
+        assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
