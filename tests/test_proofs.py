@@ -77,3 +77,11 @@ def test_qpsafe_prove_command(capsys, monkeypatch):
     assert f"{len(THEOREMS)} theorems, all proved" in out and "clean build" in out
     for t in THEOREMS:
         assert t.name in out
+
+
+def test_qpsafe_prove_without_coq_says_how_to_get_it(capsys, monkeypatch):
+    from qpsafe.cli import main
+
+    monkeypatch.setattr(prove.shutil, "which", lambda tool: None)
+    assert main(["prove"]) == 1
+    assert "make proofs" in capsys.readouterr().out
