@@ -45,14 +45,20 @@ class Bounds:
     * ``tracking``: per joint, the arm realises s_i·q̇_i with s_i ∈ [1 − tracking, 1] (a servo that
       lags, never overshoots the command).
     * ``noise``: percept noise, |q̂_i − q_i| ≤ noise rad on what the controller is given.
+
+    The defaults fit QP mode's per-tick error budget E ≤ γ·m (docs/safety-case.md; γ·m = 2 mm on
+    the shipped set-ups): 1 % tracking lag is ≤ 1.3 mm of a 10 Hz tick at the MPL's ~1.3 m/s;
+    2e-4 rad is about one count of a 15-bit joint encoder (2π/2¹⁵ = 1.9e-4), ≤ 0.3 mm at the hand;
+    a known dt (jitter) costs nothing; an unknown hold-time error would be tracking error and is 0.
+    Campaigns beyond them (``qpsafe fuzz --tracking 0.1`` ...) test robustness, not the claim.
     """
 
     rate_min: float = 10.0
     rate_max: float = 500.0
     jitter: float = 0.2
     hold_error: float = 0.0
-    tracking: float = 0.1
-    noise: float = 0.0
+    tracking: float = 0.01
+    noise: float = 2e-4
 
     def check(self, seg: "Segment") -> None:
         bad = []

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ..config import MODES
+from .case import Bounds
 
 
 def add_parsers(sub) -> None:
@@ -22,6 +23,14 @@ def add_parsers(sub) -> None:
     f.add_argument("--shrink-seconds", type=float, default=20.0, help="bound on shrinking per round")
     f.add_argument("--no-variations", action="store_true", help="only the set-up as given (no extra boxes)")
     f.add_argument("--quiet", action="store_true", help="no progress display")
+    d = Bounds()
+    f.add_argument("--rate-min", type=float, default=d.rate_min, help=f"lowest tick rate, Hz (default {d.rate_min:g})")
+    f.add_argument("--rate-max", type=float, default=d.rate_max, help=f"highest tick rate, Hz (default {d.rate_max:g})")
+    f.add_argument("--jitter", type=float, default=d.jitter, help=f"relative dt jitter, known to the controller (default {d.jitter:g})")
+    f.add_argument("--tracking", type=float, default=d.tracking, help=f"relative tracking lag per joint (default {d.tracking:g})")
+    f.add_argument("--noise", type=float, default=d.noise, help=f"percept noise per joint, rad (default {d.noise:g})")
+    f.add_argument("--hold-error", type=float, default=d.hold_error,
+                   help=f"relative error of the true hold time, unknown to the controller (default {d.hold_error:g})")
     f.set_defaults(fn=_fuzz)
 
     r = sub.add_parser("replay", help="re-run a fuzz case (or every case of a fuzz report) and draw it")
@@ -43,8 +52,14 @@ def _fuzz(args: argparse.Namespace) -> int:
 
     from .campaign import run_campaign, write_report
 
+    from ..errors import ConfigError
+
     if args.workers < 1:
-        raise SystemExit("qpsafe fuzz: --workers must be ≥ 1")
+        raise ConfigError("--workers must be ≥ 1")
+    bounds = Bounds(args.rate_min, args.rate_max, args.jitter, args.hold_error, args.tracking, args.noise)
+    if not (0 < bounds.rate_min <= bounds.rate_max and 0 <= bounds.jitter < 1 and 0 <= bounds.hold_error < 1
+            and 0 <= bounds.tracking <= 1 and bounds.noise >= 0):
+        raise ConfigError(f"bounds out of range: {bounds}")
     console = Console(width=140)
     prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
                     TextColumn("{task.fields[info]}"), console=console, disable=args.quiet)
@@ -57,6 +72,7 @@ def _fuzz(args: argparse.Namespace) -> int:
 
         res = run_campaign(args.config, args.mode, args.time, seed=args.seed, db_dir=args.db,
                            workers=args.workers, scheduler=args.scheduler, shrink_seconds=args.shrink_seconds,
+                           bounds=bounds,
                            variations=not args.no_variations, on_progress=progress)
     print_result(console, res)
     if args.report:
