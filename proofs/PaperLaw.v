@@ -330,3 +330,51 @@ Proof.
   unfold sliding_next. rewrite Hslow, Hpush1, eq9_qdot_value by (unfold lambda; lra).
   rewrite Hd1. unfold dc, dt, s, lambda. field_simplify; lra.
 Qed.
+
+(** ** Summed reductions: one element's push-back is not slowed by another (breach class "pushed")
+
+    Two facing planes a gap apart along y: element A below (allowed side above it, v_hat_A = -y,
+    d_A = y - a) and element B above (allowed side below, v_hat_B = +y, d_B = b - y).  Every
+    alpha_e is taken from the same V_des (Sec. II-C), so with V_des = 0 neither slows anything and
+    V_cmd_y = push_A(d_A) - push_B(d_B): A's push-back drives the point toward B unchecked by B's
+    slow-down. *)
+Definition two_planes_next (dc s dt dA dB : R) : R :=
+  let vy := push_term dc s dA - push_term dc s dB in dB - dt * vy.
+
+Theorem paper_pushed_across :
+  let dc := / 40 in let s := 1 in let dt := / 50 in
+  two_planes_next dc s dt 0 (/ 80) = - / 400.
+Proof.
+  intros dc s dt. unfold two_planes_next, push_term, dc, s, dt.
+  destruct (Rle_dec 0 0); [|lra]. destruct (Rlt_dec 0 (/ 40)); [|lra].
+  destruct (Rle_dec 0 (/ 80)); [|lra]. destruct (Rlt_dec (/ 80) (/ 40)); [|lra].
+  field.
+Qed.
+
+(** And the condition that rules it out for two facing planes with V_des = 0: s dt <= d_c*/2. *)
+Theorem two_planes_step_safe (dc s dt dA dB : R) :
+  0 < dc -> 0 <= s -> 0 <= dt -> s * dt <= dc / 2 -> 0 <= dA -> 0 <= dB ->
+  0 <= two_planes_next dc s dt dA dB.
+Proof.
+  intros Hdc Hs Hdt Hsd HA HB. unfold two_planes_next.
+  assert (HpA : push_term dc s dA <= s).
+  { unfold push_term. destruct (Rle_dec 0 dA); [|lra]. destruct (Rlt_dec dA dc); [|lra].
+    assert (0 <= (dc - dA) / dc <= 1).
+    { split; unfold Rdiv.
+      - apply Rmult_le_pos; [lra|left; apply Rinv_0_lt_compat; lra].
+      - apply Rmult_le_reg_r with dc; [lra|]. rewrite Rmult_assoc, Rinv_l; lra. }
+    assert (((dc - dA) / dc) ^ 2 <= 1) by nra. nra. }
+  unfold push_term at 2. destruct (Rle_dec 0 dB); [|lra]. destruct (Rlt_dec dB dc).
+  - (* B pushes back: r_B = 1 - dB/dc, so s (1 - r_B^2) <= 2 s dB/dc *)
+    replace ((dc - dB) / dc) with (1 - dB / dc) by (field; lra).
+    assert (Hx : 0 <= dB / dc <= 1).
+    { split; unfold Rdiv.
+      - apply Rmult_le_pos; [lra|left; apply Rinv_0_lt_compat; lra].
+      - apply Rmult_le_reg_r with dc; [lra|]. rewrite Rmult_assoc, Rinv_l; lra. }
+    set (x := dB / dc) in *.
+    assert (HdB : dB = x * dc) by (unfold x; field; lra).
+    rewrite HdB.
+    assert (dt * s * (2 * x) <= x * dc) by nra.
+    nra.
+  - nra.
+Qed.

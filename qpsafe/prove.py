@@ -75,6 +75,9 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("PaperLaw", "counterexample_weak_pushback", "s = 1 cm/s, alpha = 1 m/s: from 1 mm past the plane"),
     Theorem("PaperLaw", "paper_no_recovery_past_plane", "d < 0: eq. 12 adds nothing, d only falls"),
     Theorem("PaperLaw", "paper_edge_wedge_breach", "beside a keep-out edge: no footprint, V_cmd = V_des, into the box"),
+    Theorem("PaperLaw", "paper_pushed_across",
+            "summed reductions: A's push-back drives the point across B (seated d_c*, s, 50 Hz: 1.25 cm -> -2.5 mm)"),
+    Theorem("PaperLaw", "two_planes_step_safe", "two facing planes, V_des = 0: s dt <= d_c*/2 rules that out"),
     Theorem("PaperLaw", "resolved_rate_turns_sliding_into_crossing",
             "eq. 9 near a singular pose turns sliding along a plane (alpha = 0) into a crossing in two ticks"),
 )
