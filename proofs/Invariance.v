@@ -243,3 +243,29 @@ Proof.
   - intros j. rewrite Rabs_Ropp. auto.
   - simpl. lra.
 Qed.
+
+(** ** Between ticks, along the chord
+
+    The theorems above hold at the ticks.  Along the straight chord between two ticks' points the
+    face that the keep-out row kept at both ends keeps the whole chord outside the box (d is affine
+    in p), and a keep-in box, being convex, contains the chord.  (The arm's real path between
+    ticks is an arc, not the chord: its deviation is what E_lin bounds at the tick.) *)
+Definition lerp (p p' : V3) (t : R) : V3 := vadd (vscale (1 - t) p) (vscale t p').
+
+Lemma dist_lerp f p p' t : dist f (lerp p p' t) = (1 - t) * dist f p + t * dist f p'.
+Proof. destruct f as [[nx ny nz] b], p, p'. unfold dist, lerp, dot, vadd, vscale; simpl. ring. Qed.
+
+Theorem keep_out_chord (b : Box) (f : Face) (p p' : V3) :
+  In f (faces_out b) -> 0 <= dist f p -> 0 <= dist f p' ->
+  forall t, 0 <= t <= 1 -> ~ in_open_box b (lerp p p' t).
+Proof.
+  intros Hf H0 H1 t Ht. apply out_box_faces. exists f. split; [exact Hf|].
+  rewrite dist_lerp. nra.
+Qed.
+
+Theorem keep_in_chord (b : Box) (p p' : V3) :
+  in_box b p -> in_box b p' -> forall t, 0 <= t <= 1 -> in_box b (lerp p p' t).
+Proof.
+  intros H0 H1 t Ht. apply in_box_faces. intros f Hf. rewrite dist_lerp.
+  pose proof (proj1 (in_box_faces b p) H0 f Hf). pose proof (proj1 (in_box_faces b p') H1 f Hf). nra.
+Qed.

@@ -47,6 +47,8 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Invariance", "keep_in_invariant", "keep-in box: all six face rows every tick => p_k in the box for all k"),
     Theorem("Invariance", "keep_out_invariant",
             "keep-out box: the row of the face of largest signed distance, re-chosen each tick => p_k never inside"),
+    Theorem("Invariance", "keep_out_chord", "the face kept at both ticks keeps the whole chord between them outside the box"),
+    Theorem("Invariance", "keep_in_chord", "a keep-in box contains the chord between two ticks inside it"),
     Theorem("Invariance", "joint_limit_invariant", "joint position row qdot dt <= gamma (q_max - q - m) => q_k <= q_max"),
     Theorem("Errors", "linearisation_error", "|d(q + qdot dt) - d(q) - grad d . qdot dt| <= K h^2 (mean value theorem)"),
     Theorem("Errors", "budget_invariant",
