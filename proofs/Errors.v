@@ -5,7 +5,7 @@
 
         D_{k+1} = D_k - a_k + e_k,    e_k = e_lin + e_grad + e_track        (and d_hat = D + zeta)
 
-    - e_lin: linearisation over one tick — proven below ([linearisation_error]): at most K h^2
+    - e_lin: linearisation over one tick — proven below ([linearisation_error_half]): at most K h^2 / 2
       where h = |qdot| dt and K bounds how fast the directional derivative of d changes along the
       step (a Lipschitz constant of q -> n^T J(q); for a unit normal, that of the Jacobian).
     - e_grad: the row's g is computed (numpy, Pinocchio) from the measured state, not the true
@@ -45,6 +45,36 @@ Proof.
   nra.
 Qed.
 
+(** The sharper bound, K h^2 / 2, from the mean value theorem applied to
+    psi(t) = phi t - phi' 0 t -+ (K h^2 / 2) t^2. *)
+Theorem linearisation_error_half : Rabs (phi 1 - phi 0 - phi' 0) <= K * h ^ 2 / 2.
+Proof.
+  set (L := K * h ^ 2).
+  assert (Hq : forall sg t, derivable_pt_lim (fun t => phi' 0 * t + sg * (L / 2) * t ^ 2) t
+                              (phi' 0 + sg * L * t)).
+  { intros sg t.
+    replace (phi' 0 + sg * L * t) with (phi' 0 * 1 + sg * (L / 2) * (INR 2 * t ^ Init.Nat.pred 2))
+      by (simpl; field).
+    apply (derivable_pt_lim_plus (fun t => phi' 0 * t) (fun t => sg * (L / 2) * t ^ 2)).
+    - apply (derivable_pt_lim_scal id (phi' 0) t 1). apply derivable_pt_lim_id.
+    - apply (derivable_pt_lim_scal (fun t => t ^ 2) (sg * (L / 2)) t). apply derivable_pt_lim_pow. }
+  assert (Hpsi : forall sg c, 0 <= c <= 1 ->
+             derivable_pt_lim (fun t => phi t - (phi' 0 * t + sg * (L / 2) * t ^ 2)) c
+                              (phi' c - (phi' 0 + sg * L * c))).
+  { intros sg c Hc.
+    apply (derivable_pt_lim_minus phi (fun t => phi' 0 * t + sg * (L / 2) * t ^ 2)).
+    - apply phi_derivable. exact Hc.
+    - apply Hq. }
+  destruct (MVT_cor2 _ _ 0 1 Rlt_0_1 (Hpsi 1)) as (c1 & E1 & Hc1).
+  destruct (MVT_cor2 _ _ 0 1 Rlt_0_1 (Hpsi (-1))) as (c2 & E2 & Hc2).
+  pose proof (gradient_lipschitz_along_step c1 ltac:(lra)) as B1.
+  pose proof (gradient_lipschitz_along_step c2 ltac:(lra)) as B2.
+  apply abs_le_inv in B1. apply abs_le_inv in B2.
+  replace (K * c1 * h ^ 2) with (L * c1) in B1 by (unfold L; ring).
+  replace (K * c2 * h ^ 2) with (L * c2) in B2 by (unfold L; ring).
+  simpl in E1, E2. apply abs_le. split; lra.
+Qed.
+
 End Linearisation.
 
 (** ** The error budget of one row (trajectory form) *)
@@ -77,8 +107,8 @@ Qed.
 
 End Budget.
 
-(** The linearisation hypothesis of the budget, from the proven bound: E_lin = K H^2 when every
-    tick's step satisfies the hypotheses of [linearisation_error] with h_k <= H. *)
+(** The linearisation hypothesis of the budget, from the proven bound: E_lin = K H^2 / 2 when
+    every tick's step satisfies the hypotheses of [linearisation_error_half] with h_k <= H. *)
 Corollary linearisation_budget (phi phi' : nat -> R -> R) (K H : R) (h : nat -> R)
     (D Dpred a_true : nat -> R) :
   0 <= K ->
@@ -86,11 +116,12 @@ Corollary linearisation_budget (phi phi' : nat -> R -> R) (K H : R) (h : nat -> 
   (forall k t, 0 <= t <= 1 -> Rabs (phi' k t - phi' k 0) <= K * t * h k ^ 2) ->
   (forall k, 0 <= h k <= H) ->
   (forall k, phi k 0 = D k /\ phi k 1 = Dpred k /\ phi' k 0 = - a_true k) ->
-  forall k, Rabs (Dpred k - (D k - a_true k)) <= K * H ^ 2.
+  forall k, Rabs (Dpred k - (D k - a_true k)) <= K * H ^ 2 / 2.
 Proof.
   intros HK Hd HL Hh Hphi k. destruct (Hphi k) as (E0 & E1 & E2).
   replace (Dpred k - (D k - a_true k)) with (phi k 1 - phi k 0 - phi' k 0)
     by (rewrite E0, E1, E2; ring).
-  eapply Rle_trans; [apply (linearisation_error (phi k) (phi' k) K (h k)); auto|].
-  destruct (Hh k). apply Rmult_le_compat_l; [exact HK|]. apply pow_incr. lra.
+  eapply Rle_trans; [apply (linearisation_error_half (phi k) (phi' k) K (h k)); auto|].
+  destruct (Hh k). unfold Rdiv. apply Rmult_le_compat_r; [lra|].
+  apply Rmult_le_compat_l; [exact HK|]. apply pow_incr. lra.
 Qed.
