@@ -108,18 +108,22 @@ def test_accept_implies_exact_row(args):
 
 
 def near_boundary(rnd: random.Random, tight: bool):
-    """Inputs in range whose exact row is within a few ulps of equality (γ = 1, m = 0: rhs = d)."""
+    """Inputs in range whose exact row is within a few ulps (tight) or a few eps of equality.
+
+    Half the cases use γ = 1, m = 0 (rhs = d exactly), half a random γ and m with d = m + S·dt/γ.
+    """
     n = rnd.randint(1, C.max_terms)
     g = [rnd.uniform(-C.g_abs_max, C.g_abs_max) for _ in range(n)]
     q = [rnd.uniform(-C.qdot_abs_max, C.qdot_abs_max) for _ in range(n)]
     dt = rnd.choice([C.dt_min, C.dt_max, rnd.uniform(C.dt_min, C.dt_max)])
     exact = sum((Q(a) * Q(b) for a, b in zip(g, q)), Q(0)) * Q(dt)
-    d = float(exact)
+    gamma, m = (1.0, 0.0) if rnd.random() < 0.5 else (rnd.uniform(0.05, C.gamma_max), rnd.uniform(C.m_min, C.m_max))
+    d = float(Q(m) + exact / Q(gamma))
     for _ in range(rnd.randint(0, 3) if tight else 0):
         d = math.nextafter(d, -math.inf)
     if not tight:
         d += rnd.choice([-1, 1]) * rnd.uniform(0.5, 4) * C.eps
-    return g, q, dt, max(-C.d_abs_max, min(C.d_abs_max, d)), 0.0, 1.0
+    return g, q, dt, max(-C.d_abs_max, min(C.d_abs_max, d)), m, gamma
 
 
 def test_near_boundary_accept_implies_exact_row():
@@ -152,11 +156,11 @@ def test_a_clear_margin_is_accepted():
     """Not a vacuous monitor: an exact margin of 2 eps or more is always accepted."""
     rnd = random.Random(9)
     for _ in range(5000):
-        g, q, dt, _, _, _ = near_boundary(rnd, tight=True)
+        g, q, dt, _, m, gamma = near_boundary(rnd, tight=True)
         exact = sum((Q(a) * Q(b) for a, b in zip(g, q)), Q(0)) * Q(dt)
-        d = math.nextafter(float(exact + 2 * Q(C.eps)), math.inf)
+        d = math.nextafter(float(Q(m) + (exact + 2 * Q(C.eps)) / Q(gamma)), math.inf)
         if abs(d) <= C.d_abs_max:
-            assert row_holds(g, q, dt, d, 0.0, 1.0)
+            assert row_holds(g, q, dt, d, m, gamma)
 
 
 EDGE_G = [-C.g_abs_max, -1.0, -0.0, 0.0, 5e-324, 1.0, C.g_abs_max]
