@@ -239,7 +239,7 @@ def _qp_section(r: _Reader) -> QPParams:
     gamma = r.positive("gamma", d.gamma)
     if gamma > 1.0:
         r.fail("gamma", f"must be in (0, 1], got {gamma!r}")
-    margin = r.positive("margin", d.margin, allow_zero=True)
+    margin = r.positive("margin", d.margin)   # > 0: it also bounds the path between two ticks
     if margin > 1.0:
         r.fail("margin", f"must be ≤ 1 m (the monitor's proven range), got {margin!r}")
     joint_margin = r.positive("joint_margin", np.rad2deg(d.joint_margin), allow_zero=True)

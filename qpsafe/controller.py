@@ -135,8 +135,12 @@ class SafetyController:
     def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None) -> np.ndarray:
         """QP mode: barrier QP → monitor → fallback / recovery (qpsafe.qpmode, docs/qp.md)."""
         qp = self.qp
-        pos, jac = self.arm.kinematics(q, qp.frames)
-        out = qp.tick(q, v_des, dt, pos, jac)
+        try:
+            pos, jac = self.arm.kinematics(q, qp.frames)
+            out = qp.tick(q, v_des, dt, pos, jac)
+        except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
+            log.exception("qpsafe: QP mode failed")
+            return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")
         qdot = out.qdot
         if not np.all(np.isfinite(qdot)):   # cannot happen (the monitor rejects NaN); kept as a guard
             return self._stop(q, v_des, "non-finite joint command")

@@ -23,12 +23,34 @@ import pinocchio as pin
 
 from .arm import Arm
 from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, eq9_hessian, make_solver
-from .monitor import CONSTANTS, Clearances, TickRows, first_failing_row, row_dt, static_in_range
+from .monitor import CONSTANTS, Clearances, TickRows, first_failing_row, row_dt
 
 log = logging.getLogger("qpsafe")
 
 BISECTIONS = 16       # nonlinear fallback: bisection steps on s
+PATH_PIECES = 16      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
+
+
+def reach_bound(arm: Arm, frame_ids: list[int]) -> float:
+    """An upper bound on |∂p_c/∂q_i| over every control point c and joint i, any q (metres/rad).
+
+    For a revolute joint it is the distance of p_c from the joint's axis, at most the length of the
+    kinematic chain from the base to c: the sum of the joint placements' and the frame's offsets. A
+    prismatic joint moves the point at unit rate, hence at least 1.
+    """
+    m = arm.model
+    out = 0.0
+    for fid in frame_ids:
+        f = m.frames[fid]
+        j, length = f.parentJoint, float(np.linalg.norm(f.placement.translation))
+        while j > 0:
+            length += float(np.linalg.norm(m.jointPlacements[j].translation))
+            j = m.parents[j]
+        out = max(out, length)
+    if any("P" in m.joints[j].shortname().replace("JointModel", "") for j in range(1, m.njoints)):
+        out = max(out, 1.0)
+    return out
 
 
 @dataclass(frozen=True)
@@ -82,6 +104,9 @@ class QPMode:
         self.m_list = self.rows.m.tolist()
         self.vmax_list = self.vmax.tolist()
         self.vbox = self.vmax * (1.0 - 1e-7)           # the QP's velocity box, inside the monitor's
+        self.reach = reach_bound(arm, [c.frame_id for c in points])
+        c = CONSTANTS
+        self._m_ok = bool(n <= c.max_terms and ((self.M >= c.m_min) & (self.M <= c.m_max)).all())
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
@@ -97,8 +122,38 @@ class QPMode:
         """True clearance of every (point, fixture) pair (qpsafe.monitor.Clearances layout)."""
         return self.clear_map.of(P)
 
-    def _clear(self, q_next: np.ndarray) -> bool:
-        return self.clear_map.all_clear(self.positions(q_next))
+    def _clear(self, q: np.ndarray, x: np.ndarray, dt: float, c0: np.ndarray) -> bool:
+        """The nonlinear check over the whole tick, q + τ·x·dt for τ ∈ [0, 1] (not only τ = 1).
+
+        Every control point moves at most D = dt · reach · ‖x‖₁ along its path during the tick
+        (|∂p/∂q_i| ≤ reach for a revolute joint), and each clearance is 1-Lipschitz in the point.
+        With N equal pieces, a point between two samples is within D/(2N) of one of them, so the
+        whole path is clear if every clearance is ≥ D/(2N) at τ = 0 (c0) and at τ = j/N, j = 1..N.
+        N = 1, 2, 4, ..., 16 is tried; far from every fixture N = 1 (one FK) settles it. A pair
+        already breached now (c0 < 0, recovery only) must instead not be worse at τ = 1.
+        """
+        D = dt * self.reach * float(np.abs(x).sum())
+        ok0 = c0 >= 0.0
+        healthy = bool(ok0.all())
+        samples: dict[int, np.ndarray] = {}
+        N = 1
+        while N <= PATH_PIECES:
+            half = D / (2 * N)
+            if (c0[ok0] >= half).all():
+                good = True
+                for j in range(N, 0, -1):
+                    key = j * (PATH_PIECES // N)
+                    c = samples.get(key)
+                    if c is None:
+                        c = samples[key] = self.clear_map.of(self.positions(q + x * (dt * j / N)))
+                    clear = c.min(initial=np.inf) >= half if healthy else (c[ok0] >= half).all()
+                    if not clear:
+                        good = False
+                        break
+                if good:
+                    return healthy or bool((samples[PATH_PIECES][~ok0] >= c0[~ok0]).all())
+            N *= 2
+        return False
 
     # -- one tick -------------------------------------------------------------------------------------
     def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray, jac: np.ndarray) -> QPOutcome:
@@ -135,15 +190,20 @@ class QPMode:
         finite = bool(np.isfinite(x).all())
 
         d_face, d_up, d_down = D[:R], D[R:R + n], D[R + n:]
-        static_ok = static_in_range(rows.G, d_face, rows.m, d_up, d_down, p.joint_margin, dtr, gamma)
+        static_ok = self._m_ok and bool(np.abs(D).max() <= dmax) and bool(
+            rows.count == 0 or np.abs(rows.G).max() <= CONSTANTS.g_abs_max) and (
+            CONSTANTS.dt_min <= dtr <= CONSTANTS.dt_max and CONSTANTS.gamma_min <= gamma <= CONSTANTS.gamma_max)
+        # = static_in_range(rows.G, d_face, rows.m, d_up, d_down, m_j, dtr, γ), with the margins'
+        # range (fixed at start-up) checked once in __init__ (tests/test_qp_controller.py compares)
         trows = TickRows(rows.G.tolist(), d_face.tolist(), self.m_list, d_up.tolist(), d_down.tolist(),
                          p.joint_margin, self.vmax_list, dtr, gamma, static_ok, n)
         if safe:
-            return self._safe_path(q, x, finite, res, trows, h, dtr, p_end)
+            return self._safe_path(q, x, finite, res, trows, h, dtr, p_end, P)
         return self._recovery(q, x, finite, res, trows, zero_ok, h, P, dtr, p_end)
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
-    def _safe_path(self, q, x, finite, res, trows: TickRows, h, dt, p_end) -> QPOutcome:
+    def _safe_path(self, q, x, finite, res, trows: TickRows, h, dt, p_end, P) -> QPOutcome:
+        c0 = self.clear_map.of(P)
         why = None
         if not res.ok:
             why = f"solver: {res.status}"
@@ -156,13 +216,13 @@ class QPMode:
         if why is None:
             fail = first_failing_row(trows, x.tolist())
             if fail is None:
-                if self._clear(q + x * dt):
+                if self._clear(q, x, dt, c0):
                     return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations,
                                      self._slack(h, x, dt), p_end)
-                why = "nonlinear check: a fixture breached at q + q̇·dt"
+                why = "nonlinear check: a fixture breached on the way to q + q̇·dt"
             else:
                 why = f"linear check: {fail}"
-        s = self._largest_scale(q, x, trows, h, dt)
+        s = self._largest_scale(q, x, trows, h, dt, c0)
         qdot = x * s if s > 0 else np.zeros(self.n)
         log.info("qpsafe: QP fallback (s = %.3g): %s", s, why)
         return QPOutcome(qdot, "fallback", why, s, res.status, res.iterations, self._slack(h, qdot, dt), p_end)
@@ -171,7 +231,7 @@ class QPMode:
         """g·q̇·dt of every row (faces, joint up, joint down), numpy."""
         return np.concatenate((self.rows.G @ x, x, -x)) * dt
 
-    def _largest_scale(self, q, x, trows: TickRows, h, dt) -> float:
+    def _largest_scale(self, q, x, trows: TickRows, h, dt, c0) -> float:
         """Largest s ∈ [0, 1] with s·x passing the linear rows (row_holds) and the nonlinear check.
 
         In a safe state every row accepts s = 0 and the rows are linear in s, so the numpy bound
@@ -189,11 +249,11 @@ class QPMode:
             return 0.0
         s *= 1.0 - 1e-12
         for _ in range(HALVINGS):
-            if not self._clear(q + x * (s * dt)):
+            if not self._clear(q, x * s, dt, c0):
                 lo, hi = 0.0, s
                 for _ in range(BISECTIONS):
                     mid = 0.5 * (lo + hi)
-                    if self._clear(q + x * (mid * dt)):
+                    if self._clear(q, x * mid, dt, c0):
                         lo = mid
                     else:
                         hi = mid
@@ -219,12 +279,12 @@ class QPMode:
                        trows.m, [trows.m_joint if not ok_up[i] else trows.d_up[i] for i in range(n)],
                        [trows.m_joint if not ok_down[i] else trows.d_down[i] for i in range(n)],
                        trows.m_joint, trows.vmax, trows.dt, trows.gamma, trows.static_ok, trows.n)
-        floor = np.minimum(self.clearances(P), 0.0)
+        c0 = self.clearances(P)
 
         def accept(v: np.ndarray) -> bool:
             if not np.isfinite(v).all() or first_failing_row(rec, v.tolist()) is not None:
                 return False
-            return bool(np.all(self.clearances(self.positions(q + v * dt)) >= floor))
+            return self._clear(q, v, dt, c0)
 
         if finite and res.ok and accept(x):
             return QPOutcome(x.copy(), "recovery", why + "; barrier QP", 1.0, res.status, res.iterations,

@@ -63,7 +63,7 @@ def test_gamma_out_of_range(write_config):
 
 
 def test_margin_out_of_range(write_config):
-    bad(write_config, None, "\n[qp]\nmargin = -0.1\n", "qp.margin", "≥ 0")
+    bad(write_config, None, "\n[qp]\nmargin = 0\n", "qp.margin", "> 0")
     bad(write_config, None, "\n[qp]\nmargin = 2.0\n", "qp.margin", "≤ 1 m")
 
 

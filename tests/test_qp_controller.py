@@ -63,6 +63,14 @@ def independent_check(ctl, q, qd, dt):
                 assert dn >= d0 - 1e-12, (cp.frame, d0, dn)
             if d0 >= m0 + cp.radius:
                 intrusion = max(intrusion, m0 + cp.radius - dn)
+    # ... and on the way there: the joint-space path q + τ q̇ dt bends the task-space path
+    for tau in (0.25, 0.5, 0.75):
+        qt = q + qd * (tau * dt)
+        for cp in cfg.control_points:
+            x0, xt = arm.position(q, cp.frame), arm.position(qt, cp.frame)
+            for b in cfg.keepouts:
+                if face_distance_max(x0, b) >= cp.radius:
+                    breach = max(breach, cp.radius - face_distance_max(xt, b))
     qp_record.WORST["ticks checked"] += 1
     qp_record.note("breach at q + q̇·dt (m)", breach)
     assert breach <= 0.0, breach                   # no fixture breached that was not already
@@ -227,7 +235,7 @@ def test_joint_limit_against_a_face(write_config, arm, rng):
 def test_singular_pose_is_finite_and_safe(write_config, arm, rng):
     q = np.zeros(arm.nq)
     q[0] = np.deg2rad(90)                      # arm straight out forward: J loses rank along x
-    q[3] = 1e-3                                # (the elbow's limit is 0: stay just inside it)
+    q[3] = 0.01                                # (the elbow's limit is 0: stay just inside it and its margin)
     p = arm.endpoint(q)
     cfg = make(write_config, "").cfg
     cfg = dataclasses.replace(cfg, workspace=Box("workspace", p - 0.3, p + 0.05 + [0.3, 0, 0]))
@@ -332,3 +340,42 @@ def test_elbow_and_wrist_points_are_guarded(write_config, arm):
             assert closest < 0.0                 # the literal law guards the hand only
         else:
             assert closest >= 0.04               # the elbow's radius is kept
+
+
+def test_internal_error_is_a_stop_not_an_exception(seated_qp, monkeypatch):
+    ctl = qpsafe.SafetyController(seated_qp.cfg, mode="qp")
+
+    def boom(*a):
+        raise RuntimeError("solver crashed")
+
+    monkeypatch.setattr(ctl.qp.rows, "build", boom)
+    qd = ctl.step(ctl.cfg.start_q, np.array([0.1, 0.0, 0.0]), 0.02)
+    assert np.all(qd == 0) and ctl.last.path == "stop" and "solver crashed" in ctl.last.fault
+
+
+def test_tick_range_check_equals_static_in_range(seated_qp, rng):
+    """QP mode's inlined once-per-tick range check is qpsafe.monitor.static_in_range."""
+    from qpsafe import qpmode
+    from qpsafe.monitor import static_in_range
+
+    seen = []
+    real = qpmode.TickRows
+
+    def spy(*a):
+        seen.append(a)
+        return real(*a)
+
+    ctl = seated_qp
+    m = ctl.qp
+    qpmode.TickRows = spy
+    try:
+        for q in workspace_states(ctl, rng, 50):
+            for dt in (0.0005, 0.02, 0.125):
+                seen.clear()
+                ctl.step(q, rng.uniform(-1, 1, 3), dt)
+                G, d, mm, du, dd, mj, vmax, dtr, gamma, ok, n = seen[0]
+                assert ok == static_in_range(np.array(G), np.array(d), np.array(mm), np.array(du),
+                                             np.array(dd), mj, dtr, gamma)
+    finally:
+        qpmode.TickRows = real
+    assert m.rows.count > 0

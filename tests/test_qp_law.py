@@ -43,7 +43,7 @@ def test_controller_in_open_space_commands_eq9(write_config, arm, rng):
         max = [2.0, 2.0, 2.0]
         [qp]
         gamma = 1.0
-        margin = 0.0
+        margin = 0.01
         time_budget_ms = 10000.0
     """)
     ctl = qpsafe.SafetyController(qpsafe.load_config(path))

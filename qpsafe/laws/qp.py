@@ -49,7 +49,7 @@ class QPParams:
 
     gamma: float = 0.1            # γ ∈ (0, 1]: fraction of the remaining distance one tick may use
     margin: float = 0.02          # m, metres, kept from every fixture (plus each control point's radius)
-    joint_margin: float = 0.0     # radians kept from the Table I limits
+    joint_margin: float = 0.0017453292519943296  # radians (0.1°) kept from the Table I limits
     solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
     max_iterations: int = 200     # solver iteration budget
     time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
@@ -235,7 +235,10 @@ def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.nd
     lo = (zb < -1e-9) & (x - lb < tol)
     k = int(act.sum() + up.sum() + lo.sum())
     if k == 0:
-        xp = np.linalg.solve(H, -g)
+        try:
+            xp = np.linalg.solve(H, -g)
+        except np.linalg.LinAlgError:
+            return x
     elif k > n:
         return x
     else:
