@@ -303,6 +303,17 @@ def _segment_hits_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarr
 
 
 def classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
+    """The breach class; in QP mode the branch that produced q̇ is part of it (``kind/path/...``):
+    the proven claim is about the "qp" and "fallback" branches from a safe state, "recovery" is not."""
+    out = _classify(v, tick, checker)
+    path = getattr(tick.record, "path", None)
+    if tick.mode == "qp" and path:
+        return Violation(out.kind, out.what, out.point, out.amount, out.tick, out.t, out.tau, out.mode,
+                         f"{path}/{out.mechanism}", out.detail)
+    return out
+
+
+def _classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
     """Name the mechanism of a fixture breach from what the controller saw on the breaching tick.
 
     between-ticks/tunnel  both tick ends clear, the chord between them crosses the box (a thin box);

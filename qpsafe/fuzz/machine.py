@@ -137,14 +137,14 @@ class FuzzMachine(RuleBasedStateMachine):
         self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
 
     def _found(self, found: list[Violation]) -> None:
+        """The example ends at its first violating tick; the deepest violation there is its class
+        (chosen whatever is known, so that a saved example replays as the same class anywhere)."""
         self.done = True
-        counting = [v for v in found if v.mode == self.spec.mode and v.key not in self.spec.known]
-        if not counting:
-            for v in found:
-                k = v.key if v.mode == self.spec.mode else f"other-mode:{v.mode}:{v.key}"
-                STATS.quiet[k] = STATS.quiet.get(k, 0) + 1
+        v = max(found, key=lambda x: (x.kind in ("keepout", "workspace"), x.amount))
+        if v.mode != self.spec.mode or v.key in self.spec.known:
+            k = v.key if v.mode == self.spec.mode else f"other-mode:{v.mode}:{v.key}"
+            STATS.quiet[k] = STATS.quiet.get(k, 0) + 1
             return
-        v = max(counting, key=lambda x: x.amount)
         case = Case(**{**self.case.__dict__, "segments": tuple(self.segments), "breach": v.to_json()})
         if STATS.first_found is None:
             STATS.first_found = time.perf_counter()
