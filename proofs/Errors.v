@@ -77,6 +77,80 @@ Qed.
 
 End Linearisation.
 
+(** ** Between ticks: the dip of the arc below the chord (proven)
+
+    Along the joint-space segment q + t Delta, t in [0, 1], the distance phi t is at least the
+    chord (1 - t) phi 0 + t phi 1 minus (K h^2 / 2) t (1 - t) <= K h^2 / 8, when phi' is
+    K h^2-Lipschitz on [0, 1] (the same constant as above, now between any two points). *)
+Section Arc.
+
+Variables phi phi' : R -> R.
+Variables K h : R.
+Hypothesis phi_derivable : forall t, 0 <= t <= 1 -> derivable_pt_lim phi t (phi' t).
+Hypothesis gradient_lipschitz_on_step :
+  forall s t, 0 <= s <= 1 -> 0 <= t <= 1 -> Rabs (phi' t - phi' s) <= K * h ^ 2 * Rabs (t - s).
+
+Theorem arc_dip (t : R) : 0 <= t <= 1 ->
+  (1 - t) * phi 0 + t * phi 1 - K * h ^ 2 / 2 * (t * (1 - t)) <= phi t.
+Proof.
+  intros Ht. set (L := K * h ^ 2).
+  set (chord := phi 1 - phi 0).
+  (* psi t = phi t - phi 0 - chord t + L/2 t (1 - t); psi 0 = psi 1 = 0, psi' nonincreasing *)
+  set (psi := fun t => phi t - (phi 0 + chord * t - L / 2 * (t * (1 - t)))).
+  set (psi' := fun t => phi' t - (chord - L / 2 * (1 - 2 * t))).
+  assert (Hd : forall c, 0 <= c <= 1 -> derivable_pt_lim psi c (psi' c)).
+  { intros c Hc. unfold psi, psi'.
+    apply (derivable_pt_lim_minus phi (fun t => phi 0 + chord * t - L / 2 * (t * (1 - t)))).
+    - apply phi_derivable. exact Hc.
+    - replace (chord - L / 2 * (1 - 2 * c))
+        with (0 + chord * 1 - L / 2 * (1 * (1 - c) + c * (0 - 1))) by ring.
+      apply (derivable_pt_lim_minus (fun t => phi 0 + chord * t) (fun t => L / 2 * (t * (1 - t)))).
+      + apply (derivable_pt_lim_plus (fct_cte (phi 0)) (fun t => chord * t)).
+        * apply derivable_pt_lim_const.
+        * apply (derivable_pt_lim_scal id chord c 1). apply derivable_pt_lim_id.
+      + apply (derivable_pt_lim_scal (fun t => t * (1 - t)) (L / 2) c).
+        apply (derivable_pt_lim_mult id (fun t => 1 - t)).
+        * apply derivable_pt_lim_id.
+        * apply (derivable_pt_lim_minus (fct_cte 1) id). apply derivable_pt_lim_const.
+          apply derivable_pt_lim_id. }
+  assert (Hmono : forall a b, 0 <= a <= b -> b <= 1 -> psi' b <= psi' a).
+  { intros a b Hab Hb. unfold psi'.
+    pose proof (gradient_lipschitz_on_step a b ltac:(lra) ltac:(lra)) as H.
+    rewrite (Rabs_right (b - a)) in H by lra. apply abs_le_inv in H. fold L in H. lra. }
+  assert (H0 : psi 0 = 0) by (unfold psi; ring).
+  assert (H1 : psi 1 = 0) by (unfold psi, chord; ring).
+  enough (0 <= psi t) by (unfold psi, chord in H; lra).
+  destruct (Req_dec t 0) as [->|Ht0]; [lra|].
+  destruct (Req_dec t 1) as [->|Ht1]; [lra|].
+  destruct (MVT_cor2 psi psi' 0 t ltac:(lra) ltac:(intros; apply Hd; lra)) as (a & Ea & Ha).
+  destruct (MVT_cor2 psi psi' t 1 ltac:(lra) ltac:(intros; apply Hd; lra)) as (b & Eb & Hb).
+  pose proof (Hmono a b ltac:(lra) ltac:(lra)) as Hab.
+  rewrite H0 in Ea. rewrite H1 in Eb.
+  (* psi t = psi' a t and - psi t = psi' b (1 - t), psi' b <= psi' a *)
+  assert (Htt : 0 <= t * (1 - t)) by nra.
+  assert (E1 : psi t * (1 - t) = psi' a * (t * (1 - t)))
+    by (replace (psi t) with (psi' a * t) by lra; ring).
+  assert (E2 : - psi t * t = psi' b * (t * (1 - t)))
+    by (replace (psi t) with (- (psi' b * (1 - t))) by lra; ring).
+  assert (psi' b * (t * (1 - t)) <= psi' a * (t * (1 - t))) by (apply Rmult_le_compat_r; lra).
+  lra.
+Qed.
+
+Corollary arc_min (t : R) : 0 <= K -> 0 <= t <= 1 ->
+  Rmin (phi 0) (phi 1) - K * h ^ 2 / 8 <= phi t.
+Proof.
+  intros HK Ht. pose proof (arc_dip t Ht) as H.
+  assert (HL : 0 <= K * h ^ 2) by (apply Rmult_le_pos; [exact HK|apply pow2_ge_0]).
+  assert (Hq : t * (1 - t) <= / 4) by (pose proof (pow2_ge_0 (t - / 2)); nra).
+  assert (Hm0 : Rmin (phi 0) (phi 1) <= phi 0) by apply Rmin_l.
+  assert (Hm1 : Rmin (phi 0) (phi 1) <= phi 1) by apply Rmin_r.
+  assert (Hc : Rmin (phi 0) (phi 1) <= (1 - t) * phi 0 + t * phi 1) by nra.
+  assert (K * h ^ 2 / 2 * (t * (1 - t)) <= K * h ^ 2 / 8) by nra.
+  lra.
+Qed.
+
+End Arc.
+
 (** ** The error budget of one row (trajectory form) *)
 Section Budget.
 

@@ -54,6 +54,8 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Errors", "linearisation_error_half", "the same, sharper: <= K h^2 / 2"),
     Theorem("Errors", "budget_invariant",
             "E_lin + E_grad + E_track + gamma Z <= gamma m (named hypotheses) => true distance >= 0 for all k"),
+    Theorem("Errors", "arc_dip", "between ticks, d along the joint-space segment >= chord - (K h^2/2) t (1 - t)"),
+    Theorem("Errors", "arc_min", "so d along the segment >= min(d_k, d(q_k + qdot dt)) - K h^2 / 8"),
     Theorem("Errors", "linearisation_budget", "E_lin = K H^2 / 2 from per-tick step bounds h_k <= H"),
     Theorem("Monitor", "monitor_row_sound",
             "binary64 row_holds accepts (any eps in [2^-45, 1]) => (sum g_i qdot_i) dt <= gamma (d - m)"),
