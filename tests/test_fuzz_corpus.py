@@ -2,9 +2,11 @@
 
 * A paper-mode case is a documented breach of the literal law (docs/fuzzing.md): it must still
   happen, with the same class, on the same tick, by the same amount.
-* The same case with every segment run in QP mode must breach nothing (QP mode closes it).
-* A QP-mode case is a regression test of a QP bug the campaigns found: it must breach nothing.
-  A case whose fix has not landed carries ``"xfail"`` (the reason) and is a strict xfail.
+* The same case with every segment run in QP mode, on today's set-up file, must breach nothing
+  (QP mode closes it).
+* A QP-mode case is a regression test of a QP bug the campaigns found: on today's set-up file
+  (a fix may be a shipped setting) it must breach nothing. A case whose fix has not landed
+  carries ``"xfail"`` (the reason) and is a strict xfail: the day it passes, drop the field.
 """
 
 import dataclasses
@@ -51,12 +53,14 @@ def test_paper_breach_still_happens(path):
 
 @pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
 def test_paper_breach_is_closed_in_qp_mode(path):
-    out = run_case(in_qp_mode(Case.load(path)))
+    out = run_case(in_qp_mode(Case.load(path)).with_current_config())
     assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
 
 
 if QP:  # (no QP-mode counterexample has been found so far: then there is nothing to run)
     @pytest.mark.parametrize("path", [_param(p) for p in QP])
     def test_qp_regression_case_is_safe(path):
-        out = run_case(Case.load(path))
+        case = Case.load(path)
+        assert case.breach is not None   # what it once breached, and by how much
+        out = run_case(case.with_current_config())
         assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]

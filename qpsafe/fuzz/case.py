@@ -117,6 +117,17 @@ class Case:
     def build_config(self) -> Config:
         return config_with(base_config(self.config_path, self.config_toml), self.extra_keepouts)
 
+    def with_current_config(self) -> "Case":
+        """The same case on today's text of its set-up file (when the file is still there).
+
+        A case keeps the set-up text it was found with (a documented paper-mode breach keeps its
+        meaning); a regression test of a fix asks about today's set-up, shipped fix included.
+        """
+        path = Path(self.config_path) if Path(self.config_path).is_absolute() else ROOT / self.config_path
+        if not path.is_file():
+            return self
+        return dataclasses.replace(self, config_toml=path.read_text())
+
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(self.to_json(with_breach=False), sort_keys=True).encode()).hexdigest()[:12]
 
