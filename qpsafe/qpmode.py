@@ -16,18 +16,20 @@ docs/qp.md has the argument; the tick record (``path``, ``why``) says which bran
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
 from .arm import Arm
-from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, eq9_hessian, make_solver
+from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, SolveResult, eq9_hessian, make_solver
 from .monitor import CONSTANTS, Clearances, TickRows, first_failing_row, row_dt
 
 log = logging.getLogger("qpsafe")
 
 BISECTIONS = 16       # nonlinear fallback: bisection steps on s
+UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
 PATH_PIECES = 16      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
 
@@ -185,7 +187,7 @@ class QPMode:
         np.minimum(self.vbox, (h[R:R + n] - TIGHTEN) / dtr, out=self.ub)
         np.maximum(-self.vbox, (TIGHTEN - h[R + n:]) / dtr, out=self.lb)
         np.maximum(self.ub, self.lb, out=self.ub)      # a joint outside both ways: no empty box
-        res = self.solver.solve(self.H, self.g, rows.G, self.u, self.lb, self.ub)
+        res = self._solve(rows.G)
         x = np.asarray(res.x, float)
         finite = bool(np.isfinite(x).all())
 
@@ -200,6 +202,20 @@ class QPMode:
         if safe:
             return self._safe_path(q, x, finite, res, trows, h, dtr, p_end, P)
         return self._recovery(q, x, finite, res, trows, zero_ok, h, P, dtr, p_end)
+
+    def _solve(self, G: np.ndarray) -> SolveResult:
+        """The QP's optimum. Shortcut first: the unconstrained minimiser (eq. 9) is the optimum
+        whenever it meets every row and bound (a convex QP), which is most ticks away from the
+        fixtures; only otherwise is the solver called (and warm-started from its last answer)."""
+        t0 = time.perf_counter()
+        try:
+            xf = np.linalg.solve(self.H, -self.g)
+        except np.linalg.LinAlgError:
+            xf = None
+        if xf is not None and (xf <= self.ub).all() and (xf >= self.lb).all() and (
+                self.R == 0 or (G @ xf <= self.u).all()):
+            return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
+        return self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
     def _safe_path(self, q, x, finite, res, trows: TickRows, h, dt, p_end, P) -> QPOutcome:

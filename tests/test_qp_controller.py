@@ -277,18 +277,18 @@ def test_solver_failure_goes_to_the_fallback(seated_qp, monkeypatch):
     ctl = qpsafe.SafetyController(seated_qp.cfg, mode="qp")
     q = ctl.cfg.start_q
     for x, status in ((np.full(7, np.nan), "exception: boom"), (np.full(7, 3.0), "PROXQP_MAX_ITER_REACHED")):
-        monkeypatch.setattr(ctl.qp.solver, "solve", lambda *a, x=x, s=status: SolveResult(x, False, s, 0, 0.0))
+        monkeypatch.setattr(ctl.qp, "_solve", lambda *a, x=x, s=status: SolveResult(x, False, s, 0, 0.0))
         qd = ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02)
         assert ctl.last.path == "fallback" and status in ctl.last.why
         independent_check(ctl, q, qd, 0.02)
     # a solver that says "solved" but returns a row-breaking answer: the monitor catches it
-    monkeypatch.setattr(ctl.qp.solver, "solve", lambda *a: SolveResult(np.full(7, 2.0), True, "PROXQP_SOLVED", 1, 0.0))
+    monkeypatch.setattr(ctl.qp, "_solve", lambda *a: SolveResult(np.full(7, 2.0), True, "PROXQP_SOLVED", 1, 0.0))
     q2 = q.copy()
     qd = ctl.step(q2, np.array([0.3, 0.0, 0.0]), 0.1)
     assert ctl.last.path == "fallback" and ctl.last.fallback_scale < 1
     independent_check(ctl, q2, qd, 0.1)
     # over the time budget
-    monkeypatch.setattr(ctl.qp.solver, "solve", lambda *a: SolveResult(np.zeros(7), True, "PROXQP_SOLVED", 1, 1.0))
+    monkeypatch.setattr(ctl.qp, "_solve", lambda *a: SolveResult(np.zeros(7), True, "PROXQP_SOLVED", 1, 1.0))
     ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02)
     assert ctl.last.path == "fallback" and "budget" in ctl.last.why
 

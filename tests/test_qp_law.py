@@ -140,3 +140,25 @@ def test_rows_are_vhat_J_and_keepout_face_is_the_farthest(arm, rng):
                 # the chosen face's distance is > 0 exactly when the point is outside the box
                 assert (rows.d[r] > 0) == (box.signed_distance(P[i]) > 0)
         np.testing.assert_allclose(rows.m, [0.02] * 6 + [0.02, 0.02, 0.07, 0.07])
+
+
+def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
+    """When eq. 9 meets every row and bound QP mode skips the solver: ProxSuite agrees with it."""
+    from qpsafe.qpmode import UNCONSTRAINED
+
+    ctl = qpsafe.SafetyController(seated, mode="qp")
+    m = ctl.qp
+    took = solved = 0
+    q = seated.start_q.copy()
+    for k in range(300):
+        v = rng.uniform(-0.6, 0.6, 3)
+        qd = ctl.step(q, v, 0.02)
+        if ctl.last.solver_status == UNCONSTRAINED:
+            took += 1
+            ref = m.solver.solve(m.H, m.g, m.rows.G, m.u, m.lb, m.ub)
+            assert ref.ok
+            np.testing.assert_allclose(qd, ref.x, atol=1e-6, rtol=0)
+        elif ctl.last.path == "qp":
+            solved += 1
+        q = q + qd * 0.02
+    assert took > 30 and solved > 30
