@@ -110,8 +110,9 @@ def forbidden_uses(text: str) -> list[str]:
     return _FORBIDDEN.findall(strip_comments(text))
 
 
-def sources(root: Path = PROOFS) -> list[Path]:
+def sources(root: Path | None = None) -> list[Path]:
     """The .v files listed in _CoqProject, in order."""
+    root = root or PROOFS
     lines = (root / "_CoqProject").read_text().split()
     return [root / x for x in lines if x.endswith(".v")]
 
@@ -130,11 +131,12 @@ def _need(tool: str) -> str:
 _TIMED = re.compile(r"^(\w+)\.vo \(real: ([0-9.]+)", re.M)
 
 
-def build(root: Path = PROOFS, clean: bool = False) -> tuple[float, dict[str, float]]:
+def build(root: Path | None = None, clean: bool = False) -> tuple[float, dict[str, float]]:
     """coq_makefile + make in proofs/ (``clean``: remove every build output first).
 
     Returns the seconds taken and, per module compiled this time, its coqc seconds (TIMED=1).
     """
+    root = root or PROOFS
     _need("coq_makefile")
     _need("coqc")
     gen = ["coq_makefile", "-f", "_CoqProject", "-o", "Makefile.coq"]
@@ -168,11 +170,12 @@ def parse_assumptions(output: str) -> list[set[str] | None]:
     return blocks
 
 
-def assumptions(theorems: tuple[Theorem, ...] = THEOREMS, root: Path = PROOFS) -> dict[str, set[str]]:
+def assumptions(theorems: tuple[Theorem, ...] = THEOREMS, root: Path | None = None) -> dict[str, set[str]]:
     """``Print Assumptions`` of each theorem (built proofs needed): full name -> axiom names.
 
     The theorems are split over one coqc process per CPU (each answer takes about half a second).
     """
+    root = root or PROOFS
     coqc = _need("coqc")
     jobs = max(1, min(os.cpu_count() or 1, len(theorems)))
     chunks = [theorems[i::jobs] for i in range(jobs)]

@@ -67,16 +67,25 @@ def test_print_assumptions_only_standard_axioms(assumptions, t):
     assert axioms <= STANDARD_AXIOMS, axioms - STANDARD_AXIOMS
 
 
-def test_qpsafe_prove_command(capsys, monkeypatch):
+def test_qpsafe_prove_command(capsys, monkeypatch, tmp_path):
+    """`qpsafe prove --clean -v` on a copy of proofs/ (a clean build must not disturb the tree)."""
+    import shutil
+
     from qpsafe.cli import main
 
+    copy = tmp_path / "proofs"
+    copy.mkdir()
+    for f in [PROOFS / "_CoqProject", *PROOFS.glob("*.v")]:
+        shutil.copy(f, copy / f.name)
+    monkeypatch.setattr(prove, "PROOFS", copy)
     monkeypatch.setenv("COLUMNS", "300")   # rich: a table wide enough for whole names
     rc = main(["prove", "--clean", "-v"])
     out = capsys.readouterr().out
     assert rc == 0
     assert f"{len(THEOREMS)} theorems, all proved" in out and "clean build" in out
+    assert sorted(p.stem for p in copy.glob("*.vo")) == sorted(p.stem for p in copy.glob("*.v"))
     for t in THEOREMS:
-        assert t.name in out
+        assert t.name in out and t.statement[:40] in out
 
 
 def test_qpsafe_prove_without_coq_says_how_to_get_it(capsys, monkeypatch):
