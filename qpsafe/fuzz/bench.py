@@ -80,7 +80,7 @@ def run_bench(configs: list[str], ticks: int = 3000, budget: float = 60.0, seeds
     for cfg in configs:
         times = []
         for s in range(seeds):
-            res = run_campaign(cfg, "paper", budget, seed=s, shrink_seconds=2.0)
+            res = run_campaign(cfg, "paper", budget, seed=s, shrink_seconds=2.0, stop_on_breach=True)
             times.append((res.first_breach_seconds, res.first_report_seconds,
                           sorted({b["class"] for b in res.breaches})))
         first[cfg] = times

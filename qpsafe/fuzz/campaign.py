@@ -299,11 +299,13 @@ class CampaignResult:
 def run_campaign(config: str | Path, mode: str, seconds: float, *, seed: int = 0, db_dir: str | Path | None = None,
                  workers: int = 1, scheduler: str | None = None, bounds: Bounds | None = None,
                  shrink_seconds: float = 20.0, variations: bool = True, known: frozenset[str] = frozenset(),
+                 stop_on_breach: bool = False,
                  on_progress: Callable[[CampaignResult, float], None] | None = None) -> CampaignResult:
     """Search ``config`` in ``mode`` for ``seconds`` (then finish the rounds in flight).
 
     ``known``: breach classes not to report (open bugs pinned elsewhere); they are counted in
-    ``quiet``, and the search goes on looking for other classes.
+    ``quiet``, and the search goes on looking for other classes. ``stop_on_breach``: submit no new
+    round once a breach has come back (the benchmark's time to first breach).
     """
     logging.getLogger("qpsafe").setLevel(logging.ERROR)
     spec = spec_for(config, mode, bounds=bounds or Bounds(), variations=variations)
@@ -351,7 +353,7 @@ def run_campaign(config: str | Path, mode: str, seconds: float, *, seed: int = 0
     try:
         while True:
             left = seconds - (time.perf_counter() - t0)
-            while left > 0.5 and len(pending) < ex.slots:
+            while left > 0.5 and len(pending) < ex.slots and not (stop_on_breach and found):
                 budget = min(max(left / 2, 2.0), 15.0)
                 r = Round(replace(spec, known=frozenset(found) | known), seed * 1_000_003 + n, max(5, int(rate * budget)),
                           min(shrink_seconds, max(2.0, left)), dict(snapshot))
