@@ -234,7 +234,7 @@ def load_config(path: str | Path) -> Config:
 
 def _qp_section(r: _Reader) -> QPParams:
     """[qp]: every key optional, defaults in QPParams (docs/config.md, docs/qp.md)."""
-    r.only({"gamma", "margin", "joint_margin", "solver", "max_iterations", "time_budget_ms", "tolerance"})
+    r.only({"gamma", "margin", "joint_margin", "solver", "max_iterations", "time_budget_ms", "tolerance", "polish"})
     d = QPParams()
     gamma = r.positive("gamma", d.gamma)
     if gamma > 1.0:
@@ -258,7 +258,7 @@ def _qp_section(r: _Reader) -> QPParams:
         r.fail("tolerance", f"must be ≤ 1e-6, got {tol!r}")
     return QPParams(gamma=gamma, margin=margin, joint_margin=float(np.deg2rad(joint_margin)), solver=solver,
                     max_iterations=r.integer("max_iterations", d.max_iterations),
-                    time_budget=budget * 1e-3, eps_abs=tol)
+                    time_budget=budget * 1e-3, eps_abs=tol, polish=r.boolean("polish", d.polish))
 
 
 def _control_points(top: _Reader, path: Path, raw: Any, qp: QPParams) -> tuple[ControlPointConfig, ...]:

@@ -29,6 +29,7 @@ solver = "daqp"
 max_iterations = 50
 time_budget_ms = 0.5
 tolerance = 1e-10
+polish = true
 
 [[control_point]]
 frame = "endpoint"
@@ -39,7 +40,7 @@ radius = 0.03
 workspace = false
 """))
     assert cfg.controller.mode == "qp"
-    assert cfg.qp == QPParams(0.3, 0.01, np.deg2rad(2.0), "daqp", 50, 0.0005, 1e-10)
+    assert cfg.qp == QPParams(0.3, 0.01, np.deg2rad(2.0), "daqp", 50, 0.0005, 1e-10, True)
     assert cfg.control_points[1].frame == "frame7" and not cfg.control_points[1].workspace
     ctl = qpsafe.SafetyController(cfg)
     assert ctl.mode == "qp" and ctl.qp.rows.count == 6 + 2
@@ -126,3 +127,7 @@ def test_control_point_unknown_frame(write_config):
     cfg = qpsafe.load_config(write_config(BASE_TOML + '\n[[control_point]]\nframe = "knee"\n'))
     with pytest.raises(qpsafe.ConfigError, match="control_point 'knee'.*no frame"):
         qpsafe.SafetyController(cfg)
+
+
+def test_polish_flag(write_config):
+    bad(write_config, None, "\n[qp]\npolish = 1\n", "qp.polish", "true or false")

@@ -12,9 +12,10 @@ from qpsafe.laws.resolved_rate import joint_velocity
 BACKENDS = [s for s in ("daqp", "quadprog", "osqp", "proxqp") if s in qpsolvers.available_solvers]
 
 
-def test_unconstrained_qp_is_eq9(arm, rng):
+@pytest.mark.parametrize("params", [QPParams(polish=True), QPParams(eps_abs=1e-12)], ids=["polish", "tight"])
+def test_unconstrained_qp_is_eq9(arm, rng, params):
     n = arm.nq
-    qp = ProxQP(n, 2, QPParams())
+    qp = ProxQP(n, 2, params)
     H, g = np.zeros((n, n)), np.zeros(n)
     C = rng.normal(size=(2, n))
     for _ in range(200):
@@ -72,10 +73,13 @@ def random_feasible(rng, n=7, m=12):
     return H, g, C, u, lb, ub
 
 
+@pytest.mark.parametrize("params", [QPParams(polish=True), QPParams(eps_abs=1e-12)], ids=["polish", "tight"])
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_proxsuite_agrees_with_qpsolvers(backend, rng):
+def test_proxsuite_agrees_with_qpsolvers(backend, rng, params):
+    """The cross-check settings: ProxSuite polished, or at eps_abs 1e-12 (the default 1e-9 answer
+    is within eps_abs/λ² of the optimum, here 1e-5 rad/s: see the next test)."""
     assert BACKENDS, "no qpsolvers backend installed"
-    prox = ProxQP(7, 12, QPParams())
+    prox = ProxQP(7, 12, params)
     other = QpSolversQP(backend, 7, 12, QPParams())
     active = declined = 0
     for _ in range(100):
@@ -91,6 +95,19 @@ def test_proxsuite_agrees_with_qpsolvers(backend, rng):
         active += int(np.any(C @ a.x > u - 1e-7) or np.any(a.x > ub - 1e-7) or np.any(a.x < lb + 1e-7))
     assert declined <= (3 if backend == "proxqp" else 0)
     assert active > 30                      # the constraints do bind, on many problems
+
+
+def test_default_proxsuite_answer_is_near_optimal_and_feasible(rng):
+    prox = ProxQP(7, 12, QPParams())
+    worst = 0.0
+    for _ in range(100):
+        H, g, C, u, lb, ub = random_feasible(rng)
+        a = prox.solve(H, g, C, u, lb, ub)
+        b = qpsolvers.solve_qp(H, g, C, u, lb=lb, ub=ub, solver="quadprog")
+        assert a.ok
+        worst = max(worst, float(np.abs(a.x - b).max()))
+        assert np.all(C @ a.x <= u + 1e-8) and np.all(a.x <= ub + 1e-8) and np.all(a.x >= lb - 1e-8)
+    assert worst < 1e-3      # eps_abs / λ_min(H) = 1e-9 / 1e-4 = 1e-5, with room
 
 
 def test_unknown_backend():
@@ -148,6 +165,7 @@ def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
 
     ctl = qpsafe.SafetyController(seated, mode="qp")
     m = ctl.qp
+    exact = ProxQP(m.n, m.R, QPParams(polish=True))
     took = solved = 0
     q = seated.start_q.copy()
     for k in range(300):
@@ -155,7 +173,7 @@ def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
         qd = ctl.step(q, v, 0.02)
         if ctl.last.solver_status == UNCONSTRAINED:
             took += 1
-            ref = m.solver.solve(m.H, m.g, m.rows.G, m.u, m.lb, m.ub)
+            ref = exact.solve(m.H, m.g, m.rows.G, m.u, m.lb, m.ub)
             assert ref.ok
             np.testing.assert_allclose(qd, ref.x, atol=1e-6, rtol=0)
         elif ctl.last.path == "qp":

@@ -53,7 +53,8 @@ class QPParams:
     solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
     max_iterations: int = 200     # solver iteration budget
     time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
-    eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0), then polished
+    eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
+    polish: bool = False          # refine ProxSuite's answer on its active set (exact, ~20-35 µs)
 
 
 @dataclass(frozen=True)
@@ -182,6 +183,7 @@ class ProxQP:
         self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.l = np.full(n_in, -INF)
         self._ready = False
+        self.polish = p.polish
 
     def solve(self, H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray,
               lb: np.ndarray, ub: np.ndarray) -> SolveResult:
@@ -213,7 +215,7 @@ class ProxQP:
         info = qp.results.info
         ok = info.status == self._solved
         x = qp.results.x
-        if ok:
+        if ok and self.polish:
             x = polish(H, g, C, u, lb, ub, x, qp.results.z)
         return SolveResult(x, ok, info.status.name, iters, time.perf_counter() - t0)
 
