@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import threading
+import time
 from pathlib import Path
 
 from ..config import MODES
@@ -51,6 +53,7 @@ def _fuzz(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .campaign import run_campaign, write_report
+    from .machine import STATS
 
     from ..errors import ConfigError
 
@@ -66,14 +69,34 @@ def _fuzz(args: argparse.Namespace) -> int:
     with prog:
         task = prog.add_task(f"fuzz {Path(args.config).name} · {args.mode}", total=args.time, info="starting")
 
-        def progress(res, elapsed):
-            prog.update(task, completed=min(elapsed, args.time),
-                        info=f"{res.examples} examples · {res.ticks} ticks · {len(res.breaches)} breach classes")
+        state = {"classes": 0, "examples": 0, "ticks": 0, "done": False}
+        t0 = time.perf_counter()
 
-        res = run_campaign(args.config, args.mode, args.time, seed=args.seed, db_dir=args.db,
-                           workers=args.workers, scheduler=args.scheduler, shrink_seconds=args.shrink_seconds,
-                           bounds=bounds,
-                           variations=not args.no_variations, on_progress=progress)
+        def show():
+            ex, tk = state["examples"], state["ticks"]
+            if args.workers == 1 and not args.scheduler:   # rounds run here: live counters
+                ex, tk = max(ex, STATS.examples - e0), max(tk, STATS.ticks - k0)
+            prog.update(task, completed=min(time.perf_counter() - t0, args.time),
+                        info=f"{ex} examples · {tk} ticks · {state['classes']} breach classes")
+
+        def progress(res, elapsed):
+            state.update(classes=len(res.breaches), examples=res.examples, ticks=res.ticks)
+            show()
+
+        def ticker():
+            while not state["done"]:
+                show()
+                time.sleep(0.5)
+
+        e0, k0 = STATS.examples, STATS.ticks
+        threading.Thread(target=ticker, daemon=True).start()
+        try:
+            res = run_campaign(args.config, args.mode, args.time, seed=args.seed, db_dir=args.db,
+                               workers=args.workers, scheduler=args.scheduler, shrink_seconds=args.shrink_seconds,
+                               bounds=bounds,
+                               variations=not args.no_variations, on_progress=progress)
+        finally:
+            state["done"] = True
     print_result(console, res)
     if args.report:
         write_report(args.report, res)
