@@ -124,7 +124,7 @@ class QPMode:
         """True clearance of every (point, fixture) pair (qpsafe.monitor.Clearances layout)."""
         return self.clear_map.of(P)
 
-    def _clear(self, q: np.ndarray, x: np.ndarray, dt: float, c0: np.ndarray) -> bool:
+    def _clear(self, q: np.ndarray, x: np.ndarray, dt: float, c0: np.ndarray | None) -> bool:
         """The nonlinear check over the whole tick, q + τ·x·dt for τ ∈ [0, 1] (not only τ = 1).
 
         Every control point moves at most D = dt · reach · ‖x‖₁ along its path during the tick
@@ -133,15 +133,21 @@ class QPMode:
         whole path is clear if every clearance is ≥ D/(2N) at τ = 0 (c0) and at τ = j/N, j = 1..N.
         N = 1, 2, 4, ..., 16 is tried; far from every fixture N = 1 (one FK) settles it. A pair
         already breached now (c0 < 0, recovery only) must instead not be worse at τ = 1.
+        c0 = None stands for a safe state, where every clearance is ≥ qp.margin (each is a row's
+        d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius).
         """
         D = dt * self.reach * float(np.abs(x).sum())
-        ok0 = c0 >= 0.0
-        healthy = bool(ok0.all())
+        if c0 is None:
+            healthy, ok0, low = True, None, self.p.margin
+        else:
+            ok0 = c0 >= 0.0
+            healthy = bool(ok0.all())
+            low = float(c0[ok0].min(initial=np.inf))
         samples: dict[int, np.ndarray] = {}
         N = 1
         while N <= PATH_PIECES:
             half = D / (2 * N)
-            if (c0[ok0] >= half).all():
+            if low >= half:
                 good = True
                 for j in range(N, 0, -1):
                     key = j * (PATH_PIECES // N)
@@ -219,7 +225,7 @@ class QPMode:
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
     def _safe_path(self, q, x, finite, res, trows: TickRows, h, dt, p_end, P) -> QPOutcome:
-        c0 = self.clear_map.of(P)
+        c0 = None            # safe state: every clearance ≥ qp.margin (see _clear)
         why = None
         if not res.ok:
             why = f"solver: {res.status}"
