@@ -155,7 +155,10 @@ def _paths(ctl: SafetyController, qs: np.ndarray, vs: np.ndarray, dt: float) -> 
 
 
 def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
-    """Median µs of each stage of the QP tick (stages timed by wrapping them; one pass)."""
+    """Mean µs per tick of each stage of the QP tick (stages timed by wrapping them; one pass).
+
+    Means, so that the stages add up to the whole tick's mean; the whole tick's median follows.
+    """
     from . import qpmode
 
     dt = 1.0 / cfg.controller.rate
@@ -175,23 +178,33 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
     saved = qpmode.first_failing_row
     ctl.arm.kinematics = wrap("kinematics (Pinocchio, all points)", ctl.arm.kinematics)  # type: ignore[method-assign]
     m.rows.build = wrap("barrier rows (faces, max-face choice)", m.rows.build)  # type: ignore[method-assign]
-    m.solver.solve = wrap("ProxSuite update + solve + polish", m.solver.solve)  # type: ignore[method-assign]
-    m._clear = wrap("monitor: FK at q + q̇·dt, clearances", m._clear)  # type: ignore[method-assign]
+    m._solve = wrap("QP answer: eq. 9 shortcut check, else the solver", m._solve)  # type: ignore[method-assign]
+    m.solver.solve = wrap("  of which ProxSuite update + solve", m.solver.solve)  # type: ignore[method-assign]
+    m._clear = wrap("monitor: FK along the tick, clearances", m._clear)  # type: ignore[method-assign]
     qpmode.first_failing_row = wrap("monitor: row_holds on every row", saved)
-    per: dict[str, list[float]] = {}
+    names = ["kinematics (Pinocchio, all points)", "barrier rows (faces, max-face choice)",
+             "QP answer: eq. 9 shortcut check, else the solver", "  of which ProxSuite update + solve",
+             "monitor: row_holds on every row", "monitor: FK along the tick, clearances"]
+    per: dict[str, list[float]] = {k: [] for k in names}
+    called = 0
     try:
         for q, v in zip(qs, vs):
             acc.clear()
             t0 = clock()
             ctl.step(q, v, dt)
             total = (clock() - t0) / 1000.0
-            for k, t in acc.items():
-                per.setdefault(k, []).append(t)
-            per.setdefault("rest (input checks, QP data, record)", []).append(total - sum(acc.values()))
-            per.setdefault("whole tick", []).append(total)
+            called += "  of which ProxSuite update + solve" in acc
+            for k in names:
+                per[k].append(acc.get(k, 0.0))
+            inner = sum(v for k, v in acc.items() if not k.startswith("  "))
+            per.setdefault("rest (input checks, QP data, record)", []).append(total - inner)
+            per.setdefault("whole tick (mean)", []).append(total)
     finally:
         qpmode.first_failing_row = saved
-    return {k: float(np.median(v)) for k, v in per.items()}
+    out = {k: float(np.mean(v)) for k, v in per.items()}
+    out["whole tick (median)"] = float(np.median(per["whole tick (mean)"]))
+    out[f"ticks that called the solver: {called} of {len(qs)}"] = float("nan")
+    return out
 
 
 def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None = None) -> None:
@@ -213,13 +226,13 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     console = Console(width=130)
     console.print(table)
     if ref is None:
-        console.print("pink is not installed: `pip install -e '.[bench]'` (make bench does it)")
+        console.print("pink is not installed: `pip install -e '.[bench]'` (make bench does it)", markup=False)
     if paths:
         console.print("QP mode paths on this trajectory: " + ", ".join(f"{k} {v}" for k, v in sorted(paths.items())))
     if stages:
-        st = Table(title="where the QP tick's time goes (median µs per stage, separate pass)")
+        st = Table(title="where the QP tick's time goes (mean µs per tick, separate pass)")
         st.add_column("stage")
-        st.add_column("median", justify="right")
+        st.add_column("µs", justify="right")
         for k, v in stages.items():
-            st.add_row(k, f"{v:.1f}")
+            st.add_row(k, "" if v != v else f"{v:.1f}")
         console.print(st)
