@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv
 
 from .arm import Arm
 from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, SolveResult, eq9_hessian, make_solver
@@ -214,10 +215,11 @@ class QPMode:
         whenever it meets every row and bound (a convex QP), which is most ticks away from the
         fixtures; only otherwise is the solver called (and warm-started from its last answer)."""
         t0 = time.perf_counter()
-        try:
-            xf = np.linalg.solve(self.H, -self.g)
-        except np.linalg.LinAlgError:
-            xf = None
+        _, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
+        if info == 0:
+            xf = -xf
+        else:
+            xf = None                               # H not positive definite: leave it to the solver
         if xf is not None and (xf <= self.ub).all() and (xf >= self.lb).all() and (
                 self.R == 0 or (G @ xf <= self.u).all()):
             return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
