@@ -189,6 +189,17 @@ Proof.
     + replace 1 with (bpow radix2 0) by reflexivity. apply bpow_le. lia.
 Qed.
 
+(** The recovery monitor's rows for a violated element (qpsafe.qpmode): row_holds with d = m, i.e.
+    g.qdot.dt <= -eps in floats.  Accepted, the command does not move toward the element to
+    first order: (sum g_i qdot_i) dt <= 0. *)
+Corollary recovery_row_sound (g q : list R) (dt m gamma : R) :
+  in_range g q dt m m gamma ->
+  row_accepts g q dt m m gamma eps -> dot_ex 0 (combine g q) * dt <= 0.
+Proof.
+  intros Hr Hacc. pose proof (monitor_row_sound_constants g q dt m m gamma Hr Hacc) as H.
+  unfold row_exact in H. lra.
+Qed.
+
 (** The monitor's callers clamp d into [-d_abs_max, d_abs_max] and raise dt to dt_min
     (qpsafe.monitor.clamp_distance, row_dt).  Lowering d is sound: *)
 Lemma row_exact_d_mono (g q : list R) (dt d d' m gamma : R) :

@@ -62,6 +62,7 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Monitor", "monitor_row_sound_constants", "the same at eps = 2^-40 over the ranges of proofs/constants.toml"),
     Theorem("Binary64", "row_holds64_sound",
             "the same on Flocq's IEEE 754 binary64 (finite inputs in range): no overflow, infinity or NaN on the way"),
+    Theorem("Monitor", "recovery_row_sound", "recovery rows (d = m) accepted => (sum g_i qdot_i) dt <= 0: not toward the element"),
     Theorem("Monitor", "row_exact_d_mono", "clamping d down keeps an accepted row sound"),
     Theorem("Monitor", "row_exact_dt_mono", "raising dt keeps it sound when the sum or gamma (d - m) is >= 0"),
     Theorem("Fallback", "max_scale_passes", "s* = min(1, min_{a>0} r/a) is in [0, 1] and passes every row (r >= 0)"),
