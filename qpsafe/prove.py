@@ -69,6 +69,8 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Fallback", "max_scale_largest", "every s in [0, 1] passing every row is <= s*"),
     Theorem("Fallback", "zero_command_accepted", "binary64: qdot = 0 is accepted iff 0 <= fl(fl(gamma fl(d - m)) - eps)"),
     Theorem("Fallback", "fallback_passes_every_row", "safe state => the fallback's command passes every row (binary64)"),
+    Theorem("Sampling", "sampled_path_clear",
+            "nonlinear check: clearance >= D/(2N) at tau = j/N, j = 0..N, D-Lipschitz path => clear for all tau in [0, 1]"),
     Theorem("Safety", "monitored_invariant",
             "monitor accepts every tick, inputs in range, error budget => true distance >= 0 for all k"),
     Theorem("Safety", "fallback_exact_rows", "safe state => the fallback's command satisfies every exact row"),
