@@ -98,3 +98,12 @@ def test_dask_cluster_shares_the_database(tmp_path):
     again = run_campaign(CONFIGS / "lying.toml", "paper", 0.1, seed=6, db_dir=db, shrink_seconds=1.0)
     from_db = {b["class"] for b in again.breaches if b["source"] == "database"}
     assert from_db and from_db <= found | {b["class"] for b in again.breaches}
+
+
+def test_bad_arguments_exit_2(tmp_path, capsys):
+    assert main(["fuzz", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--time", "1",
+                 "--workers", "0", "--quiet"]) == 2
+    assert main(["fuzz", "--config", str(tmp_path / "missing.toml"), "--mode", "qp", "--time", "1", "--quiet"]) == 2
+    (tmp_path / "bad.json").write_text('{"format": "something else"}')
+    assert main(["replay", str(tmp_path / "bad.json")]) == 2
+    assert "not a fuzz case" in capsys.readouterr().err

@@ -316,7 +316,8 @@ def classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
 def _classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
     """Name the mechanism of a fixture breach from what the controller saw on the breaching tick.
 
-    between-ticks/tunnel  both tick ends clear, the chord between them crosses the box (a thin box);
+    between-ticks/tunnel  both tick ends clear, the chord between them crosses the box (a thin box
+                          stepped over, or a corner cut);
     between-ticks/arc     both ends clear, only the curved joint-space path dips in;
     uncontrolled-point    a control point the mode's law does not consider (paper: not the endpoint);
     wedge                 the measured point lay in no footprint of that box's faces (edge/corner);

@@ -332,7 +332,9 @@ def make_machine(spec: Spec) -> type[FuzzMachine]:
 
 
 def spec_for(config: str | Path, mode: str, **kw) -> Spec:
+    from ..config import load_config
     from .case import relative_config_path
 
+    load_config(config)              # a ConfigError naming file, key and problem, before any search
     text = Path(config).read_text()
     return Spec(relative_config_path(config), text, mode, **kw)
