@@ -109,10 +109,10 @@ Definition zero_ok (gamma eps : R) (r : FRow) : Prop :=
   0 <= rnd (rhs_fl choice (fd r) (fm r) gamma - eps).
 
 Theorem zero_command_accepted (r : FRow) (n : nat) (dt gamma eps : R) :
-  zero_ok gamma eps r -> row_accepts choice (fg r) (zeros n) dt (fd r) (fm r) gamma eps.
+  zero_ok gamma eps r <-> row_accepts choice (fg r) (zeros n) dt (fd r) (fm r) gamma eps.
 Proof.
-  unfold zero_ok, row_accepts, lhs_fl. intros H.
-  rewrite dot_fl_zeros, Rmult_0_l, (rnd_0 choice). exact H.
+  unfold zero_ok, row_accepts, lhs_fl.
+  rewrite dot_fl_zeros, Rmult_0_l, (rnd_0 choice). tauto.
 Qed.
 
 Definition passes_all (rows : list FRow) (qd : list R) (dt gamma eps : R) : Prop :=
