@@ -379,3 +379,39 @@ def test_tick_range_check_equals_static_in_range(seated_qp, rng):
     finally:
         qpmode.TickRows = real
     assert m.rows.count > 0
+
+
+def test_random_setups_rows_hold_and_nothing_breaches(arm, rng):
+    """Random boxes, control points, radii, γ, margins, rates and pushes: every tick re-checked."""
+    from qpsafe.config import ControlPointConfig
+    from qpsafe.laws.qp import QPParams
+
+    base = qpsafe.load_config(CONFIGS / "seated.toml")
+    frames = ["endpoint", "wrist", "elbow", "frame4", "frame7"]
+    checked = 0
+    for trial in range(12):
+        q0 = rng.uniform(arm.q_min + 0.1, arm.q_max - 0.1)
+        p0 = arm.endpoint(q0)
+        ws = Box("workspace", p0 - rng.uniform(0.1, 0.5, 3), p0 + rng.uniform(0.1, 0.5, 3))
+        boxes = []
+        for j in range(int(rng.integers(0, 4))):
+            c = p0 + rng.uniform(-0.4, 0.4, 3)
+            h = rng.uniform(0.02, 0.2, 3)
+            boxes.append(Box(f"k{j}", c - h, c + h))
+        points = tuple(ControlPointConfig(f, float(rng.uniform(0, 0.05)), bool(f == "endpoint" or rng.random() < 0.3))
+                       for f in rng.choice(frames, size=int(rng.integers(1, 4)), replace=False))
+        qp = QPParams(gamma=float(rng.uniform(0.05, 1.0)), margin=float(rng.uniform(0.005, 0.05)),
+                      joint_margin=float(np.deg2rad(rng.uniform(0, 2))), time_budget=10.0)
+        cfg = dataclasses.replace(base, workspace=ws, keepouts=tuple(boxes), control_points=points, qp=qp)
+        ctl = qpsafe.SafetyController(cfg, mode="qp")
+        q, dt = q0.copy(), 1.0 / float(rng.choice([10.0, 50.0, 200.0, 500.0]))
+        v = np.zeros(3)
+        for k in range(60):
+            if k % 10 == 0:
+                v = rng.uniform(-1.0, 1.0, 3)
+            qd = ctl.step(q, v, dt)
+            assert ctl.last.path in PATHS
+            independent_check(ctl, q, qd, dt)
+            q = q + qd * dt
+            checked += 1
+    assert checked == 12 * 60
