@@ -60,3 +60,27 @@ Proof.
 Qed.
 
 End FallbackExact.
+
+(** ** A safe state keeps every row's margin (used by qpmode's nonlinear check, c0 = None)
+
+    The state is safe when every row accepts q̇ = 0 in floats (qpsafe.monitor.zero_accepted).
+    With gamma > 0 and the row's inputs in range, that implies the exact d >= m: each clearance
+    (d minus the point's radius, m = margin + radius) is at least the margin. *)
+Lemma dot_ex_zeros (g : list R) (n : nat) : dot_ex 0 (combine g (zeros n)) = 0.
+Proof.
+  enough (forall acc, dot_ex acc (combine g (zeros n)) = acc) by auto.
+  revert n. induction g as [|a g IH]; intros [|n] acc; simpl; try reflexivity.
+  rewrite Rmult_0_r, Rplus_0_r. apply IH.
+Qed.
+
+Theorem safe_state_keeps_margin (choice : Z -> bool) (r : FRow) (dt gamma : R) :
+  0 < gamma ->
+  in_range (fg r) (zeros (length (fg r))) dt (fd r) (fm r) gamma ->
+  zero_ok choice gamma eps r -> fm r <= fd r.
+Proof.
+  intros Hg Hr Hz.
+  apply (zero_command_accepted choice r (length (fg r)) dt gamma eps) in Hz.
+  pose proof (monitor_row_sound_constants choice _ _ _ _ _ _ Hr Hz) as H.
+  unfold row_exact in H. rewrite dot_ex_zeros, Rmult_0_l in H.
+  nra.
+Qed.

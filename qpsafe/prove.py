@@ -74,6 +74,7 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Safety", "monitored_invariant",
             "monitor accepts every tick, inputs in range, error budget => true distance >= 0 for all k"),
     Theorem("Safety", "fallback_exact_rows", "safe state => the fallback's command satisfies every exact row"),
+    Theorem("Safety", "safe_state_keeps_margin", "a safe state (every row accepts qdot = 0), gamma > 0, in range => d >= m exactly"),
     Theorem("PaperLaw", "slowdown_approach_speed", "slow-down zone: approach speed alpha sqrt(d/d*), within [0, alpha]"),
     Theorem("PaperLaw", "paper_step_safe",
             "(alpha dt)^2 <= d* s dt and 2 (alpha dt)^2 <= d* d_c* => one tick does not cross the plane"),
