@@ -29,31 +29,39 @@ from .monitor import CONSTANTS, Clearances, TickRows, first_failing_row, row_dt
 
 log = logging.getLogger("qpsafe")
 
-BISECTIONS = 16       # nonlinear fallback: bisection steps on s
+BISECTIONS = 10       # nonlinear fallback: bisection steps on s (s to 0.1 % of its bound)
 UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
 PATH_PIECES = 16      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
 
 
-def reach_bound(arm: Arm, frame_ids: list[int]) -> float:
-    """An upper bound on |∂p_c/∂q_i| over every control point c and joint i, any q (metres/rad).
+def reach_weights(arm: Arm, frame_ids: list[int]) -> np.ndarray:
+    """w_i ≥ |∂p_c/∂q_i| for every control point c, any q (metres/rad), per joint i.
 
-    For a revolute joint it is the distance of p_c from the joint's axis, at most the length of the
-    kinematic chain from the base to c: the sum of the joint placements' and the frame's offsets. A
-    prismatic joint moves the point at unit rate, hence at least 1.
+    For a revolute joint i it is the distance of p_c from the joint's axis, at most |p_c − o_i| (o_i
+    the joint's origin, on the axis), at most the length of the chain from joint i to c: the sum of
+    the later joint placements' offsets and the frame's (triangle inequality). A joint that is not
+    on c's chain does not move it; a prismatic joint moves it at unit rate.
     """
     m = arm.model
-    out = 0.0
+    w = np.zeros(m.nv)
     for fid in frame_ids:
         f = m.frames[fid]
         j, length = f.parentJoint, float(np.linalg.norm(f.placement.translation))
         while j > 0:
+            jm = m.joints[j]
+            name = jm.shortname().replace("JointModel", "")
+            rate = 1.0 if "P" in name else length
+            for k in range(jm.idx_v, jm.idx_v + jm.nv):
+                w[k] = max(w[k], rate)
             length += float(np.linalg.norm(m.jointPlacements[j].translation))
             j = m.parents[j]
-        out = max(out, length)
-    if any("P" in m.joints[j].shortname().replace("JointModel", "") for j in range(1, m.njoints)):
-        out = max(out, 1.0)
-    return out
+    return w
+
+
+def reach_bound(arm: Arm, frame_ids: list[int]) -> float:
+    """max_i of :func:`reach_weights`: one bound on |∂p_c/∂q_i| for every point and joint."""
+    return float(reach_weights(arm, frame_ids).max(initial=0.0))
 
 
 @dataclass(frozen=True)
@@ -107,7 +115,7 @@ class QPMode:
         self.m_list = self.rows.m.tolist()
         self.vmax_list = self.vmax.tolist()
         self.vbox = self.vmax * (1.0 - 1e-7)           # the QP's velocity box, inside the monitor's
-        self.reach = reach_bound(arm, [c.frame_id for c in points])
+        self.reach_w = reach_weights(arm, [c.frame_id for c in points])
         c = CONSTANTS
         self._m_ok = bool(n <= c.max_terms and ((self.M >= c.m_min) & (self.M <= c.m_max)).all())
 
@@ -128,8 +136,8 @@ class QPMode:
     def _clear(self, q: np.ndarray, x: np.ndarray, dt: float, c0: np.ndarray | None) -> bool:
         """The nonlinear check over the whole tick, q + τ·x·dt for τ ∈ [0, 1] (not only τ = 1).
 
-        Every control point moves at most D = dt · reach · ‖x‖₁ along its path during the tick
-        (|∂p/∂q_i| ≤ reach for a revolute joint), and each clearance is 1-Lipschitz in the point.
+        Every control point moves at most D = dt · Σ_i w_i |x_i| along its path during the tick
+        (|∂p/∂q_i| ≤ w_i, :func:`reach_weights`), and each clearance is 1-Lipschitz in the point.
         With N equal pieces, a point between two samples is within D/(2N) of one of them, so the
         whole path is clear if every clearance is ≥ D/(2N) at τ = 0 (c0) and at τ = j/N, j = 1..N.
         N = 1, 2, 4, ..., 16 is tried; far from every fixture N = 1 (one FK) settles it. A pair
@@ -137,7 +145,7 @@ class QPMode:
         c0 = None stands for a safe state, where every clearance is ≥ qp.margin (each is a row's
         d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius).
         """
-        D = dt * self.reach * float(np.abs(x).sum())
+        D = dt * float(self.reach_w @ np.abs(x))
         if c0 is None:
             healthy, ok0, low = True, None, self.p.margin
         else:

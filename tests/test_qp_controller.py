@@ -415,3 +415,19 @@ def test_random_setups_rows_hold_and_nothing_breaches(arm, rng):
             q = q + qd * dt
             checked += 1
     assert checked == 12 * 60
+
+
+def test_reach_weights_bound_every_jacobian_column(arm, rng):
+    """The path check's speed bound: |∂p_c/∂q_i| ≤ w_i for every control point, at random poses."""
+    from qpsafe.qpmode import reach_weights
+
+    names = ["endpoint", "wrist", "elbow", "frame2"]
+    w = reach_weights(arm, [arm.frame_id(n) for n in names])
+    worst = 0.0
+    for _ in range(500):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        for n in names:
+            col = np.linalg.norm(arm.jacobian(q, n), axis=0)
+            assert np.all(col <= w + 1e-12)
+            worst = max(worst, float(np.max(col / np.maximum(w, 1e-12))))
+    assert worst > 0.8          # and not absurdly loose
