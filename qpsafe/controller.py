@@ -82,6 +82,10 @@ class SafetyController:
             except KeyError as exc:
                 raise ConfigError(f"{cfg.path}: control_point {cp.frame!r}: {exc.args[0]}") from None
             points.append(ControlPoint(cp.frame, fid, cp.radius, cp.workspace))
+        # QP mode's records share read-only all-false arrays for the paper-only flags
+        self._qp_no = (np.zeros(self.planes.count, bool), np.zeros(self.arm.nq, bool))
+        for a in self._qp_no:
+            a.setflags(write=False)
         self.qp = QPMode(self.arm, cfg.qp, points, self.damping, self.vmax, cfg.workspace.lo,
                          cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts])
         self._mode = ""
@@ -144,13 +148,12 @@ class SafetyController:
         qdot = out.qdot
         if not np.all(np.isfinite(qdot)):   # cannot happen (the monitor rejects NaN); kept as a guard
             return self._stop(q, v_des, "non-finite joint command")
-        f = self.planes.count
         p = out.p_end
-        no = np.zeros(f, bool)
         if out.path == "stop" and fault is None:
             fault = out.why
+        no_f, no_n = self._qp_no
         self.last = TickRecord(self._mode, p, v_des, jac[qp.end_index] @ qdot, qdot, self.planes.distance(p),
-                               no, no, 1.0, np.zeros(self.arm.nq, bool), fault, out.path, out.why,
+                               no_f, no_f, 1.0, no_n, fault, out.path, out.why,
                                out.scale, out.status, out.iterations, out.min_slack)
         return qdot
 

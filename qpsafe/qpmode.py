@@ -107,7 +107,8 @@ class QPMode:
         self._mdata = arm.model.createData()        # the monitor's own FK workspace
         self.H = np.zeros((n, n))
         self.g = np.zeros(n)
-        self.u = np.zeros(R)
+        self.B = np.zeros(R + 2 * n)                 # every row's (γ (d − m) − δ)/dt
+        self.u = self.B[:R]                          # the QP's row bounds: a view, filled in place
         self.lb = np.zeros(n)
         self.ub = np.zeros(n)
         self.D = np.zeros(R + 2 * n)                 # all row distances: faces, q_max − q, q − q_min
@@ -115,6 +116,7 @@ class QPMode:
         self.m_list = self.rows.m.tolist()
         self.vmax_list = self.vmax.tolist()
         self.vbox = self.vmax * (1.0 - 1e-7)           # the QP's velocity box, inside the monitor's
+        self._neg_vbox = -self.vbox
         self.reach_w = reach_weights(arm, [c.frame_id for c in points])
         c = CONSTANTS
         self._m_ok = bool(n <= c.max_terms and ((self.M >= c.m_min) & (self.M <= c.m_max)).all())
@@ -189,18 +191,21 @@ class QPMode:
         np.subtract(self.arm.q_max, q, out=D[R:R + n])
         np.subtract(q, self.arm.q_min, out=D[R + n:])
         dmax = CONSTANTS.d_abs_max
-        np.minimum(D, dmax, out=D)                      # clamp_distance, in place
-        np.maximum(D, -dmax, out=D)
+        if not np.abs(D).max() <= dmax:                 # clamp_distance, in place, when needed
+            np.minimum(D, dmax, out=D)
+            np.maximum(D, -dmax, out=D)
         h = gamma * (D - self.M)                        # γ (d − m), every row
         zero_ok = h - CONSTANTS.eps >= 0.0              # qpsafe.monitor.zero_accepted
         safe = bool(zero_ok.all())
 
         # the QP (rows in m/s; joint rows and velocity limits as ProxSuite's box constraints)
         eq9_hessian(J, self.damping, self.H, self.g, v_des)
-        np.subtract(h[:R], TIGHTEN, out=self.u)
-        self.u /= dtr
-        np.minimum(self.vbox, (h[R:R + n] - TIGHTEN) / dtr, out=self.ub)
-        np.maximum(-self.vbox, (TIGHTEN - h[R + n:]) / dtr, out=self.lb)
+        B = self.B                                      # (γ (d − m) − δ)/dt for every row
+        np.subtract(h, TIGHTEN, out=B)
+        B /= dtr                                        # self.u is the view B[:R]
+        np.minimum(self.vbox, B[R:R + n], out=self.ub)  # q̇ ≤ (γ (q_max − q − m_j) − δ)/dt
+        np.negative(B[R + n:], out=self.lb)             # q̇ ≥ −(γ (q − q_min − m_j) − δ)/dt
+        np.maximum(self._neg_vbox, self.lb, out=self.lb)
         np.maximum(self.ub, self.lb, out=self.ub)      # a joint outside both ways: no empty box
         res = self._solve(rows.G)
         x = np.asarray(res.x, float)
