@@ -6,7 +6,9 @@
     accepts when f (j/N) >= D/(2N) for j = 0..N.  [sampled_path_clear]: then f tau >= 0 for every
     tau in [0, 1], i.e. the whole path between the ticks is clear. *)
 
-From Coq Require Import Reals Lra Psatz.
+From Coq Require Import Reals Lra Psatz List.
+From QPSafe Require Import Invariance.
+Import ListNotations.
 Open Scope R_scope.
 
 Lemma abs_le_inv' (x y : R) : Rabs x <= y -> - y <= x <= y.
@@ -75,3 +77,91 @@ Proof.
 Qed.
 
 End Sampled.
+
+(** ** The clearances are 1-Lipschitz in the point (max-norm, hence also Euclidean)
+
+    qpsafe.monitor.barriers: a keep-out box's clearance is the max over its faces of the outside
+    distance, the workspace's the min over its faces of the inside distance (minus the point's
+    radius, a constant).  Each face distance moves by at most the largest coordinate change, and
+    max and min keep that bound: with the path's own bound |p(s) - p(t)|_max <= D |s - t| (the
+    hypothesis of [sampled_path_clear] left to the kinematics, |dp/dq_i| <= reach), the clearance
+    along the path is D-Lipschitz. *)
+
+Definition vsub (a b : V3) : V3 := mkV3 (vx a - vx b) (vy a - vy b) (vz a - vz b).
+Definition ninf (a : V3) : R := Rmax (Rabs (vx a)) (Rmax (Rabs (vy a)) (Rabs (vz a))).
+
+Lemma Rmax_lip (a a' c c' e : R) :
+  Rabs (a - a') <= e -> Rabs (c - c') <= e -> Rabs (Rmax a c - Rmax a' c') <= e.
+Proof.
+  intros H1 H2. apply abs_le_inv' in H1. apply abs_le_inv' in H2.
+  unfold Rmax. destruct (Rle_dec a c), (Rle_dec a' c'); unfold Rabs; destruct (Rcase_abs _); lra.
+Qed.
+
+Lemma Rmin_lip (a a' c c' e : R) :
+  Rabs (a - a') <= e -> Rabs (c - c') <= e -> Rabs (Rmin a c - Rmin a' c') <= e.
+Proof.
+  intros H1 H2. apply abs_le_inv' in H1. apply abs_le_inv' in H2.
+  unfold Rmin. destruct (Rle_dec a c), (Rle_dec a' c'); unfold Rabs; destruct (Rcase_abs _); lra.
+Qed.
+
+Lemma ninf_bounds (a : V3) :
+  Rabs (vx a) <= ninf a /\ Rabs (vy a) <= ninf a /\ Rabs (vz a) <= ninf a.
+Proof.
+  unfold ninf. repeat split.
+  - apply Rmax_l.
+  - eapply Rle_trans; [apply Rmax_l|apply Rmax_r].
+  - eapply Rle_trans; [apply Rmax_r|apply Rmax_r].
+Qed.
+
+Lemma face_lip (f : Face) (b : Box) (p p' : V3) :
+  In f (faces_in b) \/ In f (faces_out b) -> Rabs (dist f p - dist f p') <= ninf (vsub p p').
+Proof.
+  intros Hf. destruct (ninf_bounds (vsub p p')) as (Hx & Hy & Hz).
+  destruct p as [x y z], p' as [x' y' z']. unfold vsub in *; simpl in *.
+  apply abs_le_inv' in Hx. apply abs_le_inv' in Hy. apply abs_le_inv' in Hz.
+  destruct Hf as [Hf|Hf]; repeat destruct Hf as [<-|Hf]; try contradiction;
+    unfold dist, dot, vneg, vscale, ex, ey, ez; simpl; unfold Rabs; destruct (Rcase_abs _); lra.
+Qed.
+
+(** The keep-out clearance (max over the six faces) and the workspace clearance (min). *)
+Definition clear_out (b : Box) (p : V3) : R :=
+  match faces_out b with
+  | [f1; f2; f3; f4; f5; f6] =>
+      Rmax (dist f1 p) (Rmax (dist f2 p) (Rmax (dist f3 p) (Rmax (dist f4 p) (Rmax (dist f5 p) (dist f6 p)))))
+  | _ => 0
+  end.
+
+Definition clear_in (b : Box) (p : V3) : R :=
+  match faces_in b with
+  | [f1; f2; f3; f4; f5; f6] =>
+      Rmin (dist f1 p) (Rmin (dist f2 p) (Rmin (dist f3 p) (Rmin (dist f4 p) (Rmin (dist f5 p) (dist f6 p)))))
+  | _ => 0
+  end.
+
+Theorem clearance_lipschitz (b : Box) (p p' : V3) :
+  Rabs (clear_out b p - clear_out b p') <= ninf (vsub p p') /\
+  Rabs (clear_in b p - clear_in b p') <= ninf (vsub p p').
+Proof.
+  split.
+  - unfold clear_out. simpl.
+    repeat apply Rmax_lip; apply (face_lip _ b); right; simpl; tauto.
+  - unfold clear_in. simpl.
+    repeat apply Rmin_lip; apply (face_lip _ b); left; simpl; tauto.
+Qed.
+
+(** With the path's bound |p(s) - p(t)|_max <= D |s - t|, a clearance minus a radius along the
+    path is D-Lipschitz: the hypothesis [path_lipschitz] of [sampled_path_clear]. *)
+Corollary path_clearance_lipschitz (b : Box) (path : R -> V3) (D r : R) :
+  (forall s t, 0 <= s <= 1 -> 0 <= t <= 1 -> ninf (vsub (path s) (path t)) <= D * Rabs (s - t)) ->
+  forall s t, 0 <= s <= 1 -> 0 <= t <= 1 ->
+    Rabs ((clear_out b (path s) - r) - (clear_out b (path t) - r)) <= D * Rabs (s - t) /\
+    Rabs ((clear_in b (path s) - r) - (clear_in b (path t) - r)) <= D * Rabs (s - t).
+Proof.
+  intros Hp s t Hs Ht.
+  replace ((clear_out b (path s) - r) - (clear_out b (path t) - r))
+    with (clear_out b (path s) - clear_out b (path t)) by ring.
+  replace ((clear_in b (path s) - r) - (clear_in b (path t) - r))
+    with (clear_in b (path s) - clear_in b (path t)) by ring.
+  destruct (clearance_lipschitz b (path s) (path t)) as [H1 H2].
+  specialize (Hp s t Hs Ht). split; lra.
+Qed.
