@@ -170,12 +170,17 @@ def first_failing_row(rows: TickRows, qdot: Vector, c: MonitorConstants = CONSTA
         if not row_holds(g, qdot, dt, rows.d[r], rows.m[r], gamma, eps):
             return f"face row {r}"
     mj = rows.m_joint
+    up, down = _PLUS, _MINUS
     for i, x in enumerate(qdot):
-        if not row_holds([1.0], [x], dt, rows.d_up[i], mj, gamma, eps):
+        xi = [x]
+        if not row_holds(up, xi, dt, rows.d_up[i], mj, gamma, eps):
             return f"joint {i + 1} upper limit row"
-        if not row_holds([-1.0], [x], dt, rows.d_down[i], mj, gamma, eps):
+        if not row_holds(down, xi, dt, rows.d_down[i], mj, gamma, eps):
             return f"joint {i + 1} lower limit row"
     return None
+
+
+_PLUS, _MINUS = [1.0], [-1.0]   # the one-term joint rows' g (row_holds only reads them)
 
 
 def zero_accepted(d: np.ndarray, m: np.ndarray | float, gamma: float, c: MonitorConstants = CONSTANTS) -> np.ndarray:
