@@ -155,7 +155,7 @@ class SafetyController:
         self.last = TickRecord(self._mode, p, v_des, jac[qp.end_index] @ qdot, qdot, self.planes.distance(p),
                                no_f, no_f, 1.0, no_n, fault, out.path, out.why,
                                out.scale, out.status, out.iterations, out.min_slack)
-        return qdot
+        return qdot.copy()        # the caller's copy; the record keeps its own
 
     def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str) -> np.ndarray:
         log.warning("qpsafe: %s: zero command", why)
