@@ -132,6 +132,12 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
         "qp mode, ProxSuite (FK, J, rows, solve, monitor)": lambda q, v: qp.step(q, v, dt),
         f"  of which kinematics ({len(qp.qp.frames)} points)": lambda q, v: qp.arm.kinematics(q, qp.qp.frames),
     }
+    # the problem pink solves: the endpoint only, the workspace box only (no keep-outs)
+    from .config import ControlPointConfig
+
+    same = SafetyController(dataclasses.replace(cfg, keepouts=(), control_points=(ControlPointConfig("endpoint"),)),
+                            mode="qp")
+    fns["qp mode, ProxSuite, pink's problem (endpoint, workspace only)"] = lambda q, v: same.step(q, v, dt)
     for name in ("daqp", "quadprog", "osqp", "proxqp"):
         if name in qpsolvers.available_solvers:
             c = SafetyController(dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, solver=name)), mode="qp")
