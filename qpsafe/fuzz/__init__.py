@@ -7,6 +7,7 @@ One concept per module:
 * :mod:`.case`       — a replayable case (config, variation, start pose, segments) and its JSON;
 * :mod:`.plant`      — the true closed loop the case runs in (jitter, tracking error, percept noise);
 * :mod:`.invariants` — what must hold every tick, on the true state and between ticks;
+* :mod:`.replay`     — run a case with every invariant (``run_case``) and draw it;
 * :mod:`.strategies` — Hypothesis strategies: variations, start poses, command segments;
 * :mod:`.machine`    — the ``RuleBasedStateMachine`` that strings segments together;
 * :mod:`.campaign`   — rounds, the shared example database, processes and Dask, the JSON report;
