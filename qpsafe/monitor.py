@@ -74,10 +74,11 @@ def in_range(g: list[float], qdot: list[float], dt: float, d: float, m: float, g
 #   * joint rows: g = [+1] with d = q_max,i − q_i and g = [−1] with d = q_i − q_min,i, m = joint margin
 #     (one-term rows: Σ over the other, zero, coefficients adds only exact zeros, so this is the
 #     same floating-point value as the seven-term row with g = ±e_i).
-# d is clamped into [−d_abs_max, d_abs_max] before the check: lowering a large d only makes a row
-# stricter, and a d below −d_abs_max marks the row violated either way (recovery then decides).
-# dt below dt_min is raised to dt_min (a longer horizon bounds more motion: stricter); a dt above
-# dt_max cannot be checked and the tick stops.
+# d is clamped into [−d_abs_max, d_abs_max] before the check and dt below dt_min raised to dt_min.
+# Lowering a large d only makes a row stricter (proofs/Monitor.v row_exact_d_mono). Raising dt, and
+# raising a d below −d_abs_max, are sound only for a row with γ(d − m) ≥ 0 or Σ g q̇ ≥ 0
+# (row_exact_dt_mono): true on every row of a safe state, not in recovery, which therefore stops
+# on such a tick (qpsafe.qpmode). A dt above dt_max cannot be checked and the tick stops.
 
 import numpy as np  # noqa: E402
 
@@ -181,6 +182,46 @@ def first_failing_row(rows: TickRows, qdot: Vector, c: MonitorConstants = CONSTA
 
 
 _PLUS, _MINUS = [1.0], [-1.0]   # the one-term joint rows' g (row_holds only reads them)
+
+
+class RowCheck:
+    """row_holds on every row of a tick at once, in numpy: the same binary64 operations, same order.
+
+    Rows: the face rows of G (R, n), then the joint rows g = [+1] and g = [−1] per joint, as in
+    :func:`first_failing_row`. For face row r the scalar loop computes s = 0.0, s = s + g_r0·q̇_0,
+    ..., s = s + g_r,n−1·q̇_n−1, lhs = s·dt. Here T[:, 0] = 0.0, T[:, 1 + i] = G[:, i]·q̇_i (one
+    correctly rounded product per element), np.add.accumulate along the row (defined as the
+    recurrence out_j = out_{j−1} + T_j, left to right; accumulate is never pairwise, unlike
+    np.sum), then ·dt: per row the very same operations on the same operands (numpy's elementwise
+    ufuncs do not contract into FMA). Joint rows: 0.0 + 1.0·x = 0.0 + x and 0.0 + (−1.0)·x = 0.0 − x,
+    times dt. ``rhs_eps`` is fl(fl(γ·fl(d − m)) − eps) per row, computed once per tick. row_holds
+    stays the reference (it is what the proofs bind); tests/test_monitor.py checks this twin
+    against it bit for bit on random and edge inputs.
+    """
+
+    def __init__(self, R: int, n: int):
+        self.R, self.n = R, n
+        self.T = np.zeros((R, n + 1))          # column 0 stays 0.0: the loop's initial s
+        self.A = np.empty((R, n + 1))
+        self.L = np.empty(R + 2 * n)           # lhs of every row: faces, joint up, joint down
+
+    def lhs(self, G: np.ndarray, qdot: np.ndarray, dt: float) -> np.ndarray:
+        """fl((Σ g_i q̇_i)·dt) of every row, in row_holds' order (a view of a reused buffer)."""
+        R, n, L = self.R, self.n, self.L
+        if R:
+            np.multiply(G, qdot, out=self.T[:, 1:])
+            np.add.accumulate(self.T, axis=1, out=self.A)
+            np.multiply(self.A[:, n], dt, out=L[:R])
+        up = L[R:R + n]
+        np.add(qdot, 0.0, out=up)              # s = 0.0 + 1.0·x
+        np.subtract(0.0, qdot, out=L[R + n:])  # s = 0.0 + (−1.0)·x = 0.0 − x (the same rounding)
+        up *= dt
+        L[R + n:] *= dt
+        return L
+
+    def holds(self, G: np.ndarray, qdot: np.ndarray, dt: float, rhs_eps: np.ndarray) -> np.ndarray:
+        """Per row, row_holds(g, q̇, dt, d, m, γ): lhs ≤ rhs − eps (bool array, faces then joints)."""
+        return self.lhs(G, qdot, dt) <= rhs_eps
 
 
 def zero_accepted(d: np.ndarray, m: np.ndarray | float, gamma: float, c: MonitorConstants = CONSTANTS) -> np.ndarray:

@@ -25,7 +25,7 @@ from scipy.linalg.lapack import dposv
 
 from .arm import Arm
 from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, SolveResult, eq9_hessian, make_solver
-from .monitor import CONSTANTS, Clearances, TickRows, first_failing_row, row_dt
+from .monitor import CONSTANTS, Clearances, RowCheck, TickRows, first_failing_row, row_dt
 
 log = logging.getLogger("qpsafe")
 
@@ -120,6 +120,15 @@ class QPMode:
         self.reach_w = reach_weights(arm, [c.frame_id for c in points])
         c = CONSTANTS
         self._m_ok = bool(n <= c.max_terms and ((self.M >= c.m_min) & (self.M <= c.m_max)).all())
+        self.check = RowCheck(R, n)                  # row_holds on every row at once (bit-identical)
+        self._vlim = np.minimum(self.vmax, c.qdot_abs_max)   # |q̇_i| ≤ vmax_i and the proven range
+        # per face row, the radius of its control point (same order as RowSet): clearance = d − radius
+        self._radius = np.array([points[i].radius for i in self.rows.ws_points for _ in range(6)]
+                                + [pt.radius for pt in points for _ in range(self.rows._K)], float)
+        self._low_now = np.inf                       # this tick's least clearance (set in tick)
+        self._h = np.zeros(R + 2 * n)                # γ (d − m), every row
+        self._hm = np.zeros(R + 2 * n)               # γ (d − m) − eps, every row
+        self._deep, self._static_ok, self._dtr, self._tr = False, False, 0.0, None
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
@@ -144,12 +153,18 @@ class QPMode:
         whole path is clear if every clearance is ≥ D/(2N) at τ = 0 (c0) and at τ = j/N, j = 1..N.
         N = 1, 2, 4, ..., 16 is tried; far from every fixture N = 1 (one FK) settles it. A pair
         already breached now (c0 < 0, recovery only) must instead not be worse at τ = 1.
-        c0 = None stands for a safe state, where every clearance is ≥ qp.margin (each is a row's
-        d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius).
+        c0 = None stands for a safe state: every clearance is then ≥ qp.margin (each is a row's
+        d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius), and the
+        tick's least clearance is ``_low_now`` (min over the face rows of d − radius, the same floats
+        as Clearances.of(P).min(); a clamped d only lowers it). If it is ≥ D the whole path is clear
+        with no FK at all: a point of the path is within τ·D ≤ D of its start, and every clearance
+        is 1-Lipschitz in the point (proofs/Sampling.v), so each stays ≥ low − D ≥ 0.
         """
         D = dt * float(self.reach_w @ np.abs(x))
         if c0 is None:
-            healthy, ok0, low = True, None, self.p.margin
+            if self._low_now >= D:         # also False on NaN
+                return True
+            healthy, ok0, low = True, None, self._low_now
         else:
             ok0 = c0 >= 0.0
             healthy = bool(ok0.all())
@@ -191,12 +206,20 @@ class QPMode:
         np.subtract(self.arm.q_max, q, out=D[R:R + n])
         np.subtract(q, self.arm.q_min, out=D[R + n:])
         dmax = CONSTANTS.d_abs_max
-        if not np.abs(D).max() <= dmax:                 # clamp_distance, in place, when needed
+        d_lo, d_hi = D.min(), D.max()
+        self._deep = False                              # a d below −d_abs_max (clamped up)
+        d_ok = True
+        if not (d_lo >= -dmax and d_hi <= dmax):        # clamp_distance, in place, when needed
+            self._deep = not d_lo >= -dmax              # (NaN included)
             np.minimum(D, dmax, out=D)
             np.maximum(D, -dmax, out=D)
-        h = gamma * (D - self.M)                        # γ (d − m), every row
-        zero_ok = h - CONSTANTS.eps >= 0.0              # qpsafe.monitor.zero_accepted
-        safe = bool(zero_ok.all())
+            d_ok = bool(np.abs(D).max() <= dmax)         # False only with a NaN
+        h = self._h
+        np.subtract(D, self.M, out=h)
+        h *= gamma                                      # γ (d − m), every row
+        hm = self._hm
+        np.subtract(h, CONSTANTS.eps, out=hm)           # γ (d − m) − eps: row_holds' right side
+        safe = bool(hm.min() >= 0.0)                    # qpsafe.monitor.zero_accepted on every row
 
         # the QP (rows in m/s; joint rows and velocity limits as ProxSuite's box constraints)
         eq9_hessian(J, self.damping, self.H, self.g, v_des)
@@ -211,17 +234,39 @@ class QPMode:
         x = np.asarray(res.x, float)
         finite = bool(np.isfinite(x).all())
 
-        d_face, d_up, d_down = D[:R], D[R:R + n], D[R + n:]
-        static_ok = self._m_ok and bool(np.abs(D).max() <= dmax) and bool(
-            rows.count == 0 or np.abs(rows.G).max() <= CONSTANTS.g_abs_max) and (
-            CONSTANTS.dt_min <= dtr <= CONSTANTS.dt_max and CONSTANTS.gamma_min <= gamma <= CONSTANTS.gamma_max)
-        # = static_in_range(rows.G, d_face, rows.m, d_up, d_down, m_j, dtr, γ), with the margins'
-        # range (fixed at start-up) checked once in __init__ (tests/test_qp_controller.py compares)
-        trows = TickRows(rows.G.tolist(), d_face.tolist(), self.m_list, d_up.tolist(), d_down.tolist(),
-                         p.joint_margin, self.vmax_list, dtr, gamma, static_ok, n)
+        self._static_ok = self._tick_static_ok(d_ok, dtr, gamma)
+        self._dtr = dtr
+        self._tr = None                                 # the Python-float rows, made when needed
         if safe:
-            return self._safe_path(q, x, finite, res, trows, h, dtr, p_end, P)
-        return self._recovery(q, x, finite, res, trows, zero_ok, h, P, dtr, p_end)
+            # this tick's least true clearance, min over the face rows of d − radius (clamped d:
+            # never larger); the same floats as Clearances.of(P).min() (see _clear)
+            self._low_now = float((D[:R] - self._radius).min()) if R else np.inf
+            return self._safe_path(q, x, finite, res, h, hm, dtr, p_end, P)
+        zero_ok = hm >= 0.0                             # qpsafe.monitor.zero_accepted, per row
+        return self._recovery(q, x, finite, res, zero_ok, h, P, dt, dtr, p_end)
+
+    def _tick_static_ok(self, d_ok: bool, dtr: float, gamma: float) -> bool:
+        """= static_in_range(G, d_face, m, d_up, d_down, m_j, dtr, γ) of this tick, with the margins'
+        range (fixed at start-up) checked once in __init__ and |d| ≤ d_abs_max from the clamp
+        (tests/test_qp_controller.py compares)."""
+        c = CONSTANTS
+        return self._m_ok and d_ok and bool(self.R == 0 or np.abs(self.rows.G).max() <= c.g_abs_max) and (
+            c.dt_min <= dtr <= c.dt_max and c.gamma_min <= gamma <= c.gamma_max)
+
+    def _trows(self) -> TickRows:
+        """This tick's rows as Python floats, first_failing_row's input (made only when needed)."""
+        if self._tr is None:
+            D, R, n = self.D, self.R, self.n
+            self._tr = TickRows(self.rows.G.tolist(), D[:R].tolist(), self.m_list, D[R:R + n].tolist(),
+                                D[R + n:].tolist(), self.p.joint_margin, self.vmax_list, self._dtr,
+                                self.p.gamma, self._static_ok, n)
+        return self._tr
+
+    def _accepts(self, x: np.ndarray, dt: float, hm: np.ndarray) -> bool:
+        """first_failing_row(self._trows(), x) is None, on numpy: the range check, the velocity
+        limits, then every row through RowCheck (row_holds' twin, bit-identical, tested)."""
+        return self._static_ok and bool((np.abs(x) <= self._vlim).all()) and bool(
+            self.check.holds(self.rows.G, x, dt, hm).all())
 
     def _solve(self, G: np.ndarray) -> SolveResult:
         """The QP's optimum. Shortcut first: the unconstrained minimiser (eq. 9) is the optimum
@@ -239,7 +284,7 @@ class QPMode:
         return self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
-    def _safe_path(self, q, x, finite, res, trows: TickRows, h, dt, p_end, P) -> QPOutcome:
+    def _safe_path(self, q, x, finite, res, h, hm, dt, p_end, P) -> QPOutcome:
         c0 = None            # safe state: every clearance ≥ qp.margin (see _clear)
         why = None
         if not res.ok:
@@ -251,24 +296,25 @@ class QPMode:
             x = np.linalg.solve(self.H, -self.g)
             why = (why or "solver") + "; non-finite answer, eq. 9 command scaled instead"
         if why is None:
-            fail = first_failing_row(trows, x.tolist())
+            # RowCheck is row_holds' bit-identical twin; on a rejection the reference names the row
+            fail = None if self._accepts(x, dt, hm) else first_failing_row(self._trows(), x.tolist())
             if fail is None:
                 if self._clear(q, x, dt, c0):
-                    return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations,
-                                     self._slack(h, x, dt), p_end)
+                    slack = float((h - self.check.L).min())    # RowCheck still holds x's lhs
+                    return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations, slack, p_end)
                 why = "nonlinear check: a fixture breached on the way to q + q̇·dt"
             else:
                 why = f"linear check: {fail}"
-        s = self._largest_scale(q, x, trows, h, dt, c0)
+        s = self._largest_scale(q, x, h, hm, dt, c0)
         qdot = x * s if s > 0 else np.zeros(self.n)
         log.info("qpsafe: QP fallback (s = %.3g): %s", s, why)
         return QPOutcome(qdot, "fallback", why, s, res.status, res.iterations, self._slack(h, qdot, dt), p_end)
 
     def _lhs(self, x: np.ndarray, dt: float) -> np.ndarray:
-        """g·q̇·dt of every row (faces, joint up, joint down), numpy."""
-        return np.concatenate((self.rows.G @ x, x, -x)) * dt
+        """g·q̇·dt of every row (faces, joint up, joint down), numpy, as row_holds rounds it."""
+        return self.check.lhs(self.rows.G, x, dt)
 
-    def _largest_scale(self, q, x, trows: TickRows, h, dt, c0) -> float:
+    def _largest_scale(self, q, x, h, hm, dt, c0) -> float:
         """Largest s ∈ [0, 1] with s·x passing the linear rows (row_holds) and the nonlinear check.
 
         In a safe state every row accepts s = 0 and the rows are linear in s, so the numpy bound
@@ -276,7 +322,7 @@ class QPMode:
         disagrees), then bisected down on the nonlinear check (at least as strict at smaller s only
         approximately, so row_holds re-checks the final s).
         """
-        a = self._lhs(x, dt)
+        a = self._lhs(x, dt).copy()
         with np.errstate(divide="ignore", invalid="ignore"):
             s_rows = np.where(a > 0, (h - 2 * CONSTANTS.eps) / a, np.inf)
             ax = np.abs(x)
@@ -297,15 +343,29 @@ class QPMode:
                 s = lo
                 if s <= 0.0:
                     return 0.0
-            if first_failing_row(trows, (x * s).tolist()) is None:
+            if self._accepts(x * s, dt, hm):     # = first_failing_row(...) is None (RowCheck)
                 return s
             s *= 0.5
         return 0.0
 
     # -- unsafe state: move away only ------------------------------------------------------------------
-    def _recovery(self, q, x, finite, res, trows: TickRows, zero_ok, h, P, dt, p_end) -> QPOutcome:
-        """Inside a margin or region: the first candidate the recovery monitor accepts (module doc)."""
+    def _recovery(self, q, x, finite, res, zero_ok, h, P, dt_true, dt, p_end) -> QPOutcome:
+        """Inside a margin or region: the first candidate the recovery monitor accepts (module doc).
+
+        dt_true is the tick's own dt, dt the rows' (max(dt_true, dt_min)). Raising dt and clamping d
+        up to −d_abs_max keep an accepted row sound only when γ(d − m) ≥ 0 or Σ g q̇ ≥ 0
+        (proofs/Monitor.v row_exact_dt_mono, row_exact_d_mono), which recovery does not give: it
+        refuses such a tick (stop, the zero command) rather than check a row it cannot certify.
+        """
         n, R = self.n, self.R
+        if dt_true < CONSTANTS.dt_min or self._deep:
+            why = (f"unsafe state with dt = {dt_true!r} s below the monitor's proven dt_min "
+                   f"({CONSTANTS.dt_min} s)" if dt_true < CONSTANTS.dt_min else
+                   f"unsafe state with a row distance below −{CONSTANTS.d_abs_max} m (outside the proven range)")
+            log.warning("qpsafe: %s: zero command", why)
+            return QPOutcome(np.zeros(n), "stop", why + ": recovery refused, zero command", 0.0, res.status, 0,
+                             self._slack(h, np.zeros(n), dt), p_end)
+        trows = self._trows()
         ok_face, ok_up, ok_down = zero_ok[:R], zero_ok[R:R + n], zero_ok[R + n:]
         bad = [self.rows.labels[i] for i in np.flatnonzero(~ok_face)]
         bad += [f"joint {i + 1} upper" for i in np.flatnonzero(~ok_up)]

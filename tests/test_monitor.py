@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qpsafe.monitor import (CONSTANTS, Clearances, TickRows, barriers, clamp_distance, first_failing_row, in_range,
+from qpsafe.monitor import (CONSTANTS, Clearances, RowCheck, TickRows, barriers, clamp_distance, first_failing_row, in_range,
                             row_dt, row_holds, rows_in_range, static_in_range, zero_accepted)
 from qpsafe.fixtures import box_signed_distance
 
@@ -96,6 +96,71 @@ def test_dt_rule():
     assert row_dt(C.dt_max * 1.01) is None
     assert row_dt(1e-5) == C.dt_min          # a shorter tick is checked over dt_min: stricter
     assert row_dt(0.02) == 0.02
+
+
+def test_raising_dt_is_unsound_for_a_row_inside_its_margin():
+    """Why recovery refuses dt < dt_min (proofs/Monitor.v row_exact_dt_mono needs S ≥ 0 or
+    γ(d − m) ≥ 0): moving away (S < 0) inside the margin, the row passes at dt_min, not at dt."""
+    g, qd, d, m, gamma, dt = [1.0], [-1.0], 0.0, 0.0007, 1.0, 0.0005
+    assert row_holds(g, qd, C.dt_min, d, m, gamma)          # checked at the raised dt: accepted
+    assert not (g[0] * qd[0]) * dt <= gamma * (d - m)       # the exact row at the true dt: broken
+    # recovery's form of a violated row (d = m, right side 0) stays sound at the raised dt
+    assert row_holds(g, qd, C.dt_min, m, m, gamma) and (g[0] * qd[0]) * dt <= 0.0
+
+
+def scalar_lhs(g, qdot, dt):
+    """row_holds' own lhs, the same statements (tests/test_proof_binding.py binds the order)."""
+    s = 0.0
+    for i in range(len(g)):
+        s = s + g[i] * qdot[i]
+    return s * dt
+
+
+def edge_floats(rng, size, lim):
+    pool = np.array([0.0, -0.0, lim, -lim, 5e-324, -5e-324, 2.2250738585072014e-308, 1.0, -1.0,
+                     np.nextafter(lim, 0), -np.nextafter(lim, 0), 0.1, 1 / 3])
+    out = rng.uniform(-lim, lim, size) * rng.choice([1.0, 1e-8, 1e-150], size)
+    pick = rng.random(size) < 0.3
+    out[pick] = rng.choice(pool, int(pick.sum()))
+    return out
+
+
+def test_rowcheck_is_bit_identical_to_row_holds(rng):
+    """RowCheck (numpy, all rows at once) decides and rounds every row exactly as row_holds."""
+    import struct
+
+    bits = lambda v: struct.pack("<d", float(v))   # noqa: E731 — equal bits, signed zeros too
+    accepted = rejected = 0
+    for trial in range(1500):
+        n = int(rng.integers(1, C.max_terms + 1))
+        R = int(rng.integers(0, 25))
+        G = edge_floats(rng, (R, n), C.g_abs_max).reshape(R, n)
+        qd = edge_floats(rng, n, C.qdot_abs_max)
+        dt = float(rng.choice([C.dt_min, C.dt_max, 0.02, rng.uniform(C.dt_min, C.dt_max)]))
+        gamma = float(rng.choice([0.0, 1.0, rng.uniform(0, 1)]))
+        m = rng.uniform(0, 0.1, R + 2 * n)
+        if trial % 2:      # near the boundary: d with γ(d − m) within a few eps of the row's lhs
+            lhs = np.array([scalar_lhs(G[r], qd, dt) for r in range(R)] + list(qd * dt) + list(-qd * dt))
+            d = m + lhs / max(gamma, 1e-3) + rng.choice([-2, -1, 0, 1, 2], R + 2 * n) * C.eps
+        else:
+            d = edge_floats(rng, R + 2 * n, C.d_abs_max)
+        d = np.clip(d, -C.d_abs_max, C.d_abs_max)
+        rhs_eps = gamma * (d - m) - C.eps
+        chk = RowCheck(R, n)
+        got = chk.holds(G, qd, dt, rhs_eps).copy()
+        L = chk.L
+        ql = qd.tolist()
+        for r in range(R):
+            g = G[r].tolist()
+            assert bits(L[r]) == bits(scalar_lhs(g, ql, dt))
+            assert got[r] == row_holds(g, ql, dt, float(d[r]), float(m[r]), gamma)
+        for i, x in enumerate(ql):
+            for k, g in ((R + i, [1.0]), (R + n + i, [-1.0])):
+                assert bits(L[k]) == bits(scalar_lhs(g, [x], dt))
+                assert got[k] == row_holds(g, [x], dt, float(d[k]), float(m[k]), gamma)
+        accepted += int(got.sum())
+        rejected += int((~got).sum())
+    assert accepted > 1000 and rejected > 1000
 
 
 def test_clamp_only_makes_accepting_stricter(rng):

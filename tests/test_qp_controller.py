@@ -9,6 +9,7 @@ import pytest
 
 import qpsafe
 from qpsafe.fixtures import Box
+from qpsafe.monitor import CONSTANTS as C
 
 from . import qp_record
 from .conftest import CONFIGS
@@ -258,6 +259,45 @@ def test_joint_outside_its_limit_moves_back(seated_qp):
     independent_check(seated_qp, q, qd, 0.02)
 
 
+def test_recovery_refuses_a_dt_below_dt_min(seated_qp):
+    """In an unsafe state a dt below dt_min is not checked at the raised dt (unsound there,
+    proofs/Monitor.v row_exact_dt_mono): the tick stops. The old code recovered at dt_min."""
+    q = seated_qp.cfg.start_q.copy()
+    q[3] = seated_qp.arm.q_max[3] + 0.01        # unsafe: a joint past its limit
+    qd = seated_qp.step(q, np.zeros(3), 0.0005)
+    assert np.all(qd == 0) and seated_qp.last.path == "stop" and "dt_min" in seated_qp.last.why
+    qd = seated_qp.step(q, np.zeros(3), C.dt_min)  # at dt_min itself recovery runs as before
+    assert seated_qp.last.path == "recovery" and qd[3] < 0
+    q = seated_qp.cfg.start_q.copy()             # a safe state below dt_min: checked at dt_min (sound)
+    seated_qp.step(q, np.array([0.05, 0.0, 0.0]), 0.0005)
+    assert seated_qp.last.path in ("qp", "fallback")
+
+
+def test_recovery_refuses_a_distance_below_minus_d_abs_max(write_config, arm):
+    """A point more than d_abs_max = 4 m inside a box: the clamp to −4 m would be less strict, so
+    recovery is refused (stop). The old code clamped and recovered."""
+    cfg = qpsafe.load_config(write_config("""
+        [controller]
+        mode = "qp"
+        damping = 0.005
+        [fixtures]
+        slowdown_distance = 0.10
+        pushback_distance = 0.025
+        pushback_speed = 1.0
+        [workspace]
+        min = [-30.0, -30.0, -30.0]
+        max = [30.0, 30.0, 30.0]
+        [[keepout]]
+        name = "huge"
+        min = [-20.0, -20.0, -20.0]
+        max = [20.0, 20.0, 20.0]
+    """))
+    ctl = qpsafe.SafetyController(cfg)
+    q = arm.home.copy()
+    qd = ctl.step(q, np.array([0.1, 0.0, 0.0]), 0.02)
+    assert np.all(qd == 0) and ctl.last.path == "stop" and "below −4" in ctl.last.why
+
+
 def test_bad_input_in_qp_mode(seated_qp):
     q = seated_qp.cfg.start_q.copy()
     qd = seated_qp.step(np.full(7, np.nan), np.zeros(3), 0.02)
@@ -355,29 +395,23 @@ def test_internal_error_is_a_stop_not_an_exception(seated_qp, monkeypatch):
 
 def test_tick_range_check_equals_static_in_range(seated_qp, rng):
     """QP mode's inlined once-per-tick range check is qpsafe.monitor.static_in_range."""
-    from qpsafe import qpmode
     from qpsafe.monitor import static_in_range
-
-    seen = []
-    real = qpmode.TickRows
-
-    def spy(*a):
-        seen.append(a)
-        return real(*a)
 
     ctl = seated_qp
     m = ctl.qp
-    qpmode.TickRows = spy
-    try:
-        for q in workspace_states(ctl, rng, 50):
-            for dt in (0.0005, 0.02, 0.125):
-                seen.clear()
-                ctl.step(q, rng.uniform(-1, 1, 3), dt)
-                G, d, mm, du, dd, mj, vmax, dtr, gamma, ok, n = seen[0]
-                assert ok == static_in_range(np.array(G), np.array(d), np.array(mm), np.array(du),
-                                             np.array(dd), mj, dtr, gamma)
-    finally:
-        qpmode.TickRows = real
+    R, n = m.R, m.n
+    for q in workspace_states(ctl, rng, 50):
+        for dt in (0.0005, 0.02, 0.125):
+            ctl.step(q, rng.uniform(-1, 1, 3), dt)
+            tr = m._trows()                 # the Python-float rows the tick's monitor reads
+            assert tr.static_ok == m._static_ok == static_in_range(
+                m.rows.G, m.D[:R], m.rows.m, m.D[R:R + n], m.D[R + n:], ctl.cfg.qp.joint_margin,
+                max(dt, C.dt_min), ctl.cfg.qp.gamma)
+            assert tr.G == m.rows.G.tolist() and tr.d == m.D[:R].tolist() and tr.dt == max(dt, C.dt_min)
+    # and with a distance and a dt out of range
+    m.D[0] = 5.0
+    assert not static_in_range(m.rows.G, m.D[:R], m.rows.m, m.D[R:R + n], m.D[R + n:], 0.0, 0.02, 0.1)
+    assert not m._tick_static_ok(False, 0.02, 0.1) and not m._tick_static_ok(True, 0.2, 0.1)
     assert m.rows.count > 0
 
 
