@@ -74,9 +74,10 @@ def variations(draw, cfg: Config):
 
 
 # -- start poses -------------------------------------------------------------------------------------
-def solve_ik(arm: Arm, target: np.ndarray, seeds: list[np.ndarray], iters: int = 80) -> np.ndarray | None:
-    """Damped least squares on the endpoint within the joint limits; None if 5 mm is not reached."""
-    fid = arm.named["endpoint"]
+def solve_ik(arm: Arm, target: np.ndarray, seeds: list[np.ndarray], iters: int = 80,
+             frame: str = "endpoint") -> np.ndarray | None:
+    """Damped least squares on one frame within the joint limits; None if 5 mm is not reached."""
+    fid = arm.frame_id(frame)
     m, d = arm.model, arm.data
     best, best_err = None, np.inf
     for q in seeds:
@@ -90,7 +91,7 @@ def solve_ik(arm: Arm, target: np.ndarray, seeds: list[np.ndarray], iters: int =
             J = pin.getFrameJacobian(m, d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
             step = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e)
             q = np.clip(q + np.clip(step, -0.3, 0.3), arm.q_min, arm.q_max)
-        err = float(np.linalg.norm(target - arm.endpoint(q)))
+        err = float(np.linalg.norm(target - arm.position(q, frame)))
         if err < best_err:
             best, best_err = q, err
         if err < 1e-4:
@@ -122,13 +123,27 @@ edge_coord = st.one_of(st.just(0.0), st.just(1.0), st.just(0.5), st.floats(0.0, 
 
 @st.composite
 def start_pose(draw, cfg: Config, arm: Arm, valid) -> tuple[str, np.ndarray]:
-    """(label, q0): the config's pose, near or at a boundary, at joint limits, near singular, random.
+    """(label, q0): the config's pose, near or at a boundary, at joint limits, near singular, random,
+    or a guarded point other than the endpoint (wrist, elbow) beside a keep-out's face, edge or
+    corner at its radius plus 0 to 1.5 margins (inside QP mode's margin: its recovery branch).
 
     ``valid(q)`` says whether a pose may start a run (no fixture breached, joints in range).
     """
-    kind = draw(st.sampled_from(["config", "boundary", "boundary", "joint-limit", "singular", "random"]))
+    others = [c for c in getattr(cfg, "control_points", ()) if c.frame != "endpoint"]
+    kinds = ["config", "boundary", "boundary", "joint-limit", "singular", "random"] + (["point"] if others and cfg.keepouts else [])
+    kind = draw(st.sampled_from(kinds))
     home = arm.home if cfg.start_q is None else cfg.start_q
     q = np.array(home, float)
+    if kind == "point":
+        cp = others[draw(st.integers(0, len(others) - 1))]
+        r = regions(cfg)[1 + draw(st.integers(0, len(cfg.keepouts) - 1))]
+        m = float(getattr(getattr(cfg, "qp", None), "margin", 0.02))
+        off = cp.radius + draw(st.one_of(st.just(1e-6), st.just(m / 2), st.just(m), st.floats(0.0, 1.5 * m)))
+        beside = st.one_of(edge_coord, st.floats(-0.2, 1.2))   # < 0 or > 1: beside the face, by an edge
+        target = face_point(r, draw(st.integers(0, 2)), draw(st.integers(0, 1)), draw(beside), draw(beside), off)
+        sol = solve_ik(arm, target, [q, np.zeros(arm.nq), (arm.q_min + arm.q_max) / 2], frame=cp.frame)
+        assume(sol is not None)
+        q = sol
     if kind in ("boundary", "joint-limit"):
         rs = regions(cfg)
         r = rs[draw(st.integers(0, len(rs) - 1))]
