@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dposv
+from scipy.linalg.lapack import dposv, dpotrs
 
 from .arm import Arm
 from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, SolveResult, eq9_hessian, make_solver
@@ -31,6 +31,9 @@ log = logging.getLogger("qpsafe")
 
 BISECTIONS = 10       # nonlinear fallback: bisection steps on s (s to 0.1 % of its bound)
 UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
+ACTIVE_SET = "exact optimum on the last active set (KKT checked), solver not called"
+ACTIVE_STEPS = 8      # active-set guess: at most this many KKT solves (add / drop one row each)
+ACTIVE_TOL = 1e-10    # its primal (row units) and dual tolerance before the solver is called
 PATH_PIECES = 16      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
 
@@ -129,6 +132,10 @@ class QPMode:
         self._h = np.zeros(R + 2 * n)                # γ (d − m), every row
         self._hm = np.zeros(R + 2 * n)               # γ (d − m) − eps, every row
         self._deep, self._static_ok, self._dtr, self._tr = False, False, 0.0, None
+        # every constraint of the QP as C_all x ≤ b_all: face rows, x ≤ ub, −x ≤ −lb (active-set guess)
+        self._C_all = np.concatenate((np.zeros((R, n)), np.eye(n), -np.eye(n)))
+        self._b_all = np.zeros(R + 2 * n)
+        self._act = np.zeros(0, dtype=np.intp)        # the last answer's active constraints
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
@@ -269,19 +276,88 @@ class QPMode:
             self.check.holds(self.rows.G, x, dt, hm).all())
 
     def _solve(self, G: np.ndarray) -> SolveResult:
-        """The QP's optimum. Shortcut first: the unconstrained minimiser (eq. 9) is the optimum
-        whenever it meets every row and bound (a convex QP), which is most ticks away from the
-        fixtures; only otherwise is the solver called (and warm-started from its last answer)."""
+        """The QP's optimum. Shortcuts first, both exact: the unconstrained minimiser (eq. 9) is the
+        optimum whenever it meets every row and bound (a convex QP), which is most ticks away from
+        the fixtures; else the KKT point of the last answer's active set (:meth:`_active_set`),
+        which is most ticks along a fixture. Only otherwise is the solver called (warm-started)."""
         t0 = time.perf_counter()
-        _, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
+        c, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
         if info == 0:
             xf = -xf
-        else:
-            xf = None                               # H not positive definite: leave it to the solver
-        if xf is not None and (xf <= self.ub).all() and (xf >= self.lb).all() and (
-                self.R == 0 or (G @ xf <= self.u).all()):
-            return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
-        return self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
+            viol = self._violation(xf, G)           # C_all x_u − b_all: every row and bound
+            worst = int(viol.argmax())
+            if viol[worst] <= 0.0:
+                self._act = self._act[:0]
+                return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
+            if not len(self._act):                  # no active set last tick: start from the worst row
+                self._act = np.array([worst], dtype=np.intp)
+            x = self._active_set(c, xf)
+            if x is not None:
+                return SolveResult(x, True, ACTIVE_SET, 0, time.perf_counter() - t0)
+        # (H not positive definite, info != 0: left to the solver)
+        res = self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
+        self._act = self._active_of(res)
+        return res
+
+    def _violation(self, x: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """C_all x − b_all (fills C_all, b_all from this tick's G, u, ub, lb)."""
+        R, n = self.R, self.n
+        C, b = self._C_all, self._b_all
+        C[:R] = G
+        b[:R] = self.u
+        b[R:R + n] = self.ub
+        np.negative(self.lb, out=b[R + n:])
+        return C @ x - b
+
+    def _active_of(self, res: SolveResult) -> np.ndarray:
+        """The constraints (C_all indices) a solved answer holds with a positive multiplier."""
+        z = getattr(getattr(getattr(self.solver, "qp", None), "results", None), "z", None)
+        if not res.ok or z is None or len(z) != self.R + self.n:
+            return self._act[:0]
+        R = self.R
+        zr, zb = z[:R], z[R:]
+        return np.concatenate((np.flatnonzero(zr > 1e-12), R + np.flatnonzero(zb > 1e-12),
+                               R + self.n + np.flatnonzero(zb < -1e-12)))
+
+    def _active_set(self, c: np.ndarray, xf: np.ndarray) -> np.ndarray | None:
+        """The QP's exact optimum from the last tick's active set, or None.
+
+        With the active constraints A x = b (rows of C_all x ≤ b_all: face rows g_r x ≤ u_r and the
+        boxes x ≤ ub, −x ≤ −lb) the KKT system gives ν = (A H⁻¹Aᵀ)⁻¹(A x_u − b) and
+        x = x_u − H⁻¹Aᵀν, x_u = −H⁻¹g (H's Cholesky factor c from the eq. 9 solve is reused). If
+        ν ≥ 0 and x meets every constraint, x satisfies the KKT conditions of this strictly convex
+        QP and is its unique optimum (to rounding, ACTIVE_TOL). Otherwise the most violated
+        constraint is added, or the most negative ν dropped, up to ACTIVE_STEPS solves; then None
+        and ProxSuite decides. Untrusted like the solver: the monitor checks the answer.
+        """
+        n = self.n
+        C, b = self._C_all, self._b_all            # filled by _violation this tick
+        act = self._act
+        for _ in range(ACTIVE_STEPS):
+            if not 0 < len(act) <= n:
+                return None
+            A = C[act]
+            HiAt, info = dpotrs(c, A.T)
+            if info != 0:
+                return None
+            _, nu, info = dposv(A @ HiAt, A @ xf - b[act])
+            if info != 0:                          # dependent active rows: leave it to the solver
+                return None
+            x = xf - HiAt @ nu
+            viol = C @ x - b
+            worst = int(viol.argmax())
+            if not viol[worst] <= ACTIVE_TOL:      # (NaN too) add the most violated constraint
+                if worst in act:
+                    return None
+                act = np.append(act, worst)
+                continue
+            low = int(nu.argmin())
+            if nu[low] >= -ACTIVE_TOL:
+                self._act = act
+                return x
+            act = np.delete(act, low)              # drop the most negative multiplier
+        self._act = act[:0]
+        return None
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
     def _safe_path(self, q, x, finite, res, h, hm, dt, p_end, P) -> QPOutcome:
