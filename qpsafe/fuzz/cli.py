@@ -48,7 +48,18 @@ def add_parsers(sub) -> None:
     b.set_defaults(fn=_bench)
 
 
+def _need_fuzz_extra() -> None:
+    from ..errors import ConfigError
+
+    try:
+        import hypothesis  # noqa: F401
+    except ImportError:
+        raise ConfigError("qpsafe fuzz and replay need Hypothesis: install the fuzz extra, "
+                          "pip install -e '.[fuzz]'") from None
+
+
 def _fuzz(args: argparse.Namespace) -> int:
+    _need_fuzz_extra()
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -170,6 +181,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    _need_fuzz_extra()
     from .bench import print_bench, run_bench
 
     print_bench(run_bench(args.configs, ticks=args.ticks, budget=args.budget, seeds=args.seeds))
