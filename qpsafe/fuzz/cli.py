@@ -54,7 +54,7 @@ def _need_fuzz_extra() -> None:
     try:
         import hypothesis  # noqa: F401
     except ImportError:
-        raise ConfigError("qpsafe fuzz and replay need Hypothesis: install the fuzz extra, "
+        raise ConfigError("qpsafe fuzz and fuzz-bench need Hypothesis: install the fuzz extra, "
                           "pip install -e '.[fuzz]'") from None
 
 
