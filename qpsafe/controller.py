@@ -114,11 +114,12 @@ class SafetyController:
             raise ValueError(f"v_des must have shape (3,), got {v_des.shape}")
         if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        if not (np.isfinite(q).all() and np.isfinite(v_des).all()):
+        in_limits = bool((q >= self._q_lo).all() and (q <= self._q_hi).all())   # Arm.within_limits
+        if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
             return self._stop(q, v_des, "non-finite q or v_des")
 
         fault = None
-        if not ((q >= self._q_lo).all() and (q <= self._q_hi).all()):   # Arm.within_limits, cheaper
+        if not in_limits:
             fault = "q outside the joint limits"
             log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
 
@@ -146,7 +147,7 @@ class SafetyController:
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")
         qdot = out.qdot
-        if not np.all(np.isfinite(qdot)):   # cannot happen (the monitor rejects NaN); kept as a guard
+        if not np.isfinite(qdot).all():     # cannot happen (the monitor rejects NaN); kept as a guard
             return self._stop(q, v_des, "non-finite joint command")
         p = out.p_end
         if out.path == "stop" and fault is None:

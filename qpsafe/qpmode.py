@@ -67,7 +67,7 @@ def reach_bound(arm: Arm, frame_ids: list[int]) -> float:
     return float(reach_weights(arm, frame_ids).max(initial=0.0))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class QPOutcome:
     qdot: np.ndarray
     path: str               # "qp" | "fallback" | "recovery" | "stop"
@@ -289,9 +289,10 @@ class QPMode:
             if viol[worst] <= 0.0:
                 self._act = self._act[:0]
                 return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
-            if not len(self._act):                  # no active set last tick: start from the worst row
-                self._act = np.array([worst], dtype=np.intp)
-            x = self._active_set(c, xf)
+            start = np.array([worst], dtype=np.intp)   # no guess: start from the worst row alone
+            x = self._active_set(c, xf, self._act) if len(self._act) else None
+            if x is None:
+                x = self._active_set(c, xf, start)
             if x is not None:
                 return SolveResult(x, True, ACTIVE_SET, 0, time.perf_counter() - t0)
         # (H not positive definite, info != 0: left to the solver)
@@ -319,20 +320,20 @@ class QPMode:
         return np.concatenate((np.flatnonzero(zr > 1e-12), R + np.flatnonzero(zb > 1e-12),
                                R + self.n + np.flatnonzero(zb < -1e-12)))
 
-    def _active_set(self, c: np.ndarray, xf: np.ndarray) -> np.ndarray | None:
-        """The QP's exact optimum from the last tick's active set, or None.
+    def _active_set(self, c: np.ndarray, xf: np.ndarray, act: np.ndarray) -> np.ndarray | None:
+        """The QP's exact optimum found from a guessed active set ``act``, or None.
 
         With the active constraints A x = b (rows of C_all x ≤ b_all: face rows g_r x ≤ u_r and the
         boxes x ≤ ub, −x ≤ −lb) the KKT system gives ν = (A H⁻¹Aᵀ)⁻¹(A x_u − b) and
         x = x_u − H⁻¹Aᵀν, x_u = −H⁻¹g (H's Cholesky factor c from the eq. 9 solve is reused). If
         ν ≥ 0 and x meets every constraint, x satisfies the KKT conditions of this strictly convex
         QP and is its unique optimum (to rounding, ACTIVE_TOL). Otherwise the most violated
-        constraint is added, or the most negative ν dropped, up to ACTIVE_STEPS solves; then None
-        and ProxSuite decides. Untrusted like the solver: the monitor checks the answer.
+        constraint is added, or the most negative ν dropped, up to ACTIVE_STEPS solves; then None.
+        _solve tries the last tick's active set, then the most violated row alone, then ProxSuite.
+        Untrusted like the solver: the monitor checks the answer.
         """
         n = self.n
         C, b = self._C_all, self._b_all            # filled by _violation this tick
-        act = self._act
         for _ in range(ACTIVE_STEPS):
             if not 0 < len(act) <= n:
                 return None

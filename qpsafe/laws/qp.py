@@ -67,7 +67,7 @@ class ControlPoint:
     workspace: bool = True        # also kept inside the workspace box
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SolveResult:
     x: np.ndarray          # (n,) proposed q̇ (may be non-finite only if the solver misbehaved)
     ok: bool               # the solver reports solved
@@ -105,54 +105,69 @@ class RowSet:
         for i in self.ws_points:
             self.labels += [f"{points[i].name}@workspace:{s}{a}" for a in "xyz" for s in "+-"]
         self.labels += [f"{c.name}@{ko_names[j]}" for c in points for j in range(K)]
-        # workspace rows: +a face d = hi_a − p_a, g = +J_a;  −a face d = p_a − lo_a, g = −J_a
-        idx, sgn, off = [], [], []
+        # workspace rows: +a face d = hi_a − p_a, g = +J_a;  −a face d = p_a − lo_a, g = −J_a.
+        # Every distance is one affine map of vec(P): rows of W are 0 but one ±1, so W·vec(P) is
+        # exactly ∓p_a and adding the offset rounds once: the same floats as hi_a − p_a, p_a − lo_a
+        # (and as qpsafe.monitor.Clearances). G is a gather of the stacked rows [J_s; −J_s].
+        W, off, gi = [], [], []
         for i in self.ws_points:
             for a in range(3):
-                idx += [3 * i + a, 3 * i + a]
-                sgn += [1.0, -1.0]
-                off += [ws_hi[a], -ws_lo[a]]
-        self._idx = np.array(idx + [0] * (K * k), dtype=np.intp)
-        self._sgn = np.array(sgn + [0.0] * (K * k))
-        self._off_ws = np.array(off)
+                for sgn, o in ((1.0, ws_hi[a]), (-1.0, -ws_lo[a])):
+                    r = np.zeros(3 * k)
+                    r[3 * i + a] = -sgn
+                    W.append(r)
+                    off.append(o)
+                    gi.append(3 * i + a + (0 if sgn > 0 else 3 * k))
         # keep-out faces, per point and box, six each: (p_a − hi_a, lo_a − p_a) for a = x, y, z
-        A = np.zeros((6 * K * k, 3 * k))
-        c = np.zeros(6 * K * k)
-        r = 0
         for i in range(k):
             for j in range(K):
                 for a in range(3):
-                    A[r, 3 * i + a], c[r] = 1.0, -ko_hi[j, a]
-                    A[r + 1, 3 * i + a], c[r + 1] = -1.0, ko_lo[j, a]
-                    r += 2
-        self._A, self._c = A, c
-        self._base = np.repeat(3 * np.arange(k), K)       # 3·(point index) per keep-out row
+                    for sgn, o in ((1.0, -ko_hi[j, a]), (-1.0, ko_lo[j, a])):
+                        r = np.zeros(3 * k)
+                        r[3 * i + a] = sgn
+                        W.append(r)
+                        off.append(o)
+        self._W = np.array(W).reshape(-1, 3 * k)
+        self._off = np.array(off, float)
+        # + face (even, v̂ = −e_a): g = −J_a, row 3k + 3i + a of [J_s; −J_s]; − face (odd): g = +J_a
+        self._lut = np.array([[3 * i + (f >> 1) + (0 if f & 1 else 3 * k) for f in range(6)]
+                              for i in range(k) for _ in range(K)], dtype=np.intp).reshape(-1, 6)
+        self._gi = np.array(gi + [0] * (K * k), dtype=np.intp)
+        self._Jpm = np.zeros((6 * k, n))
         self._ar = np.arange(K * k)
         self.face = np.zeros(K * k, dtype=np.intp)        # chosen face 0..5: +x, −x, +y, −y, +z, −z
         self._K = K
 
     def build(self, P: np.ndarray, Jc: np.ndarray) -> None:
         """Fill G and d from the control points' positions P (k, 3) and Jacobians Jc (k, 3, n)."""
-        Pf = P.reshape(-1)
         Js = Jc.reshape(-1, Jc.shape[-1])
         R_ws = self.n_ws
-        if R_ws:
-            np.subtract(self._off_ws, self._sgn[:R_ws] * Pf[self._idx[:R_ws]], out=self.d[:R_ws])
+        E = self._W @ P.reshape(-1)
+        E += self._off
+        self.d[:R_ws] = E[:R_ws]
         if self._K:
-            E = (self._A @ Pf + self._c).reshape(-1, 6)
-            face = E.argmax(axis=1)
+            Ek = E[R_ws:].reshape(-1, 6)
+            face = Ek.argmax(axis=1)
             self.face = face
-            self.d[R_ws:] = E[self._ar, face]
-            # + face (even): v̂ = −e_a → g = −J_a;  − face (odd): v̂ = +e_a → g = +J_a
-            self._idx[R_ws:] = self._base + (face >> 1)
-            self._sgn[R_ws:] = (face & 1) * 2.0 - 1.0
-        np.multiply(Js[self._idx], self._sgn[:, None], out=self.G)
+            self.d[R_ws:] = Ek[self._ar, face]
+            self._gi[R_ws:] = self._lut[self._ar, face]
+        Jpm, h = self._Jpm, len(Js)
+        Jpm[:h] = Js
+        np.negative(Js, out=Jpm[h:])
+        np.take(Jpm, self._gi, axis=0, out=self.G)
+
+
+_DAMPING_I: dict[tuple[int, float], np.ndarray] = {}
 
 
 def eq9_hessian(J: np.ndarray, damping: float, H: np.ndarray, g: np.ndarray, v: np.ndarray) -> None:
     """H = JᵀJ + λ²I and g = −JᵀV in place: the cost ‖J q̇ − V‖² + λ²‖q̇‖² (up to a constant)/2."""
+    n = H.shape[0]
+    lam2 = _DAMPING_I.get((n, damping))
+    if lam2 is None:
+        lam2 = _DAMPING_I[(n, damping)] = np.eye(n) * (damping * damping)
     np.dot(J.T, J, out=H)
-    H.flat[:: H.shape[0] + 1] += damping * damping
+    H += lam2                        # + 0.0 off the diagonal: the same H as adding λ² to the diagonal
     np.dot(J.T, v, out=g)
     np.negative(g, out=g)
 
