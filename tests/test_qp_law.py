@@ -159,6 +159,35 @@ def test_rows_are_vhat_J_and_keepout_face_is_the_farthest(arm, rng):
         np.testing.assert_allclose(rows.m, [0.02] * 6 + [0.02, 0.02, 0.07, 0.07])
 
 
+def test_dual_active_set_method_solves_random_qps(seated, rng):
+    """QPMode._active_set (Goldfarb–Idnani, KKT checked) on random feasible QPs with many active
+    rows, from no guess and from a wrong guess: when it answers, an exact active-set solver
+    (quadprog or daqp through qpsolvers) agrees."""
+    from scipy.linalg.lapack import dposv
+
+    ctl = qpsafe.SafetyController(seated, mode="qp")
+    m = ctl.qp
+    name = next(b for b in ("quadprog", "daqp") if b in BACKENDS)
+    exact = QpSolversQP(name, m.n, m.R, QPParams())
+    answered = active = 0
+    for k in range(200):
+        H, g, C, u, lb, ub = random_feasible(rng, m.n, m.R)
+        m.H[:], m.g[:], m.u[:], m.lb[:], m.ub[:] = H, g, u, lb, ub
+        c, xf, info = dposv(H, g)
+        viol = m._violation(-xf, C)
+        if viol.max() <= 0:
+            continue
+        guess = np.zeros(0, np.intp) if k % 2 else rng.choice(m.R + 2 * m.n, 3, replace=False).astype(np.intp)
+        x = m._active_set(c, -xf, guess)
+        ref = exact.solve(H, g, C, u, lb, ub)
+        assert ref.ok
+        if x is not None:
+            answered += 1
+            active += len(m._act)
+            np.testing.assert_allclose(x, ref.x, atol=1e-6, rtol=0)
+    assert answered > 150 and active > 2 * answered
+
+
 def test_active_set_shortcut_is_the_qp_optimum(seated, rng):
     """When the last active set's KKT point is optimal QP mode skips the solver: ProxSuite
     (polished) agrees with it, and a planted wrong active set is corrected or left to the solver."""
