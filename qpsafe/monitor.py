@@ -284,6 +284,23 @@ class Clearances:
         ko = e[self.n_ws:].reshape(-1, 6).max(axis=1) - self.r_ko
         return np.concatenate((ws, ko))
 
+    def euclid(self, P: np.ndarray) -> np.ndarray:
+        """As :meth:`of`, but each keep-out value is the Euclidean signed distance from the point to
+        the box (outside: the distance; inside: minus the depth) minus the radius — the true
+        clearance of the point's ball. Beside an edge or a corner it is larger than :meth:`of`'s
+        max face distance, so a pair that ``of`` calls breached may truly be clear: recovery judges
+        "not breached, or not made worse" by this measure (a fixture breach the fuzzer found when it
+        used ``of``: tests/corpus/qp-seated-*keepout-recovery-overshoot.json). 1-Lipschitz in the
+        point, like ``of`` (the distance to a convex set), so the path sampling argument holds."""
+        e = self.A @ P.ravel()
+        e += self.c
+        ws = e[: self.n_ws].reshape(-1, 6).min(axis=1) - self.r_ws
+        o = e[self.n_ws:].reshape(-1, 3, 2).max(axis=2)        # per pair and axis: outside amount
+        worst = o.max(axis=1)
+        out = np.sqrt((np.maximum(o, 0.0) ** 2).sum(axis=1))
+        ko = np.where(worst > 0.0, out, worst) - self.r_ko
+        return np.concatenate((ws, ko))
+
 
 def barriers(P: np.ndarray, radius: np.ndarray, in_ws: np.ndarray, ws_lo: np.ndarray, ws_hi: np.ndarray,
              ko_lo: np.ndarray, ko_hi: np.ndarray) -> np.ndarray:

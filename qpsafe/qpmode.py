@@ -159,7 +159,8 @@ class QPMode:
         With N equal pieces, a point between two samples is within D/(2N) of one of them, so the
         whole path is clear if every clearance is ≥ D/(2N) at τ = 0 (c0) and at τ = j/N, j = 1..N.
         N = 1, 2, 4, ..., 16 is tried; far from every fixture N = 1 (one FK) settles it. A pair
-        already breached now (c0 < 0, recovery only) must instead not be worse at τ = 1.
+        already breached now (c0 < 0, recovery only) must instead not be worse at τ = 1. Recovery
+        passes c0 = Clearances.euclid (the true ball-to-box clearance) and samples with it too.
         c0 = None stands for a safe state: every clearance is then ≥ qp.margin (each is a row's
         d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius), and the
         tick's least clearance is ``_low_now`` (min over the face rows of d − radius, the same floats
@@ -168,6 +169,7 @@ class QPMode:
         is 1-Lipschitz in the point (proofs/Sampling.v), so each stays ≥ low − D ≥ 0.
         """
         D = dt * float(self.reach_w @ np.abs(x))
+        measure = self.clear_map.of if c0 is None else self.clear_map.euclid   # recovery: true clearance
         if c0 is None:
             if self._low_now >= D:         # also False on NaN
                 return True
@@ -186,7 +188,7 @@ class QPMode:
                     key = j * (PATH_PIECES // N)
                     c = samples.get(key)
                     if c is None:
-                        c = samples[key] = self.clear_map.of(self.positions(q + x * (dt * j / N)))
+                        c = samples[key] = measure(self.positions(q + x * (dt * j / N)))
                     clear = c.min(initial=np.inf) >= half if healthy else (c[ok0] >= half).all()
                     if not clear:
                         good = False
@@ -517,7 +519,7 @@ class QPMode:
                        trows.m, [trows.m_joint if not ok_up[i] else trows.d_up[i] for i in range(n)],
                        [trows.m_joint if not ok_down[i] else trows.d_down[i] for i in range(n)],
                        trows.m_joint, trows.vmax, trows.dt, trows.gamma, trows.static_ok, trows.n)
-        c0 = self.clearances(P)
+        c0 = self.clear_map.euclid(P)   # the true clearances: see Clearances.euclid
 
         def accept(v: np.ndarray) -> bool:
             if not np.isfinite(v).all() or first_failing_row(rec, v.tolist()) is not None:

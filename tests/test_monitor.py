@@ -197,3 +197,23 @@ def test_clearances_map_equals_barriers(rng):
         want = np.concatenate((ref[in_ws, 0], ref[:, 1:].ravel()))
         np.testing.assert_allclose(cm.of(P), want, atol=1e-15)
         assert cm.all_clear(P) == bool(np.all(want >= 0))
+
+
+def test_clearances_euclid_is_the_true_ball_clearance(rng):
+    """Recovery's measure: Euclidean box distance minus the radius (fixtures.box_signed_distance)."""
+    from qpsafe.fixtures import box_signed_distance
+
+    ws_lo, ws_hi = np.array([-1.0, -1, -1]), np.array([1.0, 1, 1])
+    ko_lo, ko_hi = np.array([[0.0, 0, 0], [-0.5, -0.6, 0.2]]), np.array([[0.3, 0.2, 0.4], [-0.2, -0.1, 0.5]])
+    radius, in_ws = np.array([0.0, 0.04, 0.05]), np.array([True, False, True])
+    cm = Clearances(radius, in_ws, ws_lo, ws_hi, ko_lo, ko_hi)
+    for _ in range(300):
+        P = rng.uniform(-0.8, 0.8, (3, 3))
+        e = cm.euclid(P)
+        ws = [-box_signed_distance(P[i], ws_lo, ws_hi) - radius[i] for i in range(3) if in_ws[i]]
+        ko = [box_signed_distance(P[i], ko_lo[j], ko_hi[j]) - radius[i] for i in range(3) for j in range(2)]
+        np.testing.assert_allclose(e, ws + ko, atol=1e-12)
+        assert np.all(e >= cm.of(P) - 1e-15)   # never below the face measure
+    # beside an edge the face measure is strictly below the true clearance (the recovery bug)
+    P = np.array([[0.33, 0.23, 0.1], [0.9, 0.9, 0.9], [0.9, 0.9, 0.9]])
+    assert cm.euclid(P)[2] > cm.of(P)[2] + 0.01
