@@ -186,13 +186,11 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
     m.rows.build = wrap("barrier rows (faces, max-face choice)", m.rows.build)  # type: ignore[method-assign]
     m._solve = wrap("QP answer: eq. 9 shortcut check, else the solver", m._solve)  # type: ignore[method-assign]
     m.solver.solve = wrap("  of which ProxSuite update + solve", m.solver.solve)  # type: ignore[method-assign]
-    m._active_set = wrap("  of which the dual active-set method", m._active_set)  # type: ignore[method-assign]
     m._accepts = wrap("monitor: row_holds on every row", m._accepts)  # type: ignore[method-assign]
     m._clear = wrap("monitor: FK along the tick, clearances", m._clear)  # type: ignore[method-assign]
     qpmode.first_failing_row = wrap("monitor: row_holds on every row", saved)
     names = ["kinematics (Pinocchio, all points)", "barrier rows (faces, max-face choice)",
-             "QP answer: eq. 9 shortcut check, else the solver", "  of which the dual active-set method",
-             "  of which ProxSuite update + solve",
+             "QP answer: eq. 9 shortcut check, else the solver", "  of which ProxSuite update + solve",
              "monitor: row_holds on every row", "monitor: FK along the tick, clearances"]
     per: dict[str, list[float]] = {k: [] for k in names}
     called = 0

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dposv, dpotrs
+from scipy.linalg.lapack import dposv
 
 from .arm import Arm
 from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, SolveResult, eq9_hessian, make_solver
@@ -31,9 +31,6 @@ log = logging.getLogger("qpsafe")
 
 BISECTIONS = 10       # nonlinear fallback: bisection steps on s (s to 0.1 % of its bound)
 UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
-ACTIVE_SET = "exact optimum by the dual active-set method (KKT checked), solver not called"
-ACTIVE_STEPS = 30     # dual active-set method: at most this many steps before ProxSuite decides
-ACTIVE_TOL = 1e-10    # its primal (row units) and dual tolerance on the final KKT check
 PATH_PIECES = 16      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
 
@@ -132,10 +129,9 @@ class QPMode:
         self._h = np.zeros(R + 2 * n)                # γ (d − m), every row
         self._hm = np.zeros(R + 2 * n)               # γ (d − m) − eps, every row
         self._deep, self._static_ok, self._dtr, self._tr = False, False, 0.0, None
-        # every constraint of the QP as C_all x ≤ b_all: face rows, x ≤ ub, −x ≤ −lb (active-set guess)
+        # every constraint of the QP as C_all x ≤ b_all: face rows, x ≤ ub, −x ≤ −lb (eq. 9 shortcut)
         self._C_all = np.concatenate((np.zeros((R, n)), np.eye(n), -np.eye(n)))
         self._b_all = np.zeros(R + 2 * n)
-        self._act = np.zeros(0, dtype=np.intp)        # the last answer's active constraints
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
@@ -278,26 +274,17 @@ class QPMode:
             self.check.holds(self.rows.G, x, dt, hm).all())
 
     def _solve(self, G: np.ndarray) -> SolveResult:
-        """The QP's optimum. Shortcuts first, both exact: the unconstrained minimiser (eq. 9) is the
-        optimum whenever it meets every row and bound (a convex QP), which is most ticks away from
-        the fixtures; else a dual active-set method warm-started on the last active set
-        (:meth:`_active_set`, KKT checked). Only if that fails is ProxSuite called (warm-started)."""
+        """The QP's optimum. One exact shortcut: the unconstrained minimiser (eq. 9) is the optimum
+        whenever it meets every row and bound (a strictly convex QP), which is most ticks away from
+        the fixtures; every other tick ProxSuite (the one QP object, warm-started) solves it."""
         t0 = time.perf_counter()
-        c, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
+        _, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
         if info == 0:
             xf = -xf
-            viol = self._violation(xf, G)           # C_all x_u − b_all: every row and bound
-            worst = int(viol.argmax())
-            if viol[worst] <= 0.0:
-                self._act = self._act[:0]
+            if self._violation(xf, G).max() <= 0.0:   # C_all x_u − b_all: every row and bound
                 return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
-            x = self._active_set(c, xf, self._act)
-            if x is not None:
-                return SolveResult(x, True, ACTIVE_SET, 0, time.perf_counter() - t0)
-        # (H not positive definite, info != 0: left to the solver)
-        res = self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
-        self._act = self._active_of(res)
-        return res
+        # (H not positive definite, info != 0, or a row or bound violated: the solver decides)
+        return self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
 
     def _violation(self, x: np.ndarray, G: np.ndarray) -> np.ndarray:
         """C_all x − b_all (fills C_all, b_all from this tick's G, u, ub, lb)."""
@@ -308,123 +295,6 @@ class QPMode:
         b[R:R + n] = self.ub
         np.negative(self.lb, out=b[R + n:])
         return C @ x - b
-
-    def _active_of(self, res: SolveResult) -> np.ndarray:
-        """The constraints (C_all indices) a solved answer holds with a positive multiplier."""
-        z = getattr(getattr(getattr(self.solver, "qp", None), "results", None), "z", None)
-        if not res.ok or z is None or len(z) != self.R + self.n:
-            return self._act[:0]
-        R = self.R
-        zr, zb = z[:R], z[R:]
-        return np.concatenate((np.flatnonzero(zr > 1e-12), R + np.flatnonzero(zb > 1e-12),
-                               R + self.n + np.flatnonzero(zb < -1e-12)))
-
-    def _active_set(self, c: np.ndarray, xf: np.ndarray, guess: np.ndarray) -> np.ndarray | None:
-        """The QP's exact optimum by a dual active-set method (Goldfarb & Idnani 1983), or None.
-
-        The constraints are the rows of C_all x ≤ b_all (face rows g_r x ≤ u_r, the boxes x ≤ ub
-        and −x ≤ −lb). Start: x_u = −H⁻¹g (eq. 9; c is H's Cholesky factor) with no active row,
-        or the KKT point of ``guess`` (the last tick's active set) when its multipliers are ≥ 0.
-        Each step takes the most violated row p and moves x along z = −(I − H⁻¹AᵀS⁻¹A)H⁻¹c_p
-        (S = AH⁻¹Aᵀ, A the active rows) while the active multipliers change by −t·S⁻¹AH⁻¹c_p:
-        a full step makes p tight and adds it; a partial step drops the first active row whose
-        multiplier reaches 0. The multipliers stay ≥ 0 throughout, so when no row is violated
-        the point satisfies the KKT conditions. The result is re-solved exactly on its final
-        active set and kept only if ν ≥ −ACTIVE_TOL and every row holds to ACTIVE_TOL: then it is
-        the unique optimum of this strictly convex QP. Otherwise (ACTIVE_STEPS exhausted,
-        dependent rows, infeasible) None: ProxSuite decides. Untrusted like the solver: the
-        monitor checks the answer.
-        """
-        n = self.n
-        C, b = self._C_all, self._b_all            # filled by _violation this tick
-        x, act, u = xf, guess[:0], np.zeros(0)
-        while 0 < len(guess) <= n:                 # warm start on the last active set, less the
-            A = C[guess]                           # rows whose multipliers come out negative
-            HiAt, info = dpotrs(c, A.T)
-            if info != 0:
-                break
-            _, nu, info = dposv(A @ HiAt, A @ xf - b[guess])
-            if info != 0:
-                break
-            if nu.min() >= 0.0:
-                x, act, u = xf - HiAt @ nu, guess, nu
-                break
-            guess = guess[nu >= 0.0]
-        exact = True                               # x is act's exact KKT point (no step taken yet)
-        p, up = -1, 0.0
-        for _ in range(ACTIVE_STEPS):
-            if p < 0:                              # choose the most violated row
-                viol = C @ x - b
-                p = int(viol.argmax())
-                if viol[p] <= ACTIVE_TOL:
-                    if exact and len(act):         # the warm start itself is optimal (ν ≥ 0)
-                        self._act = act
-                        return x
-                    return self._kkt_checked(c, xf, act)
-                if not viol[p] > ACTIVE_TOL:       # NaN
-                    return None
-                up = 0.0
-            cp = C[p]
-            hp, info = dpotrs(c, cp)
-            if info != 0:
-                return None
-            if len(act):
-                A = C[act]
-                HiAt, _ = dpotrs(c, A.T)
-                _, r, info = dposv(A @ HiAt, A @ hp)
-                if info != 0:
-                    return None
-                z = HiAt @ r - hp
-            else:
-                r, z = u, -hp
-            cz = float(cp @ z)
-            t1, j = np.inf, -1                     # partial step: an active multiplier reaches 0
-            if len(act):
-                pos = r > 1e-14
-                if pos.any():
-                    ratios = np.where(pos, u / np.where(pos, r, 1.0), np.inf)
-                    j = int(ratios.argmin())
-                    t1 = float(ratios[j])
-            t2 = float((b[p] - cp @ x) / cz) if cz < -1e-14 else np.inf   # full step: p tight
-            if t1 == np.inf and t2 == np.inf:
-                return None                        # p cannot be met: infeasible (solver decides)
-            exact = False
-            if t2 <= t1:
-                x = x + t2 * z
-                u = np.append(u - t2 * r, up + t2) if len(act) else np.array([up + t2])
-                act = np.append(act, p)
-                p = -1
-            else:
-                if cz < -1e-14:
-                    x = x + t1 * z
-                u = np.delete(u - t1 * r, j)
-                up += t1
-                act = np.delete(act, j)
-        return None
-
-    def _kkt_checked(self, c: np.ndarray, xf: np.ndarray, act: np.ndarray) -> np.ndarray | None:
-        """The exact KKT point of the active set ``act``, if it is the optimum (else None).
-
-        ν = (AH⁻¹Aᵀ)⁻¹(A x_u − b_A), x = x_u − H⁻¹Aᵀν; kept iff ν ≥ −ACTIVE_TOL and every row of
-        C_all x ≤ b_all holds to ACTIVE_TOL (stationarity holds by construction).
-        """
-        if not len(act):
-            return None                            # x_u itself was checked by _solve
-        if len(act) > self.n:
-            return None
-        C, b = self._C_all, self._b_all
-        A = C[act]
-        HiAt, info = dpotrs(c, A.T)
-        if info != 0:
-            return None
-        _, nu, info = dposv(A @ HiAt, A @ xf - b[act])
-        if info != 0:
-            return None
-        x = xf - HiAt @ nu
-        if not ((C @ x - b).max() <= ACTIVE_TOL and nu.min() >= -ACTIVE_TOL):
-            return None
-        self._act = act
-        return x
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
     def _safe_path(self, q, x, finite, res, h, hm, dt, p_end, P) -> QPOutcome:

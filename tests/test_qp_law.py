@@ -159,59 +159,6 @@ def test_rows_are_vhat_J_and_keepout_face_is_the_farthest(arm, rng):
         np.testing.assert_allclose(rows.m, [0.02] * 6 + [0.02, 0.02, 0.07, 0.07])
 
 
-def test_dual_active_set_method_solves_random_qps(seated, rng):
-    """QPMode._active_set (Goldfarb–Idnani, KKT checked) on random feasible QPs with many active
-    rows, from no guess and from a wrong guess: when it answers, an exact active-set solver
-    (quadprog or daqp through qpsolvers) agrees."""
-    from scipy.linalg.lapack import dposv
-
-    ctl = qpsafe.SafetyController(seated, mode="qp")
-    m = ctl.qp
-    name = next(b for b in ("quadprog", "daqp") if b in BACKENDS)
-    exact = QpSolversQP(name, m.n, m.R, QPParams())
-    answered = active = 0
-    for k in range(200):
-        H, g, C, u, lb, ub = random_feasible(rng, m.n, m.R)
-        m.H[:], m.g[:], m.u[:], m.lb[:], m.ub[:] = H, g, u, lb, ub
-        c, xf, info = dposv(H, g)
-        viol = m._violation(-xf, C)
-        if viol.max() <= 0:
-            continue
-        guess = np.zeros(0, np.intp) if k % 2 else rng.choice(m.R + 2 * m.n, 3, replace=False).astype(np.intp)
-        x = m._active_set(c, -xf, guess)
-        ref = exact.solve(H, g, C, u, lb, ub)
-        assert ref.ok
-        if x is not None:
-            answered += 1
-            active += len(m._act)
-            np.testing.assert_allclose(x, ref.x, atol=1e-6, rtol=0)
-    assert answered > 150 and active > 2 * answered
-
-
-def test_active_set_shortcut_is_the_qp_optimum(seated, rng):
-    """When the last active set's KKT point is optimal QP mode skips the solver: ProxSuite
-    (polished) agrees with it, and a planted wrong active set is corrected or left to the solver."""
-    from qpsafe.qpmode import ACTIVE_SET
-
-    ctl = qpsafe.SafetyController(seated, mode="qp")
-    m = ctl.qp
-    exact = ProxQP(m.n, m.R, QPParams(polish=True, eps_abs=1e-12))
-    took = 0
-    q = seated.start_q.copy()
-    for k in range(400):
-        v = rng.uniform(-0.6, 0.6, 3) if k % 25 == 0 else v
-        if k % 7 == 3 and m.R:                      # plant a wrong guess now and then
-            m._act = rng.choice(m.R + 2 * m.n, int(rng.integers(1, 4)), replace=False).astype(np.intp)
-        qd = ctl.step(q, v, 0.02)
-        if ctl.last.solver_status == ACTIVE_SET and ctl.last.path == "qp":
-            took += 1
-            ref = exact.solve(m.H, m.g, m.rows.G, m.u, m.lb, m.ub)
-            assert ref.ok
-            np.testing.assert_allclose(qd, ref.x, atol=1e-6, rtol=0)
-        q = q + qd * 0.02
-    assert took > 30
-
-
 def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
     """When eq. 9 meets every row and bound QP mode skips the solver: ProxSuite agrees with it."""
     from qpsafe.qpmode import UNCONSTRAINED
