@@ -103,7 +103,7 @@ def reach_bounds(arm: Arm, frame: int) -> np.ndarray:
     while j > 0:
         name = m.joints[j].shortname()
         if not name.startswith(("JointModelR", "JointModelRevolute")):
-            raise NotImplementedError(f"reach bound for joint type {name}: only revolute joints")
+            raise ValueError(f"reach bound for joint type {name}: the fuzzer supports revolute joints only")
         R[m.joints[j].idx_q] = acc
         acc += float(np.linalg.norm(m.jointPlacements[j].translation))
         j = m.parents[j]
