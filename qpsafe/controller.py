@@ -112,7 +112,8 @@ class SafetyController:
             raise ValueError(f"q must have shape ({n},), got {q.shape}")
         if v_des.shape != (3,):
             raise ValueError(f"v_des must have shape (3,), got {v_des.shape}")
-        if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
+        if isinstance(dt, bool) or not (isinstance(dt, (int, float, np.integer, np.floating))
+                                        and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         in_limits = bool((q >= self._q_lo).all() and (q <= self._q_hi).all())   # Arm.within_limits
         if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
@@ -125,12 +126,17 @@ class SafetyController:
 
         if self._mode == "qp":
             return self._step_qp(q, v_des, float(dt), fault)
-        pos, jac = self.arm.kinematics(q, self._frames)
-        p, J = pos[0], jac[0]
-        res = paper_velocity(p, v_des, self.planes, self.paper)
-        qdot = joint_velocity(J, res.v_cmd, self.damping)
-        qdot, scale = scale_to_velocity_limits(qdot, self.vmax)
-        qdot, clamped = stop_at_position_limits(qdot, q, self.arm.q_min, self.arm.q_max, dt)
+        try:
+            pos, jac = self.arm.kinematics(q, self._frames)
+            p, J = pos[0], jac[0]
+            res = paper_velocity(p, v_des, self.planes, self.paper)
+            qdot = joint_velocity(J, res.v_cmd, self.damping)
+            qdot, scale = scale_to_velocity_limits(qdot, self.vmax)
+            with np.errstate(over="ignore"):    # a tiny dt: (q_max − q)/dt may overflow to ±inf, harmless
+                qdot, clamped = stop_at_position_limits(qdot, q, self.arm.q_min, self.arm.q_max, float(dt))
+        except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
+            log.exception("qpsafe: paper mode failed")
+            return self._stop(q, v_des, f"paper mode internal error: {type(exc).__name__}: {exc}")
         if not np.all(np.isfinite(qdot)):
             return self._stop(q, v_des, "non-finite joint command")
         self.last = TickRecord(self._mode, p, v_des, res.v_cmd, qdot, res.distance, res.slowing,

@@ -25,8 +25,12 @@ def test_run_writes_log_and_plot(tmp_path, capsys, setup, series):
     with open(out / "log.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) > 100 and "clear_head" in rows[0]
-    breached = any(float(r["clear_head"]) < 0 or float(r["clear_workspace"]) < 0 for r in rows)
+    clear = [k for k in rows[0] if k.startswith("clear_")]
+    assert len(clear) == 5                                   # the workspace and four keep-outs
+    breached = any(float(r[k]) < 0 for r in rows for k in clear)
     assert rc == (1 if breached else 0)
+    if setup == "seated":
+        assert rc == 0                                       # `make run`: the paper's series pass here
 
 
 def test_run_reports_config_errors(tmp_path, capsys):

@@ -58,8 +58,8 @@ def test_pushback_inside_critical_distance(write_config, arm):
     cfg = config_with_face(write_config, x0 + 0.01)  # start 1 cm from the face: inside d_c*
     ctl, tr = run(cfg, [0, 0, 0], 0.5)
     assert tr.v_cmd[0, 0] == pytest.approx(-((0.025 - 0.01) / 0.025) ** 2, rel=1e-9)
+    assert tr.pushing[0] == 1                # the face's push-back acts on the first tick
     assert tr.p[-1, 0] < tr.p[0, 0] - 0.005  # pushed away
-    assert ctl.last.pushing.any() or (x0 + 0.01 - tr.p[-1, 0]) >= 0.025
 
 
 def test_joint_velocity_limit_scales_without_turning(write_config, arm):
@@ -121,7 +121,7 @@ def test_q_outside_limits_never_moves_further_out(base_config, arm, caplog):
     assert "outside the joint limits" in caplog.text
 
 
-@pytest.mark.parametrize("dt", [0.0, -0.01, np.nan, np.inf])
+@pytest.mark.parametrize("dt", [0.0, -0.01, np.nan, np.inf, True, "0.02"])
 def test_bad_dt_is_an_error(base_config, dt):
     ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
     with pytest.raises(ValueError, match="dt"):
@@ -150,3 +150,30 @@ def test_record_fields(base_config, arm):
     np.testing.assert_allclose(rec.p, arm.endpoint(HOME))
     assert rec.distance.shape == (12,) and rec.fault is None
     np.testing.assert_array_equal(rec.qdot, qd)
+
+
+def test_numpy_integer_dt_is_accepted(base_config):
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+    assert np.all(np.isfinite(ctl.step(HOME, np.zeros(3), np.int64(1))))
+
+
+def test_internal_error_in_paper_mode_gives_zero_command(base_config, monkeypatch, caplog):
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+
+    def broken(q, ids):
+        raise RuntimeError("kinematics failed")
+
+    monkeypatch.setattr(ctl.arm, "kinematics", broken)
+    with caplog.at_level(logging.WARNING, logger="qpsafe"):
+        qd = ctl.step(HOME, np.array([0.1, 0, 0]), 0.02)
+    np.testing.assert_array_equal(qd, np.zeros(7))
+    assert "internal error" in ctl.last.fault
+
+
+def test_tiny_dt_gives_a_finite_command_without_warnings(base_config):
+    import warnings
+
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.all(np.isfinite(ctl.step(HOME, np.array([0.1, 0, 0]), 1e-300)))

@@ -33,7 +33,7 @@ def test_qp_campaign_finds_no_breach(setup):
     """QP mode: no breach, ever — a bounded campaign with every variation and disturbance."""
     res = run_campaign(CONFIGS / f"{setup}.toml", "qp", 25.0, seed=1, shrink_seconds=10.0, known=open_qp_classes())
     assert res.errors == []
-    assert res.examples > 30 and res.ticks > 3000
+    assert res.examples > 5 and res.ticks > 500      # the campaign ran (not a speed figure: see qpsafe fuzz-bench)
     assert res.breaches == [], json.dumps(res.breaches[:1], indent=1)[:4000]
 
 

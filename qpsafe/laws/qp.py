@@ -27,7 +27,7 @@ d_{k+1} ≈ d_k − v̂ᵀJ q̇ dt, so the row is v̂ᵀJ_c q̇ · dt ≤ γ (d 
 δ (``TIGHTEN``, 1 nm) tightens every row by more than the solver's primal tolerance, so that an
 answer that ProxSuite calls solved also passes the monitor's exact row check.
 
-``rows()`` builds the rows into preallocated arrays; :class:`ProxQP` holds the one dense ProxSuite
+:meth:`RowSet.build` builds the rows into preallocated arrays; :class:`ProxQP` holds the one dense ProxSuite
 problem made at start-up (``update`` + warm start per tick); :class:`QpSolversQP` sends the same
 problem through qpsolvers for cross-checks.
 """
