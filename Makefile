@@ -7,7 +7,9 @@ SERIES := series1_boundary series2_along series3_circumvent
 .PHONY: run test bench clean proofs
 
 $(STAMP): pyproject.toml
-	python3 -m venv $(VENV)
+	python3 -m venv $(VENV) || { echo "python3 -m venv failed: installing python3-venv"; \
+	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y python3-venv \
+	  && rm -rf $(VENV) && python3 -m venv $(VENV); }
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test,fuzz]'
 	touch $(STAMP)

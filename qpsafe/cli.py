@@ -36,6 +36,10 @@ def _run(args: argparse.Namespace) -> int:
     print(f"{len(trace.t)} ticks, {trace.t[-1]:.2f} s; faults: {len(trace.faults)}; "
           f"joint-velocity scaling on {int(np.sum(trace.scale < 1))} ticks")
     print(f"wrote {out / 'log.csv'} and {out / 'path.png'}")
+    stopped = sum(1 for f in trace.faults if "zero command" in f or "non-finite" in f or "error" in f)
+    if stopped == len(trace.t):
+        print(f"every tick ended in the zero command (first: {trace.faults[0]})")
+        return 1
     breached = [r.name for r in rows if r.breach_ticks]
     if breached:
         print(f"BREACH of: {', '.join(breached)}")

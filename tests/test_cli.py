@@ -62,3 +62,11 @@ def test_target_scripts_use_eq7(tmp_path, capsys):
     with open(out / "log.csv") as fh:
         last = list(csv.DictReader(fh))[-1]
     assert abs(float(last["x"]) - 0.45) < 0.01 and abs(float(last["z"]) + 0.1) < 0.01
+
+
+def test_run_fails_when_every_tick_is_the_zero_command(tmp_path, capsys):
+    """QP mode below its proven rate range (dt > 0.125 s) stops every tick: the run says so, exit 1."""
+    rc = main(["run", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--rate", "5",
+               "--commands", str(CONFIGS / "commands" / "series1_boundary.csv"), "--out", str(tmp_path)])
+    assert rc == 1
+    assert "every tick ended in the zero command" in capsys.readouterr().out
