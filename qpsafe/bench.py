@@ -12,7 +12,10 @@ same (q, V_des) states, interleaved tick by tick so that machine noise falls on 
   target moves by V_des·dt, its ``PositionBarrier`` on the workspace box, and its configuration and
   velocity limits (``solve_ik`` on daqp, and on proxqp).
 
-``breakdown`` times the stages of the QP tick separately (one more pass, not interleaved).
+``breakdown`` times the stages of the QP tick separately (one more pass, not interleaved), and
+``solver_study`` times the solvers alone on the very problems QP mode handed its solver on that
+trajectory: ProxSuite as QP mode calls it, ProxSuite's own clock (``solve_time``), and daqp called
+directly; with each answer's distance from the exact optimum (daqp's active-set answer).
 """
 
 from __future__ import annotations
@@ -149,6 +152,69 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     out = time_ticks(fns, qs, vs)
     out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
     out["__stages__"] = breakdown(cfg, qs, vs)  # type: ignore[assignment]
+    out["__solvers__"] = solver_study(cfg, qs, vs)  # type: ignore[assignment]
+    return out
+
+
+def captured_problems(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+    """(H, g, C, u, lb, ub) of every tick on which QP mode called its solver, in order."""
+    dt = 1.0 / cfg.controller.rate
+    ctl = SafetyController(cfg, mode="qp")
+    solve = ctl.qp.solver.solve
+    probs: list[tuple[np.ndarray, ...]] = []
+
+    def capture(*a: np.ndarray) -> object:
+        probs.append(tuple(np.array(x, float) for x in a))
+        return solve(*a)
+
+    ctl.qp.solver.solve = capture  # type: ignore[method-assign]
+    for q, v in zip(qs, vs):
+        ctl.step(q, v, dt)
+    return probs
+
+
+def solver_study(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, object]:
+    """The solvers alone on QP mode's constrained problems: µs per solve, and accuracy.
+
+    Rows: ProxSuite as QP mode calls it (``ProxQP.solve``: update, warm-started solve, one cold
+    retry), ProxSuite's own C++ clock for its solve (a second object with ``compute_timings``), and
+    daqp's own Python call (no qpsolvers layer) if installed. Accuracy is max |x − x*| against
+    daqp's answer x* (an active-set solver: exact to rounding on these strictly convex QPs).
+    """
+    from .laws.qp import INF, ProxQP
+
+    probs = captured_problems(cfg, qs, vs)
+    out: dict[str, object] = {"problems": len(probs)}
+    if not probs:
+        return out
+    n, m = probs[0][0].shape[0], probs[0][2].shape[0]
+    prox = ProxQP(n, m, cfg.qp)
+    timed = ProxQP(n, m, cfg.qp)
+    timed.qp.settings.compute_timings = True
+    wall, own, xs = [], [], []
+    for H, g, C, u, lb, ub in probs:
+        r = prox.solve(H, g, C, u, lb, ub)
+        wall.append(r.seconds * 1e6)
+        xs.append(np.array(r.x) if r.ok else None)
+        timed.solve(H, g, C, u, lb, ub)
+        own.append(float(timed.qp.results.info.solve_time) + float(timed.qp.results.info.setup_time))
+    out["ProxSuite, as QP mode calls it (wall)"] = np.array(wall)
+    out["ProxSuite, its own clock (setup + solve)"] = np.array(own)
+    try:
+        import daqp
+    except ImportError:
+        return out
+    lo, sense = np.full(m, -INF), np.zeros(m + n, dtype=np.int32)
+    t, err = [], []
+    for (H, g, C, u, lb, ub), x in zip(probs, xs):
+        A = np.ascontiguousarray(C)
+        t0 = time.perf_counter()
+        xd, _, flag, _ = daqp.solve(H, g, A, np.concatenate((ub, u)), np.concatenate((lb, lo)), sense)
+        t.append((time.perf_counter() - t0) * 1e6)
+        if flag > 0 and x is not None:
+            err.append(float(np.abs(x - xd).max()))
+    out["daqp, its Python call"] = np.array(t)
+    out["__error__"] = np.array(err)
     return out
 
 
@@ -219,6 +285,7 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     from rich.table import Table
 
     paths = results.pop("__paths__", None)  # type: ignore[arg-type]
+    solvers = results.pop("__solvers__", None)  # type: ignore[arg-type]
     stages = results.pop("__stages__", None) or stages  # type: ignore[arg-type]
     n = len(next(iter(results.values())))
     ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
@@ -243,3 +310,18 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
         for k, v in stages.items():
             st.add_row(k, "" if v != v else f"{v:.1f}")
         console.print(st)
+    if solvers and solvers.get("problems"):
+        sv = Table(title=f"the solver alone, on the {solvers['problems']} problems QP mode sent it above (µs per solve)")
+        for col in ("solver", "median", "p99", "max"):
+            sv.add_column(col, justify="right" if col != "solver" else "left")
+        for k, t in solvers.items():
+            if isinstance(t, np.ndarray) and not k.startswith("__"):
+                sv.add_row(k, f"{np.median(t):.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}")
+        console.print(sv)
+        err = solvers.get("__error__")
+        if isinstance(err, np.ndarray) and err.size:
+            console.print(f"ProxSuite's answer vs daqp's (exact): max |Δq̇| {err.max():.2e} rad/s; "
+                          f"{int((err > 1e-6).sum())} of {err.size} differ by more than 1e-6", markup=False)
+        if ref is not None:
+            console.print(f"budget of the 5× target: pink daqp median / 5 = {ref / 5:.1f} µs for the whole tick",
+                          markup=False)
