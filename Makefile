@@ -28,7 +28,9 @@ test: $(STAMP) proofs
 # The machine-checked proofs of proofs/ (docs/safety-case.md). Installs Coq 8.16 with Flocq,
 # Interval, Coquelicot and Gappa from Debian's packages when coqc or a library is missing.
 COQ_PKGS := coq libcoq-flocq libcoq-interval libcoq-coquelicot gappa libcoq-gappa
-SUDO     := $(if $(filter 0,$(shell id -u)),,sudo)
+# root installs directly; anyone else through sudo, or is told what to install when there is none
+NO_SUDO  := sh -c 'echo "not root and no sudo: run this as root: $$*" >&2; exit 1' --
+SUDO     := $(if $(filter 0,$(shell id -u)),,$(if $(shell command -v sudo),sudo,$(NO_SUDO)))
 proofs:
 	@missing=0; command -v coqc >/dev/null && command -v coq_makefile >/dev/null \
 	  && command -v gappa >/dev/null || missing=1; \
