@@ -130,7 +130,9 @@ class QPMode:
         self._hm = np.zeros(R + 2 * n)               # γ (d − m) − eps, every row
         self._deep, self._static_ok, self._dtr, self._tr = False, False, 0.0, None
         # every constraint of the QP as C_all x ≤ b_all: face rows, x ≤ ub, −x ≤ −lb (eq. 9 shortcut)
+        # (its first R rows are the rows' G itself: RowSet.build fills them in place, no copy)
         self._C_all = np.concatenate((np.zeros((R, n)), np.eye(n), -np.eye(n)))
+        self.rows.G = self._C_all[:R]
         self._b_all = np.zeros(R + 2 * n)
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
@@ -281,16 +283,15 @@ class QPMode:
         _, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
         if info == 0:
             xf = -xf
-            if self._violation(xf, G).max() <= 0.0:   # C_all x_u − b_all: every row and bound
+            if self._violation(xf).max() <= 0.0:      # C_all x_u − b_all: every row and bound
                 return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
         # (H not positive definite, info != 0, or a row or bound violated: the solver decides)
         return self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
 
-    def _violation(self, x: np.ndarray, G: np.ndarray) -> np.ndarray:
-        """C_all x − b_all (fills C_all, b_all from this tick's G, u, ub, lb)."""
+    def _violation(self, x: np.ndarray) -> np.ndarray:
+        """C_all x − b_all (C_all[:R] is G itself; fills b_all from this tick's u, ub, lb)."""
         R, n = self.R, self.n
         C, b = self._C_all, self._b_all
-        C[:R] = G
         b[:R] = self.u
         b[R:R + n] = self.ub
         np.negative(self.lb, out=b[R + n:])
