@@ -190,7 +190,7 @@ def solver_study(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, objec
     n, m = probs[0][0].shape[0], probs[0][2].shape[0]
     prox = ProxQP(n, m, cfg.qp)
     timed = ProxQP(n, m, cfg.qp)
-    timed.qp.settings.compute_timings = True
+    timed.timings = timed.qp.settings.compute_timings = True
     wall, own, xs = [], [], []
     for H, g, C, u, lb, ub in probs:
         r = prox.solve(H, g, C, u, lb, ub)

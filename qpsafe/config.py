@@ -31,6 +31,7 @@ class ControllerConfig:
     )
     position_gain: float = 2.0             # k_v of eq. 7, 1/s
     rate: float = 50.0                     # control loop rate, Hz
+    max_input_speed: float = 5.0           # m/s; a desired speed above it is a fault (zero command)
 
 
 @dataclass(frozen=True)
@@ -171,7 +172,7 @@ def load_config(path: str | Path) -> Config:
     top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point"})
 
     c = top.sub("controller")
-    c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate"})
+    c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate", "max_input_speed"})
     mode = c.string("mode", "paper")
     if mode not in MODES:
         c.fail("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
@@ -181,12 +182,15 @@ def load_config(path: str | Path) -> Config:
         vmax_deg = np.array([c.positive("max_joint_velocity", 120.0)])
     if np.any(vmax_deg <= 0):
         c.fail("max_joint_velocity", f"must be > 0 deg/s, got {vmax_deg.tolist()}")
+    if c.has("max_input_speed") and not c.positive("max_input_speed") <= 100.0:
+        c.fail("max_input_speed", f"must be ≤ 100 m/s, got {c.table['max_input_speed']!r}")
     controller = ControllerConfig(
         mode=mode,
         damping=c.positive("damping", allow_zero=True),
         max_joint_velocity=np.deg2rad(vmax_deg),
         position_gain=c.positive("position_gain", 2.0),
         rate=c.positive("rate", 50.0),
+        max_input_speed=c.positive("max_input_speed", 5.0),
     )
 
     f = top.sub("fixtures")

@@ -103,3 +103,8 @@ def test_invalid_toml(write_config):
 def test_missing_file(tmp_path):
     with pytest.raises(qpsafe.ConfigError, match="cannot read"):
         qpsafe.load_config(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize("value, problem", [("0", "> 0"), ("-1", "> 0"), ("1000", "≤ 100")])
+def test_max_input_speed_range(write_config, value, problem):
+    bad(write_config, "[controller]", f"[controller]\nmax_input_speed = {value}", "controller.max_input_speed", problem)

@@ -1,6 +1,7 @@
 """SafetyController: closed-loop behaviour of paper mode, joint limits, and bad input."""
 
 import logging
+import warnings
 
 import numpy as np
 import pytest
@@ -107,6 +108,23 @@ def test_non_finite_input_gives_zero_command(base_config, bad, caplog):
     q = HOME.copy()
     q[3] = bad
     np.testing.assert_array_equal(ctl.step(q, np.zeros(3), 0.02), np.zeros(7))
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+@pytest.mark.parametrize("speed", [5.01, 1e3, 1e12, 1e300])
+def test_implausible_desired_speed_gives_zero_command(base_config, mode, speed, caplog):
+    """|v_des| above controller.max_input_speed (5 m/s) is a decoder fault in both modes: the zero
+    command at once (no QP is built from it), a fault, a log line, no numpy warning."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config), mode=mode)
+    v = np.array([0.6, 0.8, 0.0]) * speed
+    with caplog.at_level(logging.WARNING, logger="qpsafe"), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        qd = ctl.step(HOME, v, 0.02)
+    np.testing.assert_array_equal(qd, np.zeros(7))
+    assert ctl.last.path == "stop" and "max_input_speed" in ctl.last.fault
+    assert "zero command" in caplog.text
+    ok = ctl.step(HOME, np.array([0.6, 0.8, 0.0]) * 4.99, 0.02)     # below the bound: a command
+    assert ctl.last.fault is None and np.abs(ok).max() > 0
 
 
 def test_q_outside_limits_never_moves_further_out(base_config, arm, caplog):

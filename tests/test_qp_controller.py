@@ -306,7 +306,9 @@ def test_bad_input_in_qp_mode(seated_qp):
     assert np.all(qd == 0) and seated_qp.last.path == "stop"
     qd = seated_qp.step(q, np.array([0.1, 0, 0]), 0.2)         # 5 Hz: above the proven dt range
     assert np.all(qd == 0) and seated_qp.last.path == "stop" and "dt" in seated_qp.last.why
-    qd = seated_qp.step(q, np.array([1e6, 0, 0]), 0.02)         # absurd request: limited, finite
+    qd = seated_qp.step(q, np.array([1e6, 0, 0]), 0.02)         # absurd request: a decoder fault
+    assert np.all(qd == 0) and seated_qp.last.path == "stop" and "max_input_speed" in seated_qp.last.fault
+    qd = seated_qp.step(q, np.array([4.9, 0, 0]), 0.02)         # fast but plausible: limited, finite
     assert np.all(np.isfinite(qd)) and np.all(np.abs(qd) <= seated_qp.vmax)
     independent_check(seated_qp, q, qd, 0.02)
 

@@ -180,3 +180,30 @@ def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
             solved += 1
         q = q + qd * 0.02
     assert took > 30 and solved > 30
+
+
+def test_solver_iterations_are_bounded_on_a_wild_problem(arm):
+    """ProxSuite's max_iter counts outer iterations only; max_iter_in (1500 by default) once let a
+    huge g run 600 400 iterations (1.4 s) in one tick. Now: at most max_iterations · (INNER + 1),
+    no cold retry after running out, and the answer is not called solved."""
+    from qpsafe.laws.qp import INNER_ITERATIONS
+
+    p = QPParams()
+    n = arm.nq
+    qp = ProxQP(n, 3, p)
+    q = (arm.q_min + arm.q_max) / 2
+    J = arm.jacobian(q)
+    H, g = np.zeros((n, n)), np.zeros(n)
+    C = np.vstack([J[0], -J[0], J[1]])
+    u = np.array([1e-3, 1e-3, 1e-3])
+    lb, ub = np.full(n, -2.0), np.full(n, 2.0)
+    worst = 0
+    for scale in (1.0, 1e12, 1e300, 1.0):
+        eq9_hessian(J, 0.005, H, g, np.array([scale, 0.0, 0.0]))
+        res = qp.solve(H, g, C, u, lb, ub)
+        worst = max(worst, res.iterations)
+        if scale > 1e6:
+            assert not res.ok and res.status in ("PROXQP_MAX_ITER_REACHED", "PROXQP_PRIMAL_INFEASIBLE",
+                                                 "PROXQP_DUAL_INFEASIBLE"), res.status
+    assert worst <= p.max_iterations * (INNER_ITERATIONS + 1), worst
+    assert res.ok                            # and the next ordinary problem is solved again

@@ -41,6 +41,7 @@ import numpy as np
 
 TIGHTEN = 1e-9        # δ: metres (rad for joint rows) taken off every row's right-hand side
 INF = 1e20            # "no lower bound" for ProxSuite rows
+INNER_ITERATIONS = 10  # ProxSuite's inner iterations per outer one (max_iter_in; it defaults to 1500)
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class QPParams:
     margin: float = 0.02          # m, metres, kept from every fixture (plus each control point's radius)
     joint_margin: float = 0.0017453292519943296  # radians (0.1°) kept from the Table I limits
     solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
-    max_iterations: int = 200     # solver iteration budget
+    max_iterations: int = 50      # ProxSuite's outer iterations (each ≤ INNER_ITERATIONS inner ones)
     time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
     eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
     polish: bool = False          # refine ProxSuite's answer on its active set (exact, ~20-35 µs)
@@ -181,31 +182,47 @@ class ProxQP:
         import proxsuite
 
         self._proxqp = proxsuite.proxqp
-        self.n, self.n_in = n, n_in
-        # PrimalDualLDLT explicitly: "Automatic" picks PrimalLDLT when n_in > n, which here is 2-3x
-        # slower per solve and has a long tail (measured on the seated set-up's 18 rows).
-        dense = proxsuite.proxqp.dense
-        self.qp = dense.QP(n, 0, n_in, True, dense.HessianType.Dense, dense.DenseBackend.PrimalDualLDLT)
-        s = self.qp.settings
-        s.eps_abs = p.eps_abs
-        s.eps_rel = 0.0
-        s.max_iter = p.max_iterations
-        s.verbose = False
-        s.compute_timings = False
-        s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self.n, self.n_in, self.p = n, n_in, p
+        self.timings = False                         # ProxSuite's own clock (the bench turns it on)
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
         self._warm = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.l = np.full(n_in, -INF)
-        self._ready = False
         self.polish = p.polish
+        self._retry = (proxsuite.proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
+                       proxsuite.proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE)
+        self._retry_before = 0.5 * p.time_budget     # a cold retry only with half the budget left
+        self.qp = self._make()
+        self._ready = False                          # init (not update) on the next solve
+
+    def _make(self):
+        """The ProxSuite object: made at start-up, and made again after a solve that failed (its
+        state then can poison later solves: after a huge g even a fresh init of the same object
+        ran out of iterations on an ordinary problem)."""
+        dense = self._proxqp.dense
+        # PrimalDualLDLT explicitly: "Automatic" picks PrimalLDLT when n_in > n, which here is 2-3x
+        # slower per solve and has a long tail (measured on the seated set-up's 18 rows).
+        qp = dense.QP(self.n, 0, self.n_in, True, dense.HessianType.Dense, dense.DenseBackend.PrimalDualLDLT)
+        s = qp.settings
+        s.eps_abs = self.p.eps_abs
+        s.eps_rel = 0.0
+        # max_iter bounds ProxSuite's outer iterations only; each may take max_iter_in inner ones
+        # (1500 by default: a huge g once ran 600 400 iterations, 1.4 s). On the bench's
+        # constrained ticks a solve takes ≤ 23 outer iterations and ≤ 2 inner per outer.
+        s.max_iter = self.p.max_iterations
+        s.max_iter_in = INNER_ITERATIONS
+        s.verbose = False
+        s.compute_timings = self.timings
+        s.initial_guess = self._warm
+        return qp
 
     def solve(self, H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray,
               lb: np.ndarray, ub: np.ndarray) -> SolveResult:
         t0 = time.perf_counter()
         qp = self.qp
         try:
-            if not self._ready:
+            fresh = not self._ready
+            if fresh:
                 qp.init(H, g, None, None, C if self.n_in else None, self.l if self.n_in else None,
                         u if self.n_in else None, lb, ub)
                 self._ready = True
@@ -213,11 +230,19 @@ class ProxQP:
                 qp.update(H=H, g=g, C=C, u=u, l_box=lb, u_box=ub)
             else:
                 qp.update(H=H, g=g, l_box=lb, u_box=ub)
-            qp.solve()
+            if fresh:                # no warm start from what came before the init (maybe NaN)
+                qp.settings.initial_guess = self._cold
+                try:
+                    qp.solve()
+                finally:
+                    qp.settings.initial_guess = self._warm
+            else:
+                qp.solve()
             iters = int(qp.results.info.iter)
-            if qp.results.info.status != self._solved:
+            if qp.results.info.status in self._retry and time.perf_counter() - t0 < self._retry_before:
                 # A warm start from a far-away previous answer can end in a false "infeasible"
-                # (seen on independent random problems): retry once from scratch in the same tick.
+                # (seen on independent random problems): retry once from scratch in the same tick
+                # (not after running out of iterations, nor without time left for it).
                 qp.settings.initial_guess = self._cold
                 try:
                     qp.solve()
@@ -225,11 +250,14 @@ class ProxQP:
                     qp.settings.initial_guess = self._warm
                 iters += int(qp.results.info.iter)
         except Exception as exc:  # noqa: BLE001 — an untrusted solver: any failure is a fallback
-            self._ready = False
+            self.qp, self._ready = self._make(), False
             return SolveResult(np.full(self.n, np.nan), False, f"exception: {exc}", 0, time.perf_counter() - t0)
         info = qp.results.info
         ok = info.status == self._solved
         x = qp.results.x
+        if not ok:                      # the next tick starts from a new object (see _make)
+            x = np.array(x)             # (this answer outlives the object)
+            self.qp, self._ready = self._make(), False
         if ok and self.polish:
             x = polish(H, g, C, u, lb, ub, x, qp.results.z)
         return SolveResult(x, ok, info.status.name, iters, time.perf_counter() - t0)
