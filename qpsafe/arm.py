@@ -214,8 +214,18 @@ def load_arm(path: str | Path) -> Arm:
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read arm file: {exc}") from exc
+    try:
+        return _arm_from_table(path, raw)
+    except KeyError as exc:
+        raise ConfigError(f"{path}: missing key {exc.args[0]!r} (docs/config.md, the arm file)") from None
+    except (TypeError, ValueError, RuntimeError) as exc:   # a wrong type, or Pinocchio refusing a URDF
+        raise ConfigError(f"{path}: bad arm file: {exc}") from None
+
+
+def _arm_from_table(path: Path, raw: dict) -> Arm:
+    """The body of :func:`load_arm`: a KeyError or ValueError here is a malformed arm file."""
     if "urdf" in raw:
         urdf = (path.parent / raw["urdf"]).resolve()
         return Arm.from_urdf(urdf, raw["endpoint"], named=raw.get("frames"),

@@ -14,6 +14,17 @@ from .controller import SafetyController
 from .errors import ConfigError
 
 
+def _positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
 def _run(args: argparse.Namespace) -> int:
     from .loop import load_commands, run_closed_loop
     from .report import plot_path, print_summary, summarize, write_log
@@ -21,8 +32,10 @@ def _run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     commands = load_commands(args.commands)
     ctl = SafetyController(cfg, mode=args.mode)
-    rate = args.rate or cfg.controller.rate
+    rate = cfg.controller.rate if args.rate is None else args.rate
     q0 = ctl.arm.home if cfg.start_q is None else cfg.start_q
+    if q0.shape != (ctl.arm.nq,):
+        raise ConfigError(f"{cfg.path}: start.q_deg has {q0.size} values, the arm {ctl.arm.nq} joints")
     if not ctl.arm.within_limits(q0):
         raise ConfigError(f"{cfg.path}: start.q_deg is outside the arm's joint limits")
     trace = run_closed_loop(ctl, q0, commands, 1.0 / rate, args.duration)
@@ -34,10 +47,10 @@ def _run(args: argparse.Namespace) -> int:
     rows = summarize(cfg, trace)
     print_summary(rows, title)
     print(f"{len(trace.t)} ticks, {trace.t[-1]:.2f} s; faults: {len(trace.faults)}; "
-          f"joint-velocity scaling on {int(np.sum(trace.scale < 1))} ticks")
+          f"zero command on {int(trace.stopped.sum())} ticks; "
+          f"joint-velocity scaling on {int(np.sum((trace.scale < 1) & ~trace.stopped))} ticks")
     print(f"wrote {out / 'log.csv'} and {out / 'path.png'}")
-    stopped = sum(1 for f in trace.faults if "zero command" in f or "non-finite" in f or "error" in f)
-    if stopped == len(trace.t):
+    if trace.stopped.all():
         print(f"every tick ended in the zero command (first: {trace.faults[0]})")
         return 1
     breached = [r.name for r in rows if r.breach_ticks]
@@ -69,13 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--mode", choices=MODES, help="law (default: the config's controller.mode)")
     r.add_argument("--commands", required=True, help="CSV command script (t,vx,vy,vz or t,x,y,z)")
     r.add_argument("--out", help="output folder (default out/CONFIG-MODE-COMMANDS)")
-    r.add_argument("--rate", type=float, help="loop rate in Hz (default: the config's controller.rate)")
-    r.add_argument("--duration", type=float, help="seconds to run (default: the script's last time)")
+    r.add_argument("--rate", type=_positive, help="loop rate in Hz (default: the config's controller.rate)")
+    r.add_argument("--duration", type=_positive, help="seconds to run (default: the script's last time)")
     r.set_defaults(fn=_run)
 
     b = sub.add_parser("bench", help="per-tick latency of each law, median and p99")
     b.add_argument("--config", default="configs/seated.toml")
-    b.add_argument("--ticks", type=int, default=5000)
+    b.add_argument("--ticks", type=int, default=5000, help="ticks of the trajectory (≥ 2000 for a p99)")
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(fn=_bench)
 

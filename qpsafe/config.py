@@ -166,6 +166,8 @@ def load_config(path: str | Path) -> Config:
         raw = tomllib.loads(path.read_text())
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text: {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
     top = _Reader(path, "", raw)
@@ -184,6 +186,8 @@ def load_config(path: str | Path) -> Config:
         c.fail("max_joint_velocity", f"must be > 0 deg/s, got {vmax_deg.tolist()}")
     if c.has("max_input_speed") and not c.positive("max_input_speed") <= 100.0:
         c.fail("max_input_speed", f"must be ≤ 100 m/s, got {c.table['max_input_speed']!r}")
+    if c.has("damping") and not c.positive("damping", allow_zero=True) <= 1.0:
+        c.fail("damping", f"must be ≤ 1 m (λ of eq. 9), got {c.table['damping']!r}")
     controller = ControllerConfig(
         mode=mode,
         damping=c.positive("damping", allow_zero=True),
@@ -232,6 +236,12 @@ def load_config(path: str | Path) -> Config:
     start_q = np.deg2rad(s.vector("q_deg", None)) if s.has("q_deg") else None
 
     qp = _qp_section(top.sub("qp", required=False))
+    if mode == "qp":
+        from .monitor import CONSTANTS      # the monitor's proven dt range (proofs/constants.toml)
+
+        if not 1.0 / controller.rate <= CONSTANTS.dt_max:
+            c.fail("rate", f"QP mode needs a tick of at most {CONSTANTS.dt_max} s (the monitor's proven "
+                   f"range), i.e. rate ≥ {1 / CONSTANTS.dt_max:g} Hz; got {controller.rate:g} Hz")
     points = _control_points(top, path, raw.get("control_point"), qp)
     return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points)
 

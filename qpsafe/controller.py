@@ -72,7 +72,7 @@ class SafetyController:
         n = self.arm.nq
         vmax = cfg.controller.max_joint_velocity
         if vmax.size not in (1, n):
-            raise ValueError(f"{cfg.path}: controller.max_joint_velocity has {vmax.size} values, the arm {n} joints")
+            raise ConfigError(f"{cfg.path}: controller.max_joint_velocity has {vmax.size} values, the arm {n} joints")
         self.vmax = np.broadcast_to(vmax, (n,)).copy()
         self.damping = cfg.controller.damping
         self._v_in_max = cfg.controller.max_input_speed      # per component first: v·v cannot overflow

@@ -43,6 +43,8 @@ def load_commands(path: str | Path) -> Commands:
         lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text: {exc}") from exc
     rows = list(csv.reader(lines))
     if not rows:
         raise ConfigError(f"{path}: empty command script")
@@ -80,6 +82,7 @@ class Trace:
     slowing: np.ndarray    # (T,) number of elements slowing
     pushing: np.ndarray    # (T,) number of elements pushing back
     scale: np.ndarray      # (T,) joint-velocity scale
+    stopped: np.ndarray    # (T,) bool: the tick answered the zero command (record path "stop")
     faults: list[str]
     dt: float
 
@@ -98,7 +101,7 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
     q = np.array(q0, dtype=float)
     T = dict(q=np.empty((steps, n)), p=np.empty((steps, 3)), v_des=np.empty((steps, 3)),
              v_cmd=np.empty((steps, 3)), qdot=np.empty((steps, n)), slowing=np.empty(steps, int),
-             pushing=np.empty(steps, int), scale=np.empty(steps))
+             pushing=np.empty(steps, int), scale=np.empty(steps), stopped=np.zeros(steps, bool))
     faults: list[str] = []
     endpoint = ctl.arm.named["endpoint"]
     for k in range(steps):
@@ -112,8 +115,11 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
         qdot = ctl.step(q, v_des, dt)
         rec = ctl.last
         assert rec is not None
-        T["q"][k], T["p"][k], T["v_des"][k], T["v_cmd"][k], T["qdot"][k] = q, rec.p, v_des, rec.v_cmd, qdot
+        # a stop's record has no p (the controller may not trust q); the loop's own q is the truth
+        p = rec.p if np.isfinite(rec.p).all() else ctl.arm.kinematics(q, [endpoint])[0][0]
+        T["q"][k], T["p"][k], T["v_des"][k], T["v_cmd"][k], T["qdot"][k] = q, p, v_des, rec.v_cmd, qdot
         T["slowing"][k], T["pushing"][k], T["scale"][k] = rec.slowing.sum(), rec.pushing.sum(), rec.velocity_scale
+        T["stopped"][k] = rec.path == "stop"
         if rec.fault:
             faults.append(f"t={t:.3f}: {rec.fault}")
         q = q + qdot * dt

@@ -40,8 +40,9 @@ def reach_weights(arm: Arm, frame_ids: list[int]) -> np.ndarray:
 
     For a revolute joint i it is the distance of p_c from the joint's axis, at most |p_c − o_i| (o_i
     the joint's origin, on the axis), at most the length of the chain from joint i to c: the sum of
-    the later joint placements' offsets and the frame's (triangle inequality). A joint that is not
-    on c's chain does not move it; a prismatic joint moves it at unit rate.
+    the later joint placements' offsets and the frame's (triangle inequality), plus the travel
+    max(|q_min|, |q_max|) of every later prismatic joint (it lengthens the chain). A joint that is
+    not on c's chain does not move it; a prismatic joint moves it at unit rate.
     """
     m = arm.model
     w = np.zeros(m.nv)
@@ -50,11 +51,14 @@ def reach_weights(arm: Arm, frame_ids: list[int]) -> np.ndarray:
         j, length = f.parentJoint, float(np.linalg.norm(f.placement.translation))
         while j > 0:
             jm = m.joints[j]
-            name = jm.shortname().replace("JointModel", "")
-            rate = 1.0 if "P" in name else length
+            prismatic = "P" in jm.shortname().replace("JointModel", "")
+            rate = 1.0 if prismatic else length
             for k in range(jm.idx_v, jm.idx_v + jm.nv):
                 w[k] = max(w[k], rate)
             length += float(np.linalg.norm(m.jointPlacements[j].translation))
+            if prismatic:
+                lo, hi = arm.q_min[jm.idx_q:jm.idx_q + jm.nq], arm.q_max[jm.idx_q:jm.idx_q + jm.nq]
+                length += float(np.maximum(np.abs(lo), np.abs(hi)).sum())
             j = m.parents[j]
     return w
 

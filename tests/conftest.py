@@ -74,3 +74,11 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.write_sep("-", "QP mode: largest constraint violation seen by the tests")
         for k, v in qp_record.WORST.items():
             terminalreporter.write_line(f"{k}: {v:.3g}")
+
+
+def unhurried(cfg):
+    """The set-up with a 10 s solver time budget: for tests that count which path ran, so that a
+    loaded machine's slow solve is not relabelled "fallback" (the 2 ms budget is wall-clock)."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, time_budget=10.0))

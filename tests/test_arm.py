@@ -144,3 +144,25 @@ def test_urdf_arm_runs_the_controller(tmp_path, base_config):
 def test_bad_dh_joint_numbering():
     with pytest.raises(qpsafe.ConfigError, match="joint indices"):
         qpsafe.Arm.from_dh([DHRow(0.1, 0, 0, 0, 2)])
+
+
+@pytest.mark.parametrize("text, match", [
+    ('[[dh]]\na = 0\nalpha = 90\ntheta = 0\njoint = 1\n', "missing key 'd'"),
+    ('[[dh]]\na = 0\nalpha = "ninety"\nd = 0\ntheta = 0\njoint = 1\n', "bad arm file"),
+    ('urdf = "two.urdf"\n', "missing key 'endpoint'"),
+    ('urdf = "nowhere.urdf"\nendpoint = "tip"\n', "bad arm file"),
+])
+def test_malformed_arm_file_is_a_config_error(tmp_path, text, match):
+    (tmp_path / "two.urdf").write_text(URDF)
+    path = tmp_path / "arm.toml"
+    path.write_text(text)
+    with pytest.raises(qpsafe.ConfigError, match=match) as exc:
+        qpsafe.load_arm(path)
+    assert str(path) in str(exc.value)
+
+
+def test_arm_file_not_utf8(tmp_path):
+    path = tmp_path / "arm.toml"
+    path.write_bytes(b'name = "caf\xe9"\n')
+    with pytest.raises(qpsafe.ConfigError, match="cannot read arm file"):
+        qpsafe.load_arm(path)

@@ -70,3 +70,36 @@ def test_run_fails_when_every_tick_is_the_zero_command(tmp_path, capsys):
                "--commands", str(CONFIGS / "commands" / "series1_boundary.csv"), "--out", str(tmp_path)])
     assert rc == 1
     assert "every tick ended in the zero command" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("flag, value", [("--rate", "-50"), ("--rate", "0"), ("--duration", "-1"), ("--rate", "nan")])
+def test_run_refuses_non_positive_rate_or_duration(tmp_path, capsys, flag, value):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--config", str(CONFIGS / "seated.toml"), "--commands",
+              str(CONFIGS / "commands" / "series1_boundary.csv"), "--out", str(tmp_path), flag, value])
+    assert exc.value.code == 2 and "> 0" in capsys.readouterr().err
+
+
+def test_run_refuses_a_start_pose_of_the_wrong_length(tmp_path, capsys):
+    text = (CONFIGS / "seated.toml").read_text()
+    start = next(ln for ln in text.splitlines() if ln.startswith("q_deg"))
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(text.replace(start, "q_deg = [0.0, 10.0]"))
+    rc = main(["run", "--config", str(cfg), "--commands", str(CONFIGS / "commands" / "series1_boundary.csv"),
+               "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "start.q_deg has 2 values, the arm 7 joints" in err, err
+
+
+def test_run_counts_zero_command_ticks_apart_from_velocity_scaling(tmp_path, capsys):
+    """An implausible speed in the script is a fault on every tick: the run says every tick was the
+    zero command (exit 1), does not count those ticks as velocity scaling, and logs the true path."""
+    script = tmp_path / "glitch.csv"
+    script.write_text("t,vx,vy,vz\n0,9.0,0,0\n1,9.0,0,0\n")
+    rc = main(["run", "--config", str(CONFIGS / "seated.toml"), "--commands", str(script), "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 1 and "every tick ended in the zero command" in out and "max_input_speed" in out
+    assert "zero command on 51 ticks" in out and "joint-velocity scaling on 0 ticks" in out
+    with open(tmp_path / "log.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(abs(float(r["x"])) < 1.0 for r in rows)          # a position, not NaN

@@ -108,3 +108,28 @@ def test_missing_file(tmp_path):
 @pytest.mark.parametrize("value, problem", [("0", "> 0"), ("-1", "> 0"), ("1000", "≤ 100")])
 def test_max_input_speed_range(write_config, value, problem):
     bad(write_config, "[controller]", f"[controller]\nmax_input_speed = {value}", "controller.max_input_speed", problem)
+
+
+def test_damping_range(write_config):
+    bad(write_config, "damping = 0.005", "damping = 1e200", "controller.damping", "≤ 1")
+
+
+def test_qp_mode_below_the_proven_rate_is_refused(write_config):
+    """QP mode's monitor is proven for dt ≤ 0.125 s: a QP set-up at 5 Hz would stop every tick."""
+    bad(write_config, 'mode = "paper"', 'mode = "qp"\nrate = 5.0', "controller.rate", "8 Hz")
+    qpsafe.load_config(write_config(BASE_TOML.replace('mode = "paper"', 'mode = "qp"\nrate = 8.0')))
+    qpsafe.load_config(write_config(BASE_TOML.replace('mode = "paper"', 'mode = "paper"\nrate = 5.0')))
+
+
+def test_not_utf8_is_a_config_error(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(BASE_TOML.replace("head", "t\xeate").encode("latin-1"))
+    with pytest.raises(qpsafe.ConfigError, match="not UTF-8"):
+        qpsafe.load_config(path)
+
+
+def test_max_joint_velocity_per_joint_count_is_checked(write_config):
+    path = write_config(BASE_TOML.replace("damping = 0.005", "damping = 0.005\nmax_joint_velocity = [90, 90, 90, 90, 90, 90]"))
+    cfg = qpsafe.load_config(path)
+    with pytest.raises(qpsafe.ConfigError, match="6 values, the arm 7 joints"):
+        qpsafe.SafetyController(cfg)

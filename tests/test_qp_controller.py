@@ -12,7 +12,7 @@ from qpsafe.fixtures import Box
 from qpsafe.monitor import CONSTANTS as C
 
 from . import qp_record
-from .conftest import CONFIGS
+from .conftest import CONFIGS, unhurried
 
 PATHS = {"qp", "fallback", "recovery", "stop"}
 
@@ -119,7 +119,7 @@ def test_no_row_violated_after_any_tick_on_random_states(seated_qp, rng):
 @pytest.mark.parametrize("setup", ["seated", "lying"])
 @pytest.mark.parametrize("rate", [10.0, 50.0, 500.0])
 def test_closed_loop_random_walk_never_breaches(setup, rate, rng):
-    cfg = qpsafe.load_config(CONFIGS / f"{setup}.toml")
+    cfg = unhurried(qpsafe.load_config(CONFIGS / f"{setup}.toml"))
     ctl = qpsafe.SafetyController(cfg, mode="qp")
     q, dt = cfg.start_q.copy(), 1.0 / rate
     v = np.zeros(3)
@@ -467,3 +467,41 @@ def test_reach_weights_bound_every_jacobian_column(arm, rng):
             assert np.all(col <= w + 1e-12)
             worst = max(worst, float(np.max(col / np.maximum(w, 1e-12))))
     assert worst > 0.8          # and not absurdly loose
+
+
+PRISMATIC_URDF = """<?xml version="1.0"?>
+<robot name="slide">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="tip"/>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="l1"/><origin xyz="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" effort="1" velocity="2"/>
+  </joint>
+  <joint name="j2" type="prismatic">
+    <parent link="l1"/><child link="l2"/><origin xyz="0.1 0 0"/><axis xyz="1 0 0"/>
+    <limit lower="0" upper="0.4" effort="1" velocity="0.5"/>
+  </joint>
+  <joint name="j3" type="revolute">
+    <parent link="l2"/><child link="tip"/><origin xyz="0.2 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="1" velocity="2"/>
+  </joint>
+</robot>
+"""
+
+
+def test_reach_weights_count_a_later_prismatic_joints_travel(tmp_path, rng):
+    """A revolute joint's lever grows with a later prismatic joint's extension: without its travel
+    the path bound D would be too small (w_1 would be 0.3 m, the true lever reaches 0.7 m)."""
+    from qpsafe.qpmode import reach_weights
+
+    (tmp_path / "slide.urdf").write_text(PRISMATIC_URDF)
+    (tmp_path / "slide.toml").write_text('urdf = "slide.urdf"\nendpoint = "tip"\n')
+    arm_s = qpsafe.load_arm(tmp_path / "slide.toml")
+    w = reach_weights(arm_s, [arm_s.frame_id("endpoint")])
+    np.testing.assert_allclose(w, [0.1 + 0.4 + 0.2, 1.0, 0.0], atol=1e-12)   # j3: frame at its origin
+    worst = 0.0
+    for _ in range(300):
+        q = rng.uniform(arm_s.q_min, arm_s.q_max)
+        col = np.linalg.norm(arm_s.jacobian(q), axis=0)
+        assert np.all(col <= w + 1e-12), (q, col, w)
+        worst = max(worst, col[0] / w[0])
+    assert worst > 0.9

@@ -9,6 +9,8 @@ from qpsafe.fixtures import Box, compile_planes
 from qpsafe.laws.qp import ControlPoint, ProxQP, QPParams, QpSolversQP, RowSet, eq9_hessian
 from qpsafe.laws.resolved_rate import joint_velocity
 
+from .conftest import unhurried
+
 BACKENDS = [s for s in ("daqp", "quadprog", "osqp", "proxqp") if s in qpsolvers.available_solvers]
 
 
@@ -163,7 +165,7 @@ def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
     """When eq. 9 meets every row and bound QP mode skips the solver: ProxSuite agrees with it."""
     from qpsafe.qpmode import UNCONSTRAINED
 
-    ctl = qpsafe.SafetyController(seated, mode="qp")
+    ctl = qpsafe.SafetyController(unhurried(seated), mode="qp")
     m = ctl.qp
     exact = ProxQP(m.n, m.R, QPParams(polish=True))
     took = solved = 0

@@ -70,6 +70,8 @@ def _fuzz(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError("--workers must be ≥ 1")
+    if not args.time > 0:
+        raise ConfigError(f"--time must be > 0 seconds, got {args.time!r}: a campaign that searches nothing")
     bounds = Bounds(args.rate_min, args.rate_max, args.jitter, args.hold_error, args.tracking, args.noise)
     if not (0 < bounds.rate_min <= bounds.rate_max and 0 <= bounds.jitter < 1 and 0 <= bounds.hold_error < 1
             and 0 <= bounds.tracking <= 1 and bounds.noise >= 0):
