@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -125,3 +126,64 @@ def test_case_outside_its_bounds_is_refused(cfg):
     case = Case("configs/seated.toml", TEXT, "paper", tuple(cfg.start_q), (Segment(5, "paper", 2000.0),))
     with pytest.raises(qpsafe.ConfigError, match="rate"):
         Case.from_json(case.to_json())
+
+
+def test_second_order_bound_is_sound(checker, rng):
+    """‖p''‖ ≤ M along any joint-space line, and the chord bound never exceeds the true minimum
+    clearance of the segment (dense sampling), for every point and fixture of the seated set-up."""
+    arm = checker.arm
+    m, d = arm.model, arm.data
+    worst_ratio, tight = 0.0, 0
+    for _ in range(60):
+        qa = rng.uniform(arm.q_min, arm.q_max)
+        dq = rng.normal(size=arm.nq) * rng.choice([0.01, 0.1, 0.5])
+        a = np.abs(dq)
+        ts = np.linspace(0.0, 1.0, 401)
+        for ci, cp in enumerate(checker.points):
+            P = []
+            for t in ts:
+                pin.forwardKinematics(m, d, qa + t * dq)
+                P.append(pin.updateFramePlacement(m, d, cp.frame).translation.copy())
+            P = np.array(P)
+            M = float(a @ checker._curv[ci] @ a)
+            h = ts[1] - ts[0]
+            second = np.linalg.norm(P[2:] - 2 * P[1:-1] + P[:-2], axis=1) / h ** 2
+            assert second.max() <= M * (1 + 1e-6) + 1e-12
+            worst_ratio = max(worst_ratio, second.max() / M if M > 0 else 0.0)
+            for fx in cp.fixtures:
+                bound = fx.face_bound(np.minimum(fx.faces(P[0]), fx.faces(P[-1])) - M / 8.0) - cp.radius
+                true_min = min(float(fx.clearance(p)) for p in P) - cp.radius
+                assert bound <= true_min + 1e-12, (cp.name, fx.name, bound, true_min)
+                tight += bound > true_min - 0.1 * abs(true_min) - 1e-6
+    assert worst_ratio > 0.05 and tight > 0          # the bounds are not vacuous
+
+
+FALSE_ALARMS = sorted((Path(__file__).parent / "corpus" / "false-alarms").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", FALSE_ALARMS, ids=[p.stem for p in FALSE_ALARMS])
+def test_checker_false_alarms_stay_settled(path):
+    """Cases that an earlier checker reported as between-ticks breaches after running out of
+    bisections on a path grazing a face: dense sampling of the true path at the reported tick shows
+    it clear, and the checker now proves it so (no violation of that pair on that tick)."""
+    case = Case.load(path)
+    b = case.breach
+    from qpsafe.fuzz.plant import make_plant
+
+    plant = make_plant(case)
+    ck = Checker(plant.cfg, plant.arm)
+    pair = next(k for k, (i, j) in enumerate(ck._pairs)
+                if ck.points[i].name == b["point"] and ck.points[i].fixtures[j].name == b["what"])
+    for s, seg in enumerate(case.segments):
+        for tick in plant.run(seg, s):
+            if tick.k == b["tick"]:
+                ts = np.linspace(0.0, 1.0, 4001)
+                c = [ck.pair_clearances(tick.q + t * (tick.q_next - tick.q))[pair] for t in ts]
+                assert min(c) > 0.0, min(c)             # truly clear (as sampled)
+                break
+        else:
+            continue
+        break
+    found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.point == b["point"]
+             and v.what == b["what"]]
+    assert found == [], [v.to_json() for v in found]

@@ -21,6 +21,16 @@ stays ≥ (c_a + c_b − ρ)/2. When that bound is not ≥ −TOLERANCE the inte
 midpoint), down to ρ ≤ TOLERANCE. So a tick either passes with min_τ c(τ) ≥ −1.5·TOLERANCE proven,
 or a sample with c < −TOLERANCE is found: a thin box cannot be stepped over.
 
+**Grazing paths (second order).** Along a path that skims a face a few nm away, the Lipschitz bound
+needs ρ below that distance: thousands of bisections. A second bound settles such intervals in a
+few: p(τ) departs from its chord by at most M·h²/8 (h = tb − ta), where ‖p''‖ ≤ M =
+Σ_ij R_later(i,j) |Δq_i||Δq_j| (∂²p/∂q_i∂q_j = ω_i × (ω_j × (p − o_j)) for i before j, of norm ≤ R_j;
+R of the later joint = min(R_i, R_j) on a serial chain). Every face distance d_e is affine and
+1-Lipschitz in p, so on the interval d_e ≥ min(d_e(p_a), d_e(p_b)) − M·h²/8. A keep-out's clearance
+is ≥ max_e d_e (outside faces), a keep-in's is ≥ φ(min_e f_e) (inside faces; φ(x) = x for x ≥ 0,
+√3·x below: the Euclidean depth outside is at most √3 times the worst face excess). An interval is
+proven clear when either bound is ≥ −TOLERANCE.
+
 **Tolerance.** ``TOLERANCE`` = 1e-9 m is the only allowance on the fixtures. QP mode's guarantee
 (the margin argument of the proofs, issue 5) is c ≥ 0 in exact arithmetic for the true state, its
 margin m absorbing linearisation and the stated disturbances; the monitor's row check is proven
@@ -45,6 +55,7 @@ from .plant import Tick
 TOLERANCE = 1e-9          # m, on every clearance (see the module docstring)
 JOINT_TOLERANCE = 1e-9    # rad, on the Table I joint ranges
 VELOCITY_RTOL = 1e-9      # relative, on the joint velocity limits
+SQRT3 = 3.0 ** 0.5
 MAX_BISECTIONS = 4096     # per tick and fixture; reached only by a path grazing a face for long
 
 
@@ -58,6 +69,19 @@ class Fixture:
     def clearance(self, p: np.ndarray) -> np.ndarray:
         sd = box_signed_distance(p, self.lo, self.hi)
         return -sd if self.keep_in else sd
+
+    def faces(self, p: np.ndarray) -> np.ndarray:
+        """The six face distances at p, positive on the allowed side: inside (hi − p, p − lo) for
+        the workspace, outside (p − hi, lo − p) for a keep-out. Each is affine, 1-Lipschitz in p."""
+        f = np.concatenate((self.hi - p, p - self.lo))
+        return f if self.keep_in else -f
+
+    def face_bound(self, f: np.ndarray) -> float:
+        """A lower bound on the clearance from lower bounds f on the six face distances (module doc)."""
+        if self.keep_in:
+            x = float(f.min())
+            return x if x >= 0.0 else SQRT3 * x
+        return float(f.max())
 
 
 @dataclass(frozen=True)
@@ -150,6 +174,8 @@ class Checker:
         self._sign = np.array([-1.0 if f.keep_in else 1.0 for _, _, f in pairs])
         self._rad = np.array([self.points[i].radius for i, _, _ in pairs])
         self._reach = np.array([self.points[i].reach for i, _, _ in pairs])
+        # per point, R_later(i, j) = min(R_i, R_j): the second-order bound's matrix (module doc)
+        self._curv = [np.minimum.outer(cp.reach, cp.reach) for cp in self.points]
         self._prev: tuple[np.ndarray, list[np.ndarray]] | None = None
         self.bisections = 0
 
@@ -186,26 +212,37 @@ class Checker:
         cp = self.points[cp_index]
         fx = cp.fixtures[fx_index]
         dq = qb - qa
-        rho_full = float(cp.reach @ np.abs(dq))
-        stack = [(0.0, 1.0, ca, cb)]
-        budget = MAX_BISECTIONS
+        a = np.abs(dq)
+        rho_full = float(cp.reach @ a)
+        curv = float(a @ self._curv[cp_index] @ a) / 8.0     # M/8: chord deviation = curv · h²
         m, d = self.arm.model, self.arm.data
+
+        def at(t: float) -> np.ndarray:
+            pin.forwardKinematics(m, d, qa + t * dq)
+            return pin.updateFramePlacement(m, d, cp.frame).translation.copy()
+
+        stack = [(0.0, 1.0, ca, cb, fx.faces(at(0.0)), fx.faces(at(1.0)))]
+        budget = MAX_BISECTIONS
         while stack:
-            ta, tb, c0, c1 = stack.pop()
-            rho = rho_full * (tb - ta)
+            ta, tb, c0, c1, f0, f1 = stack.pop()
+            h = tb - ta
+            rho = rho_full * h
             if 0.5 * (c0 + c1 - rho) >= -TOLERANCE or rho <= TOLERANCE:
+                continue
+            if fx.face_bound(np.minimum(f0, f1) - curv * h * h) - cp.radius >= -TOLERANCE:
                 continue
             budget -= 1
             self.bisections += 1
             if budget < 0:  # give up proving: report the worst sample as a finding, conservatively
                 return (0.5 * (ta + tb), min(c0, c1) - rho / 2)
             tm = 0.5 * (ta + tb)
-            pin.forwardKinematics(m, d, qa + tm * dq)
-            cm = float(fx.clearance(pin.updateFramePlacement(m, d, cp.frame).translation)) - cp.radius
+            pm = at(tm)
+            cm = float(fx.clearance(pm)) - cp.radius
             if cm < -TOLERANCE:
                 return (tm, cm)
-            stack.append((tm, tb, cm, c1))
-            stack.append((ta, tm, c0, cm))
+            fm = fx.faces(pm)
+            stack.append((tm, tb, cm, c1, fm, f1))
+            stack.append((ta, tm, c0, cm, f0, fm))
         return None
 
     # -- one tick ------------------------------------------------------------------------------------
