@@ -216,6 +216,14 @@ class ProxQP:
         s.initial_guess = self._warm
         return qp
 
+    def _cold_solve(self, qp) -> None:
+        """One solve from no initial guess; the object stays warm-starting afterwards."""
+        qp.settings.initial_guess = self._cold
+        try:
+            qp.solve()
+        finally:
+            qp.settings.initial_guess = self._warm
+
     def solve(self, H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray,
               lb: np.ndarray, ub: np.ndarray) -> SolveResult:
         t0 = time.perf_counter()
@@ -231,11 +239,7 @@ class ProxQP:
             else:
                 qp.update(H=H, g=g, l_box=lb, u_box=ub)
             if fresh:                # no warm start from what came before the init (maybe NaN)
-                qp.settings.initial_guess = self._cold
-                try:
-                    qp.solve()
-                finally:
-                    qp.settings.initial_guess = self._warm
+                self._cold_solve(qp)
             else:
                 qp.solve()
             iters = int(qp.results.info.iter)
@@ -243,11 +247,7 @@ class ProxQP:
                 # A warm start from a far-away previous answer can end in a false "infeasible"
                 # (seen on independent random problems): retry once from scratch in the same tick
                 # (not after running out of iterations, nor without time left for it).
-                qp.settings.initial_guess = self._cold
-                try:
-                    qp.solve()
-                finally:
-                    qp.settings.initial_guess = self._warm
+                self._cold_solve(qp)
                 iters += int(qp.results.info.iter)
         except Exception as exc:  # noqa: BLE001 — an untrusted solver: any failure is a fallback
             self.qp, self._ready = self._make(), False
