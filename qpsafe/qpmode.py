@@ -138,6 +138,7 @@ class QPMode:
         self._C_all = np.concatenate((np.zeros((R, n)), np.eye(n), -np.eye(n)))
         self.rows.G = self._C_all[:R]
         self._b_all = np.zeros(R + 2 * n)
+        self._viol = np.zeros(R + 2 * n)
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
@@ -286,7 +287,7 @@ class QPMode:
         t0 = time.perf_counter()
         _, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
         if info == 0:
-            xf = -xf
+            np.negative(xf, out=xf)
             if self._violation(xf).max() <= 0.0:      # C_all x_u − b_all: every row and bound
                 return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
         # (H not positive definite, info != 0, or a row or bound violated: the solver decides)
@@ -299,7 +300,10 @@ class QPMode:
         b[:R] = self.u
         b[R:R + n] = self.ub
         np.negative(self.lb, out=b[R + n:])
-        return C @ x - b
+        v = self._viol
+        np.dot(C, x, out=v)
+        v -= b
+        return v
 
     # -- safe state: the QP answer, or the largest safe fraction of it ---------------------------------
     def _safe_path(self, q, x, finite, res, h, hm, dt, p_end, P) -> QPOutcome:
