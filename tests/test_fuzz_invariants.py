@@ -187,3 +187,17 @@ def test_checker_false_alarms_stay_settled(path):
     found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.point == b["point"]
              and v.what == b["what"]]
     assert found == [], [v.to_json() for v in found]
+
+
+def test_an_exhausted_bisection_budget_is_reported_as_unproven(monkeypatch):
+    """When the budget runs out before a path is settled, the finding is kept (conservative) but
+    named between-ticks/unproven, never arc or tunnel: no sample inside was found."""
+    import qpsafe.fuzz.invariants as inv
+
+    monkeypatch.setattr(inv, "MAX_BISECTIONS", 0)
+    for path in FALSE_ALARMS:
+        case = Case.load(path)
+        b = case.breach
+        found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.what == b["what"]]
+        assert found and all(v.key.endswith("between-ticks/unproven") and v.detail["unproven"]
+                             for v in found), (path.name, [v.key for v in found])

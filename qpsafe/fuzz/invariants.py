@@ -178,6 +178,7 @@ class Checker:
         self._curv = [np.minimum.outer(cp.reach, cp.reach) for cp in self.points]
         self._prev: tuple[np.ndarray, list[np.ndarray]] | None = None
         self.bisections = 0
+        self.unproven = 0        # paths the bisection budget could not settle (reported, marked)
 
     # -- geometry ----------------------------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
@@ -233,13 +234,14 @@ class Checker:
                 continue
             budget -= 1
             self.bisections += 1
-            if budget < 0:  # give up proving: report the worst sample as a finding, conservatively
-                return (0.5 * (ta + tb), min(c0, c1) - rho / 2)
+            if budget < 0:  # give up proving: report the bound as a finding, conservatively,
+                self.unproven += 1   # marked "unproven" (no sample inside was found)
+                return (0.5 * (ta + tb), min(c0, c1) - rho / 2, False)
             tm = 0.5 * (ta + tb)
             pm = at(tm)
             cm = float(fx.clearance(pm)) - cp.radius
             if cm < -TOLERANCE:
-                return (tm, cm)
+                return (tm, cm, True)
             fm = fx.faces(pm)
             stack.append((tm, tb, cm, c1, fm, f1))
             stack.append((ta, tm, c0, cm, f0, fm))
@@ -290,7 +292,10 @@ class Checker:
                 continue
             found = self.path_minimum(i, j, tick.q, tick.q_next, c_before[r], c_after[r])
             if found is not None:
-                add(kind, fx.name, cp.name, -found[1], found[0])
+                if found[2]:
+                    add(kind, fx.name, cp.name, -found[1], found[0])
+                else:
+                    add(kind, fx.name, cp.name, -found[1], found[0], unproven=True)
         return [classify(v, tick, self) for v in out]
 
 
@@ -356,6 +361,8 @@ def _classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
     between-ticks/tunnel  both tick ends clear, the chord between them crosses the box (a thin box
                           stepped over, or a corner cut);
     between-ticks/arc     both ends clear, only the curved joint-space path dips in;
+    between-ticks/unproven  no sample inside was found, but the bisection budget ran out before the
+                          path was proven clear: reported (conservatively), never as arc or tunnel;
     uncontrolled-point    a control point the mode's law does not consider (paper: not the endpoint);
     wedge                 the measured point lay in no footprint of that box's faces (edge/corner);
     pushed                another fixture's push-back (eq. 11) was acting on that tick;
@@ -379,6 +386,8 @@ def _classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
     if v.point != "endpoint" and tick.mode == "paper":
         return _with(v, "uncontrolled-point", detail)
     if v.tau < 1.0:
+        if v.detail.get("unproven"):      # no sample inside: the checker could not prove it clear
+            return _with(v, "between-ticks/unproven", detail)
         mech = "between-ticks/tunnel" if (not fx.keep_in and _segment_hits_box(pa, pb, fx.lo, fx.hi)) \
             else "between-ticks/arc"
         return _with(v, mech, detail)
