@@ -51,10 +51,22 @@ def test_paper_breach_still_happens(path):
     assert v.amount == pytest.approx(expected["amount"], rel=1e-6, abs=1e-9)
 
 
+def qp_paths(case: Case) -> list[str]:
+    """The record path of every tick of the case (a second run of the plant)."""
+    from qpsafe.fuzz.plant import make_plant
+
+    plant = make_plant(case)
+    return [tick.record.path for i, seg in enumerate(case.segments) for tick in plant.run(seg, i)]
+
+
 @pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
 def test_paper_breach_is_closed_in_qp_mode(path):
-    out = run_case(in_qp_mode(Case.load(path)).with_current_config())
+    case = in_qp_mode(Case.load(path)).with_current_config()
+    out = run_case(case)
     assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
+    # and closed by a live filter, not by one that refuses to move: most ticks are commands
+    paths = qp_paths(case)
+    assert paths.count("stop") < 0.5 * len(paths), (paths.count("stop"), len(paths))
 
 
 if QP:  # (no QP-mode counterexample has been found so far: then there is nothing to run)
@@ -64,3 +76,7 @@ if QP:  # (no QP-mode counterexample has been found so far: then there is nothin
         assert case.breach is not None   # what it once breached, and by how much
         out = run_case(case.with_current_config())
         assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
+        # safe by moving, unless the case says why holding still is the answer there
+        paths = qp_paths(case.with_current_config())
+        expect_stop = json.loads(path.read_text()).get("expect_stop")
+        assert (set(paths) == {"stop"}) == bool(expect_stop), (paths[:5], expect_stop)

@@ -106,6 +106,9 @@ def test_monitor_bypass_is_flagged():
     assert monitor_bypassed(_Rec("qp", "rejected"), "qp")
     assert monitor_bypassed(_Rec("fallback"), "qp")
     assert monitor_bypassed(_Rec("qp", None, -1e-6), "qp")
+    assert monitor_bypassed(_Rec("qp", None, float("nan")), "qp")
+    assert monitor_bypassed(_Rec("fallback", "linear check", float("nan")), "qp")
+    assert monitor_bypassed(_Rec("stop", "dt", float("nan")), "qp") is None   # a stop has no rows
     assert monitor_bypassed(_Rec("qp"), "paper")
 
 

@@ -505,3 +505,36 @@ def test_reach_weights_count_a_later_prismatic_joints_travel(tmp_path, rng):
         assert np.all(col <= w + 1e-12), (q, col, w)
         worst = max(worst, col[0] / w[0])
     assert worst > 0.9
+
+
+def test_the_ticks_row_decision_is_first_failing_row(rng):
+    """What decides every safe-path tick — QPMode._accepts on the tick's own inline right-hand
+    side (h = D − M, h·γ, hm = h − eps) through RowCheck — agrees with the proven reference
+    first_failing_row(TickRows of the tick, q̇) on the tick's real rows: random states of both
+    set-ups, random commands, and commands scaled to lie on a row's boundary."""
+    from qpsafe.monitor import first_failing_row
+
+    agree = rejected = 0
+    for setup in ("seated", "lying"):
+        ctl = qpsafe.SafetyController(unhurried(qpsafe.load_config(CONFIGS / f"{setup}.toml")), mode="qp")
+        m = ctl.qp
+        for _ in range(150):
+            q = rng.uniform(ctl.arm.q_min, ctl.arm.q_max)
+            dt = float(rng.choice([0.02, 0.1, 2.0 ** -10, rng.uniform(0.002, 0.125)]))
+            ctl.step(q, rng.uniform(-0.5, 0.5, 3), dt)          # fills the tick's rows, h, hm
+            if ctl.last.path == "stop":
+                continue
+            hm = m._hm.copy()
+            for k in range(8):
+                x = rng.normal(size=m.n) * rng.choice([1e-3, 0.1, 1.0, 3.0])
+                if k >= 4:              # on the boundary of the tightest face row (a rounding race)
+                    a = m.check.lhs(m.rows.G, x, m._dtr)[:m.R]
+                    r = int(np.argmax(a / np.maximum(m._h[:m.R], 1e-300)))
+                    if a[r] > 0:
+                        x = x * (m._h[r] - 2 ** -40) / a[r]
+                fast = m._accepts(x, m._dtr, hm)
+                ref = first_failing_row(m._trows(), x.tolist()) is None
+                assert fast == ref, (setup, q.tolist(), x.tolist(), dt)
+                agree += 1
+                rejected += not ref
+    assert agree > 1000 and 0 < rejected < agree

@@ -323,7 +323,7 @@ def monitor_bypassed(record: Any, mode: str) -> str | None:
     if path != "qp" and not why:
         return f"path {path!r} with no reason"
     slack = getattr(record, "min_slack", float("nan"))
-    if path in ("qp", "fallback") and np.isfinite(slack) and slack < -TOLERANCE:
+    if path in ("qp", "fallback") and not slack >= -TOLERANCE:     # NaN too: no slack is no proof
         return f"path {path!r} with a broken row (min slack {slack:.3g})"
     return None
 
