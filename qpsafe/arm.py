@@ -226,16 +226,53 @@ def load_arm(path: str | Path) -> Arm:
 
 def _arm_from_table(path: Path, raw: dict) -> Arm:
     """The body of :func:`load_arm`: a KeyError or ValueError here is a malformed arm file."""
-    if "urdf" in raw:
-        urdf = (path.parent / raw["urdf"]).resolve()
-        return Arm.from_urdf(urdf, raw["endpoint"], named=raw.get("frames"),
-                             home=np.deg2rad(raw["home"]["q_deg"]) if "home" in raw else None)
     unit = raw.get("length_unit", "m")
     scales = {"m": 1.0, "mm": 1e-3}
     if unit not in scales:
         raise ConfigError(f"{path}: length_unit must be 'm' or 'mm', got {unit!r}")
     scale = scales[unit]
     lengths = {k: float(v) for k, v in raw.get("lengths", {}).items()}
+    arm = _chain(path, raw, scale, lengths)
+    for i, t in enumerate(raw.get("point", [])):
+        add_point(arm, t["name"], t["frame"],
+                  [_length(v, lengths, scale, f"{path}: point[{i}] offset") for v in t["offset"]], path)
+    return arm
+
+
+def add_point(arm: Arm, name: str, frame: int | str, offset: list[float], where: object = "") -> int:
+    """A named frame fixed to an arm frame at an offset (metres, in that frame's axes): a point on a
+    link — the middle of the forearm, the hand's bulk — for a ``[[control_point]]``. ``frame`` is a
+    DH frame index (0..n) or a frame name. Returns the new frame's id."""
+    if isinstance(frame, bool) or not isinstance(frame, (int, str)):
+        raise ConfigError(f"{where}: point {name!r}: frame must be a DH frame index or a frame name")
+    if isinstance(frame, int):
+        if not 0 <= frame < len(arm.chain):
+            raise ConfigError(f"{where}: point {name!r}: frame {frame} is not a DH frame 0..{len(arm.chain) - 1}")
+        parent = arm.chain[frame]
+    else:
+        try:
+            parent = arm.frame_id(frame)
+        except KeyError as exc:
+            raise ConfigError(f"{where}: point {name!r}: {exc.args[0]}") from None
+    if len(offset) != 3 or not all(np.isfinite(offset)):
+        raise ConfigError(f"{where}: point {name!r}: offset must be 3 finite numbers, got {offset!r}")
+    if name in arm.named or arm.model.existFrame(name):
+        raise ConfigError(f"{where}: point {name!r}: the arm already has a frame of that name")
+    m = arm.model
+    f = m.frames[parent]
+    placement = f.placement * pin.SE3(np.eye(3), np.asarray(offset, float))
+    fid = m.addFrame(pin.Frame(name, f.parentJoint, parent, placement, pin.FrameType.OP_FRAME))
+    arm.data = m.createData()
+    arm.named[name] = fid
+    return fid
+
+
+def _chain(path: Path, raw: dict, scale: float, lengths: dict[str, float]) -> Arm:
+    """The arm's chain: a URDF, or the DH table of eq. 1."""
+    if "urdf" in raw:
+        urdf = (path.parent / raw["urdf"]).resolve()
+        return Arm.from_urdf(urdf, raw["endpoint"], named=raw.get("frames"),
+                             home=np.deg2rad(raw["home"]["q_deg"]) if "home" in raw else None)
     rows = []
     for i, r in enumerate(raw.get("dh", []), start=1):
         where = f"{path}: dh row {i}"

@@ -10,6 +10,8 @@ from qpsafe.arm import DHRow
 
 from .conftest import CONFIGS, random_q
 
+ARMS = CONFIGS / "arms"
+
 # Table I, written out again here on purpose (independent of the arm file): a, alpha, d, theta.
 L = dict(z1=-13.89, z2=-3.12, x=-10.00, up=-288.70, lo=-268.70, wr=7.00, di=84.60, me=46.12, si=10.00)
 TABLE_I = [
@@ -166,3 +168,44 @@ def test_arm_file_not_utf8(tmp_path):
     path.write_bytes(b'name = "caf\xe9"\n')
     with pytest.raises(qpsafe.ConfigError, match="cannot read arm file"):
         qpsafe.load_arm(path)
+
+
+def test_link_points_of_the_mpl_arm_file(rng):
+    """[[point]] frames: forearm_mid is exactly halfway between frame 4 and the wrist; upper_arm_mid
+    lies on the humerus axis, within 5 mm (the 10 mm L_x offset) of the shoulder–elbow segment."""
+    arm = qpsafe.mpl_arm()
+    for _ in range(300):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        mid = (arm.position(q, "frame4") + arm.position(q, "wrist")) / 2
+        np.testing.assert_allclose(arm.position(q, "forearm_mid"), mid, atol=1e-12)
+        s, e, u = arm.position(q, "frame2"), arm.position(q, "elbow"), arm.position(q, "upper_arm_mid")
+        t = np.clip((u - s) @ (e - s) / ((e - s) @ (e - s)), 0, 1)
+        assert np.linalg.norm(s + t * (e - s) - u) <= 0.0051
+        assert 0.4 < t < 0.6
+    J = arm.jacobian(arm.home, "forearm_mid")     # Pinocchio's frame Jacobian, like every control point
+    assert J.shape == (3, 7) and np.abs(J).max() > 0.05
+
+
+@pytest.mark.parametrize("table, match", [
+    ('name = "p"\nframe = 12\noffset = [0, 0, 0]', "not a DH frame"),
+    ('name = "p"\nframe = "nowhere"\noffset = [0, 0, 0]', "no frame 'nowhere'"),
+    ('name = "p"\nframe = 4\noffset = [0, 0]', "3 finite numbers"),
+    ('name = "wrist"\nframe = 4\noffset = [0, 0, 1]', "already has a frame"),
+    ('name = "p"\nframe = true\noffset = [0, 0, 1]', "DH frame index or a frame name"),
+])
+def test_bad_link_point(tmp_path, table, match):
+    text = (ARMS / "mpl_right.toml").read_text().replace("[home]", f"[[point]]\n{table}\n\n[home]", 1)
+    path = tmp_path / "arm.toml"
+    path.write_text(text)
+    with pytest.raises(qpsafe.ConfigError, match=match):
+        qpsafe.load_arm(path)
+
+
+def test_link_point_on_a_urdf_arm_by_frame_name(tmp_path):
+    (tmp_path / "two.urdf").write_text(URDF)
+    (tmp_path / "two.toml").write_text('urdf = "two.urdf"\nendpoint = "tip"\n'
+                                       '[[point]]\nname = "mid"\nframe = "l2"\noffset = [0.125, 0, 0]\n')
+    arm_u = qpsafe.load_arm(tmp_path / "two.toml")
+    q = np.array([0.3, -0.4, 0.5])
+    mid = (arm_u.position(q, "l2") + arm_u.position(q, "tip")) / 2
+    np.testing.assert_allclose(arm_u.position(q, "mid"), mid, atol=1e-12)

@@ -538,3 +538,26 @@ def test_the_ticks_row_decision_is_first_failing_row(rng):
                 agree += 1
                 rejected += not ref
     assert agree > 1000 and 0 < rejected < agree
+
+
+def test_link_points_as_control_points_are_kept_clear(write_config, rng):
+    """The arm file's link points (forearm_mid, upper_arm_mid) as [[control_point]]s: QP mode builds
+    their rows and keeps them, like the wrist and elbow, out of every keep-out on a random walk."""
+    text = (CONFIGS / "seated.toml").read_text() + (
+        '\n[[control_point]]\nframe = "forearm_mid"\nradius = 0.04\nworkspace = false\n'
+        '\n[[control_point]]\nframe = "upper_arm_mid"\nradius = 0.05\nworkspace = false\n')
+    cfg = unhurried(qpsafe.load_config(write_config(text)))      # (the default arm: the MPL file)
+    ctl = qpsafe.SafetyController(cfg, mode="qp")
+    names = [p.name for p in ctl.qp.points]
+    assert "forearm_mid" in names and "upper_arm_mid" in names
+    assert any("forearm_mid@" in label for label in ctl.qp.rows.labels)
+    q, dt = cfg.start_q.copy(), 0.02
+    paths: dict[str, int] = {}
+    for k in range(300):
+        if k % 25 == 0:
+            v = rng.uniform(-0.6, 0.6, 3)
+        qd = ctl.step(q, v, dt)
+        independent_check(ctl, q, qd, dt)          # every control point's rows and clearances
+        q = q + qd * dt
+        paths[ctl.last.path] = paths.get(ctl.last.path, 0) + 1
+    assert paths.get("stop", 0) == 0 and paths.get("qp", 0) > 150, paths
