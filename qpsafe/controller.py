@@ -75,8 +75,7 @@ class SafetyController:
             raise ConfigError(f"{cfg.path}: controller.max_joint_velocity has {vmax.size} values, the arm {n} joints")
         self.vmax = np.broadcast_to(vmax, (n,)).copy()
         self.damping = cfg.controller.damping
-        self._v_in_max = cfg.controller.max_input_speed      # per component first: v·v cannot overflow
-        self._v_in_max2 = self._v_in_max ** 2
+        self._v_in_max = cfg.controller.max_input_speed
         self._frames = [self.arm.named["endpoint"]]
         self._q_lo, self._q_hi = self.arm.q_min - 1e-9, self.arm.q_max + 1e-9   # within_limits' tol
         points = []
@@ -122,9 +121,10 @@ class SafetyController:
         in_limits = bool((q >= self._q_lo).all() and (q <= self._q_hi).all())   # Arm.within_limits
         if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
             return self._stop(q, v_des, "non-finite q or v_des")
-        if not (np.abs(v_des) <= self._v_in_max).all() or not float(v_des @ v_des) <= self._v_in_max2:
-            return self._stop(q, v_des, f"desired speed {math.hypot(*v_des.tolist()):.3g} m/s above "
-                              f"controller.max_input_speed ({self.cfg.controller.max_input_speed:g} m/s)")
+        speed = math.hypot(*v_des.tolist())            # (hypot does not overflow)
+        if not speed <= self._v_in_max:
+            return self._stop(q, v_des, f"desired speed {speed:.3g} m/s above "
+                              f"controller.max_input_speed ({self._v_in_max:g} m/s)")
 
         fault = None
         if not in_limits:
