@@ -14,7 +14,7 @@ from .controller import SafetyController
 from .errors import ConfigError
 
 
-def _positive(text: str) -> float:
+def positive_float(text: str) -> float:
     """argparse type: a finite number > 0."""
     try:
         v = float(text)
@@ -82,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--mode", choices=MODES, help="law (default: the config's controller.mode)")
     r.add_argument("--commands", required=True, help="CSV command script (t,vx,vy,vz or t,x,y,z)")
     r.add_argument("--out", help="output folder (default out/CONFIG-MODE-COMMANDS)")
-    r.add_argument("--rate", type=_positive, help="loop rate in Hz (default: the config's controller.rate)")
-    r.add_argument("--duration", type=_positive, help="seconds to run (default: the script's last time)")
+    r.add_argument("--rate", type=positive_float, help="loop rate in Hz (default: the config's controller.rate)")
+    r.add_argument("--duration", type=positive_float, help="seconds to run (default: the script's last time)")
     r.set_defaults(fn=_run)
 
     b = sub.add_parser("bench", help="per-tick latency of each law, median and p99")

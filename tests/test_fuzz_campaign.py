@@ -105,7 +105,9 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
                  "--workers", "0", "--quiet"]) == 2
     assert main(["fuzz", "--config", str(tmp_path / "missing.toml"), "--mode", "qp", "--time", "1", "--quiet"]) == 2
     for t in ("0", "-1", "nan"):      # a campaign that searches nothing must not pass as "no breach"
-        assert main(["fuzz", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--time", t, "--quiet"]) == 2
+        with pytest.raises(SystemExit) as exc:
+            main(["fuzz", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--time", t, "--quiet"])
+        assert exc.value.code == 2 and "> 0" in capsys.readouterr().err
     (tmp_path / "bad.json").write_text('{"format": "something else"}')
     assert main(["replay", str(tmp_path / "bad.json")]) == 2
     assert "not a fuzz case" in capsys.readouterr().err

@@ -8,6 +8,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..cli import positive_float
 from ..config import MODES
 from .case import Bounds
 
@@ -16,7 +17,7 @@ def add_parsers(sub) -> None:
     f = sub.add_parser("fuzz", help="adversarial campaign: search for command sequences that breach a fixture")
     f.add_argument("--config", required=True, help="set-up file, e.g. configs/seated.toml")
     f.add_argument("--mode", choices=MODES, required=True, help="the mode under test")
-    f.add_argument("--time", type=float, required=True, help="seconds of search (rounds in flight then finish)")
+    f.add_argument("--time", type=positive_float, required=True, help="seconds of search (rounds in flight then finish)")
     f.add_argument("--seed", type=int, default=0, help="seed of the first round (default 0)")
     f.add_argument("--db", help="Hypothesis example database directory, replayed first and grown")
     f.add_argument("--report", help="write the JSON report here")
@@ -70,8 +71,6 @@ def _fuzz(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError("--workers must be ≥ 1")
-    if not args.time > 0:
-        raise ConfigError(f"--time must be > 0 seconds, got {args.time!r}: a campaign that searches nothing")
     bounds = Bounds(args.rate_min, args.rate_max, args.jitter, args.hold_error, args.tracking, args.noise)
     if not (0 < bounds.rate_min <= bounds.rate_max and 0 <= bounds.jitter < 1 and 0 <= bounds.hold_error < 1
             and 0 <= bounds.tracking <= 1 and bounds.noise >= 0):
