@@ -16,7 +16,7 @@ import pinocchio as pin
 
 from .errors import ConfigError
 
-ARMS_DIR = Path(__file__).resolve().parent.parent / "configs" / "arms"
+from .data import ARMS as ARMS_DIR  # package data (qpsafe/data/configs/arms/)
 
 
 @dataclass(frozen=True)

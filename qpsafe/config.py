@@ -14,12 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from . import data
 from .errors import ConfigError
 from .fixtures import Box
 from .laws.qp import QPParams
 
 MODES = ("paper", "qp")
-DEFAULT_ARM = Path(__file__).resolve().parent.parent / "configs" / "arms" / "mpl_right.toml"
+DEFAULT_ARM = data.arm_file("mpl_right")  # package data (qpsafe/data/configs/arms/)
 
 
 @dataclass(frozen=True)
@@ -161,7 +162,7 @@ def _box(r: _Reader, name: str) -> Box:
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a set-up file; raise ConfigError naming file, key and problem."""
-    path = Path(path)
+    path = data.resolve_setup(path)   # a file, else a shipped set-up by name (docs/config.md)
     try:
         raw = tomllib.loads(path.read_text())
     except OSError as exc:

@@ -3,7 +3,7 @@
 ``SafetyController.step(q, v_des, dt)`` returns joint velocities (rad/s) and leaves a
 :class:`TickRecord` in ``last``. Bad input has one defined answer (docs/controller.md):
 
-* wrong shapes, or dt not a finite positive number → ``ValueError`` (a caller's bug);
+* wrong shapes, or dt not a finite positive number → ``ValueError`` (a caller's bug; no tick: ``last`` is None);
 * a non-finite q or v_des (a sensor or decoder fault) → the zero command, ``fault`` set, logged;
 * a desired speed |v_des| above ``controller.max_input_speed`` (a decoder glitch, far beyond what
   the arm can do) → the zero command, ``fault`` set, logged;
@@ -35,28 +35,46 @@ from .qpmode import QPMode
 log = logging.getLogger("qpsafe")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TickRecord:
-    """What one tick saw and did."""
+    """What one tick saw and did (docs/controller.md). Built by keyword; one meaning per field in
+    both modes. It owns read-only copies of its arrays: a caller changing its own q or v_des after
+    the tick, or a later tick, changes nothing here."""
 
     mode: str
-    p: np.ndarray                 # control-point (endpoint) position, frame 0
-    v_des: np.ndarray             # the user's desired velocity
-    v_cmd: np.ndarray             # the law's limited velocity (eq. 12 in paper mode)
+    path: str                     # "paper" | "qp" | "fallback" | "recovery" | "stop"
+    p: np.ndarray                 # endpoint position h(q), frame 0 (NaN on a stop: q not trusted)
+    v_des: np.ndarray             # the user's desired endpoint velocity
+    v_cmd: np.ndarray             # J(q)·q̇: the endpoint velocity of the returned command, both modes
+    v_law: np.ndarray             # paper mode: eq. 12's V_cmd (before eq. 8 and the joint limits);
+                                  # NaN in QP mode (its law answers joint velocities) and on a stop
     qdot: np.ndarray              # the joint command returned
-    distance: np.ndarray          # d_e per planar element
-    slowing: np.ndarray           # per element: slow-down applied
-    pushing: np.ndarray           # per element: push-back applied
-    velocity_scale: float         # factor applied for the joint velocity limits (1 = none)
-    position_clamped: np.ndarray  # per joint: clipped at a Table I limit
+    distance: np.ndarray          # d_e per planar element (NaN on a stop)
+    slowing: np.ndarray           # per element: eq. 10 slow-down applied (paper mode; QP: all false)
+    pushing: np.ndarray           # per element: eq. 11 push-back applied (paper mode; QP: all false)
+    velocity_scale: float         # paper mode's factor for the joint velocity limits (1 = none; 0 on a stop)
+    position_clamped: np.ndarray  # per joint: clipped at a Table I limit (paper mode)
     fault: str | None             # why the tick fell back to the zero command, or a warning
-    # -- which path produced the command (QP mode; paper mode: path "paper") --------------------
-    path: str = "paper"           # "paper" | "qp" | "fallback" | "recovery" | "stop"
-    why: str | None = None        # why the QP answer was not used as is
+    bad_input: bool = False       # the zero command answers bad input: non-finite q or v_des, or
+                                  # |v_des| above controller.max_input_speed
+    why: str | None = None        # QP mode: why the QP answer was not used as is; a stop: its reason
     fallback_scale: float = 1.0   # s of the fallback s·q̇ (1: the QP answer as is)
     solver_status: str = ""       # the QP solver's status
     iterations: int = 0           # the QP solver's iterations
     min_slack: float = float("nan")  # min over rows of γ(d − m) − g·q̇·dt; < 0 = a row broken
+
+    def __post_init__(self) -> None:
+        for f in _ARRAY_FIELDS:
+            a = getattr(self, f)
+            if a.flags.writeable or a.base is not None:    # not an owned read-only array already
+                a = np.array(a, copy=True)
+                a.setflags(write=False)
+                object.__setattr__(self, f, a)
+
+
+_ARRAY_FIELDS = ("p", "v_des", "v_cmd", "v_law", "qdot", "distance", "slowing", "pushing", "position_clamped")
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
 
 
 class SafetyController:
@@ -107,24 +125,32 @@ class SafetyController:
 
     # ---------------------------------------------------------------------------------------------
     def step(self, q: np.ndarray, v_des: np.ndarray, dt: float) -> np.ndarray:
-        """One tick: joint velocities (nq,) for the desired endpoint velocity v_des (3,) over dt."""
-        q = np.asarray(q, dtype=float)
-        v_des = np.asarray(v_des, dtype=float)
+        """One tick: joint velocities (nq,) for the desired endpoint velocity v_des (3,) over dt.
+
+        A refused call (``ValueError``: wrong shape, a dt that is not a finite number > 0) is no
+        tick: it returns nothing and leaves ``last`` None (docs/controller.md).
+        """
+        self.last = None                  # until this tick has an answer (a refused call has none)
         n = self.arm.nq
+        try:
+            q = np.asarray(q, dtype=float)
+            v_des = np.asarray(v_des, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"q and v_des must be arrays of numbers: {exc}") from None
         if q.shape != (n,):
             raise ValueError(f"q must have shape ({n},), got {q.shape}")
         if v_des.shape != (3,):
             raise ValueError(f"v_des must have shape (3,), got {v_des.shape}")
-        if isinstance(dt, bool) or not (isinstance(dt, (int, float, np.integer, np.floating))
-                                        and math.isfinite(dt) and dt > 0):
+        dtf = _finite_positive(dt)
+        if dtf is None:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         in_limits = bool((q >= self._q_lo).all() and (q <= self._q_hi).all())   # Arm.within_limits
         if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
-            return self._stop(q, v_des, "non-finite q or v_des")
+            return self._stop(q, v_des, "non-finite q or v_des", bad_input=True)
         speed = math.hypot(*v_des.tolist())            # (hypot does not overflow)
         if not speed <= self._v_in_max:
             return self._stop(q, v_des, f"desired speed {speed:.3g} m/s above "
-                              f"controller.max_input_speed ({self._v_in_max:g} m/s)")
+                              f"controller.max_input_speed ({self._v_in_max:g} m/s)", bad_input=True)
 
         fault = None
         if not in_limits:
@@ -132,7 +158,7 @@ class SafetyController:
             log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
 
         if self._mode == "qp":
-            return self._step_qp(q, v_des, float(dt), fault)
+            return self._step_qp(q, v_des, dtf, fault)
         try:
             pos, jac = self.arm.kinematics(q, self._frames)
             p, J = pos[0], jac[0]
@@ -140,14 +166,16 @@ class SafetyController:
             qdot = joint_velocity(J, res.v_cmd, self.damping)
             qdot, scale = scale_to_velocity_limits(qdot, self.vmax)
             with np.errstate(over="ignore"):    # a tiny dt: (q_max − q)/dt may overflow to ±inf, harmless
-                qdot, clamped = stop_at_position_limits(qdot, q, self.arm.q_min, self.arm.q_max, float(dt))
+                qdot, clamped = stop_at_position_limits(qdot, q, self.arm.q_min, self.arm.q_max, dtf)
         except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
             log.exception("qpsafe: paper mode failed")
             return self._stop(q, v_des, f"paper mode internal error: {type(exc).__name__}: {exc}")
         if not np.all(np.isfinite(qdot)):
             return self._stop(q, v_des, "non-finite joint command")
-        self.last = TickRecord(self._mode, p, v_des, res.v_cmd, qdot, res.distance, res.slowing,
-                               res.pushing, scale, clamped, fault)
+        self.last = TickRecord(mode=self._mode, path="paper", p=p, v_des=v_des, v_cmd=J @ qdot,
+                               v_law=res.v_cmd, qdot=qdot, distance=res.distance, slowing=res.slowing,
+                               pushing=res.pushing, velocity_scale=scale, position_clamped=clamped,
+                               fault=fault)
         return qdot.copy()
 
     def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None) -> np.ndarray:
@@ -166,16 +194,30 @@ class SafetyController:
         if out.path == "stop" and fault is None:
             fault = out.why
         no_f, no_n = self._qp_no
-        self.last = TickRecord(self._mode, p, v_des, jac[qp.end_index] @ qdot, qdot, self.planes.distance(p),
-                               no_f, no_f, 1.0, no_n, fault, out.path, out.why,
-                               out.scale, out.status, out.iterations, out.min_slack)
+        self.last = TickRecord(mode=self._mode, path=out.path, p=p, v_des=v_des, v_cmd=jac[qp.end_index] @ qdot,
+                               v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f,
+                               pushing=no_f, velocity_scale=1.0, position_clamped=no_n, fault=fault,
+                               why=out.why, fallback_scale=out.scale, solver_status=out.status,
+                               iterations=out.iterations, min_slack=out.min_slack)
         return qdot.copy()        # the caller's copy; the record keeps its own
 
-    def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str) -> np.ndarray:
+    def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str, bad_input: bool = False) -> np.ndarray:
         log.warning("qpsafe: %s: zero command", why)
         n, f = self.arm.nq, self.planes.count
-        nan3 = np.full(3, np.nan)
-        self.last = TickRecord(self._mode, nan3, v_des, np.zeros(3), np.zeros(n), np.full(f, np.nan),
-                               np.zeros(f, bool), np.zeros(f, bool), 0.0, np.zeros(n, bool), why,
-                               "stop", why, 0.0)
+        self.last = TickRecord(mode=self._mode, path="stop", p=_NAN3, v_des=v_des, v_cmd=np.zeros(3),
+                               v_law=_NAN3, qdot=np.zeros(n), distance=np.full(f, np.nan),
+                               slowing=np.zeros(f, bool), pushing=np.zeros(f, bool), velocity_scale=0.0,
+                               position_clamped=np.zeros(n, bool), fault=why, bad_input=bad_input,
+                               why=why, fallback_scale=0.0)
         return np.zeros(n)
+
+
+def _finite_positive(x: object) -> float | None:
+    """x as a float when it is a real number (not a bool), finite and > 0; else None (no OverflowError)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        v = float(x)
+    except OverflowError:
+        return None
+    return v if math.isfinite(v) and v > 0 else None

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .controller import SafetyController
+from .data import resolve_commands
 from .errors import ConfigError
 from .laws.resolved_rate import velocity_toward
 
@@ -38,7 +39,7 @@ class Commands:
 
 def load_commands(path: str | Path) -> Commands:
     """Read a command script; raise ConfigError naming the file, line and problem."""
-    path = Path(path)
+    path = resolve_commands(path)   # a file, else a shipped script by name (docs/config.md)
     try:
         lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     except OSError as exc:

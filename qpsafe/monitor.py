@@ -10,7 +10,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-CONSTANTS_FILE = Path(__file__).resolve().parent.parent / "proofs" / "constants.toml"
+from .data import CONSTANTS_FILE  # package data: qpsafe/data/constants.toml (proofs/constants.toml in the checkout)
 
 
 @dataclass(frozen=True)

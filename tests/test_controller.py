@@ -42,10 +42,10 @@ def test_approach_slows_with_distance_and_never_crosses(write_config, arm):
     far = d >= 0.10
     assert far[0] and not far[-1]
     # Beyond d*: the law changes nothing.
-    np.testing.assert_array_equal(tr.v_cmd[far], tr.v_des[far])
+    np.testing.assert_array_equal(tr.v_law[far], tr.v_des[far])
     # Inside d*: the commanded approach speed is α √(d/d*) on every tick (eq. 10, no push-back yet).
     slow = (d < 0.10) & (d >= 0.025)
-    np.testing.assert_allclose(tr.v_cmd[slow, 0], 0.1 * np.sqrt(d[slow] / 0.10), rtol=1e-12)
+    np.testing.assert_allclose(tr.v_law[slow, 0], 0.1 * np.sqrt(d[slow] / 0.10), rtol=1e-12)
     # The actual approach speed falls as the distance falls, and the face is never crossed.
     speed = np.diff(tr.p[:, 0]) / tr.dt
     inside = d[:-1] < 0.10
@@ -58,7 +58,7 @@ def test_pushback_inside_critical_distance(write_config, arm):
     x0 = arm.endpoint(HOME)[0]
     cfg = config_with_face(write_config, x0 + 0.01)  # start 1 cm from the face: inside d_c*
     ctl, tr = run(cfg, [0, 0, 0], 0.5)
-    assert tr.v_cmd[0, 0] == pytest.approx(-((0.025 - 0.01) / 0.025) ** 2, rel=1e-9)
+    assert tr.v_law[0, 0] == pytest.approx(-((0.025 - 0.01) / 0.025) ** 2, rel=1e-9)
     assert tr.pushing[0] == 1                # the face's push-back acts on the first tick
     assert tr.p[-1, 0] < tr.p[0, 0] - 0.005  # pushed away
 
@@ -195,3 +195,72 @@ def test_tiny_dt_gives_a_finite_command_without_warnings(base_config):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert np.all(np.isfinite(ctl.step(HOME, np.array([0.1, 0, 0]), 1e-300)))
+
+
+# -- the tick record (issue 9, item 6) ---------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+def test_record_owns_read_only_copies(base_config, mode):
+    """Changing the caller's q or v_des after the tick, or running another tick, changes nothing in
+    the record; every array of the record is read-only."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config), mode=mode)
+    q, v = HOME.copy(), np.array([0.1, 0.0, 0.0])
+    qd = ctl.step(q, v, 0.02)
+    rec = ctl.last
+    v[:] = 9.0
+    q[:] = 0.0
+    qd[:] = 7.0
+    np.testing.assert_array_equal(rec.v_des, [0.1, 0.0, 0.0])
+    assert np.all(rec.qdot != 7.0)
+    ctl.step(HOME, np.array([0.0, 0.2, 0.0]), 0.02)
+    np.testing.assert_array_equal(rec.v_des, [0.1, 0.0, 0.0])
+    for name in ("p", "v_des", "v_cmd", "v_law", "qdot", "distance", "slowing", "pushing", "position_clamped"):
+        arr = getattr(rec, name)
+        assert not arr.flags.writeable, name
+        with pytest.raises(ValueError):
+            arr[...] = 0
+    stop = ctl.step(HOME, v, 0.02)               # 9 m/s: a stop's record too
+    assert ctl.last.path == "stop" and not ctl.last.v_des.flags.writeable and not np.any(stop)
+    v[:] = 1.0
+    assert ctl.last.v_des[0] == 9.0
+
+
+def test_record_is_built_by_keyword():
+    with pytest.raises(TypeError):
+        qpsafe.TickRecord("paper", "paper", *[np.zeros(3)] * 9)
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+def test_v_cmd_is_the_endpoint_velocity_of_the_command_in_both_modes(base_config, arm, mode):
+    """v_cmd = J(q)·q̇ of the returned command in both modes; eq. 12's output is v_law (paper mode
+    only, NaN in QP mode); a stop's v_cmd is 0 and its v_law NaN."""
+    from qpsafe.laws.paper import paper_velocity
+
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config), mode=mode)
+    q = HOME.copy()
+    for v in ([0.3, 0.0, 0.0], [0.0, 0.2, -0.1], [3.0, 0.0, 0.0]):   # the last is scaled by the joint limits
+        qd = ctl.step(q, np.array(v), 0.02)
+        rec = ctl.last
+        np.testing.assert_allclose(rec.v_cmd, arm.jacobian(q) @ qd, atol=1e-12)
+        if mode == "paper":
+            law = paper_velocity(arm.endpoint(q), np.array(v), ctl.planes, ctl.paper).v_cmd
+            np.testing.assert_array_equal(rec.v_law, law)
+        else:
+            assert np.isnan(rec.v_law).all()
+    ctl.step(q, np.array([np.nan, 0, 0]), 0.02)
+    assert ctl.last.path == "stop" and ctl.last.bad_input
+    np.testing.assert_array_equal(ctl.last.v_cmd, np.zeros(3))
+    assert np.isnan(ctl.last.v_law).all()
+
+
+@pytest.mark.parametrize("bad", [dict(dt=0.0), dict(dt=10**400), dict(dt="0.02"), dict(q=HOME[:6]),
+                                 dict(v=np.zeros(2)), dict(q=[10**400] * 7)])
+def test_a_refused_call_leaves_no_record(base_config, bad):
+    """A refused call (ValueError, never OverflowError) is no tick: ``last`` is None after it."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+    ctl.step(HOME, np.array([0.1, 0.0, 0.0]), 0.02)
+    assert ctl.last is not None
+    with pytest.raises(ValueError):
+        ctl.step(bad.get("q", HOME), bad.get("v", np.zeros(3)), bad.get("dt", 0.02))
+    assert ctl.last is None
+    ctl.step(HOME, np.zeros(3), 0.02)
+    assert ctl.last is not None and ctl.last.path == "paper"
