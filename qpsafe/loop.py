@@ -78,7 +78,8 @@ class Trace:
     q: np.ndarray          # (T, n)
     p: np.ndarray          # (T, 3) endpoint
     v_des: np.ndarray      # (T, 3)
-    v_cmd: np.ndarray      # (T, 3)
+    v_cmd: np.ndarray      # (T, 3) J·q̇ of the command returned (TickRecord.v_cmd)
+    v_law: np.ndarray      # (T, 3) eq. 12's V_cmd in paper mode, NaN in QP mode (TickRecord.v_law)
     qdot: np.ndarray       # (T, n)
     slowing: np.ndarray    # (T,) number of elements slowing
     pushing: np.ndarray    # (T,) number of elements pushing back
@@ -101,7 +102,7 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
     n = ctl.arm.nq
     q = np.array(q0, dtype=float)
     T = dict(q=np.empty((steps, n)), p=np.empty((steps, 3)), v_des=np.empty((steps, 3)),
-             v_cmd=np.empty((steps, 3)), qdot=np.empty((steps, n)), slowing=np.empty(steps, int),
+             v_cmd=np.empty((steps, 3)), v_law=np.empty((steps, 3)), qdot=np.empty((steps, n)), slowing=np.empty(steps, int),
              pushing=np.empty(steps, int), scale=np.empty(steps), stopped=np.zeros(steps, bool))
     faults: list[str] = []
     endpoint = ctl.arm.named["endpoint"]
@@ -119,6 +120,7 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
         # a stop's record has no p (the controller may not trust q); the loop's own q is the truth
         p = rec.p if np.isfinite(rec.p).all() else ctl.arm.kinematics(q, [endpoint])[0][0]
         T["q"][k], T["p"][k], T["v_des"][k], T["v_cmd"][k], T["qdot"][k] = q, p, v_des, rec.v_cmd, qdot
+        T["v_law"][k] = rec.v_law
         T["slowing"][k], T["pushing"][k], T["scale"][k] = rec.slowing.sum(), rec.pushing.sum(), rec.velocity_scale
         T["stopped"][k] = rec.path == "stop"
         if rec.fault:
