@@ -20,6 +20,13 @@ from .fixtures import Box
 from .laws.qp import QPParams
 
 MODES = ("paper", "qp")
+# Documented caps (docs/config.md): a set-up is a small hand-written file.
+MAX_FILE_BYTES = 1 << 20          # a set-up file (or command script, qpsafe.loop) of at most 1 MiB
+MAX_KEEPOUTS = 100                # [[keepout]] tables
+MAX_CONTROL_POINTS = 32           # [[control_point]] tables
+MAX_ITERATIONS = 10_000           # qp.max_iterations
+RATE_MIN, RATE_MAX = 8.0, 4000.0  # Hz, every mode: a tick of at most the monitor's dt_max (0.125 s) and
+                                  # at least 0.25 ms (inside its proven dt range, proofs/constants.toml)
 DEFAULT_ARM = data.arm_file("mpl_right")  # package data (qpsafe/data/configs/arms/)
 
 
@@ -55,6 +62,7 @@ class Config:
     control_points: tuple["ControlPointConfig", ...] = field(
         default_factory=lambda: (ControlPointConfig("endpoint"),)
     )
+    node: "NodeConfig" = field(default_factory=lambda: NodeConfig())   # [node]: qpsafe serve (docs/deploy.md)
 
 
 @dataclass(frozen=True)
@@ -95,8 +103,8 @@ class _Reader:
         v = self.table[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.fail(key, f"must be a number, got {v!r}")
-        if not math.isfinite(v):
-            self.fail(key, f"must be finite, got {v!r}")
+        if not _finite(v):
+            self.fail(key, f"must be finite, got {_short(v)}")
         return float(v)
 
     def positive(self, key: str, default: float | None = None, allow_zero: bool = False) -> float:
@@ -111,10 +119,10 @@ class _Reader:
             self.fail(key, f"must be true or false, got {v!r}")
         return v
 
-    def integer(self, key: str, default: int) -> int:
+    def integer(self, key: str, default: int, most: int) -> int:
         v = self.table.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            self.fail(key, f"must be a whole number ≥ 1, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= most:
+            self.fail(key, f"must be a whole number from 1 to {most}, got {_short(v)}")
         return v
 
     def string(self, key: str, default: str | None = None) -> str:
@@ -135,12 +143,12 @@ class _Reader:
             return np.asarray(default, dtype=float)
         v = self.table[key]
         if not isinstance(v, list) or not v or (n is not None and len(v) != n):
-            self.fail(key, f"must be a list of {n or 'one or more'} numbers, got {v!r}")
+            self.fail(key, f"must be a list of {n or 'one or more'} numbers, got {_short(v)}")
         for x in v:
             if isinstance(x, bool) or not isinstance(x, (int, float)):
-                self.fail(key, f"must hold numbers only, got {x!r}")
-            if not math.isfinite(x):
-                self.fail(key, f"must hold finite numbers, got {x!r}")
+                self.fail(key, f"must hold numbers only, got {_short(x)}")
+            if not _finite(x):
+                self.fail(key, f"must hold finite numbers, got {_short(x)}")
         return np.asarray(v, dtype=float)
 
     def sub(self, key: str, required: bool = True) -> "_Reader":
@@ -149,6 +157,20 @@ class _Reader:
                 self.fail(key, "missing table")
             return _Reader(self.path, key, {})
         return _Reader(self.path, key if not self.where else f"{self.where}.{key}", self.table[key])
+
+
+def _finite(x: int | float) -> bool:
+    """Whether a TOML number is finite as a float (a 400-digit integer is not: no OverflowError)."""
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
+
+
+def _short(v: Any) -> str:
+    """repr(v) cut to 60 characters, for one-line error messages."""
+    text = repr(v)
+    return text if len(text) <= 60 else f"{text[:40]}… ({len(text)} characters)"
 
 
 def _box(r: _Reader, name: str) -> Box:
@@ -163,16 +185,37 @@ def _box(r: _Reader, name: str) -> Box:
 def load_config(path: str | Path) -> Config:
     """Read and validate a set-up file; raise ConfigError naming file, key and problem."""
     path = data.resolve_setup(path)   # a file, else a shipped set-up by name (docs/config.md)
+    return parse_config(read_capped(path, MAX_FILE_BYTES), path)
+
+
+def read_capped(path: Path, cap: int) -> str:
+    """The UTF-8 text of a file of at most ``cap`` bytes (``/dev/zero`` is refused, not read forever)."""
     try:
-        raw = tomllib.loads(path.read_text())
+        with open(path, "rb") as fh:
+            blob = fh.read(cap + 1)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    if len(blob) > cap:
+        raise ConfigError(f"{path}: larger than {cap} bytes (the cap on a set-up or script file)")
+    try:
+        return blob.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text: {exc}") from exc
+
+
+def parse_config(text: str, path: Path) -> Config:
+    """Validate a set-up file's text as if it lay at ``path`` (an ``[arm] file`` is relative to it)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
+    except ValueError as exc:         # e.g. an integer beyond Python's digit limit
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     top = _Reader(path, "", raw)
-    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point"})
+    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point", "node"})
 
     c = top.sub("controller")
     c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate", "max_input_speed"})
@@ -185,6 +228,11 @@ def load_config(path: str | Path) -> Config:
         vmax_deg = np.array([c.positive("max_joint_velocity", 120.0)])
     if np.any(vmax_deg <= 0):
         c.fail("max_joint_velocity", f"must be > 0 deg/s, got {vmax_deg.tolist()}")
+    from .monitor import CONSTANTS      # the monitor's proven ranges (proofs/constants.toml)
+
+    if np.any(np.deg2rad(vmax_deg) > CONSTANTS.qdot_abs_max):
+        c.fail("max_joint_velocity", f"must be ≤ {np.rad2deg(CONSTANTS.qdot_abs_max):.2f} deg/s (the monitor's "
+               f"proven |q̇_i| ≤ {CONSTANTS.qdot_abs_max:g} rad/s), got {vmax_deg.max():g} deg/s")
     if c.has("max_input_speed") and not c.positive("max_input_speed") <= 100.0:
         c.fail("max_input_speed", f"must be ≤ 100 m/s, got {c.table['max_input_speed']!r}")
     if c.has("damping") and not c.positive("damping", allow_zero=True) <= 1.0:
@@ -205,6 +253,10 @@ def load_config(path: str | Path) -> Config:
         pushback_distance=f.positive("pushback_distance"),
         pushback_speed=f.positive("pushback_speed", allow_zero=True),
     )
+    rate = controller.rate
+    if not RATE_MIN <= rate <= RATE_MAX:
+        c.fail("rate", f"must be from {RATE_MIN:g} Hz to {RATE_MAX:g} Hz in every mode (a tick within the "
+               f"monitor's proven dt range; the paper law breaches at low rates), got {rate:g} Hz")
     if fixtures.pushback_distance >= fixtures.slowdown_distance:
         f.fail("pushback_distance", f"d_c* = {fixtures.pushback_distance} must be < d* = "
                f"{fixtures.slowdown_distance} (slowdown_distance)")
@@ -217,12 +269,16 @@ def load_config(path: str | Path) -> Config:
     raw_k = raw.get("keepout", [])
     if not isinstance(raw_k, list):
         top.fail("keepout", "must be an array of tables ([[keepout]])")
+    if len(raw_k) > MAX_KEEPOUTS:
+        top.fail("keepout", f"at most {MAX_KEEPOUTS} [[keepout]] tables, got {len(raw_k)}")
+    names = {workspace.name}
     for i, t in enumerate(raw_k):
         k = _Reader(path, f"keepout[{i}]", t)
         k.only({"name", "min", "max"})
         name = k.string("name")
-        if name == workspace.name or name in [b.name for b in keepouts]:
+        if name in names:
             k.fail("name", f"{name!r} is used twice")
+        names.add(name)
         box = _box(k, name)
         if np.all(box.lo <= workspace.lo) and np.all(box.hi >= workspace.hi):
             k.fail("min", f"keep-out {name!r} swallows the whole workspace")
@@ -237,14 +293,86 @@ def load_config(path: str | Path) -> Config:
     start_q = np.deg2rad(s.vector("q_deg", None)) if s.has("q_deg") else None
 
     qp = _qp_section(top.sub("qp", required=False))
-    if mode == "qp":
-        from .monitor import CONSTANTS      # the monitor's proven dt range (proofs/constants.toml)
-
-        if not 1.0 / controller.rate <= CONSTANTS.dt_max:
-            c.fail("rate", f"QP mode needs a tick of at most {CONSTANTS.dt_max} s (the monitor's proven "
-                   f"range), i.e. rate ≥ {1 / CONSTANTS.dt_max:g} Hz; got {controller.rate:g} Hz")
     points = _control_points(top, path, raw.get("control_point"), qp)
-    return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points)
+    _check_room(top, workspace, keepouts, qp, points)
+    _check_arm(path, arm_file, start_q, controller.max_joint_velocity)
+    return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points,
+                  node=_node_section(top.sub("node", required=False)))
+
+
+def _check_arm(path: Path, arm_file: Path, start_q: np.ndarray | None, vmax: np.ndarray) -> None:
+    """The checks that need the arm file: start.q_deg's length and joint limits, and the number of
+    max_joint_velocity values (one, or one per joint)."""
+    from .arm import load_arm
+
+    arm = load_arm(arm_file)
+    if vmax.size not in (1, arm.nq):
+        raise ConfigError(f"{path}: controller.max_joint_velocity has {vmax.size} values, the arm {arm.nq} joints")
+    if start_q is None:
+        return
+    if start_q.shape != (arm.nq,):
+        raise ConfigError(f"{path}: start.q_deg has {start_q.size} values, the arm {arm.nq} joints")
+    if not arm.within_limits(start_q):
+        bad = [i + 1 for i in range(arm.nq) if not arm.q_min[i] - 1e-9 <= start_q[i] <= arm.q_max[i] + 1e-9]
+        raise ConfigError(f"{path}: start.q_deg is outside the arm's joint limits (joint {bad[0]}: "
+                          f"{np.rad2deg(start_q[bad[0] - 1]):g} deg, range {np.rad2deg(arm.q_min[bad[0] - 1]):g} "
+                          f"to {np.rad2deg(arm.q_max[bad[0] - 1]):g})")
+
+
+def _check_room(top: _Reader, workspace: Box, keepouts: list[Box], qp: QPParams,
+                points: tuple["ControlPointConfig", ...]) -> None:
+    """Refuse a set-up that leaves QP mode nowhere to be (docs/config.md, "Room to move").
+
+    * Per control point kept in the workspace: 2·(qp.margin + radius) < the workspace's extent on every
+      axis, or the point can never be inside by its margin.
+    * The free workspace of the endpoint taken as a point: the workspace shrunk by qp.margin, less
+      every keep-out grown by qp.margin (the QP's face rows keep each face distance ≥ m) must hold a
+      set of positive volume. Exact for the boxes (a sweep over their faces); conservative as a whole:
+      the other control points and their radii are not counted, so a set-up it passes may still leave
+      QP mode less room than it seems.
+    """
+    extent = workspace.hi - workspace.lo
+    for i, cp in enumerate(points):
+        need = 2.0 * (qp.margin + cp.radius)
+        if cp.workspace and np.any(need >= extent):
+            a = int(np.argmax(need - extent))
+            key = "qp.margin" if cp.radius == 0 else f"control_point[{i}].radius"
+            top.fail(key, f"2·(margin + radius) = {need:g} m for {cp.frame!r} is not less than the workspace's "
+                     f"extent on {'xyz'[a]} ({extent[a]:g} m): the point can never be inside by its margin")
+    m = qp.margin
+    lo, hi = workspace.lo + m, workspace.hi - m
+    boxes = np.array([(k.lo - m, k.hi + m) for k in keepouts]).reshape(-1, 2, 3)
+    if _covered(lo, hi, boxes):
+        top.fail("keepout", f"the keep-outs (grown by qp.margin = {m:g} m) cover the whole workspace "
+                 f"(shrunk by it): no free room for the endpoint")
+
+
+def _covered(lo: np.ndarray, hi: np.ndarray, boxes: np.ndarray, axis: int = 0) -> bool:
+    """Whether closed boxes (K, 2, 3) cover the box [lo, hi] up to a set of zero volume.
+
+    Sweep: along ``axis``, cut [lo, hi] at every box face; a slab is covered when the boxes spanning
+    all of it cover its cross-section on the remaining axes (recursively; on the last axis a union
+    of intervals)."""
+    if len(boxes) == 0:
+        return False
+    bl, bh = boxes[:, 0, axis], boxes[:, 1, axis]
+    if axis == 2:                                   # 1-D: do the intervals cover [lo, hi]?
+        order = np.argsort(bl, kind="stable")
+        reach = lo[2]
+        for a, b in zip(bl[order], bh[order]):
+            if a > reach:
+                return False
+            reach = max(reach, b)
+            if reach >= hi[2]:
+                return True
+        return False
+    cuts = np.unique(np.concatenate(([lo[axis], hi[axis]], bl, bh)))
+    cuts = cuts[(cuts >= lo[axis]) & (cuts <= hi[axis])]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        span = boxes[(bl <= a) & (bh >= b)]
+        if not _covered(lo, hi, span, axis + 1):
+            return False
+    return True
 
 
 def _qp_section(r: _Reader) -> QPParams:
@@ -272,7 +400,7 @@ def _qp_section(r: _Reader) -> QPParams:
     if tol > 1e-6:
         r.fail("tolerance", f"must be ≤ 1e-6, got {tol!r}")
     return QPParams(gamma=gamma, margin=margin, joint_margin=float(np.deg2rad(joint_margin)), solver=solver,
-                    max_iterations=r.integer("max_iterations", d.max_iterations),
+                    max_iterations=r.integer("max_iterations", d.max_iterations, MAX_ITERATIONS),
                     time_budget=budget * 1e-3, eps_abs=tol, polish=r.boolean("polish", d.polish))
 
 
@@ -282,15 +410,40 @@ def _control_points(top: _Reader, path: Path, raw: Any, qp: QPParams) -> tuple[C
         return (ControlPointConfig("endpoint"),)
     if not isinstance(raw, list) or not raw:
         top.fail("control_point", "must be a non-empty array of tables ([[control_point]])")
+    if len(raw) > MAX_CONTROL_POINTS:
+        top.fail("control_point", f"at most {MAX_CONTROL_POINTS} [[control_point]] tables, got {len(raw)}")
     out: list[ControlPointConfig] = []
+    seen: set[str] = set()
     for i, t in enumerate(raw):
         r = _Reader(path, f"control_point[{i}]", t)
         r.only({"frame", "radius", "workspace"})
         frame = r.string("frame")
-        if frame in [c.frame for c in out]:
+        if frame in seen:
             r.fail("frame", f"{frame!r} is listed twice")
+        seen.add(frame)
         radius = r.positive("radius", 0.0, allow_zero=True)
         if qp.margin + radius > 1.0:
             r.fail("radius", f"margin + radius = {qp.margin + radius} m must be ≤ 1 m (the monitor's proven range)")
         out.append(ControlPointConfig(frame, radius, r.boolean("workspace", True)))
     return tuple(out)
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """[node]: the CAN node's watchdogs and E2E check (qpsafe serve, docs/deploy.md)."""
+
+    percept_timeout: int = 2        # ticks without valid ArmPercepts → zero command and a fault
+    intent_timeout: float = 0.1     # seconds without a valid Intent → zero intent (counted in ticks)
+    max_counter_jump: int = 3       # largest accepted Counter step (E2E profile 1's MaxDeltaCounter)
+
+
+def _node_section(r: _Reader) -> NodeConfig:
+    """[node]: every key optional, defaults in NodeConfig."""
+    r.only({"percept_timeout", "intent_timeout", "max_counter_jump"})
+    d = NodeConfig()
+    percept = r.integer("percept_timeout", d.percept_timeout, 1000)
+    intent = r.positive("intent_timeout", d.intent_timeout)
+    if intent > 10.0:
+        r.fail("intent_timeout", f"must be ≤ 10 s, got {intent!r}")
+    jump = r.integer("max_counter_jump", d.max_counter_jump, 127)   # at most half the 8-bit counter
+    return NodeConfig(percept_timeout=percept, intent_timeout=intent, max_counter_jump=jump)

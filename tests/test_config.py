@@ -114,11 +114,19 @@ def test_damping_range(write_config):
     bad(write_config, "damping = 0.005", "damping = 1e200", "controller.damping", "≤ 1")
 
 
-def test_qp_mode_below_the_proven_rate_is_refused(write_config):
-    """QP mode's monitor is proven for dt ≤ 0.125 s: a QP set-up at 5 Hz would stop every tick."""
-    bad(write_config, 'mode = "paper"', 'mode = "qp"\nrate = 5.0', "controller.rate", "8 Hz")
-    qpsafe.load_config(write_config(BASE_TOML.replace('mode = "paper"', 'mode = "qp"\nrate = 8.0')))
-    qpsafe.load_config(write_config(BASE_TOML.replace('mode = "paper"', 'mode = "paper"\nrate = 5.0')))
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+@pytest.mark.parametrize("rate", ["1.0", "7.99", "4000.5", "1e12"])
+def test_rate_outside_8_hz_to_4_khz_is_refused_in_every_mode(write_config, mode, rate):
+    """The monitor is proven for 2^-12 s ≤ dt ≤ 0.125 s; paper mode at 1 Hz breaches the head (issue 9):
+    both modes accept 8 Hz to 4 kHz only."""
+    bad(write_config, 'mode = "paper"', f'mode = "{mode}"\nrate = {rate}', "controller.rate", "8 Hz", "4000 Hz")
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+@pytest.mark.parametrize("rate", ["8.0", "4000.0"])
+def test_rate_range_ends_are_accepted(write_config, mode, rate):
+    cfg = qpsafe.load_config(write_config(BASE_TOML.replace('mode = "paper"', f'mode = "{mode}"\nrate = {rate}')))
+    assert cfg.controller.rate == float(rate)
 
 
 def test_not_utf8_is_a_config_error(tmp_path):
@@ -129,7 +137,94 @@ def test_not_utf8_is_a_config_error(tmp_path):
 
 
 def test_max_joint_velocity_per_joint_count_is_checked(write_config):
-    path = write_config(BASE_TOML.replace("damping = 0.005", "damping = 0.005\nmax_joint_velocity = [90, 90, 90, 90, 90, 90]"))
-    cfg = qpsafe.load_config(path)
-    with pytest.raises(qpsafe.ConfigError, match="6 values, the arm 7 joints"):
-        qpsafe.SafetyController(cfg)
+    bad(write_config, "damping = 0.005", "damping = 0.005\nmax_joint_velocity = [90, 90, 90, 90, 90, 90]",
+        "controller.max_joint_velocity has 6 values, the arm 7 joints")
+
+
+# -- set-up validation gaps (issue 9, item 7) and caps (item 5) ------------------------------------------
+def keepout(name, lo, hi):
+    return f"\n[[keepout]]\nname = \"{name}\"\nmin = {list(lo)}\nmax = {list(hi)}\n"
+
+
+def test_keepouts_that_together_cover_the_workspace_are_refused(write_config):
+    """Two boxes, each leaving room alone, together cover the workspace: no free room (a box that
+    swallows the workspace alone is test_keepout_swallows_workspace)."""
+    halves = keepout("front", [-1, -1, -1], [0.3, 1, 1]) + keepout("back", [0.3, -1, -1], [1, 1, 1])
+    bad(write_config, None, halves, "keepout", "cover the whole workspace")
+    qpsafe.load_config(write_config(BASE_TOML + keepout("front", [-1, -1, -1], [0.3, 1, 1])))
+
+
+@pytest.mark.parametrize("gap, ok", [(0.039, False), (0.041 + 0.04, True)])
+def test_a_gap_narrower_than_twice_the_margin_is_no_room(write_config, gap, ok):
+    """Keep-outs grown by qp.margin (0.02 m) close a gap narrower than 2·margin; a wider gap is room."""
+    text = BASE_TOML + keepout("a", [-1, -1, -1], [0.25, 1, 1]) + keepout("b", [0.25 + gap, -1, -1], [1, 1, 1])
+    if ok:
+        qpsafe.load_config(write_config(text))
+    else:
+        bad(write_config, None, text[len(BASE_TOML):], "keepout", "no free room")
+
+
+def test_a_margin_too_large_for_the_workspace_is_refused(write_config):
+    """2·margin ≥ the workspace's extent on some axis (x: 0.60 m): the endpoint could never be inside."""
+    bad(write_config, None, "\n[qp]\nmargin = 0.3\n", "qp.margin", "extent on x")
+    qpsafe.load_config(write_config(BASE_TOML + "\n[qp]\nmargin = 0.2\n"))
+
+
+def test_a_point_radius_too_large_for_the_workspace_is_refused(write_config):
+    cp = '\n[[control_point]]\nframe = "endpoint"\nradius = 0.30\n'
+    bad(write_config, None, cp, "control_point[0].radius", "never be inside")
+
+
+@pytest.mark.parametrize("value", ["1e308", "230", "[90, 90, 90, 300, 90, 90, 90]"])
+def test_max_joint_velocity_above_the_proven_cap_is_refused(write_config, value):
+    """The monitor is proven for |q̇_i| ≤ 4 rad/s (229.18 deg/s): a higher limit is refused, not
+    silently capped."""
+    bad(write_config, "damping = 0.005", f"damping = 0.005\nmax_joint_velocity = {value}",
+        "controller.max_joint_velocity", "229.18 deg/s", "4 rad/s")
+
+
+def test_max_joint_velocity_just_below_the_cap_is_accepted(write_config):
+    cfg = qpsafe.load_config(write_config(BASE_TOML.replace("damping = 0.005", "damping = 0.005\nmax_joint_velocity = 229.1")))
+    assert cfg.controller.max_joint_velocity[0] == pytest.approx(np.deg2rad(229.1))
+
+
+def test_start_pose_of_the_wrong_length_is_refused_at_load(write_config):
+    bad(write_config, None, "\n[start]\nq_deg = [0.0, 10.0]\n", "start.q_deg has 2 values, the arm 7 joints")
+
+
+def test_start_pose_outside_the_joint_limits_is_refused_at_load(write_config):
+    bad(write_config, None, "\n[start]\nq_deg = [40, 0, 20, 170, 0, 0, 0]\n", "start.q_deg", "joint limits", "joint 4")
+
+
+@pytest.mark.parametrize("extra, match", [
+    ("damping = 1" + "0" * 400, ("controller.damping", "must be finite")),
+    ("damping = 1" + "0" * 5000, ("not valid TOML",)),
+    ("damping = 0.005\nx = " + "[" * 5000 + "]" * 5000, ("nested too deeply",)),
+])
+def test_huge_or_deep_values_are_config_errors(write_config, extra, match):
+    bad(write_config, "damping = 0.005", extra, *match)
+
+
+def test_max_iterations_is_capped(write_config):
+    bad(write_config, None, "\n[qp]\nmax_iterations = " + "1" + "0" * 400 + "\n", "qp.max_iterations", "10000")
+    bad(write_config, None, "\n[qp]\nmax_iterations = 10001\n", "qp.max_iterations", "from 1 to 10000")
+
+
+def test_keepout_count_is_capped_and_names_checked_in_linear_time(write_config):
+    from qpsafe.config import MAX_KEEPOUTS
+
+    many = "".join(keepout(f"k{i}", [0.5, 0.2, 0.2], [0.55, 0.25, 0.24]) for i in range(MAX_KEEPOUTS + 1))
+    bad(write_config, None, many, "keepout", f"at most {MAX_KEEPOUTS}")
+    dup = keepout("k", [0.5, 0.2, 0.2], [0.55, 0.25, 0.24]) * 2
+    bad(write_config, None, dup, "keepout[2].name", "used twice")
+
+
+def test_file_size_is_capped(tmp_path):
+    from qpsafe.config import MAX_FILE_BYTES
+
+    big = tmp_path / "big.toml"
+    big.write_text(BASE_TOML + "#" * MAX_FILE_BYTES)
+    with pytest.raises(qpsafe.ConfigError, match="larger than"):
+        qpsafe.load_config(big)
+    with pytest.raises(qpsafe.ConfigError, match="larger than"):
+        qpsafe.load_config("/dev/zero")

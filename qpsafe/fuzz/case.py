@@ -18,14 +18,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..config import Config, load_config
+from ..config import Config, parse_config
 from ..errors import ConfigError
 from ..fixtures import Box
 
@@ -200,12 +199,7 @@ def base_config(config_path: str, text: str) -> Config:
     if key in _BASE_CACHE:
         return _BASE_CACHE[key]
     where = Path(config_path) if Path(config_path).is_absolute() else ROOT / config_path
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp_file = Path(tmp) / Path(config_path).name
-        tmp_file.write_text(text)
-        cfg = load_config(tmp_file)
-        if cfg.arm_file.is_relative_to(Path(tmp).resolve()):  # an [arm] file relative to the set-up file
-            cfg = dataclasses.replace(cfg, arm_file=(where.parent / cfg.arm_file.relative_to(Path(tmp).resolve())).resolve())
+    cfg = parse_config(text, where)            # an [arm] file is relative to where the set-up lay
     cfg = dataclasses.replace(cfg, path=Path(config_path))
     _BASE_CACHE[key] = cfg
     return cfg
