@@ -1,8 +1,9 @@
 """The arm as data: a Pinocchio model built from a DH table (eq. 1-2) or loaded from a URDF.
 
-The controller sees only :class:`Arm`: joint limits, named control-point frames, and one call per
-tick, :meth:`Arm.kinematics`, that returns the positions and the translational Jacobians (eq. 6)
-of the frames it asks for. No forward kinematics is written by hand here; Pinocchio evaluates it.
+The controller sees only :class:`Arm`: joint limits, named control-point frames, the body's
+capsules (:class:`Capsule`, the arm file's ``[[capsule]]`` tables), and one call per tick,
+:meth:`Arm.kinematics`, that returns the positions and the translational Jacobians (eq. 6) of the
+frames it asks for. No forward kinematics is written by hand here; Pinocchio evaluates it.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -40,6 +42,29 @@ class DHRow:
         return rz * tz * tx * rx
 
 
+@dataclass(frozen=True)
+class Capsule:
+    """A link's body as a capsule: the points within ``radius`` of the segment between two frames
+    fixed to that link (``frame_a``, ``frame_b``: Pinocchio frame ids, ``length`` = |b − a| at any q).
+    ``workspace``: by default also kept inside the workspace box (the hand)."""
+
+    name: str
+    frame_a: int
+    frame_b: int
+    radius: float             # metres
+    length: float             # metres
+    workspace: bool = False
+
+
+class CapsuleEnds(NamedTuple):
+    """Every capsule's segment ends at one q: positions (C, 3) and translational Jacobians (C, 3, n)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    jac_a: np.ndarray
+    jac_b: np.ndarray
+
+
 @dataclass
 class Arm:
     """A serial arm for the filter.
@@ -56,6 +81,7 @@ class Arm:
     chain: list[int]
     named: dict[str, int]
     home: np.ndarray
+    capsules: tuple[Capsule, ...] = ()
     data: pin.Data = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -91,6 +117,14 @@ class Arm:
             pos[i] = pin.updateFramePlacement(m, d, fid).translation
             jac[i] = pin.getFrameJacobian(m, d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
         return pos, jac
+
+    def capsule_ends(self, q: np.ndarray) -> CapsuleEnds:
+        """The segment ends of every capsule (in ``capsules`` order) and their Jacobians at q, from
+        one :meth:`kinematics` pass."""
+        ids = [c.frame_a for c in self.capsules] + [c.frame_b for c in self.capsules]
+        pos, jac = self.kinematics(np.asarray(q, dtype=float), ids)
+        k = len(self.capsules)
+        return CapsuleEnds(a=pos[:k], b=pos[k:], jac_a=jac[:k], jac_b=jac[k:])
 
     # -- the public convenience API ---------------------------------------------------------------
     def endpoint(self, q: np.ndarray) -> np.ndarray:
@@ -236,7 +270,97 @@ def _arm_from_table(path: Path, raw: dict) -> Arm:
     for i, t in enumerate(raw.get("point", [])):
         add_point(arm, t["name"], t["frame"],
                   [_length(v, lengths, scale, f"{path}: point[{i}] offset") for v in t["offset"]], path)
+    caps = raw.get("capsule", [])
+    if not isinstance(caps, list):
+        raise ConfigError(f"{path}: capsule must be an array of tables ([[capsule]])")
+    for i, t in enumerate(caps):
+        where = f"{path}: capsule[{i}]"
+        if not isinstance(t, dict):
+            raise ConfigError(f"{where}: must be a table")
+        extra = sorted(set(t) - CAPSULE_KEYS)
+        if extra:
+            raise ConfigError(f"{where}: unknown key {extra[0]!r}; allowed: {', '.join(sorted(CAPSULE_KEYS))}")
+        name = t["name"]
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{where}: name must be a non-empty string, got {name!r}")
+        ws = t.get("workspace", False)
+        if not isinstance(ws, bool):
+            raise ConfigError(f"{where}: workspace must be true or false, got {ws!r}")
+        add_capsule(arm, name, t["from"], t["to"],
+                    extend=_length(t.get("extend", 0.0), lengths, scale, f"{where} extend"),
+                    radius=_length(t["radius"], lengths, scale, f"{where} radius"), workspace=ws, where=where)
     return arm
+
+
+CAPSULE_KEYS = {"name", "from", "to", "extend", "radius", "workspace"}
+RIGID_TOL = 1e-9      # metres: how far a capsule's first end may drift in its second frame's axes
+RIGID_SAMPLES = 16    # configurations (the home pose and seeded random ones) the rigidity check tries
+
+
+def _parent_frame(arm: Arm, frame: object, what: str, where: object) -> int:
+    """The Pinocchio frame id of a DH frame index (0..n) or a frame name (ConfigError otherwise)."""
+    if isinstance(frame, bool) or not isinstance(frame, (int, str)):
+        raise ConfigError(f"{where}: {what} must be a DH frame index or a frame name, got {frame!r}")
+    if isinstance(frame, int):
+        if not 0 <= frame < len(arm.chain):
+            raise ConfigError(f"{where}: {what}: frame {frame} is not a DH frame 0..{len(arm.chain) - 1}")
+        return arm.chain[frame]
+    try:
+        return arm.frame_id(frame)
+    except KeyError as exc:
+        raise ConfigError(f"{where}: {what}: {exc.args[0]}") from None
+
+
+def add_capsule(arm: Arm, name: str, frm: int | str, to: int | str, *, extend: float = 0.0,
+                radius: float, workspace: bool = False, where: object = "") -> Capsule:
+    """A ``[[capsule]]``: the segment from frame ``frm``'s origin to frame ``to``'s origin, continued
+    ``extend`` metres past ``to`` along the same axis, with a radius. Both ends must be fixed to one
+    link: ``frm``'s origin must not move in ``to``'s axes (checked on the home pose and seeded random
+    poses within the limits, to RIGID_TOL). The ends become frames ``<name>.a`` and ``<name>.b`` on
+    ``to``'s link (usable by name like any frame); returns the capsule, also appended to
+    ``arm.capsules``."""
+    if isinstance(radius, bool) or not (isinstance(radius, (int, float)) and np.isfinite(radius) and radius > 0.0):
+        raise ConfigError(f"{where}: capsule {name!r}: radius must be a finite number > 0, got {radius!r}")
+    if isinstance(extend, bool) or not (isinstance(extend, (int, float)) and np.isfinite(extend) and extend >= 0.0):
+        raise ConfigError(f"{where}: capsule {name!r}: extend must be a finite number ≥ 0, got {extend!r}")
+    if name in [c.name for c in arm.capsules]:
+        raise ConfigError(f"{where}: capsule {name!r} is declared twice")
+    ends = (f"{name}.a", f"{name}.b")
+    if any(e in arm.named or arm.model.existFrame(e) for e in ends):
+        raise ConfigError(f"{where}: capsule {name!r}: the arm already has a frame {ends[0]!r} or {ends[1]!r}")
+    fa = _parent_frame(arm, frm, f"capsule {name!r} from", where)
+    fb = _parent_frame(arm, to, f"capsule {name!r} to", where)
+    m = arm.model
+    data = m.createData()
+    rng = np.random.default_rng(0)
+    lo, hi = np.maximum(arm.q_min, -np.pi), np.minimum(arm.q_max, np.pi)
+    local = []
+    for k in range(RIGID_SAMPLES):
+        q = np.clip(arm.home, arm.q_min, arm.q_max) if k == 0 else rng.uniform(lo, hi)
+        pin.forwardKinematics(m, data, q)
+        oa = pin.updateFramePlacement(m, data, fa).translation
+        ob = pin.updateFramePlacement(m, data, fb)
+        local.append(ob.rotation.T @ (oa - ob.translation))
+    local = np.array(local)
+    drift = float(np.abs(local - local[0]).max())
+    if drift > RIGID_TOL:
+        raise ConfigError(f"{where}: capsule {name!r}: frames {frm!r} and {to!r} are not on one link "
+                          f"(the segment's length or direction changes with q by up to {drift:.3g} m)")
+    a_local = local[0]
+    length0 = float(np.linalg.norm(a_local))
+    if extend > 0.0 and not length0 > 0.0:
+        raise ConfigError(f"{where}: capsule {name!r}: extend needs two distinct frame origins for its axis")
+    b_local = -a_local / length0 * extend if extend > 0.0 else np.zeros(3)
+    f = m.frames[fb]
+    ids = []
+    for end, off in zip(ends, (a_local, b_local)):
+        placement = f.placement * pin.SE3(np.eye(3), np.asarray(off, float))
+        ids.append(m.addFrame(pin.Frame(end, f.parentJoint, fb, placement, pin.FrameType.OP_FRAME)))
+    arm.data = m.createData()
+    cap = Capsule(name=name, frame_a=ids[0], frame_b=ids[1], radius=float(radius),
+                  length=float(np.linalg.norm(b_local - a_local)), workspace=workspace)
+    arm.capsules = arm.capsules + (cap,)
+    return cap
 
 
 def add_point(arm: Arm, name: str, frame: int | str, offset: list[float], where: object = "") -> int:

@@ -1,0 +1,123 @@
+"""The exact signed distance between a segment and an axis-aligned box, with its witness point.
+
+For the segment p(t) = a + t·u, u = b − a, t ∈ [0, 1], and the box [lo, hi], the result is
+
+    D = min over t of sd(p(t)),        t* a minimiser,    w = p(t*),
+
+sd the box's Euclidean signed distance (the distance outside, minus the depth inside;
+``qpsafe.fixtures.box_signed_distance``). sd is convex (the signed distance to a convex set), so
+t ↦ sd(p(t)) is convex on [0, 1] and its minimum is found exactly, in two cases:
+
+* **the segment meets the box** — inside the closed box sd = g, g(p) = max of the six affine face
+  gaps (p_x − hi_x, lo_x − p_x, …), and g > 0 outside it. g(p(t)) is a maximum of six affine
+  functions of t, so its minimum over [0, 1] lies at t = 0, t = 1 or where two of them cross
+  (15 pairs): 17 candidates, the exact minimum of a 1-D linear programme. If that minimum is ≤ 0
+  the segment meets the box and D = min g (every point outside has sd > 0 ≥ D): minus the depth of
+  the segment's deepest point. (This is not coal's penetration depth, the least translation that
+  separates the capsule: that is at least as large.)
+* **the segment misses the box** — f(t) = ‖p(t) − Π(p(t))‖², Π the projection on the box (the
+  clamp), is convex and C¹ with f'(t)/2 = s(t) = (p(t) − Π(p(t)))·u, continuous and
+  non-decreasing, and affine between the breakpoints where one coordinate of p(t) crosses lo or hi
+  (at most six). With the breakpoints and 0, 1 sorted, t* = 0 if s(0) ≥ 0, t* = 1 if s(1) ≤ 0,
+  else the zero of s on the first piece where s changes sign, found by linear interpolation — exact
+  because s is affine there. D = ‖w − Π(w)‖.
+
+The normal ``n`` is the outward unit gradient of sd at the witness: (w − Π(w))/‖w − Π(w)‖ outside;
+inside or on the surface, the outward normal of the face whose gap attains g (the first of
++x, −x, +y, −y, +z, −z on a tie). Where the witness is not unique (the segment parallel to a face,
+or lying in the box), t* is the first minimiser found, a deterministic function of the inputs.
+
+Everything is vectorised over P pairs (leading axis). Rounding: D is computed from correctly
+rounded operations on coordinates of at most a few metres, so it is within a few 1e-16 m of the
+exact minimum (an interpolated t* off by δ changes f by O(δ²) only); callers that need a
+conservative clearance subtract ``ROUNDING`` (1e-12 m), which covers it with room to spare.
+Checked against dense sampling and against coal (hpp-fcl) in tests/test_barriers.py.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+ROUNDING = 1e-12          # metres: an upper bound on |computed D − exact D| (module docstring)
+
+# the 15 pairs (j, k) of the six face gaps, and the face axes and signs (+x, −x, +y, −y, +z, −z)
+_J, _K = np.triu_indices(6, 1)
+_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_FACE_N = np.zeros((6, 3))
+_FACE_N[np.arange(6), _AXIS] = _SIGN
+
+
+class SegmentBoxDistance(NamedTuple):
+    """The signed distance of P segments to P boxes (all arrays have the pairs on axis 0)."""
+
+    distance: np.ndarray   # (P,) D, metres: > 0 apart, ≤ 0 when the segment meets the box
+    t: np.ndarray          # (P,) t* ∈ [0, 1]: the witness w = a + t*·(b − a)
+    witness: np.ndarray    # (P, 3) w
+    normal: np.ndarray     # (P, 3) outward unit normal of the box's signed distance at w
+
+
+def _gaps(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The six face gaps (..., 6): p_x − hi_x, lo_x − p_x, p_y − hi_y, … (max = g, module doc)."""
+    out = np.empty(p.shape[:-1] + (6,))
+    out[..., 0::2] = p - hi
+    out[..., 1::2] = lo - p
+    return out
+
+
+def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> SegmentBoxDistance:
+    """D, t*, w and n of segments [a, b] (P, 3) against boxes [lo, hi] (P, 3) (module docstring)."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    lo = np.broadcast_to(np.asarray(lo, float), a.shape)
+    hi = np.broadcast_to(np.asarray(hi, float), a.shape)
+    u = b - a
+    P = a.shape[0]
+    rows = np.arange(P)
+
+    # 1. min over t of g(p(t)) = max_k (alpha_k + beta_k t): the 1-D linear programme
+    alpha = _gaps(a, lo, hi)                               # (P, 6)
+    beta = np.empty((P, 6))
+    beta[:, 0::2] = u
+    beta[:, 1::2] = -u
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = (alpha[:, _J] - alpha[:, _K]) / (beta[:, _K] - beta[:, _J])   # (P, 15)
+    cand = np.concatenate((np.zeros((P, 1)), np.ones((P, 1)), cross), axis=1)
+    cand = np.where(np.isfinite(cand), np.clip(cand, 0.0, 1.0), 0.0)         # (P, 17)
+    gval = (alpha[:, None, :] + beta[:, None, :] * cand[:, :, None]).max(axis=2)
+    best = gval.argmin(axis=1)
+    g_min = gval[rows, best]
+    t_in = cand[rows, best]
+
+    # 2. the segment misses the box: the zero of s(t) = (p − Π(p))·u over the sorted breakpoints
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tb = np.concatenate(((lo - a) / u, (hi - a) / u), axis=1)            # (P, 6)
+    tb = np.where(np.isfinite(tb), np.clip(tb, 0.0, 1.0), 0.0)
+    ts = np.sort(np.concatenate((np.zeros((P, 1)), tb, np.ones((P, 1))), axis=1), axis=1)   # (P, 8)
+    pts = a[:, None, :] + ts[:, :, None] * u[:, None, :]                     # (P, 8, 3)
+    off = pts - np.clip(pts, lo[:, None, :], hi[:, None, :])
+    s = np.einsum("pkc,pc->pk", off, u)                                      # (P, 8)
+    k = np.argmax(s >= 0.0, axis=1)                     # first breakpoint with s ≥ 0 (0 if none)
+    k = np.where((s >= 0.0).any(axis=1), k, 7)          # s < 0 everywhere: t* = 1
+    km = np.maximum(k - 1, 0)
+    s0, s1 = s[rows, km], s[rows, k]
+    t0, t1 = ts[rows, km], ts[rows, k]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_lin = t0 - s0 * (t1 - t0) / (s1 - s0)
+    t_out = np.where((k == 0) | ~(s1 > s0), t1, np.clip(t_lin, t0, t1))
+
+    inside = g_min <= 0.0
+    t = np.where(inside, t_in, t_out)
+    w = a + t[:, None] * u
+    cw = w - np.clip(w, lo, hi)
+    dist_out = np.sqrt((cw * cw).sum(axis=1))
+    face = _gaps(w, lo, hi).argmax(axis=1)
+    n_face = _FACE_N[face]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n_out = cw / dist_out[:, None]
+    use_face = inside | ~(dist_out > 0.0)
+    normal = np.where(use_face[:, None], n_face, n_out)
+    distance = np.where(inside, g_min, dist_out)
+    return SegmentBoxDistance(distance=distance, t=t, witness=w, normal=normal)
