@@ -18,6 +18,7 @@ from . import data
 from .errors import ConfigError
 from .fixtures import Box
 from .laws.qp import QPParams
+from .barriers.setup import BodySetup, load_body   # [[capsule]] radii and [[exemption]]s (issue 10)
 
 MODES = ("paper", "qp")
 # Documented caps (docs/config.md): a set-up is a small hand-written file.
@@ -63,6 +64,7 @@ class Config:
         default_factory=lambda: (ControlPointConfig("endpoint"),)
     )
     node: "NodeConfig" = field(default_factory=lambda: NodeConfig())   # [node]: qpsafe serve (docs/deploy.md)
+    body: BodySetup = field(default_factory=BodySetup)   # [[capsule]] radii, [[exemption]]s (qpsafe.barriers.setup)
 
 
 @dataclass(frozen=True)
@@ -215,7 +217,7 @@ def parse_config(text: str, path: Path) -> Config:
     except ValueError as exc:         # e.g. an integer beyond Python's digit limit
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     top = _Reader(path, "", raw)
-    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point", "node"})
+    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point", "capsule", "exemption", "node"})
 
     c = top.sub("controller")
     c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate", "max_input_speed"})
@@ -297,7 +299,8 @@ def parse_config(text: str, path: Path) -> Config:
     _check_room(top, workspace, keepouts, qp, points)
     _check_arm(path, arm_file, start_q, controller.max_joint_velocity)
     return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points,
-                  node=_node_section(top.sub("node", required=False)))
+                  node=_node_section(top.sub("node", required=False)),
+                  body=load_body(path, raw, workspace.name, [b.name for b in keepouts], qp.margin, arm_file))
 
 
 def _check_arm(path: Path, arm_file: Path, start_q: np.ndarray | None, vmax: np.ndarray) -> None:

@@ -104,7 +104,7 @@ def test_segment_box_normal_is_the_gradient_outside():
 
 def test_segment_box_agrees_with_coal():
     """coal's capsule-box distance (GJK) = D − r where the segment misses the box; nearest points agree."""
-    coal = pytest.importorskip("coal")  # installed with Pinocchio (pin): always present with the package
+    import coal  # installed with Pinocchio (pin depends on it)
     rng = np.random.default_rng(11)
     a, b, lo, hi = _random_pairs(rng, 300)
     r = segment_box(a, b, lo, hi)
@@ -376,3 +376,34 @@ def test_start_breaches_names_a_capsule_inside_a_box(arm, seated):
     found = dict(start_breaches(arm, [bar], q))
     assert "forearm@cup" in found and found["forearm@cup"] < -0.04      # −(r + the box's half side)
     assert start_breaches(arm, [bar], q, at_least=-1.0) == []
+
+
+def test_load_config_reads_the_body_keys(write_config):
+    from .conftest import BASE_TOML
+
+    cfg = qpsafe.load_config(write_config(BASE_TOML + """
+[[capsule]]
+name = "hand"
+radius = 0.06
+
+[[exemption]]
+capsule = "upper_arm"
+fixture = "head"
+reason = "the head box is only a placeholder in this test"
+"""))
+    assert cfg.body.radius == (("hand", 0.06),)
+    assert cfg.body.exempt == {("upper_arm", "head")}
+    assert qpsafe.load_config(write_config(BASE_TOML)).body == BodySetup()
+
+
+@pytest.mark.parametrize("extra, message", [
+    ('[[capsule]]\nname = "tail"\nradius = 0.06\n', "no such capsule"),
+    ('[[capsule]]\nname = "hand"\nradius = 0.01\n', "only enlarge"),
+    ('[[exemption]]\ncapsule = "hand"\nfixture = "head"\n', "reason"),
+    ('[[exemption]]\ncapsule = "hand"\nfixture = "bed"\nreason = "x"\n', "no fixture 'bed'"),
+])
+def test_load_config_refuses_bad_body_keys(write_config, extra, message):
+    from .conftest import BASE_TOML
+
+    with pytest.raises(ConfigError, match=message):
+        qpsafe.load_config(write_config(BASE_TOML + extra))

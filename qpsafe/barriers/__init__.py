@@ -19,12 +19,13 @@ from .capsule import CapsuleKeepOut, CapsuleSpec
 from .joints import JointLimits
 from .keepout import KeepOutBox
 from .segment_box import SegmentBoxDistance, segment_box
-from .setup import BodySetup, Exemption, body_barriers, parse_body, qp_barriers, resolve_body, start_breaches
+from .setup import (BodySetup, Exemption, body_barriers, load_body, parse_body, qp_barriers, resolve_body,
+                    start_breaches)
 from .workspace import Point, WorkspaceBox
 
 __all__ = [
     "Barrier", "BarrierRows", "Kinematics", "RowBlock", "evaluate", "frame_list",
     "CapsuleKeepOut", "CapsuleSpec", "JointLimits", "KeepOutBox", "SegmentBoxDistance", "segment_box",
-    "BodySetup", "Exemption", "body_barriers", "parse_body", "qp_barriers", "resolve_body", "start_breaches",
+    "BodySetup", "Exemption", "body_barriers", "load_body", "parse_body", "qp_barriers", "resolve_body", "start_breaches",
     "Point", "WorkspaceBox",
 ]

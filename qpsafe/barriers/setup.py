@@ -172,3 +172,15 @@ def start_breaches(arm: Arm, barriers: Sequence[Barrier], q: np.ndarray, at_leas
             if not c >= at_least:
                 out.append((name, float(c)))
     return out
+
+
+def load_body(path: Path, raw: dict[str, Any], workspace: str, keepouts: Sequence[str], margin: float,
+              arm_file: Path) -> BodySetup:
+    """:func:`parse_body`, then its capsule names and radii checked against the set-up's arm file
+    (:func:`resolve_body`): the set-up loader's one call (qpsafe/config.py)."""
+    from ..arm import load_arm
+
+    body = parse_body(path, raw, workspace, keepouts, margin)
+    if body.radius or body.exemptions:
+        resolve_body(load_arm(arm_file), body, workspace, path)
+    return body
