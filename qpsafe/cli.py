@@ -100,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     from .fuzz.cli import add_parsers as add_fuzz_parsers  # fuzz, replay, fuzz-bench (issue 4)
 
     add_fuzz_parsers(sub)
+    from .deploy.cli import add_parsers as add_deploy_parsers  # serve, sim-arm, replay-can (issue 12)
+
+    add_deploy_parsers(sub)
 
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(message)s")
