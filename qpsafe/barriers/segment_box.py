@@ -67,57 +67,68 @@ def _gaps(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return out
 
 
-def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> SegmentBoxDistance:
-    """D, t*, w and n of segments [a, b] (P, 3) against boxes [lo, hi] (P, 3) (module docstring)."""
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    lo = np.broadcast_to(np.asarray(lo, float), a.shape)
-    hi = np.broadcast_to(np.asarray(hi, float), a.shape)
-    u = b - a
+def _meets(a: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """min over t ∈ [0, 1] of g(a + t u) and a minimiser: the 1-D linear programme (module doc)."""
     P = a.shape[0]
-    rows = np.arange(P)
-
-    # 1. min over t of g(p(t)) = max_k (alpha_k + beta_k t): the 1-D linear programme
-    alpha = _gaps(a, lo, hi)                               # (P, 6)
+    alpha = _gaps(a, lo, hi)                               # (P, 6): g's six affine pieces at t = 0
     beta = np.empty((P, 6))
     beta[:, 0::2] = u
     beta[:, 1::2] = -u
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cross = (alpha[:, _J] - alpha[:, _K]) / (beta[:, _K] - beta[:, _J])   # (P, 15)
-    cand = np.concatenate((np.zeros((P, 1)), np.ones((P, 1)), cross), axis=1)
-    cand = np.where(np.isfinite(cand), np.clip(cand, 0.0, 1.0), 0.0)         # (P, 17)
+    den = beta[:, _K] - beta[:, _J]
+    cand = np.zeros((P, 17))
+    cand[:, 1] = 1.0
+    np.divide(alpha[:, _J] - alpha[:, _K], den, out=cand[:, 2:], where=den != 0.0)   # the 15 crossings
+    np.maximum(cand, 0.0, out=cand)
+    np.minimum(cand, 1.0, out=cand)
     gval = (alpha[:, None, :] + beta[:, None, :] * cand[:, :, None]).max(axis=2)
     best = gval.argmin(axis=1)
-    g_min = gval[rows, best]
-    t_in = cand[rows, best]
+    rows = np.arange(P)
+    return gval[rows, best], cand[rows, best]
 
-    # 2. the segment misses the box: the zero of s(t) = (p − Π(p))·u over the sorted breakpoints
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tb = np.concatenate(((lo - a) / u, (hi - a) / u), axis=1)            # (P, 6)
-    tb = np.where(np.isfinite(tb), np.clip(tb, 0.0, 1.0), 0.0)
-    ts = np.sort(np.concatenate((np.zeros((P, 1)), tb, np.ones((P, 1))), axis=1), axis=1)   # (P, 8)
+
+def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> SegmentBoxDistance:
+    """D, t*, w and n of segments [a, b] (P, 3) against boxes [lo, hi] (P, 3) (module docstring)."""
+    a = np.asarray(a, float)
+    u = np.asarray(b, float) - a
+    P = a.shape[0]
+    rows8 = np.arange(0, 8 * P, 8)
+
+    # the segment misses the box: the zero of s(t) = (p − Π(p))·u over the sorted breakpoints
+    ts = np.zeros((P, 8))
+    ts[:, 7] = 1.0
+    nz = u != 0.0
+    np.divide(lo - a, u, out=ts[:, 1:4], where=nz)         # (where u_c = 0: no breakpoint, t = 0)
+    np.divide(hi - a, u, out=ts[:, 4:7], where=nz)
+    np.maximum(ts, 0.0, out=ts)
+    np.minimum(ts, 1.0, out=ts)
+    ts.sort(axis=1)
     pts = a[:, None, :] + ts[:, :, None] * u[:, None, :]                     # (P, 8, 3)
-    off = pts - np.clip(pts, lo[:, None, :], hi[:, None, :])
-    s = np.einsum("pkc,pc->pk", off, u)                                      # (P, 8)
-    k = np.argmax(s >= 0.0, axis=1)                     # first breakpoint with s ≥ 0 (0 if none)
-    k = np.where((s >= 0.0).any(axis=1), k, 7)          # s < 0 everywhere: t* = 1
+    off = pts - np.minimum(np.maximum(pts, lo[:, None, :]), hi[:, None, :])  # p − Π(p)
+    s = np.einsum("pkc,pc->pk", off, u)                                      # (P, 8), non-decreasing
+    up = s >= 0.0
+    k = np.where(up[:, 7], up.argmax(axis=1), 7)          # first breakpoint with s ≥ 0 (none: t* = 1)
     km = np.maximum(k - 1, 0)
-    s0, s1 = s[rows, km], s[rows, k]
-    t0, t1 = ts[rows, km], ts[rows, k]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_lin = t0 - s0 * (t1 - t0) / (s1 - s0)
-    t_out = np.where((k == 0) | ~(s1 > s0), t1, np.clip(t_lin, t0, t1))
-
-    inside = g_min <= 0.0
-    t = np.where(inside, t_in, t_out)
+    k += rows8
+    km += rows8
+    sf, tf = s.ravel(), ts.ravel()
+    s0, s1 = sf[km], sf[k]
+    t0, t1 = tf[km], tf[k]
+    t = t1.copy()                                         # k = 0 (s(0) ≥ 0): t* = 0; no zero: t* = 1
+    lin = (k > 0) & (s1 > s0)
+    np.divide(s0 * (t1 - t0), s1 - s0, out=t, where=lin)
+    np.subtract(t0, t, out=t, where=lin)                  # t0 − s0 (t1 − t0)/(s1 − s0): the zero of s
+    np.minimum(np.maximum(t, t0, out=t), t1, out=t)
     w = a + t[:, None] * u
-    cw = w - np.clip(w, lo, hi)
-    dist_out = np.sqrt((cw * cw).sum(axis=1))
-    face = _gaps(w, lo, hi).argmax(axis=1)
-    n_face = _FACE_N[face]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        n_out = cw / dist_out[:, None]
-    use_face = inside | ~(dist_out > 0.0)
-    normal = np.where(use_face[:, None], n_face, n_out)
-    distance = np.where(inside, g_min, dist_out)
+    cw = w - np.minimum(np.maximum(w, lo), hi)
+    distance = np.sqrt(np.einsum("pc,pc->p", cw, cw))
+    apart = distance > 0.0
+    if not apart.all():
+        # the segment meets (or touches) the box: D = min g ≤ 0, the deepest point (module doc)
+        i = np.flatnonzero(~apart)
+        g_min, t_in = _meets(a[i], u[i], lo[i], hi[i])
+        distance[i] = g_min
+        t[i] = t_in
+        w[i] = a[i] + t_in[:, None] * u[i]
+    normal = _FACE_N[_gaps(w, lo, hi).argmax(axis=1)]     # inside or on the surface: the max face
+    np.divide(cw, distance[:, None], out=normal, where=apart[:, None])
     return SegmentBoxDistance(distance=distance, t=t, witness=w, normal=normal)
