@@ -407,3 +407,18 @@ def test_load_config_refuses_bad_body_keys(write_config, extra, message):
 
     with pytest.raises(ConfigError, match=message):
         qpsafe.load_config(write_config(BASE_TOML + extra))
+
+
+def test_segment_box_never_misses_an_end_inside_the_box():
+    """Segments from anywhere to a point inside the box (entering through a face at a rounded
+    breakpoint): D is never above the inner end's signed distance (a rounding at the entry must
+    not report a segment that reaches deep into the box as apart)."""
+    rng = np.random.default_rng(5)
+    P = 20000
+    lo = rng.uniform(-1, 0, (P, 3))
+    hi = lo + rng.uniform(0.01, 1, (P, 3))
+    a = rng.uniform(-2, 2, (P, 3))
+    b = (lo + hi) / 2 + rng.uniform(-1, 1, (P, 3)) * (hi - lo) / 2
+    r = segment_box(a, b, lo, hi)
+    assert (r.distance <= box_signed_distance(b, lo, hi) + 1e-15).all()
+    assert (r.distance <= 0).all()

@@ -15,7 +15,9 @@ t ↦ sd(p(t)) is convex on [0, 1] and its minimum is found exactly, in two case
   the segment meets the box and D = min g (every point outside has sd > 0 ≥ D): minus the depth of
   the segment's deepest point. (This is not coal's penetration depth, the least translation that
   separates the capsule: that is at least as large.)
-* **the segment misses the box** — f(t) = ‖p(t) − Π(p(t))‖², Π the projection on the box (the
+* **the segment misses the box** (computed first; a pair whose result is ≤ ``TOUCH`` = 1 nm, where
+  rounding at a breakpoint could hide an entry into the box, goes to the linear programme above,
+  whose min g is then ≤ the Euclidean value: never optimistic) — f(t) = ‖p(t) − Π(p(t))‖², Π the projection on the box (the
   clamp), is convex and C¹ with f'(t)/2 = s(t) = (p(t) − Π(p(t)))·u, continuous and
   non-decreasing, and affine between the breakpoints where one coordinate of p(t) crosses lo or hi
   (at most six). With the breakpoints and 0, 1 sorted, t* = 0 if s(0) ≥ 0, t* = 1 if s(1) ≤ 0,
@@ -41,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 ROUNDING = 1e-12          # metres: an upper bound on |computed D − exact D| (module docstring)
+TOUCH = 1e-9              # metres: a pair whose outside distance comes out at most this runs the LP
 
 # the 15 pairs (j, k) of the six face gaps, and the face axes and signs (+x, −x, +y, −y, +z, −z)
 _J, _K = np.triu_indices(6, 1)
@@ -121,9 +124,9 @@ def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
     w = a + t[:, None] * u
     cw = w - np.minimum(np.maximum(w, lo), hi)
     distance = np.sqrt(np.einsum("pc,pc->p", cw, cw))
-    apart = distance > 0.0
+    apart = distance > TOUCH
     if not apart.all():
-        # the segment meets (or touches) the box: D = min g ≤ 0, the deepest point (module doc)
+        # the segment meets the box, or (rounding) may: D = min g, the deepest point (module doc)
         i = np.flatnonzero(~apart)
         g_min, t_in = _meets(a[i], u[i], lo[i], hi[i])
         distance[i] = g_min
