@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 import threading
@@ -13,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from ..cli import positive_float
-from ..config import MODES, load_config
+from ..config import MODES, RATE_MAX, RATE_MIN, load_config
+from ..errors import ConfigError
 
 
 def _bus_args(p: argparse.ArgumentParser) -> None:
@@ -31,6 +33,8 @@ def add_parsers(sub) -> None:
     _bus_args(s)
     s.add_argument("--log-dir", help="folder of frames.blf, ticks.csv and node.log (default out/serve-TIME)")
     s.add_argument("--duration", type=positive_float, help="seconds to run (default: until SIGINT/SIGTERM)")
+    s.add_argument("--rate", type=positive_float, help=f"tick rate, Hz, {RATE_MIN:g} to {RATE_MAX:g} "
+                                                        "(default: the config's controller.rate)")
     s.add_argument("--sim-arm", action="store_true", help="also run the simulated arm on the same channel "
                                                           "(hardware in the loop without hardware)")
     s.add_argument("--sim-input", metavar="SCRIPT", help="also play a velocity command script as Intent frames")
@@ -48,6 +52,7 @@ def add_parsers(sub) -> None:
     r.add_argument("log", help="the node's frames.blf (or any log can.LogReader reads)")
     r.add_argument("--config", required=True, help="the set-up the node ran")
     r.add_argument("--mode", choices=MODES, help="law (default: the mode the log's Status frames name)")
+    r.add_argument("--rate", type=positive_float, help="the rate the node ran at, if serve had --rate")
     r.add_argument("--out", help="folder for replay.png and path.png (default: beside the log, replay/)")
     r.set_defaults(fn=_replay)
 
@@ -76,6 +81,15 @@ def _bus_error(exc: BaseException) -> int:
     return 2
 
 
+def _with_rate(cfg, rate: float | None):
+    """The set-up with controller.rate replaced by --rate (checked like the file's key)."""
+    if rate is None:
+        return cfg
+    if not RATE_MIN <= rate <= RATE_MAX:
+        raise ConfigError(f"--rate must be from {RATE_MIN:g} to {RATE_MAX:g} Hz, got {rate:g}")
+    return dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, rate=rate))
+
+
 def _serve(args: argparse.Namespace) -> int:
     import can
 
@@ -85,7 +99,7 @@ def _serve(args: argparse.Namespace) -> int:
     from .simarm import SimArm
     from .siminput import ScriptedInput, Sender
 
-    cfg = load_config(args.config)
+    cfg = _with_rate(load_config(args.config), args.rate)
     commands = load_commands(args.sim_input) if args.sim_input else None
     log_dir = Path(args.log_dir or Path("out") / f"serve-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
@@ -161,10 +175,9 @@ def _sim_arm(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from ..errors import ConfigError
     from .replay import plot_replay, replay
 
-    cfg = load_config(args.config)
+    cfg = _with_rate(load_config(args.config), args.rate)
     if not Path(args.log).is_file():
         raise ConfigError(f"{args.log}: no such CAN log")
     r = replay(args.log, cfg, args.mode)

@@ -244,6 +244,7 @@ class NodeStats:
     bus_errors: int = 0
     send_errors: int = 0
     reopens: int = 0
+    log_errors: int = 0
     lateness: array = field(default_factory=lambda: array("d"))   # seconds, every tick
 
     def lateness_us(self, window: int | None = None) -> tuple[int, int, int]:
@@ -377,7 +378,12 @@ class Node:
                 for e in out.events:
                     log.warning("tick %d: %s", k, e)
                 if logs is not None:
-                    logs.tick(k, deadline - t0, late, msgs, sent, out, self.state)
+                    try:
+                        logs.tick(k, deadline - t0, late, msgs, sent, out, self.state)
+                    except Exception as exc:  # noqa: BLE001 - a full disk must not stop the arm's commands
+                        self.stats.log_errors += 1
+                        if self.stats.log_errors == 1:
+                            log.error("tick %d: writing the logs failed: %s: %s", k, type(exc).__name__, exc)
                 if self.keep_outputs:
                     self.outputs.append(out)
                 k += 1
@@ -421,6 +427,11 @@ class _Logs:
     def tick(self, k: int, t: float, late: float, msgs: list[can.Message], sent: list[can.Message],
              out: TickOutputs, s: State) -> None:
         for m in msgs:
+            if m.channel is not None and not isinstance(m.channel, int):   # BLF channels are numbers
+                m = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
+                                is_error_frame=m.is_error_frame, is_remote_frame=m.is_remote_frame, dlc=m.dlc,
+                                data=m.data, is_fd=m.is_fd, bitrate_switch=m.bitrate_switch,
+                                error_state_indicator=m.error_state_indicator, is_rx=True)
             self.frames.on_message_received(m)
         for m in sent:
             self.frames.on_message_received(m)
