@@ -101,3 +101,12 @@ def test_inside_the_range_a_slow_command_is_untouched():
     out, clamped = stop_at_position_limits(qd, q, Q_MIN, Q_MAX, 0.02)
     np.testing.assert_array_equal(out, qd)
     assert not clamped.any()
+
+
+@pytest.mark.parametrize("fraction", [0.999, 0.75, 0.51, 0.25])
+def test_a_command_below_the_limits_is_never_scaled_up(fraction):
+    """Scaling only ever slows: a command at a fraction of the limits comes back unchanged, s = 1."""
+    qd = np.linspace(-1.0, 1.0, N) * 2.0 * fraction
+    out, s = scale_to_velocity_limits(qd, VMAX)
+    np.testing.assert_array_equal(out, qd)
+    assert s == 1.0
