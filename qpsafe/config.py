@@ -16,6 +16,7 @@ import numpy as np
 
 from . import data
 from .errors import ConfigError
+from .sensing import SensingConfig, setup_sections   # [sim], [sensors], [sensing] (issue 11)
 from .fixtures import Box
 from .laws.qp import QPParams
 from .barriers.setup import BodySetup, load_body   # [[capsule]] radii and [[exemption]]s (issue 10)
@@ -65,6 +66,7 @@ class Config:
     )
     node: "NodeConfig" = field(default_factory=lambda: NodeConfig())   # [node]: qpsafe serve (docs/deploy.md)
     body: BodySetup = field(default_factory=BodySetup)   # [[capsule]] radii, [[exemption]]s (qpsafe.barriers.setup)
+    sensing: "SensingConfig | None" = None   # [sensing]: the percept's error bound, added to QP mode's margin (qpsafe.sensing)
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,8 @@ def parse_config(text: str, path: Path) -> Config:
     except ValueError as exc:         # e.g. an integer beyond Python's digit limit
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     top = _Reader(path, "", raw)
-    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point", "capsule", "exemption", "node"})
+    top.only({"controller", "fixtures", "workspace", "keepout", "arm", "start", "qp", "control_point", "capsule", "exemption", "node",
+              "sim", "sensors", "sensing"})   # the last three: qpsafe.sensing.setup_sections (issue 11)
 
     c = top.sub("controller")
     c.only({"mode", "damping", "max_joint_velocity", "position_gain", "rate", "max_input_speed"})
@@ -300,7 +303,8 @@ def parse_config(text: str, path: Path) -> Config:
     _check_arm(path, arm_file, start_q, controller.max_joint_velocity)
     return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points,
                   node=_node_section(top.sub("node", required=False)),
-                  body=load_body(path, raw, workspace.name, [b.name for b in keepouts], qp.margin, arm_file))
+                  body=load_body(path, raw, workspace.name, [b.name for b in keepouts], qp.margin, arm_file),
+                  sensing=setup_sections(path, raw))
 
 
 def _check_arm(path: Path, arm_file: Path, start_q: np.ndarray | None, vmax: np.ndarray) -> None:

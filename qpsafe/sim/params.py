@@ -82,15 +82,15 @@ def _deg(*xs: float) -> np.ndarray:
 class SimParams:
     """``[sim]``: the plant."""
 
-    timestep: float = 0.001                 # s, MuJoCo step (1 kHz; the fusion runs every 2nd step)
+    timestep: float = 0.001                 # s, MuJoCo step (1 kHz; the fusion samples every 2nd step)
     #: per-joint gear-train backlash b (rad): the output may sit anywhere in ±b/2 about the motor.
-    backlash: np.ndarray = field(default_factory=lambda: _deg(1.0, 1.0, 1.0, 1.0, 0.6, 0.6, 0.6))
+    backlash: np.ndarray = field(default_factory=lambda: _deg(2.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0))
     torque_limit: np.ndarray = field(default_factory=lambda: np.array([60.0, 60, 60, 60, 4, 8, 8]))  # N·m
     max_velocity: float = float(np.deg2rad(120.0))   # rad/s, the motor controllers' command limit
     gravity: bool = True
     settle: float = 0.3                    # s the plant rests after reset before the sensors start
     lash_friction: float = 0.01            # N·m, Coulomb friction of the output in its lash gap
-    lash_damping: float = 0.02             # N·m·s/rad
+    lash_damping: float = 0.02             # N·m·s/rad, viscous drag of the output in its gap
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ class SensorParams:
     slip_speed: float = float(np.deg2rad(60.0))   # rad/s: a reversal from at least this speed slips
     #: joint calibration offsets, true minus percept (rad), unknown to the controller: the
     #: uncalibrated MPL (chosen, with the backlash, for the paper's 3.3 ± 1.0 cm)
-    calibration: np.ndarray = field(default_factory=lambda: _deg(2.0, -1.5, 1.5, -2.0, 1.0, -1.0, 1.0))
+    calibration: np.ndarray = field(default_factory=lambda: _deg(5.0, -3.5, 3.5, -4.5, 2.0, -2.0, 2.0))
     seed: int = 0
 
     def ideal(self) -> "SensorParams":

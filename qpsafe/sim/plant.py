@@ -1,0 +1,162 @@
+"""The plant: the MuJoCo MPL (:mod:`.mjcf`) with backlash, driven like the MPL's motor controllers,
+and sensed like the MPL (:mod:`.sensors`).
+
+``step(qdot_cmd, dt)`` holds the joint-velocity command for dt (the host's tick), MuJoCo runs at
+``[sim] timestep`` (1 kHz) and the sensor fusion at ``[sensors] fusion_rate`` (500 Hz).
+``percepts()`` is the q the controller sees; ``truth()`` the true output angles (motor + lash) and
+the true site positions (MuJoCo's own kinematics, not Pinocchio's).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..arm import Arm, load_arm
+from ..config import Config
+from .mjcf import arm_mjcf
+from .params import SensorParams, SimParams, load_sim_sections
+from .sensors import Sensors
+
+
+#: The lash hinge's stop is MuJoCo's soft joint limit (time constant 2 ms at the default 1 ms step):
+#: a reversal drives the output past the gap's edge by a little. Measured at the defaults for
+#: reversals up to the MPL’s 120°/s: under 0.3° (tests/test_sim_plant.py); a [sensing] backlash
+#: bound should count the gap plus twice this.
+LASH_STOP = float(np.deg2rad(0.3))
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at one instant (what Vicon would measure, exactly)."""
+
+    t: float
+    q: np.ndarray              # (n,) true output angles, rad
+    q_motor: np.ndarray        # (n,) motor-side angles (before the lash), rad
+    sites: dict[str, np.ndarray]   # site name → (3,) position in frame 0, m
+
+
+@dataclass(frozen=True)
+class Samples:
+    """The fusion-rate samples of the last :meth:`Plant.step`: time, true q, site positions, percepts."""
+
+    t: np.ndarray          # (K,)
+    q: np.ndarray          # (K, n) true output angles
+    q_motor: np.ndarray    # (K, n) motor-side angles
+    sites: np.ndarray      # (K, S, 3), in the order of Plant.site_names
+    percepts: np.ndarray   # (K, n)
+
+
+class Plant:
+    """The simulated MPL. ``sim``/``sensors`` default to the set-up file's ``[sim]``/``[sensors]``."""
+
+    def __init__(self, cfg: Config, *, sim: SimParams | None = None, sensors: SensorParams | None = None,
+                 arm: Arm | None = None):
+        self.arm = arm or load_arm(cfg.arm_file)
+        n = self.arm.nq
+        if sim is None or sensors is None:
+            fsim, fsens = load_sim_sections(cfg.path, n)
+            sim, sensors = sim or fsim, sensors or fsens
+        self.sim, self.sensor_params = sim, sensors
+        self.xml = arm_mjcf(self.arm, backlash=sim.backlash, timestep=sim.timestep, gravity=sim.gravity,
+                            lash_damping=sim.lash_damping, lash_friction=sim.lash_friction,
+                            torque_limit=sim.torque_limit, max_velocity_deg=float(np.rad2deg(sim.max_velocity)))
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        names = [m.actuator(i).name.removesuffix("_motor") for i in range(m.nu)]
+        self.joint_names = names
+        self._qm = np.array([m.joint(j).qposadr[0] for j in names])
+        self._vm = np.array([m.joint(j).dofadr[0] for j in names])
+        lash = [m.joint(j + "_lash").qposadr[0] if sim.backlash[i] > 0 else -1 for i, j in enumerate(names)]
+        self._has_lash = np.array([a >= 0 for a in lash])
+        self._ql = np.array([a for a in lash if a >= 0], int)
+        self._act = np.array([m.actuator_actadr[i] for i in range(m.nu)])
+        # The motor controllers keep their own (perceived) angle inside Table I: in true angles the
+        # set-point's range is Table I shifted by the calibration offset, within the mechanical range.
+        cal = np.asarray(sensors.calibration, float)
+        m.actuator_actrange[:, 0] = np.maximum(self.arm.q_min, self.arm.q_min + cal)
+        m.actuator_actrange[:, 1] = np.minimum(self.arm.q_max, self.arm.q_max + cal)
+        self.site_names = [m.site(i).name for i in range(m.nsite)]
+        ratio = 1.0 / (sensors.fusion_rate * sim.timestep)
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"fusion period 1/{sensors.fusion_rate:g} s must be a whole number of "
+                             f"timesteps ({sim.timestep:g} s)")
+        self.fuse_every = int(round(ratio))
+        self.sensors = Sensors(self.arm.q_min, self.arm.q_max, sensors)
+        self.t = 0.0
+        self._steps = 0
+
+    # -- state ------------------------------------------------------------------------------------
+    def _q_out(self) -> np.ndarray:
+        q = self.data.qpos[self._qm].copy()
+        q[self._has_lash] += self.data.qpos[self._ql]
+        return q
+
+    def reset(self, q: np.ndarray, *, settle: float | None = None) -> None:
+        """The arm at rest at motor angles q (lash centred), resting ``settle`` s (default ``[sim] settle``)
+        under gravity with the motors holding, then the sensors power up (fused = the encoder)."""
+        m, d = self.model, self.data
+        q = np.asarray(q, float)
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._qm] = q
+        d.act[self._act] = q
+        d.ctrl[:] = 0.0
+        mujoco.mj_forward(m, d)
+        rest = self.sim.settle if settle is None else settle
+        if rest > 0:
+            mujoco.mj_step(m, d, nstep=int(round(rest / self.sim.timestep)))
+        self.sensors.reset(d.qpos[self._qm], self._q_out())
+        d.time = 0.0
+        self.t, self._steps = 0.0, 0
+
+    def step(self, qdot_cmd: np.ndarray, dt: float) -> Samples:
+        """Hold the command (rad/s, clipped to the motors' limit; a non-finite entry holds that joint) for
+        dt seconds, a whole number of timesteps. Returns the fusion-rate samples taken meanwhile."""
+        m, d = self.model, self.data
+        n_steps = dt / self.sim.timestep
+        if not np.isfinite(n_steps) or abs(n_steps - round(n_steps)) > 1e-6 or round(n_steps) < 1:
+            raise ValueError(f"dt = {dt!r} s is not a whole number of timesteps ({self.sim.timestep:g} s)")
+        n_steps = int(round(n_steps))
+        cmd = np.asarray(qdot_cmd, float)
+        cmd = np.where(np.isfinite(cmd), cmd, 0.0)
+        d.ctrl[:] = np.clip(cmd, -self.sim.max_velocity, self.sim.max_velocity)
+        # fusion instants inside this step: every fuse_every-th timestep counted since reset
+        first = (-self._steps) % self.fuse_every or self.fuse_every
+        marks = list(range(first, n_steps + 1, self.fuse_every))
+        K, S, n = len(marks), len(self.site_names), len(self._qm)
+        ts, qpos, qvel = np.empty(K), np.empty((K, m.nq)), np.empty((K, m.nv))
+        sites = np.empty((K, S, 3))
+        done = 0
+        for k, mark in enumerate(marks):
+            mujoco.mj_step(m, d, nstep=mark - done)
+            done = mark
+            mujoco.mj_kinematics(m, d)
+            ts[k] = d.time
+            qpos[k] = d.qpos
+            qvel[k] = d.qvel
+            sites[k] = d.site_xpos
+        qm = qpos[:, self._qm]
+        qo = qm.copy()
+        qo[:, self._has_lash] += qpos[:, self._ql]
+        vm = qvel[:, self._vm]
+        if done < n_steps:
+            mujoco.mj_step(m, d, nstep=n_steps - done)
+        self._steps += n_steps
+        self.t = float(d.time)
+        perc = self.sensors.update(qm, qo, vm) if K else np.empty((0, n))
+        return Samples(ts, qo, qm, sites, perc)
+
+    # -- what is seen, what is true --------------------------------------------------------------------
+    def percepts(self) -> np.ndarray:
+        """The joint angles the controller sees (rad): the latest fused sample."""
+        assert self.sensors.state is not None, "Plant.reset first"
+        return self.sensors.state.fused.copy()
+
+    def truth(self) -> Truth:
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        return Truth(self.t, self._q_out(), d.qpos[self._qm].copy(),
+                     {name: d.site_xpos[i].copy() for i, name in enumerate(self.site_names)})

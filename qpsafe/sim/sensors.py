@@ -1,0 +1,189 @@
+"""The MPL's joint position sensing (Wester et al., Sec. II-B), one model per joint, vectorised.
+
+Absolute encoder at the joint output. The sine/cosine encoder's electrical angle is
+φ = θ + z + A·sin(θ + z + ψ) (z places the joint's range in the middle of one turn; A the
+nonlinearity, ψ its phase per joint, seeded). Both channels are digitised by a ``bits``-bit ADC
+(uniform noise of ±``noise`` counts each, seeded), the angle atan2(sin, cos) becomes a raw
+``bits``-bit code, and a ``lut_entries``-entry lookup table built for the true nonlinearity maps the
+raw code to the joint angle with linear interpolation — offset by the joint's calibration error
+c (true minus percept), which the controller does not know.
+
+Hall sensors before the gear train: ``hall_counts`` counts per electrical revolution, ``pole_pairs``
+electrical revolutions per motor turn, ``gear_ratio`` motor turns per joint turn, so one count is
+2π / (hall_counts · pole_pairs · gear_ratio) of joint angle. They see the motor, not the output:
+the backlash after them is invisible to them. On a reversal from a speed ≥ ``slip_speed`` the
+Hall path slips by up to ``slip`` in the old direction (the paper's friction elements at the rotor).
+
+Fusion at ``fusion_rate``: the percept follows the Hall increments and is moved toward the encoder's
+angle by at most ``correction_rate``/``fusion_rate`` per sample (the paper's ≤ 1°/s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import SensorParams
+
+
+@dataclass(frozen=True)
+class Encoder:
+    """The encoder chain of every joint: phase offset, nonlinearity, ADC and the lookup table."""
+
+    zero: np.ndarray        # (n,) rad
+    psi: np.ndarray         # (n,) rad
+    amp: float
+    bits: int
+    noise: float            # ADC counts
+    table: np.ndarray       # (n, L + 1) joint angle at raw code k·2^bits/L (calibration error included)
+
+    @classmethod
+    def build(cls, q_min: np.ndarray, q_max: np.ndarray, p: SensorParams, rng: np.random.Generator) -> "Encoder":
+        n = len(q_min)
+        zero = np.pi - (np.asarray(q_min) + np.asarray(q_max)) / 2
+        psi = rng.uniform(-np.pi, np.pi, n)
+        L = p.lut_entries
+        phi = np.linspace(0.0, 2 * np.pi, L + 1)[None, :].repeat(n, 0)
+        theta = phi.copy()                    # invert φ = u + A sin(u + ψ), u = θ + z (a contraction, A < 1)
+        for _ in range(60):
+            theta = phi - p.nonlinearity * np.sin(theta + psi[:, None])
+        table = theta - zero[:, None] - np.asarray(p.calibration, float)[:, None]
+        return cls(zero, psi, p.nonlinearity, p.encoder_bits, p.encoder_noise, table)
+
+    @property
+    def quantum(self) -> float:
+        """One raw code, in joint angle at the steepest point of the nonlinearity (rad)."""
+        return 2 * np.pi / 2 ** self.bits / (1 - self.amp)
+
+    def read(self, q_out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Joint angles (…, n) the encoder reports for true output angles q_out (…, n)."""
+        u = q_out + self.zero
+        phi = u + self.amp * np.sin(u + self.psi)
+        full = 2 ** self.bits - 1
+        mid = full / 2
+        s = np.sin(phi) * mid + mid
+        c = np.cos(phi) * mid + mid
+        if self.noise:
+            s = s + rng.uniform(-self.noise, self.noise, s.shape)
+            c = c + rng.uniform(-self.noise, self.noise, c.shape)
+        s = np.clip(np.round(s), 0, full) - mid
+        c = np.clip(np.round(c), 0, full) - mid
+        code = np.floor(np.mod(np.arctan2(s, c), 2 * np.pi) * (2 ** self.bits / (2 * np.pi)))
+        code = np.mod(code, 2 ** self.bits) + 0.5            # the middle of the code's interval
+        L = self.table.shape[1] - 1
+        x = code * (L / 2 ** self.bits)
+        k = np.minimum(x.astype(int), L - 1)
+        f = x - k
+        rows = np.arange(self.table.shape[0])
+        return self.table[rows, k] * (1 - f) + self.table[rows, k + 1] * f
+
+
+@dataclass
+class FusionState:
+    """The fusion's memory, per joint: percept = Hall count · quantum + correction."""
+
+    counts: np.ndarray       # last Hall count (absolute count of the motor angle, slip included)
+    corr: np.ndarray         # the correction accumulated toward the encoder, rad
+    slip: np.ndarray         # accumulated Hall slip, rad
+    direction: np.ndarray    # sign of the last motor velocity above the dead band (0: none yet)
+    peak: np.ndarray         # highest |velocity| since the last reversal
+    fused: np.ndarray        # the latest percept
+
+
+class Sensors:
+    """Encoder + Hall + fusion for every joint. :meth:`reset` at a true state, then :meth:`update`
+    with the fusion-rate samples of the plant; :attr:`state.fused` is the percept."""
+
+    DEAD_BAND = 1e-3         # rad/s: slower motor motion neither reverses nor sets the direction
+
+    def __init__(self, q_min: np.ndarray, q_max: np.ndarray, p: SensorParams):
+        self.p = p
+        self.rng = np.random.default_rng(p.seed)
+        self.encoder = Encoder.build(q_min, q_max, p, self.rng)
+        self.hall_quantum = 2 * np.pi / (p.hall_counts * p.pole_pairs * p.gear_ratio)
+        self.step_limit = p.correction_rate / p.fusion_rate
+        self.state: FusionState | None = None
+
+    def reset(self, q_motor: np.ndarray, q_out: np.ndarray) -> None:
+        """Power-up: the fused angle starts at the encoder's absolute reading."""
+        self.rng = np.random.default_rng(self.p.seed + 1)
+        n = len(q_motor)
+        enc = self.encoder.read(np.asarray(q_out, float), self.rng)
+        counts = np.floor(np.asarray(q_motor, float) / self.hall_quantum)
+        self.state = FusionState(counts, enc - counts * self.hall_quantum, np.zeros(n), np.zeros(n),
+                                 np.zeros(n), enc)
+
+    def _slips(self, v: np.ndarray) -> np.ndarray:
+        """(K, n) slip increments: on a reversal from a peak speed ≥ slip_speed, up to ``slip`` (seeded
+        uniform in [slip/2, slip]) in the old direction of motion."""
+        st, p = self.state, self.p
+        K, n = v.shape
+        s = np.where(np.abs(v) > self.DEAD_BAND, np.sign(v), 0.0)
+        idx = np.where(s != 0, np.arange(K)[:, None], -1)
+        np.maximum.accumulate(idx, axis=0, out=idx)
+        filled = np.where(idx >= 0, s[np.maximum(idx, 0), np.arange(n)], st.direction)
+        prev = np.vstack([st.direction[None], filled[:-1]])
+        rev = (filled != prev) & (prev != 0)
+        absv = np.abs(v)
+        inc = np.zeros((K, n))
+        if rev.any():
+            u = self.rng.uniform(0.5, 1.0, (K, n))
+            peak = st.peak
+            for k in range(K):
+                if rev[k].any():
+                    inc[k] = np.where(rev[k] & (peak >= p.slip_speed), p.slip * prev[k] * u[k], 0.0)
+                    peak = np.where(rev[k], 0.0, peak)
+                peak = np.maximum(peak, absv[k])
+            st.peak = peak
+        else:
+            st.peak = np.maximum(st.peak, absv.max(0))
+        st.direction = filled[-1]
+        return inc
+
+    def update(self, q_motor: np.ndarray, q_out: np.ndarray, v_motor: np.ndarray) -> np.ndarray:
+        """Fusion samples (K, n) of motor angle, output angle and motor velocity → percepts (K, n)."""
+        st = self.state
+        assert st is not None, "Sensors.reset first"
+        enc = self.encoder.read(q_out, self.rng)
+        hq = self.hall_quantum
+        if self.p.slip:
+            slip = st.slip + np.cumsum(self._slips(v_motor), axis=0)
+            st.slip = slip[-1]
+            counts = np.floor((q_motor + slip) / hq)
+        else:
+            counts = np.floor(q_motor / hq)
+        hall = counts * hq
+        target = enc - hall                      # where the correction would have to be
+        lim = self.step_limit
+        corr = st.corr
+        out = np.empty_like(enc)
+        for k in range(len(enc)):                # move toward the encoder by at most lim per sample
+            corr = corr + np.minimum(np.maximum(target[k] - corr, -lim), lim)
+            out[k] = corr
+        st.corr, st.counts = corr, counts[-1]
+        out += hall
+        st.fused = out[-1].copy()
+        return out
+
+    def error_bound(self) -> float:
+        """A bound (rad) on |encoder angle − (true − calibration)|: half a raw code, the ADC's rounding
+        and noise through atan2, and the table's interpolation error (measured on a dense grid)."""
+        e = self.encoder
+        adc = np.sqrt(2) * (0.5 + e.noise) / ((2 ** e.bits - 1) / 2) / (1 - e.amp)
+        return float(e.quantum / 2 + adc + self.lut_residual())
+
+    def lut_residual(self) -> float:
+        e = self.encoder
+        L = e.table.shape[1] - 1
+        u = np.linspace(0, 2 * np.pi, 20001)[:, None]
+        theta = u.repeat(len(e.zero), 1)
+        phi = theta + e.amp * np.sin(theta + e.psi)
+        x = np.mod(phi, 2 * np.pi) * L / (2 * np.pi)
+        k = np.minimum(x.astype(int), L - 1)
+        f = x - k
+        rows = np.arange(len(e.zero))
+        tab = e.table + np.asarray(self.p.calibration, float)[:, None] + e.zero[:, None]
+        est = tab[rows, k] * (1 - f) + tab[rows, k + 1] * f
+        err = est - theta
+        return float(np.max(np.abs(err[(phi > 0.3) & (phi < 2 * np.pi - 0.3)])))

@@ -1,0 +1,198 @@
+"""``qpsafe validate``: the paper's protocol (Sec. III) re-run against ground truth.
+
+The controller runs at the host rate (the set-up's ``controller.rate``) on the plant's percepts;
+the plant (:class:`~qpsafe.sim.plant.Plant`) runs at its timestep with the fusion at 500 Hz and
+records the truth at every fusion sample — what Vicon gave the paper. Per series:
+
+* ``truth_breaches``: fusion-rate (500 Hz) samples at which a guarded point is inside a fixture
+  by the truth; ``percept_breaches``: host ticks at which it is by the percepts;
+* closest approach per fixture, by truth and by percepts (guarded points: the endpoint in paper
+  mode — the only point the published law guards — and the set-up's control points, each less
+  its radius, in QP mode);
+* the endpoint error |p_true − p_percept| at the host ticks: mean, sd, max, per axis (Fig. 9);
+* the endpoint speed (by percepts, as the paper's Fig. 7 inset) near fixtures (within d* of one)
+  against open space.
+
+Distances are :func:`qpsafe.report.clearances` (the one home of the box clearances).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Config
+from ..controller import SafetyController
+from ..laws.resolved_rate import velocity_toward
+from ..loop import Commands, load_commands, tick_count
+from ..report import clearances
+from .plant import Plant
+
+SERIES = ("series1_boundary", "series2_along", "series3_circumvent")
+
+
+@dataclass(frozen=True)
+class GuardedPoint:
+    name: str
+    radius: float
+    workspace: bool
+
+
+@dataclass
+class RunResult:
+    """One series in the loop: host-tick percepts and truths, fusion-rate truths."""
+
+    series: str
+    dt: float
+    t: np.ndarray                 # (T,) host ticks
+    p_percept: np.ndarray         # (T, P, 3) guarded points by percepts
+    p_truth_tick: np.ndarray      # (T, P, 3) guarded points by truth at the host ticks
+    t_truth: np.ndarray           # (M,) fusion samples
+    p_truth: np.ndarray           # (M, P, 3)
+    points: list[GuardedPoint]
+    stopped: np.ndarray           # (T,) the zero command
+    faults: list[str]
+    wall: float                   # s
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def endpoint_error(self) -> np.ndarray:
+        """(T, 3) truth − percept of the endpoint at the host ticks."""
+        return self.p_truth_tick[:, 0] - self.p_percept[:, 0]
+
+
+def guarded_points(cfg: Config, mode: str) -> list[GuardedPoint]:
+    """Paper mode: the endpoint (eq. 10–12 guard it alone). QP mode: the set-up's control points.
+    The endpoint comes first in both."""
+    if mode == "paper":
+        return [GuardedPoint("endpoint", 0.0, True)]
+    pts = [GuardedPoint(c.frame, c.radius, c.workspace) for c in cfg.control_points]
+    if "endpoint" not in [p.name for p in pts]:
+        pts.insert(0, GuardedPoint("endpoint", 0.0, True))
+    pts.sort(key=lambda p: p.name != "endpoint")
+    return pts
+
+
+def point_clearances(cfg: Config, pts: np.ndarray, points: list[GuardedPoint]) -> dict[str, np.ndarray]:
+    """Per fixture, (N,) the smallest clearance over the guarded points of (N, P, 3) positions: a
+    point's clearance less its radius; the workspace only for points kept inside it."""
+    out: dict[str, np.ndarray] = {}
+    for j, gp in enumerate(points):
+        for name, c in clearances(cfg, pts[:, j]).items():
+            if name == cfg.workspace.name and not gp.workspace:
+                continue
+            c = c - gp.radius
+            out[name] = c if name not in out else np.minimum(out[name], c)
+    return out
+
+
+def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | None = None,
+               duration: float | None = None, progress=None, series: str = "") -> RunResult:
+    """The controller on percepts at the host rate, the plant in between; ``progress(k, steps)``."""
+    plant = plant or Plant(cfg)
+    ctl = SafetyController(cfg, mode=mode)
+    arm = ctl.arm
+    dt = 1.0 / cfg.controller.rate
+    steps = tick_count(commands.duration if duration is None else duration, dt)
+    q0 = arm.home if cfg.start_q is None else cfg.start_q
+    plant.reset(q0)
+    points = guarded_points(cfg, mode)
+    fids = [arm.frame_id(p.name) for p in points]
+    sites = [plant.site_names.index(p.name) if p.name in plant.site_names else -1 for p in points]
+    P = len(points)
+    p_perc, p_tick = np.empty((steps, P, 3)), np.empty((steps, P, 3))
+    stopped = np.zeros(steps, bool)
+    t_tr, p_tr, faults = [], [], []
+    truth = plant.truth()
+
+    def true_points(q: np.ndarray, site_pos: np.ndarray | None) -> np.ndarray:
+        if site_pos is not None and min(sites) >= 0:
+            return site_pos[sites]
+        return arm.kinematics(q, fids)[0]
+
+    last = true_points(truth.q, np.array([truth.sites[n] for n in plant.site_names]))
+    t_tr.append(np.array([0.0]))
+    p_tr.append(last[None])
+    endpoint = arm.named["endpoint"]
+    wall = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        q_hat = plant.percepts()
+        cmd = commands.at(t)
+        if commands.kind == "target":
+            v_des = velocity_toward(cmd, arm.kinematics(q_hat, [endpoint])[0][0], cfg.controller.position_gain)
+        else:
+            v_des = cmd
+        qdot = ctl.step(q_hat, v_des, dt)
+        rec = ctl.last
+        stopped[k] = not np.any(qdot)
+        if rec is not None and rec.fault:
+            faults.append(f"t={t:.3f}: {rec.fault}")
+        p_perc[k] = arm.kinematics(q_hat, fids)[0]
+        p_tick[k] = last
+        s = plant.step(qdot, dt)
+        if len(s.t):
+            pts = (s.sites[:, sites] if min(sites) >= 0
+                   else np.array([arm.kinematics(q, fids)[0] for q in s.q]))
+            t_tr.append(s.t)
+            p_tr.append(pts)
+            last = pts[-1]
+        if progress is not None:
+            progress(k + 1, steps)
+    wall = time.perf_counter() - wall
+    res = RunResult(series or Path(commands.source).stem, dt, np.arange(steps) * dt, p_perc, p_tick,
+                    np.concatenate(t_tr), np.concatenate(p_tr), points, stopped, faults, wall)
+    res.summary = summarize_run(cfg, res)
+    return res
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    return {"mean": float(np.mean(x)), "std": float(np.std(x)), "max": float(np.max(x))}
+
+
+def speed_zones(cfg: Config, p: np.ndarray, dt: float) -> dict[str, dict[str, float]]:
+    """Endpoint speed (m/s, over each host tick) within d* of any fixture against open space:
+    mean and the 5th–95th percentile range (the paper: ~0–0.03 near, 0.03–0.08 m/s in open space).
+    Ticks with the zero speed count (the paper's 'velocity forced to zero' areas)."""
+    v = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
+    c = clearances(cfg, p[:-1])
+    near = np.min(np.stack(list(c.values())), axis=0) < cfg.fixtures.slowdown_distance
+    out = {}
+    for key, m in (("near_fixtures", near), ("open_space", ~near)):
+        x = v[m]
+        out[key] = ({"mean": float(x.mean()), "p5": float(np.percentile(x, 5)), "p95": float(np.percentile(x, 95)),
+                     "seconds": float(m.sum() * dt)} if x.size else
+                    {"mean": None, "p5": None, "p95": None, "seconds": 0.0})
+    return out
+
+
+def summarize_run(cfg: Config, r: RunResult) -> dict:
+    """The run's entry of summary.json (docs/validation.md)."""
+    ct = point_clearances(cfg, r.p_truth, r.points)
+    cp = point_clearances(cfg, r.p_percept, r.points)
+    tb = np.min(np.stack(list(ct.values())), axis=0) < 0
+    pb = np.min(np.stack(list(cp.values())), axis=0) < 0
+    err = r.endpoint_error
+    e = np.linalg.norm(err, axis=1)
+    return {
+        "series": r.series,
+        "ticks": int(len(r.t)),
+        "truth_breaches": int(tb.sum()),
+        "percept_breaches": int(pb.sum()),
+        "truth_min_clearance_m": {k: float(v.min()) for k, v in ct.items()},
+        "percept_min_clearance_m": {k: float(v.min()) for k, v in cp.items()},
+        "endpoint_error_m": _stats(e),
+        "endpoint_error_axis_max_m": {a: float(np.abs(err[:, i]).max()) for i, a in enumerate("xyz")},
+        "speed_m_s": speed_zones(cfg, r.p_percept[:, 0], r.dt),
+        "guarded_points": [p.name for p in r.points],
+        "zero_command_ticks": int(r.stopped.sum()),
+        "real_time_factor": float(r.t[-1] / r.wall) if r.wall > 0 else None,
+    }
+
+
+def summary_document(cfg: Config, mode: str, runs: list[RunResult]) -> dict:
+    """summary.json: ``{"config", "mode", "runs": [...]}``."""
+    return {"config": str(cfg.path), "mode": mode, "runs": [r.summary for r in runs]}
