@@ -157,7 +157,7 @@ def test_box_barriers_reproduce_rowset_bit_for_bit(setup):
         q = rng.uniform(arm.q_min, arm.q_max) if k else cfg.start_q
         P, J = arm.kinematics(q, ids)
         rs.build(P, J)
-        rows.fill(evaluate(arm, rows.frame_ids, q))
+        rows.build(evaluate(arm, rows.frame_ids, q))
         assert rows.G.tobytes() == rs.G.tobytes()
         assert rows.d.tobytes() == rs.d.tobytes()
 
@@ -167,26 +167,34 @@ def _capsule_barrier(arm, cfg):
     return CapsuleKeepOut(specs, [(b.name, b.lo, b.hi) for b in cfg.keepouts], cfg.qp.margin)
 
 
-def test_capsule_row_is_the_gradient_of_the_distance(seated):
-    """g = −n̂ᵀJ_w is the derivative of D along q̇ (central differences; away from ties): the row's
-    first-order claim D(q + q̇ dt) ≈ D(q) − g·q̇·dt."""
+def test_capsule_rows_are_the_gradients_of_their_distances(seated):
+    """Witness rows: g = −n̂ᵀJ_w is minus the derivative of D along q̇; end rows: minus that of the
+    end's own signed distance (central differences; away from contact, where ties make D
+    non-smooth) — each row's first-order claim d(q + q̇ dt) ≈ d(q) − g·q̇·dt."""
     arm = qpsafe.mpl_arm()
     bar = _capsule_barrier(arm, seated)
     rows = BarrierRows([bar], arm.nq)
+    P = len(bar.pairs)
+    assert rows.count == 3 * P and rows.labels[P] == "upper_arm.a@head" and rows.labels[2 * P] == "upper_arm.b@head"
     rng = np.random.default_rng(2)
+    ci = bar._ci
+
+    def dists(q):
+        e = arm.capsule_ends(q)
+        return np.concatenate((bar.distance(evaluate(arm, rows.frame_ids, q)).distance,
+                               box_signed_distance(e.a[ci], bar.lo, bar.hi), box_signed_distance(e.b[ci], bar.lo, bar.hi)))
+
     worst, checked = 0.0, 0
     for _ in range(60):
         q = rng.uniform(arm.q_min, arm.q_max)
-        kin = evaluate(arm, rows.frame_ids, q)
-        rows.fill(kin)
+        rows.build(evaluate(arm, rows.frame_ids, q))
+        assert np.allclose(rows.d, dists(q), atol=1e-15)
         v = rng.normal(size=arm.nq)
         e = 1e-6
-        dp = bar.distance(evaluate(arm, rows.frame_ids, q + e * v)).distance
-        dm = bar.distance(evaluate(arm, rows.frame_ids, q - e * v)).distance
-        fd = (dp - dm) / (2 * e)
-        ok = rows.d > 1e-3                       # apart (inside, ties make D non-smooth)
+        fd = (dists(q + e * v) - dists(q - e * v)) / (2 * e)
+        ok = rows.d > 1e-3
         worst = max(worst, float(np.abs(fd[ok] + rows.G[ok] @ v).max(initial=0.0)))
-        checked += int(ok.sum())
+        checked += int(ok[:P].sum())
     assert checked > 300
     assert worst < 1e-5
 
@@ -320,8 +328,10 @@ def test_setup_may_enlarge_radii_and_exempt_pairs_with_a_reason(arm):
     assert {s.name: s.radius for s in specs} == {"upper_arm": 0.045, "forearm": 0.04, "hand": 0.07}
     ko = [("head", np.zeros(3) + 1, np.zeros(3) + 2), ("mount", np.zeros(3) - 2, np.zeros(3) - 1)]
     bar = CapsuleKeepOut(specs, ko, 0.02, body.exempt)
-    assert "upper_arm@mount" not in bar.labels and "upper_arm@head" in bar.labels and len(bar.labels) == 5
+    assert "upper_arm@mount" not in bar.pairs and "upper_arm@head" in bar.pairs and len(bar.pairs) == 5
+    assert "upper_arm.b@mount" not in bar.labels and len(bar.labels) == 15
     assert bar.margins[bar.labels.index("hand@head")] == pytest.approx(0.09)
+    assert bar.margins[bar.labels.index("hand.b@head")] == pytest.approx(0.09)
 
 
 @pytest.mark.parametrize("raw, message", [

@@ -1,4 +1,5 @@
-"""Capsule against a keep-out box: one row per (capsule, box) pair, at the segment's witness point.
+"""Capsule against a keep-out box: three rows per (capsule, box) pair — at the segment's witness
+point and at each of its two ends.
 
 A capsule is the set of points within r of the segment [a(q), b(q)], both ends fixed to one link
 (``qpsafe.arm.Capsule``). Its clearance to a box is D − r, D = min over t ∈ [0, 1] of the box's
@@ -16,7 +17,15 @@ rule it is not exact in q beyond first order — when the witness moves along th
 between the ends, or the closest box feature switches), D at the next tick can be lower than its
 linearisation at this witness predicts. That second-order gap is what the margin absorbs and what
 the runtime monitor closes: it re-checks the true capsule clearance D − r at q + q̇·dt and along
-the tick (docs/qp.md, "Capsules").
+the tick (docs/barriers.md, "Capsules").
+
+The two end rows are the same construction for the zero-length segments [a, a] and [b, b]:
+g = −n̂_aᵀ J_a with d = sd(a) (≥ D), and likewise for b. They matter where the witness alone fails
+worst: a segment parallel to a face, whose minimiser jumps between the ends from tick to tick
+(seen in closed loop: the end not chosen crept 11 mm into the margin at 0.3 m/s, 50 Hz). Beside a
+face the signed distance is affine along the segment, so its minimum is at an end and the two end
+rows together are exact to first order; the witness row covers a box edge or corner reaching the
+middle of the segment. Row order: every pair's witness row, then every pair's a row, then b row.
 
 Clearance: D − r − ROUNDING (the floating-point allowance of segment_box). Reach: D is
 1-Lipschitz in the ends jointly — moving a and b by at most δ moves every p(t) by at most δ — so
@@ -44,7 +53,8 @@ class CapsuleSpec(NamedTuple):
 
 
 class CapsuleKeepOut(Barrier):
-    """Rows: one per (capsule, box) pair not exempted, capsule-major (module docstring)."""
+    """Rows: three per (capsule, box) pair not exempted — witness, end a, end b (module docstring);
+    pairs (one clearance each) capsule-major."""
 
     def __init__(self, capsules: Sequence[CapsuleSpec], boxes: Sequence[tuple[str, np.ndarray, np.ndarray]],
                  margin: float, exempt: frozenset[tuple[str, str]] = frozenset()):
@@ -56,10 +66,12 @@ class CapsuleKeepOut(Barrier):
         lo = np.array([b[1] for b in boxes], float).reshape(-1, 3)
         hi = np.array([b[2] for b in boxes], float).reshape(-1, 3)
         self.lo, self.hi = lo[bj], hi[bj]                    # per pair
-        self.labels = tuple(f"{self.capsules[i].name}@{boxes[j][0]}" for i, j in pairs)
-        self.pairs = self.labels
+        self.pairs = tuple(f"{self.capsules[i].name}@{boxes[j][0]}" for i, j in pairs)
+        self.labels = self.pairs + tuple(f"{self.capsules[i].name}.{e}@{boxes[j][0]}"
+                                         for e in "ab" for i, j in pairs)
         self.radius = np.array([self.capsules[i].radius for i, _ in pairs], float)
-        self.margins = margin + self.radius
+        self.margins = np.tile(margin + self.radius, 3)
+        self._lo3, self._hi3 = np.tile(self.lo, (3, 1)), np.tile(self.hi, (3, 1))
         self.frame_ids = tuple(f for c in self.capsules for f in (c.frame_a, c.frame_b))
         self._fa = [c.frame_a for c in self.capsules]
         self._fb = [c.frame_b for c in self.capsules]
@@ -73,11 +85,14 @@ class CapsuleKeepOut(Barrier):
     def rows(self, kin: Kinematics, out: RowBlock) -> None:
         if not len(self._ci):
             return
-        r = self.distance(kin)
-        Ja = kin.J[kin.rows_of(self._fa)][self._ci]
-        Jb = kin.J[kin.rows_of(self._fb)][self._ci]
-        t = r.t[:, None, None]
-        Jw = (1.0 - t) * Ja + t * Jb                         # (P, 3, n), the witness's Jacobian
+        ia, ib = kin.rows_of(self._fa), kin.rows_of(self._fb)
+        a, b = kin.P[ia][self._ci], kin.P[ib][self._ci]
+        Ja, Jb = kin.J[ia][self._ci], kin.J[ib][self._ci]
+        # the segments [a, b] (witness rows), [a, a] and [b, b] (end rows) in one call
+        r = segment_box(np.concatenate((a, a, b)), np.concatenate((b, a, b)), self._lo3, self._hi3)
+        P = len(self._ci)
+        t = r.t[:P, None, None]
+        Jw = np.concatenate(((1.0 - t) * Ja + t * Jb, Ja, Jb))   # (3P, 3, n): each row's point Jacobian
         np.negative(np.einsum("pc,pcn->pn", r.normal, Jw), out=out.G)
         out.d[:] = r.distance
 
