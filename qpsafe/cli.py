@@ -14,6 +14,13 @@ from .controller import SafetyController
 from .errors import ConfigError
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, with a bad argument reported on one line of stderr (exit 2, no usage block)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def positive_float(text: str) -> float:
     """argparse type: a finite number > 0."""
     try:
@@ -25,39 +32,167 @@ def positive_float(text: str) -> float:
     return v
 
 
+def positive_int(text: str) -> int:
+    """argparse type: a whole number ≥ 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number ≥ 1, got {text!r}")
+    return v
+
+
+def seed_int(text: str) -> int:
+    """argparse type: a seed, a whole number from 0 to 2**32 − 1 (numpy's default_rng accepts them)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"must be a whole number from 0 to {2**32 - 1}, got {text!r}")
+    return v
+
+
+def output_file(path: str | Path, what: str) -> Path:
+    """An output file path checked before any work: not a folder, its folder creatable and writable."""
+    import os
+
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{what} {p}: is a folder, not a file")
+    folder = p.parent if str(p.parent) else Path(".")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{what} {p}: cannot create its folder: {exc.strerror or exc}") from None
+    if not os.access(folder, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise ConfigError(f"{what} {p}: not writable")
+    return p
+
+
+def output_folder(path: str | Path, what: str, owned: frozenset[str] = frozenset()) -> Path:
+    """An output folder checked before any work: created if missing; refused when it is a file, not
+    writable, or holds anything but the files ``owned`` (a previous run's, which the caller replaces)."""
+    import os
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{what} {p}: exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{what} {p}: cannot create: {exc.strerror or exc}") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ConfigError(f"{what} {p}: not writable")
+    others = sorted(e.name for e in p.iterdir() if e.name not in owned)
+    if others:
+        raise ConfigError(f"{what} {p}: not empty and not a qpsafe run folder (holds {others[0]!r}); "
+                          f"give a new or empty folder")
+    return p
+
+
 def _run(args: argparse.Namespace) -> int:
-    from .loop import load_commands, run_closed_loop
-    from .report import plot_path, print_summary, summarize, write_log
+    """qpsafe run: every input and output checked first, then the loop with the log streamed.
+
+    Exit 0; 1 on a breach, when every tick answered the zero command, or when the arm held still on
+    more than 1 % of the ticks the user asked to move (qpsafe.report.liveness); 2 on bad input;
+    130/143 when ended by SIGINT/SIGTERM (the summary so far, the log complete).
+    """
+    import signal
+
+    from .config import RATE_MAX, RATE_MIN
+    from .loop import load_commands, run_closed_loop, tick_count
+    from .report import (RUN_FILES, RunLog, TickLogger, is_run_log, liveness, plot_path,
+                         print_summary, sha256_of, summarize)
 
     cfg = load_config(args.config)
     commands = load_commands(args.commands)
-    ctl = SafetyController(cfg, mode=args.mode)
     rate = cfg.controller.rate if args.rate is None else args.rate
+    if not RATE_MIN <= rate <= RATE_MAX:
+        raise ConfigError(f"--rate must be from {RATE_MIN:g} Hz to {RATE_MAX:g} Hz, got {rate:g}")
+    duration = commands.duration if args.duration is None else args.duration
+    tick_count(duration, 1.0 / rate)                       # the tick cap, before any work
+    ctl = SafetyController(cfg, mode=args.mode)
     q0 = ctl.arm.home if cfg.start_q is None else cfg.start_q
-    if q0.shape != (ctl.arm.nq,):
-        raise ConfigError(f"{cfg.path}: start.q_deg has {q0.size} values, the arm {ctl.arm.nq} joints")
-    if not ctl.arm.within_limits(q0):
-        raise ConfigError(f"{cfg.path}: start.q_deg is outside the arm's joint limits")
-    trace = run_closed_loop(ctl, q0, commands, 1.0 / rate, args.duration)
     out = Path(args.out or Path("out") / f"{Path(args.config).stem}-{ctl.mode}-{Path(args.commands).stem}")
-    out.mkdir(parents=True, exist_ok=True)
-    write_log(out / "log.csv", cfg, trace)
+    log_path = out / "log.csv"
+    previous = out.is_dir() and is_run_log(log_path)
+    output_folder(out, "--out", RUN_FILES if previous else frozenset())
+    for name in RUN_FILES:                                 # a previous run's files: never mixed with this one's
+        (out / name).unlink(missing_ok=True)
+
+    logger = TickLogger(cfg, ctl.arm, ctl.mode)
+    header = [("setup", Path(cfg.path)), ("setup_sha256", sha256_of(cfg.path)), ("commands", commands.source),
+              ("commands_sha256", sha256_of(commands.source)), ("mode", ctl.mode), ("rate_hz", repr(float(rate))),
+              ("dt", repr(1.0 / rate)), ("duration_s", repr(float(duration))),
+              ("start_q", " ".join(map(repr, np.asarray(q0, float).tolist()))), ("qpsafe", _version())]
+    try:
+        log = RunLog(log_path, header, logger.columns)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write {log_path.name}: {exc.strerror or exc}") from None
+
+    caught: list[int] = []
+
+    def on_signal(signum, frame):
+        caught.append(signum)
+
+    old = {}
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
+    try:
+        trace = run_closed_loop(ctl, q0, commands, 1.0 / rate, args.duration,
+                                on_tick=lambda k, t, q, v, qd, rec: log.add(logger.fields(t, q, v, qd, rec)),
+                                stop=lambda: bool(caught))
+    finally:
+        log.close()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
     title = f"{Path(args.config).name} · {ctl.mode} mode · {Path(args.commands).name} · {rate:g} Hz"
     plot_path(out / "path.png", cfg, trace.p, trace.speed, title)
     rows = summarize(cfg, trace)
     print_summary(rows, title)
+    live = liveness(trace)
     print(f"{len(trace.t)} ticks, {trace.t[-1]:.2f} s; faults: {len(trace.faults)}; "
-          f"zero command on {int(trace.stopped.sum())} ticks; "
+          f"zero command on {live.stopped} ticks; "
           f"joint-velocity scaling on {int(np.sum((trace.scale < 1) & ~trace.stopped))} ticks")
-    print(f"wrote {out / 'log.csv'} and {out / 'path.png'}")
-    if trace.stopped.all():
-        print(f"every tick ended in the zero command (first: {trace.faults[0]})")
-        return 1
+    print(f"held still on {live.held} of {live.moving} ticks asked to move "
+          f"({100 * live.held / max(live.moving, 1):.2f} %, limit 1 %); zero command answering bad input "
+          f"on {live.bad_input} ticks")
+    for key, count in live.causes.items():
+        print(f"  zero command ×{count}: {key}")
+    print(f"wrote {log_path} and {out / 'path.png'}")
+    status = 0
+    if len(trace.t) and trace.stopped.all():
+        first = trace.faults[0] if trace.faults else next(iter(live.causes), "")
+        print(f"every tick ended in the zero command (first: {first})")
+        status = 1
+    if not live.ok:
+        print(f"NOT LIVE: the arm held still on {live.held} of {live.moving} ticks the user asked to move "
+              f"(more than 1 %)")
+        status = 1
     breached = [r.name for r in rows if r.breach_ticks]
     if breached:
         print(f"BREACH of: {', '.join(breached)}")
-        return 1
-    return 0
+        status = 1
+    if caught:
+        name = signal.Signals(caught[0]).name
+        print(f"ended by {name} after {len(trace.t)} ticks: the summary of the ticks run, the log complete")
+        return 128 + caught[0]
+    return status
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("qpsafe")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -74,22 +209,23 @@ def _prove(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="qpsafe", description=__doc__)
+    parser = Parser(prog="qpsafe", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="closed-loop kinematic run of a command script, with summary, log and plot")
     r.add_argument("--config", required=True, help="set-up file, e.g. configs/seated.toml")
     r.add_argument("--mode", choices=MODES, help="law (default: the config's controller.mode)")
     r.add_argument("--commands", required=True, help="CSV command script (t,vx,vy,vz or t,x,y,z)")
-    r.add_argument("--out", help="output folder (default out/CONFIG-MODE-COMMANDS)")
-    r.add_argument("--rate", type=positive_float, help="loop rate in Hz (default: the config's controller.rate)")
+    r.add_argument("--out", help="output folder (default out/CONFIG-MODE-COMMANDS): new, empty, or a previous "
+                   "run's (its log.csv and path.png are replaced); anything else is refused")
+    r.add_argument("--rate", type=positive_float, help="loop rate in Hz, 8 to 4000 (default: the config's controller.rate)")
     r.add_argument("--duration", type=positive_float, help="seconds to run (default: the script's last time)")
     r.set_defaults(fn=_run)
 
     b = sub.add_parser("bench", help="per-tick latency of each law, median and p99")
     b.add_argument("--config", default="configs/seated.toml")
-    b.add_argument("--ticks", type=int, default=5000, help="ticks of the trajectory (≥ 2000 for a p99)")
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--ticks", type=positive_int, default=5000, help="ticks of the trajectory (≥ 2000 for a p99)")
+    b.add_argument("--seed", type=seed_int, default=0, help="seed of the trajectory, 0 to 2**32 − 1")
     b.set_defaults(fn=_bench)
 
     pr = sub.add_parser("prove", help="build the Coq proofs of proofs/ and print each theorem's status")
@@ -103,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     from .deploy.cli import add_parsers as add_deploy_parsers  # serve, sim-arm, replay-can (issue 12)
 
     add_deploy_parsers(sub)
+    from .sim.cli import add_parsers as add_sim_parsers  # validate, calibrate, sim-bench (issue 11)
+
+    add_sim_parsers(sub)
 
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(message)s")

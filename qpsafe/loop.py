@@ -11,13 +11,29 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from .controller import SafetyController
+from .config import read_capped
+from .controller import SafetyController, TickRecord
 from .data import resolve_commands
 from .errors import ConfigError
 from .laws.resolved_rate import velocity_toward
+
+
+MAX_SCRIPT_BYTES = 16 << 20      # a command script of at most 16 MiB
+MAX_TICKS = 1_000_000             # ticks of one run: 250 s at 4 kHz, 5.5 h at 50 Hz (the trace is kept for the plot)
+
+
+def tick_count(duration: float, dt: float) -> int:
+    """Ticks of a run of ``duration`` seconds at ``dt`` (the last at t = duration); ConfigError above
+    MAX_TICKS, before any work."""
+    ticks = duration / dt
+    if not ticks <= MAX_TICKS - 1:                      # (also NaN and inf)
+        raise ConfigError(f"a run of {duration:g} s at {1 / dt:g} Hz is {ticks:.3g} ticks; at most "
+                          f"{MAX_TICKS} ticks per run (shorten --duration or the script, or lower --rate)")
+    return int(round(ticks)) + 1
 
 
 @dataclass(frozen=True)
@@ -40,12 +56,8 @@ class Commands:
 def load_commands(path: str | Path) -> Commands:
     """Read a command script; raise ConfigError naming the file, line and problem."""
     path = resolve_commands(path)   # a file, else a shipped script by name (docs/config.md)
-    try:
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text: {exc}") from exc
+    text = read_capped(path, MAX_SCRIPT_BYTES)
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     rows = list(csv.reader(lines))
     if not rows:
         raise ConfigError(f"{path}: empty command script")
@@ -85,8 +97,13 @@ class Trace:
     pushing: np.ndarray    # (T,) number of elements pushing back
     scale: np.ndarray      # (T,) joint-velocity scale
     stopped: np.ndarray    # (T,) bool: the tick answered the zero command (record path "stop")
+    held: np.ndarray       # (T,) bool: asked to move (``moving``) and answered q̇ = 0 on every joint, by
+                           # whatever path (qpsafe.report.liveness)
+    moving: np.ndarray     # (T,) bool: |v_des| > 0 and the input was not bad (record bad_input false)
+    bad_input: np.ndarray  # (T,) bool: the zero command answered bad input (record bad_input)
     faults: list[str]
     dt: float
+    causes: dict[str, int]  # the stopped or held ticks by cause_key
 
     @property
     def speed(self) -> np.ndarray:
@@ -95,17 +112,30 @@ class Trace:
         return np.append(v, v[-1] if len(v) else 0.0)
 
 
+TickSink = Callable[[int, float, np.ndarray, np.ndarray, np.ndarray, TickRecord], None]
+
+
 def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, dt: float,
-                    duration: float | None = None) -> Trace:
-    """Drive ``ctl`` from q0 through the script with ideal tracking, q ← q + q̇·dt."""
-    steps = int(round((commands.duration if duration is None else duration) / dt)) + 1
+                    duration: float | None = None, on_tick: TickSink | None = None,
+                    stop: Callable[[], bool] | None = None) -> Trace:
+    """Drive ``ctl`` from q0 through the script with ideal tracking, q ← q + q̇·dt.
+
+    ``on_tick(k, t, q, v_des, qdot, record)`` sees every tick as it ends (the streamed log);
+    ``stop()``, asked after each tick, ends the run early (a signal): the trace then holds the
+    ticks run so far.
+    """
+    steps = tick_count(commands.duration if duration is None else duration, dt)
     n = ctl.arm.nq
     q = np.array(q0, dtype=float)
     T = dict(q=np.empty((steps, n)), p=np.empty((steps, 3)), v_des=np.empty((steps, 3)),
-             v_cmd=np.empty((steps, 3)), v_law=np.empty((steps, 3)), qdot=np.empty((steps, n)), slowing=np.empty(steps, int),
-             pushing=np.empty(steps, int), scale=np.empty(steps), stopped=np.zeros(steps, bool))
+             v_cmd=np.empty((steps, 3)), v_law=np.empty((steps, 3)), qdot=np.empty((steps, n)),
+             slowing=np.empty(steps, int), pushing=np.empty(steps, int), scale=np.empty(steps),
+             stopped=np.zeros(steps, bool), held=np.zeros(steps, bool), moving=np.zeros(steps, bool),
+             bad_input=np.zeros(steps, bool))
     faults: list[str] = []
+    causes: dict[str, int] = {}
     endpoint = ctl.arm.named["endpoint"]
+    ran = steps
     for k in range(steps):
         t = k * dt
         cmd = commands.at(t)
@@ -123,7 +153,72 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
         T["v_law"][k] = rec.v_law
         T["slowing"][k], T["pushing"][k], T["scale"][k] = rec.slowing.sum(), rec.pushing.sum(), rec.velocity_scale
         T["stopped"][k] = rec.path == "stop"
+        T["bad_input"][k] = rec.bad_input
+        T["moving"][k] = bool(np.abs(v_des).max() > 0) and not rec.bad_input
+        T["held"][k] = T["moving"][k] and not qdot.any()
+        if T["stopped"][k] or T["held"][k]:
+            key = cause_key(rec)
+            causes[key] = causes.get(key, 0) + 1
         if rec.fault:
             faults.append(f"t={t:.3f}: {rec.fault}")
+        if on_tick is not None:
+            on_tick(k, t, q, v_des, qdot, rec)
         q = q + qdot * dt
-    return Trace(np.arange(steps) * dt, faults=faults, dt=dt, **T)
+        if stop is not None and stop():
+            ran = k + 1
+            break
+    T = {key: v[:ran] for key, v in T.items()}
+    return Trace(np.arange(ran) * dt, faults=faults, dt=dt, causes=causes, **T)
+
+
+def cause_key(rec: TickRecord) -> str:
+    """A short key for why a tick answered the zero command, to count stops by cause: the path, and
+    the record's why (or fault) with its numbers replaced by '#', cut to 70 characters."""
+    import re
+
+    why = rec.why or rec.fault or "zero answer"
+    why = re.sub(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", "#", why)
+    why = why if len(why) <= 70 else why[:69] + "…"
+    return f"{rec.path}: {why}"
+
+
+@dataclass(frozen=True)
+class LogReplay:
+    ticks: int                       # ticks replayed
+    first_difference: int | None     # the first tick whose command (or next pose) differs; None: identical
+    detail: str
+
+
+def replay_log(log, path: str | Path) -> LogReplay:
+    """Re-run a run log (qpsafe.report.read_log) tick by tick: the set-up its header names (refused
+    when its sha256 changed), its mode and dt, each row's q and v_des; the joint command must equal
+    the logged q̇ bit for bit, and each row's q the previous row's q + q̇·dt (the loop's own step)."""
+    from .config import load_config
+    from .report import sha256_of
+
+    h = log.header
+    for key in ("setup", "setup_sha256", "mode", "dt"):
+        if key not in h:
+            raise ConfigError(f"{path}: the run log's header has no {key!r} line")
+    setup = Path(h["setup"])
+    if not setup.is_file() or sha256_of(setup) != h["setup_sha256"]:
+        raise ConfigError(f"{path}: the set-up {setup} is missing or changed since the run (sha256 differs)")
+    try:
+        dt = float(h["dt"])
+    except ValueError:
+        raise ConfigError(f"{path}: dt: not a number: {h['dt']!r}") from None
+    ctl = SafetyController(load_config(setup), mode=h["mode"])
+    n = ctl.arm.nq
+    try:
+        Q, QD = log.matrix("q", n), log.matrix("qdot", n)
+        V = np.stack([log.column(f"vdes_{a}") for a in "xyz"], axis=1) if log.rows else np.empty((0, 3))
+    except ValueError as exc:
+        raise ConfigError(f"{path}: a row that is not numbers: {exc}") from None
+    for k in range(len(Q)):
+        if k and not np.array_equal(Q[k], Q[k - 1] + QD[k - 1] * dt):
+            return LogReplay(k + 1, k, "its q is not the previous row's q + q̇·dt")
+        qd = ctl.step(Q[k], V[k], dt)
+        if not np.array_equal(qd, QD[k]):
+            return LogReplay(k + 1, k, f"largest |Δq̇| = {np.abs(qd - QD[k]).max():.3g} rad/s "
+                             f"(path now {ctl.last.path if ctl.last else '-'})")
+    return LogReplay(len(Q), None, "")

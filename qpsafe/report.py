@@ -8,7 +8,9 @@ slow-down d_c* ≤ c < d*, push-back 0 ≤ c < d_c*, breach c < 0; open space is
 
 from __future__ import annotations
 
-import csv
+import hashlib
+import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,21 +77,188 @@ def print_summary(rows: list[FixtureSummary], title: str) -> None:
     Console(width=140).print(table)
 
 
-def write_log(path: Path, cfg: Config, trace: Trace) -> None:
-    """Per-tick CSV: time, joints, endpoint, desired and commanded velocity, clearances, faults."""
-    c = clearances(cfg, trace.p)
-    n = trace.q.shape[1]
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", *[f"q{i + 1}" for i in range(n)], "x", "y", "z", "vdes_x", "vdes_y", "vdes_z",
-                    "vcmd_x", "vcmd_y", "vcmd_z", "speed", "slowing", "pushing", "vel_scale",
-                    *[f"clear_{k}" for k in c]])
-        speed = trace.speed
-        for k in range(len(trace.t)):
-            w.writerow([f"{trace.t[k]:.4f}", *[f"{v:.6f}" for v in trace.q[k]],
-                        *[f"{v:.6f}" for v in trace.p[k]], *[f"{v:.5f}" for v in trace.v_des[k]],
-                        *[f"{v:.5f}" for v in trace.v_cmd[k]], f"{speed[k]:.5f}", trace.slowing[k],
-                        trace.pushing[k], f"{trace.scale[k]:.4f}", *[f"{v[k]:.5f}" for v in c.values()]])
+# -- liveness (issue 9) ---------------------------------------------------------------------------
+HELD_LIMIT = 0.01   # a run fails when the arm held still on more than 1 % of the ticks it was asked to move
+
+
+@dataclass(frozen=True)
+class Liveness:
+    """The run's liveness: of the ticks where the user asked to move (|v_des| > 0, the input not
+    bad), how many answered the zero command (q̇ = 0 on every joint)."""
+
+    moving: int                 # ticks with |v_des| > 0 whose input was not bad (record bad_input false)
+    held: int                   # of those, ticks answered with q̇ = 0 on every joint (any path)
+    stopped: int                # ticks answered with the zero command (path "stop"), bad input included
+    bad_input: int              # of those, the ones answering bad input
+    causes: dict[str, int]      # the stopped or held ticks by cause (qpsafe.loop.cause_key)
+
+    @property
+    def ok(self) -> bool:
+        return self.held <= HELD_LIMIT * self.moving
+
+
+def liveness(trace: Trace) -> Liveness:
+    return Liveness(int(trace.moving.sum()), int(trace.held.sum()), int(trace.stopped.sum()),
+                    int(trace.bad_input.sum()), dict(sorted(trace.causes.items(), key=lambda kv: -kv[1])))
+
+
+# -- the per-tick log, streamed ------------------------------------------------------------------------
+LOG_MAGIC = "# qpsafe run log, format 1"
+RUN_FILES = frozenset({"log.csv", "path.png"})     # what a run writes into its folder
+
+
+def sha256_of(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+class RunLog:
+    """The per-tick CSV log, written as the run goes: comment lines (the header), a column line,
+    then one line per tick. Lines are collected and written whole with one ``os.write`` each flush,
+    so a run killed at any instant leaves a file cut at a line boundary (and :func:`read_log` drops
+    a partial last line should the system cut a write). Flushed when ``flush_seconds`` of wall clock
+    have passed since the last flush (checked after each tick, outside it), when 1 MiB is pending,
+    and on close."""
+
+    def __init__(self, path: Path, header: list[tuple[str, str]], columns: list[str],
+                 flush_seconds: float = 0.5):
+        self.path = Path(path)
+        self.columns = columns
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pending: list[str] = [LOG_MAGIC + "\n"] + [f"# {k}: {_clean(v)}\n" for k, v in header]
+        self._pending.append(",".join(columns) + "\n")
+        self._size = 0
+        self._every = flush_seconds
+        self.flush()
+
+    def add(self, fields: list[str]) -> None:
+        line = ",".join(fields) + "\n"
+        self._pending.append(line)
+        self._size += len(line)
+        if self._size > (1 << 20) or time.monotonic() - self._last >= self._every:
+            self.flush()
+
+    def flush(self) -> None:
+        data = "".join(self._pending).encode()
+        self._pending.clear()
+        self._size = 0
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self._fd, view):]
+        self._last = time.monotonic()
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            self.flush()
+            os.close(self._fd)
+            self._fd = -1
+
+
+def _clean(text: object) -> str:
+    """One CSV field with no separator, quote or line break in it."""
+    return str(text).replace(",", ";").replace("\n", " ").replace("\r", " ").replace('"', "'")
+
+
+def _g(x: float) -> str:
+    return f"{x:.9g}"
+
+
+class TickLogger:
+    """Turns each tick into a log line: t, q, q̇, v_des (exact: repr, so the log replays bit for bit),
+    v_cmd = J·q̇, v_law (eq. 12, paper mode), the endpoint, path, why/fault, and the least clearance
+    of every guarded point to every fixture (qpsafe.monitor.Clearances.euclid: the Euclidean
+    clearance of the point's ball; the workspace: the least face distance inside)."""
+
+    def __init__(self, cfg: Config, arm, mode: str):
+        import pinocchio as pin
+
+        from .monitor import Clearances
+
+        if mode == "qp":
+            pts = [(cp.frame, cp.radius, cp.workspace) for cp in cfg.control_points]
+        else:                                              # paper mode guards the endpoint only
+            pts = [("endpoint", 0.0, True)]
+        self._pin = pin
+        self._model, self._data = arm.model, pin.Data(arm.model)   # own data: the controller's is untouched
+        self._fids = [arm.named["endpoint"]] + [arm.frame_id(f) for f, _, _ in pts]   # endpoint, then guarded
+        ko = list(cfg.keepouts)
+        self._clear = Clearances(np.array([r for _, r, _ in pts]), np.array([w for _, _, w in pts]),
+                                 cfg.workspace.lo, cfg.workspace.hi,
+                                 np.array([k.lo for k in ko]).reshape(-1, 3), np.array([k.hi for k in ko]).reshape(-1, 3))
+        names = [f"{f}_{cfg.workspace.name}" for f, _, w in pts if w]
+        names += [f"{f}_{k.name}" for f, _, _ in pts for k in ko]
+        n = arm.nq
+        self.columns = (["t", *[f"q{i + 1}" for i in range(n)], *[f"qdot{i + 1}" for i in range(n)],
+                         "vdes_x", "vdes_y", "vdes_z", "vcmd_x", "vcmd_y", "vcmd_z", "vlaw_x", "vlaw_y", "vlaw_z",
+                         "x", "y", "z", "path", "why", "slowing", "pushing", "vel_scale"]
+                        + [f"clear_{c}" for c in names])
+
+    def fields(self, t: float, q: np.ndarray, v_des: np.ndarray, qdot: np.ndarray, rec) -> list[str]:
+        pin, m, d = self._pin, self._model, self._data
+        pin.forwardKinematics(m, d, q)
+        P = np.array([pin.updateFramePlacement(m, d, f).translation for f in self._fids])
+        c = self._clear.euclid(P[1:])
+        why = rec.why or rec.fault or ""
+        return [repr(float(t)), *map(repr, q.tolist()), *map(repr, qdot.tolist()), *map(repr, v_des.tolist()),
+                *map(_g, rec.v_cmd.tolist()), *map(_g, rec.v_law.tolist()), *map(_g, P[0].tolist()),
+                rec.path, _clean(why), str(int(rec.slowing.sum())), str(int(rec.pushing.sum())),
+                _g(rec.velocity_scale), *map(_g, c.tolist())]
+
+
+@dataclass(frozen=True)
+class LogData:
+    header: dict[str, str]
+    columns: list[str]
+    rows: list[list[str]]           # whole lines only
+    cut: bool                       # the file ended inside a line (dropped)
+
+    def column(self, name: str) -> np.ndarray:
+        i = self.columns.index(name)
+        return np.array([float(r[i]) for r in self.rows])
+
+    def text(self, name: str) -> list[str]:
+        i = self.columns.index(name)
+        return [r[i] for r in self.rows]
+
+    def matrix(self, prefix: str, n: int) -> np.ndarray:
+        return np.stack([self.column(f"{prefix}{i + 1}") for i in range(n)], axis=1) if self.rows else np.empty((0, n))
+
+
+def is_run_log(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(len(LOG_MAGIC)).decode("utf-8", "replace") == LOG_MAGIC
+    except OSError:
+        return False
+
+
+def read_log(path: Path) -> LogData:
+    """Read a run log, also one cut short by a kill: a partial last line is dropped (``cut``)."""
+    from .errors import ConfigError
+
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the run log: {exc}") from None
+    if not text.startswith(LOG_MAGIC):
+        raise ConfigError(f"{path}: not a qpsafe run log (no {LOG_MAGIC!r} line)")
+    lines = text.split("\n")
+    cut = lines[-1] != ""
+    lines = lines[:-1]                               # the last piece has no newline: partial or empty
+    header, columns, rows = {}, None, []
+    for ln in lines[1:]:
+        if columns is None and ln.startswith("# "):
+            k, _, v = ln[2:].partition(": ")
+            header[k] = v
+        elif columns is None:
+            columns = ln.split(",")
+        else:
+            r = ln.split(",")
+            if len(r) != len(columns):
+                raise ConfigError(f"{path}: line {len(header) + 3 + len(rows)}: {len(r)} fields, expected {len(columns)}")
+            rows.append(r)
+    if columns is None:
+        raise ConfigError(f"{path}: the run log has no column line")
+    return LogData(header, columns, rows, cut)
 
 
 def plot_path(path: Path, cfg: Config, p: np.ndarray, speed: np.ndarray, title: str) -> None:

@@ -23,10 +23,10 @@ def test_run_writes_log_and_plot(tmp_path, capsys, setup, series):
     assert "closest" in text and "workspace" in text and "head" in text
     assert (out / "path.png").stat().st_size > 10_000
     with open(out / "log.csv") as fh:
-        rows = list(csv.DictReader(fh))
-    assert len(rows) > 100 and "clear_head" in rows[0]
+        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
+    assert len(rows) > 100 and "clear_endpoint_head" in rows[0]
     clear = [k for k in rows[0] if k.startswith("clear_")]
-    assert len(clear) == 5                                   # the workspace and four keep-outs
+    assert len(clear) == 5                                   # paper mode: the endpoint; the workspace, four keep-outs
     breached = any(float(r[k]) < 0 for r in rows for k in clear)
     assert rc == (1 if breached else 0)
     if setup == "seated":
@@ -60,16 +60,18 @@ def test_target_scripts_use_eq7(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["run", "--config", str(CONFIGS / "seated.toml"), "--commands", str(f), "--out", str(out)]) == 0
     with open(out / "log.csv") as fh:
-        last = list(csv.DictReader(fh))[-1]
+        last = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))[-1]
     assert abs(float(last["x"]) - 0.45) < 0.01 and abs(float(last["z"]) + 0.1) < 0.01
 
 
-def test_run_fails_when_every_tick_is_the_zero_command(tmp_path, capsys):
-    """QP mode below its proven rate range (dt > 0.125 s) stops every tick: the run says so, exit 1."""
-    rc = main(["run", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--rate", "5",
-               "--commands", str(CONFIGS / "commands" / "series1_boundary.csv"), "--out", str(tmp_path)])
-    assert rc == 1
-    assert "every tick ended in the zero command" in capsys.readouterr().out
+@pytest.mark.parametrize("rate", ["5", "7.9", "4001", "1e12"])
+def test_run_refuses_a_rate_outside_8_hz_to_4_khz(tmp_path, capsys, rate):
+    """Below 8 Hz QP mode's monitor cannot check a tick and paper mode breaches; above 4 kHz is beyond
+    the proven dt range: exit 2 before any work (no log written)."""
+    rc = main(["run", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--rate", rate,
+               "--commands", str(CONFIGS / "commands" / "series1_boundary.csv"), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "--rate must be from 8 Hz to 4000 Hz" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("flag, value", [("--rate", "-50"), ("--rate", "0"), ("--duration", "-1"), ("--rate", "nan")])
@@ -96,10 +98,10 @@ def test_run_counts_zero_command_ticks_apart_from_velocity_scaling(tmp_path, cap
     zero command (exit 1), does not count those ticks as velocity scaling, and logs the true path."""
     script = tmp_path / "glitch.csv"
     script.write_text("t,vx,vy,vz\n0,9.0,0,0\n1,9.0,0,0\n")
-    rc = main(["run", "--config", str(CONFIGS / "seated.toml"), "--commands", str(script), "--out", str(tmp_path)])
+    rc = main(["run", "--config", str(CONFIGS / "seated.toml"), "--commands", str(script), "--out", str(tmp_path / "o")])
     out = capsys.readouterr().out
     assert rc == 1 and "every tick ended in the zero command" in out and "max_input_speed" in out
     assert "zero command on 51 ticks" in out and "joint-velocity scaling on 0 ticks" in out
-    with open(tmp_path / "log.csv") as fh:
-        rows = list(csv.DictReader(fh))
+    with open(tmp_path / "o" / "log.csv") as fh:
+        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
     assert all(abs(float(r["x"])) < 1.0 for r in rows)          # a position, not NaN

@@ -29,6 +29,9 @@ from ..errors import ConfigError
 from ..fixtures import Box
 
 FORMAT = "qpsafe-fuzz-case/1"
+ANNOTATIONS = frozenset({"note", "fixed_by", "expect_stop"})   # a corpus file's notes, read by its tests only
+MAX_SEGMENTS = 10_000     # segments of one case
+MAX_TICKS = 1_000_000     # ticks of one case, all segments
 ROOT = Path(__file__).resolve().parent.parent.parent
 
 
@@ -141,25 +144,84 @@ class Case:
         return d
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "Case":
+    def from_json(cls, d: Any) -> "Case":
+        """A case from its JSON; every key, type and range checked (ConfigError naming the key)."""
+        from ..config import MODES
+
+        if not isinstance(d, dict):
+            raise ConfigError(f"not a fuzz case: a JSON object was expected, got {type(d).__name__}")
         if d.get("format") != FORMAT:
-            raise ConfigError(f"not a fuzz case (format {d.get('format')!r}, expected {FORMAT!r})")
-        bounds = Bounds(**d.get("bounds", {}))
-        segs = []
-        for i, s in enumerate(d["segments"]):
+            raise ConfigError(f"not a fuzz case (format {_short(d.get('format'))}, expected {FORMAT!r})")
+        _only(d, {f.name for f in dataclasses.fields(cls)} | {"format"} | ANNOTATIONS, "case")
+        for key in ("config_path", "config_toml", "mode", "q0", "segments"):
+            if key not in d:
+                raise ConfigError(f"case: {key}: missing")
+        for key in ("config_path", "config_toml"):
+            if not isinstance(d[key], str):
+                raise ConfigError(f"case: {key}: must be a string, got {_short(d[key])}")
+        if d["mode"] not in MODES:
+            raise ConfigError(f"case: mode: must be one of {', '.join(MODES)}, got {_short(d['mode'])}")
+        raw_b = d.get("bounds", {})
+        if not isinstance(raw_b, dict):
+            raise ConfigError(f"case: bounds: must be an object, got {_short(raw_b)}")
+        _only(raw_b, {f.name for f in dataclasses.fields(Bounds)}, "case.bounds")
+        bounds = Bounds(**{k: _number(v, f"case.bounds.{k}") for k, v in raw_b.items()})
+        raw_s = d["segments"]
+        if not isinstance(raw_s, list) or not raw_s:
+            raise ConfigError(f"case: segments: must be a non-empty list, got {_short(raw_s)}")
+        if len(raw_s) > MAX_SEGMENTS:
+            raise ConfigError(f"case: segments: at most {MAX_SEGMENTS}, got {len(raw_s)}")
+        segs, total = [], 0
+        names = {f.name: f for f in dataclasses.fields(Segment)}
+        for i, s in enumerate(raw_s):
+            where = f"case.segments[{i}]"
+            if not isinstance(s, dict):
+                raise ConfigError(f"{where}: must be an object, got {_short(s)}")
+            _only(s, set(names), where)
+            for key in ("ticks", "mode", "rate"):
+                if key not in s:
+                    raise ConfigError(f"{where}.{key}: missing")
             s = dict(s)
+            if isinstance(s["ticks"], bool) or not isinstance(s["ticks"], int) or not 1 <= s["ticks"] <= MAX_TICKS:
+                raise ConfigError(f"{where}.ticks: must be a whole number from 1 to {MAX_TICKS}, got {_short(s['ticks'])}")
+            if s["mode"] not in MODES:
+                raise ConfigError(f"{where}.mode: must be one of {', '.join(MODES)}, got {_short(s['mode'])}")
             for k in ("v", "target"):
                 if s.get(k) is not None:
-                    s[k] = tuple(float(x) for x in s[k])
+                    s[k] = _triple(s[k], f"{where}.{k}")
+            for k in ("rate", "gain", "cap", "jitter", "hold_error", "tracking", "noise"):
+                if k in s:
+                    s[k] = _number(s[k], f"{where}.{k}")
+            if "seed" in s and (isinstance(s["seed"], bool) or not isinstance(s["seed"], int) or not 0 <= s["seed"] < 2**63):
+                raise ConfigError(f"{where}.seed: must be a whole number ≥ 0, got {_short(s['seed'])}")
+            if "note" in s and not isinstance(s["note"], str):
+                raise ConfigError(f"{where}.note: must be a string")
             seg = Segment(**s)
             bounds.check(seg)
-            if seg.ticks < 1:
-                raise ConfigError(f"segment {i}: ticks must be ≥ 1")
+            total += seg.ticks
             segs.append(seg)
+        if total > MAX_TICKS:
+            raise ConfigError(f"case: segments: {total} ticks in all, at most {MAX_TICKS}")
+        q0 = d["q0"]
+        if not isinstance(q0, list) or not q0:
+            raise ConfigError(f"case: q0: must be a list of joint angles (rad), got {_short(q0)}")
+        q0 = tuple(_number(x, "case.q0") for x in q0)
+        extra = d.get("extra_keepouts", [])
+        if not isinstance(extra, list):
+            raise ConfigError(f"case: extra_keepouts: must be a list, got {_short(extra)}")
+        boxes = []
+        for i, e in enumerate(extra):
+            if not (isinstance(e, list) and len(e) == 3 and isinstance(e[0], str)):
+                raise ConfigError(f"case.extra_keepouts[{i}]: must be [name, min, max], got {_short(e)}")
+            boxes.append((e[0], _triple(e[1], f"case.extra_keepouts[{i}]"), _triple(e[2], f"case.extra_keepouts[{i}]")))
+        for key in ("variation", "start"):
+            if key in d and not isinstance(d[key], str):
+                raise ConfigError(f"case: {key}: must be a string, got {_short(d[key])}")
+        if d.get("breach") is not None and not isinstance(d["breach"], dict):
+            raise ConfigError(f"case: breach: must be an object or null, got {_short(d['breach'])}")
         return cls(
             config_path=d["config_path"], config_toml=d["config_toml"], mode=d["mode"],
-            q0=tuple(float(x) for x in d["q0"]), segments=tuple(segs), bounds=bounds,
-            extra_keepouts=tuple((n, tuple(lo), tuple(hi)) for n, lo, hi in d.get("extra_keepouts", [])),
+            q0=q0, segments=tuple(segs), bounds=bounds, extra_keepouts=tuple(boxes),
             variation=d.get("variation", "none"), start=d.get("start", "config"), breach=d.get("breach"),
         )
 
@@ -176,6 +238,36 @@ class Case:
     @property
     def ticks(self) -> int:
         return sum(s.ticks for s in self.segments)
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else f"{text[:40]}… ({len(text)} characters)"
+
+
+def _only(d: dict, allowed: set[str], where: str) -> None:
+    extra = sorted(str(k) for k in set(d) - allowed)
+    if extra:
+        raise ConfigError(f"{where}: {extra[0]}: unknown key; allowed: {', '.join(sorted(allowed))}")
+
+
+def _number(v: Any, where: str) -> float:
+    """A finite JSON number (not a bool) as a float; ConfigError otherwise (no OverflowError)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{where}: must be a number, got {_short(v)}")
+    try:
+        f = float(v)
+    except OverflowError:
+        f = float("inf")
+    if not np.isfinite(f):
+        raise ConfigError(f"{where}: must be a finite number, got {_short(v)}")
+    return f
+
+
+def _triple(v: Any, where: str) -> tuple[float, float, float]:
+    if not isinstance(v, list) or len(v) != 3:
+        raise ConfigError(f"{where}: must be a list of 3 numbers, got {_short(v)}")
+    return tuple(_number(x, where) for x in v)  # type: ignore[return-value]
 
 
 _SEG_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Segment)

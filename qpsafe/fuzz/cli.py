@@ -8,9 +8,12 @@ import threading
 import time
 from pathlib import Path
 
-from ..cli import positive_float
+from ..cli import output_file, positive_float, positive_int, seed_int
 from ..config import MODES
+from ..errors import ConfigError
 from .case import Bounds
+
+MAX_CASE_BYTES = 64 << 20     # a case or report file read by qpsafe replay
 
 
 def add_parsers(sub) -> None:
@@ -18,12 +21,12 @@ def add_parsers(sub) -> None:
     f.add_argument("--config", required=True, help="set-up file, e.g. configs/seated.toml")
     f.add_argument("--mode", choices=MODES, required=True, help="the mode under test")
     f.add_argument("--time", type=positive_float, required=True, help="seconds of search (rounds in flight then finish)")
-    f.add_argument("--seed", type=int, default=0, help="seed of the first round (default 0)")
+    f.add_argument("--seed", type=seed_int, default=0, help="seed of the first round (default 0)")
     f.add_argument("--db", help="Hypothesis example database directory, replayed first and grown")
     f.add_argument("--report", help="write the JSON report here")
-    f.add_argument("--workers", type=int, default=1, help="processes on this machine (or Dask tasks in flight)")
+    f.add_argument("--workers", type=positive_int, default=1, help="processes on this machine (or Dask tasks in flight)")
     f.add_argument("--scheduler", help="Dask distributed scheduler, tcp://host:port")
-    f.add_argument("--shrink-seconds", type=float, default=20.0, help="bound on shrinking per round")
+    f.add_argument("--shrink-seconds", type=positive_float, default=20.0, help="bound on shrinking per round")
     f.add_argument("--no-variations", action="store_true", help="only the set-up as given (no extra boxes)")
     f.add_argument("--quiet", action="store_true", help="no progress display")
     d = Bounds()
@@ -37,15 +40,16 @@ def add_parsers(sub) -> None:
     f.set_defaults(fn=_fuzz)
 
     r = sub.add_parser("replay", help="re-run a fuzz case (or every case of a fuzz report) and draw it")
-    r.add_argument("case", help="CASE.json (or a report written by qpsafe fuzz --report)")
+    r.add_argument("case", help="CASE.json, a report written by qpsafe fuzz --report, or a run's log.csv "
+                   "(re-run tick by tick and compared bit for bit)")
     r.add_argument("--out", help="PNG path for one case, folder for a report (default out/replay-NAME)")
     r.set_defaults(fn=_replay)
 
     b = sub.add_parser("fuzz-bench", help="closed-loop ticks per second per core, and time to first breach")
     b.add_argument("--configs", nargs="+", default=["configs/seated.toml", "configs/lying.toml"])
-    b.add_argument("--ticks", type=int, default=3000, help="ticks per throughput measurement")
-    b.add_argument("--budget", type=float, default=60.0, help="seconds allowed to find a first paper-mode breach")
-    b.add_argument("--seeds", type=int, default=3, help="fresh campaigns per config for the time to first breach")
+    b.add_argument("--ticks", type=positive_int, default=3000, help="ticks per throughput measurement")
+    b.add_argument("--budget", type=positive_float, default=60.0, help="seconds allowed to find a first paper-mode breach")
+    b.add_argument("--seeds", type=positive_int, default=3, help="fresh campaigns per config for the time to first breach")
     b.set_defaults(fn=_bench)
 
 
@@ -67,14 +71,20 @@ def _fuzz(args: argparse.Namespace) -> int:
     from .campaign import run_campaign, write_report
     from .machine import STATS
 
-    from ..errors import ConfigError
+    from ..config import RATE_MAX, RATE_MIN, load_config
 
-    if args.workers < 1:
-        raise ConfigError("--workers must be ≥ 1")
     bounds = Bounds(args.rate_min, args.rate_max, args.jitter, args.hold_error, args.tracking, args.noise)
-    if not (0 < bounds.rate_min <= bounds.rate_max and 0 <= bounds.jitter < 1 and 0 <= bounds.hold_error < 1
-            and 0 <= bounds.tracking <= 1 and bounds.noise >= 0):
-        raise ConfigError(f"bounds out of range: {bounds}")
+    if not (RATE_MIN <= bounds.rate_min <= bounds.rate_max <= RATE_MAX and 0 <= bounds.jitter < 1
+            and 0 <= bounds.hold_error < 1 and 0 <= bounds.tracking <= 1 and 0 <= bounds.noise <= 0.1):
+        raise ConfigError(f"bounds out of range (rates {RATE_MIN:g} to {RATE_MAX:g} Hz, jitter and hold error "
+                          f"in [0, 1), tracking in [0, 1], noise in [0, 0.1] rad): {bounds}")
+    load_config(args.config)                         # the set-up, before any work
+    if args.report:
+        output_file(args.report, "--report")
+    if args.db and Path(args.db).exists() and not Path(args.db).is_dir():
+        raise ConfigError(f"--db {args.db}: exists and is not a folder")
+    if args.scheduler:
+        check_scheduler(args.scheduler)
     console = Console(width=140)
     prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TimeElapsedColumn(),
                     TextColumn("{task.fields[info]}"), console=console, disable=args.quiet)
@@ -127,48 +137,79 @@ def print_result(console, res) -> None:
     if not res.breaches:
         console.print("[green]no breach found[/green]")
         return
+    from .replay import describe, violation_from_json
+
     t = Table(title=f"breaches ({res.mode} mode), one minimal case per class")
-    for col in ("class", "point", "fixture", "by (mm)", "tick", "segments", "found at (s)", "replays"):
+    for col in ("finding", "segments", "found at (s)", "replays"):
         t.add_column(col)
     for b in res.breaches:
-        v = b["violation"]
-        amount = f"{1000 * v['amount']:.2f}" if v["kind"] in ("keepout", "workspace") else f"{v['amount']:.3g}"
-        t.add_row(b["class"], v["point"], v["what"], amount, str(v["tick"]), str(len(b["case"]["segments"])),
+        t.add_row(describe(violation_from_json(b["violation"])), str(len(b["case"]["segments"])),
                   f"{b['found_at_seconds']:.1f}", "yes" if b.get("replays") else "[red]NO[/red]")
     console.print(t)
+
+
+def check_scheduler(address: str, timeout: float = 2.0) -> None:
+    """Fail fast (ConfigError) when nothing listens at a tcp://host:port scheduler address."""
+    import socket
+
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    if not address.startswith("tcp://") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--scheduler must be tcp://HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ConfigError(f"--scheduler {address}: cannot connect within {timeout:g} s: "
+                          f"{exc.strerror or exc}") from None
+
+
+def _read_json(path: Path):
+    from ..config import read_capped
+
+    text = read_capped(path, MAX_CASE_BYTES)
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise ConfigError(f"{path}: not JSON: {exc}") from None
 
 
 def _replay(args: argparse.Namespace) -> int:
     from rich.console import Console
 
+    from ..report import is_run_log
     from .case import Case
-    from .replay import draw_case, run_case
+    from .replay import describe, draw_case, finding, run_case
 
     console = Console(width=140)
     path = Path(args.case)
-    try:
-        raw = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        from ..errors import ConfigError
-
-        raise ConfigError(f"{path}: cannot read: {exc}") from exc
-    if "breaches" in raw:   # a campaign report: every case in it
-        cases = [(f"{path.stem}-{i}-{b['class'].replace('/', '-')}", Case.from_json(b["case"]))
-                 for i, b in enumerate(raw["breaches"])]
+    if is_run_log(path):
+        return _replay_log(args, path, console)
+    raw = _read_json(path)
+    if isinstance(raw, dict) and "breaches" in raw:   # a campaign report: every case in it
+        found = raw["breaches"]
+        if not isinstance(found, list) or not all(isinstance(b, dict) and isinstance(b.get("case"), dict) for b in found):
+            raise ConfigError(f"{path}: breaches: must be a list of objects each with a \"case\" (a fuzz report)")
+        cases = []
+        for i, b in enumerate(found):
+            try:
+                cases.append((f"{path.stem}-{i}-{str(b.get('class', 'case')).replace('/', '-')}", Case.from_json(b["case"])))
+            except ConfigError as exc:
+                raise ConfigError(f"{path}: breaches[{i}]: {exc}") from None
         folder = Path(args.out or Path("out") / f"replay-{path.stem}")
-        pngs = [folder / f"{name}.png" for name, _ in cases]
+        if folder.exists() and not folder.is_dir():
+            raise ConfigError(f"--out {folder}: exists and is not a folder")
+        pngs = [output_file(folder / f"{name}.png", "--out") for name, _ in cases]
     else:
-        cases = [(path.stem, Case.from_json(raw))]
-        pngs = [Path(args.out) if args.out else Path("out") / f"replay-{path.stem}.png"]
+        try:
+            cases = [(path.stem, Case.from_json(raw))]
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+        pngs = [output_file(Path(args.out) if args.out else Path("out") / f"replay-{path.stem}.png", "--out")]
     status = 0
     for (name, case), png in zip(cases, pngs):
         out = run_case(case)
-        png.parent.mkdir(parents=True, exist_ok=True)
         mine = out.counting(case.mode)
-        first = mine[0] if mine else None
-        title = (f"{name} · {case.mode} mode · {out.ticks} ticks · "
-                 + (f"{first.key}: {first.point} in {first.what} by {1000 * first.amount:.2f} mm at tick {first.tick}"
-                    if first else "no breach"))
+        first = finding(mine)
+        title = f"{name} · {case.mode} mode · {out.ticks} ticks · " + (describe(first) if first else "no breach")
         draw_case(case, out, png, title)
         console.print(title)
         for v in mine[:10]:
@@ -179,6 +220,24 @@ def _replay(args: argparse.Namespace) -> int:
         console.print(f"wrote {png}")
         status = max(status, 1 if mine else 0)
     return status
+
+
+def _replay_log(args: argparse.Namespace, path: Path, console) -> int:
+    """A run's log: re-run every logged tick (its q and v_des, the header's set-up, mode and dt) and
+    compare the joint command with the logged one bit for bit. Exit 0 identical, 1 on a difference."""
+    from ..loop import replay_log
+    from ..report import read_log
+
+    if args.out:
+        raise ConfigError("--out: a run log's replay draws nothing (it compares commands)")
+    log = read_log(path)
+    res = replay_log(log, path)
+    cut = " (its last line was cut by a kill: dropped)" if log.cut else ""
+    if res.first_difference is None:
+        console.print(f"{path}: {res.ticks} ticks replayed{cut}: every joint command identical to the log, bit for bit")
+        return 0
+    console.print(f"{path}: tick {res.first_difference} of {res.ticks} differs{cut}: {res.detail}")
+    return 1
 
 
 def _bench(args: argparse.Namespace) -> int:

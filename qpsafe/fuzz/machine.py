@@ -29,6 +29,7 @@ from ..config import MODES
 from .case import Bounds, Case, Segment, base_config, config_with
 from .invariants import Checker, Violation
 from .plant import Plant, cached_arm
+from .replay import finding
 from .strategies import (MAX_SPEED, MAX_TICKS, RATES, Region, durations, edge_coord, face_point, regions, speeds,
                          start_pose, ticks_for, unit, variations)
 
@@ -140,7 +141,8 @@ class FuzzMachine(RuleBasedStateMachine):
         """The example ends at its first violating tick; the deepest violation there is its class
         (chosen whatever is known, so that a saved example replays as the same class anywhere)."""
         self.done = True
-        v = max(found, key=lambda x: (x.kind in ("keepout", "workspace"), x.amount))
+        v = finding(found)          # the one definition, shared with qpsafe replay
+        assert v is not None
         if v.mode != self.spec.mode or v.key in self.spec.known:
             k = v.key if v.mode == self.spec.mode else f"other-mode:{v.mode}:{v.key}"
             STATS.quiet[k] = STATS.quiet.get(k, 0) + 1

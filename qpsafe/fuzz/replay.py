@@ -7,9 +7,35 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ConfigError
 from .case import Case
 from .invariants import Checker, Violation
 from .plant import make_plant
+
+
+def finding(violations: list[Violation]) -> Violation | None:
+    """The finding a run is named by: at its first violating tick, the deepest fixture breach (or,
+    with none there, the largest other violation). The campaign names a breach class by it
+    (qpsafe.fuzz.machine) and ``qpsafe replay`` and the fuzz table describe it (:func:`describe`)."""
+    if not violations:
+        return None
+    first = violations[0].tick
+    return max((v for v in violations if v.tick == first),
+               key=lambda x: (x.kind in ("keepout", "workspace"), x.amount))
+
+
+def describe(v: Violation) -> str:
+    """One line for a finding, the same in the fuzz table and in ``qpsafe replay``."""
+    amount = f"{1000 * v.amount:.2f} mm" if v.kind in ("keepout", "workspace") else f"{v.amount:.3g}"
+    who = f"{v.point} in {v.what}" if v.point else v.what
+    return f"{v.key}: {who} by {amount} at tick {v.tick} ({v.mode} mode)"
+
+
+def violation_from_json(d: dict) -> Violation:
+    """A Violation from its to_json() form (a report's or a case's "breach")."""
+    return Violation(kind=d["kind"], what=d["what"], point=d["point"], amount=float(d["amount"]), tick=int(d["tick"]),
+                     t=float(d["t"]), tau=float(d["tau"]), mode=d["mode"], mechanism=d.get("mechanism", ""),
+                     detail=d.get("detail", {}))
 
 
 @dataclass(frozen=True)
@@ -34,10 +60,12 @@ class Outcome:
 def run_case(case: Case, stop_at_first: bool = False) -> Outcome:
     """Run every segment of ``case``; collect violations (all of them, or up to the first one)."""
     plant = make_plant(case)
+    if plant.q.shape != (plant.arm.nq,):
+        raise ConfigError(f"case: q0 has {plant.q.size} values, the arm {plant.arm.nq} joints")
     checker = Checker(plant.cfg, plant.arm)
     start = checker.start_violations(plant.q)
     if start:
-        raise ValueError(f"the case's start pose is not valid: {', '.join(start)}")
+        raise ConfigError(f"the case's start pose is not valid: {', '.join(start)}")
     ep = plant.arm.named["endpoint"]
     ps = [plant.arm.position(plant.q, "endpoint")]
     ts, modes, found = [0.0], [], []
