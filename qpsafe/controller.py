@@ -31,6 +31,7 @@ from .laws.qp import ControlPoint
 from .laws.resolved_rate import joint_velocity
 from .limits import scale_to_velocity_limits, stop_at_position_limits
 from .qpmode import QPMode
+from .sensing import qp_params_with_sensing   # [sensing] raises the QP margin (issue 11)
 
 log = logging.getLogger("qpsafe")
 
@@ -107,7 +108,7 @@ class SafetyController:
         self._qp_no = (np.zeros(self.planes.count, bool), np.zeros(self.arm.nq, bool))
         for a in self._qp_no:
             a.setflags(write=False)
-        self.qp = QPMode(self.arm, cfg.qp, points, self.damping, self.vmax, cfg.workspace.lo,
+        self.qp = QPMode(self.arm, qp_params_with_sensing(cfg, self.arm, points), points, self.damping, self.vmax, cfg.workspace.lo,
                          cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts])
         self._mode = ""
         self.mode = mode or cfg.controller.mode

@@ -111,3 +111,19 @@ def setup_sections(path: Path | str, raw: dict) -> SensingConfig | None:
         parse_sim(top.sub("sim"))
         parse_sensors(top.sub("sensors"))
     return parse_sensing(raw.get("sensing"), path)
+
+
+def qp_params_with_sensing(cfg, arm, points) -> object:
+    """``cfg.qp`` with its margin raised by β of the lemma for QP mode's control points (``cfg.qp``
+    itself without a ``[sensing]`` section). ConfigError when margin + β + a radius leaves the
+    monitor's proven range (≤ 1 m)."""
+    from dataclasses import replace
+
+    if cfg.sensing is None:
+        return cfg.qp
+    beta = sensing_margin(arm, [c.frame_id for c in points], for_arm(cfg.sensing, arm.nq, cfg.path))
+    worst = cfg.qp.margin + beta + max((c.radius for c in points), default=0.0)
+    if worst > 1.0:
+        raise ConfigError(f"{cfg.path}: sensing: the sensing margin {beta:.3f} m makes margin + radius "
+                          f"{worst:.3f} m, beyond the monitor's proven 1 m")
+    return replace(cfg.qp, margin=cfg.qp.margin + beta)

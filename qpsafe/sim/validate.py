@@ -55,7 +55,8 @@ class RunResult:
     points: list[GuardedPoint]
     stopped: np.ndarray           # (T,) the zero command
     faults: list[str]
-    wall: float                   # s
+    wall: float                   # s, wall clock
+    cpu: float = float("nan")     # s, this process's CPU time (the wall clock counts other load too)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -117,7 +118,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     t_tr.append(np.array([0.0]))
     p_tr.append(last[None])
     endpoint = arm.named["endpoint"]
-    wall = time.perf_counter()
+    wall, cpu = time.perf_counter(), time.process_time()
     for k in range(steps):
         t = k * dt
         q_hat = plant.percepts()
@@ -142,9 +143,9 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
             last = pts[-1]
         if progress is not None:
             progress(k + 1, steps)
-    wall = time.perf_counter() - wall
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     res = RunResult(series or Path(commands.source).stem, dt, np.arange(steps) * dt, p_perc, p_tick,
-                    np.concatenate(t_tr), np.concatenate(p_tr), points, stopped, faults, wall)
+                    np.concatenate(t_tr), np.concatenate(p_tr), points, stopped, faults, wall, cpu)
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -170,13 +171,11 @@ def speed_zones(cfg: Config, p: np.ndarray, dt: float) -> dict[str, dict[str, fl
 
 
 def summarize_run(cfg: Config, r: RunResult) -> dict:
-    """The run's entry of summary.json (docs/validation.md)."""
+    """The run's entry of summary.json, exactly the issue's keys (docs/validation.md)."""
     ct = point_clearances(cfg, r.p_truth, r.points)
     cp = point_clearances(cfg, r.p_percept, r.points)
     tb = np.min(np.stack(list(ct.values())), axis=0) < 0
     pb = np.min(np.stack(list(cp.values())), axis=0) < 0
-    err = r.endpoint_error
-    e = np.linalg.norm(err, axis=1)
     return {
         "series": r.series,
         "ticks": int(len(r.t)),
@@ -184,12 +183,21 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
         "percept_breaches": int(pb.sum()),
         "truth_min_clearance_m": {k: float(v.min()) for k, v in ct.items()},
         "percept_min_clearance_m": {k: float(v.min()) for k, v in cp.items()},
-        "endpoint_error_m": _stats(e),
-        "endpoint_error_axis_max_m": {a: float(np.abs(err[:, i]).max()) for i, a in enumerate("xyz")},
+        "endpoint_error_m": _stats(np.linalg.norm(r.endpoint_error, axis=1)),
         "speed_m_s": speed_zones(cfg, r.p_percept[:, 0], r.dt),
+    }
+
+
+def run_details(r: RunResult) -> dict:
+    """What the terminal table and the report add to summary.json: per-axis error, guarded points,
+    zero-command ticks, speed against real time."""
+    err = r.endpoint_error
+    return {
+        "endpoint_error_axis_max_m": {a: float(np.abs(err[:, i]).max()) for i, a in enumerate("xyz")},
         "guarded_points": [p.name for p in r.points],
         "zero_command_ticks": int(r.stopped.sum()),
-        "real_time_factor": float(r.t[-1] / r.wall) if r.wall > 0 else None,
+        "real_time_factor": float(r.t[-1] / r.wall) if r.wall > 0 else float("nan"),
+        "real_time_factor_cpu": float(r.t[-1] / r.cpu) if r.cpu > 0 else float("nan"),
     }
 
 
