@@ -177,7 +177,7 @@ def _replay(args: argparse.Namespace) -> int:
 
     from ..report import is_run_log
     from .case import Case
-    from .replay import describe, draw_case, finding, run_case
+    from .replay import check_case, describe, draw_case, finding, run_case
 
     console = Console(width=140)
     path = Path(args.case)
@@ -204,6 +204,11 @@ def _replay(args: argparse.Namespace) -> int:
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from None
         pngs = [output_file(Path(args.out) if args.out else Path("out") / f"replay-{path.stem}.png", "--out")]
+    for name, case in cases:                          # every case's set-up and start, before any run
+        try:
+            check_case(case)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {name}: {exc}") from None
     status = 0
     for (name, case), png in zip(cases, pngs):
         out = run_case(case)

@@ -57,11 +57,19 @@ class Outcome:
         return np.append(v, v[-1] if len(v) else 0.0)
 
 
+def check_case(case: Case) -> None:
+    """What a case needs of its set-up, checked before it runs (ConfigError): q0 has one angle per joint."""
+    from .plant import cached_arm
+
+    arm = cached_arm(case.build_config())
+    if len(case.q0) != arm.nq:
+        raise ConfigError(f"q0 has {len(case.q0)} values, the arm {arm.nq} joints")
+
+
 def run_case(case: Case, stop_at_first: bool = False) -> Outcome:
     """Run every segment of ``case``; collect violations (all of them, or up to the first one)."""
+    check_case(case)
     plant = make_plant(case)
-    if plant.q.shape != (plant.arm.nq,):
-        raise ConfigError(f"case: q0 has {plant.q.size} values, the arm {plant.arm.nq} joints")
     checker = Checker(plant.cfg, plant.arm)
     start = checker.start_violations(plant.q)
     if start:
