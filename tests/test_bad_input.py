@@ -102,3 +102,11 @@ def test_bad_input_is_one_line_on_stderr_and_exit_2(tmp_path, capsys, name):
     assert "Traceback" not in err and err.count("\n") == 1 and err.strip(), err
     assert not (tmp_path / "o" / "log.csv").exists()          # before any work
     assert "ticks" not in out                                  # no run summary, no campaign line
+
+
+@pytest.mark.parametrize("kw", [dict(ticks=0), dict(ticks=-5), dict(ticks=2.5), dict(seed=-1)])
+def test_run_bench_refuses_bad_counts_in_the_api(seated, kw):
+    from qpsafe.bench import run_bench
+
+    with pytest.raises(ValueError, match="ticks|seed"):
+        run_bench(seated, **kw)
