@@ -138,7 +138,7 @@ Proof.
   unfold max_terms, g_abs_max, qdot_abs_max, d_abs_max, m_min, m_max, gamma_min, gamma_max,
     dt_min, dt_max, dt_min_log2, dt_max_log2 in *.
   replace (bpow radix2 (-3)) with (/ 8) in Hdt by (simpl; lra).
-  pose proof (bpow_gt_0 radix2 (-10)).
+  pose proof (bpow_gt_0 radix2 (-12)).
   assert (He : 0 < Constants.eps <= 1).
   { unfold Constants.eps, eps_log2. split; [apply bpow_gt_0|].
     replace 1 with (bpow radix2 0) by reflexivity. apply bpow_le. lia. }

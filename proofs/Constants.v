@@ -18,7 +18,7 @@ Definition g_abs_max : R := 2.
 (** |qdot_i| <= qdot_abs_max (rad/s). *)
 Definition qdot_abs_max : R := 4.
 (** dt in [2^dt_min_log2, 2^dt_max_log2] (s). *)
-Definition dt_min_log2 : Z := -10.
+Definition dt_min_log2 : Z := -12.
 Definition dt_max_log2 : Z := -3.
 (** |d| <= d_abs_max (m). *)
 Definition d_abs_max : R := 4.

@@ -183,7 +183,7 @@ Proof.
     dt_min, dt_max, dt_min_log2, dt_max_log2 in *.
   apply (monitor_row_sound g q dt d m gamma eps Hn Hg Hq); try assumption; try lra.
   - replace (bpow radix2 (-3)) with (/ 8) in Hdt by (simpl; lra).
-    pose proof (bpow_gt_0 radix2 (-10)). lra.
+    pose proof (bpow_gt_0 radix2 (-12)). lra.
   - unfold eps, eps_log2. split.
     + apply bpow_le. lia.
     + replace 1 with (bpow radix2 0) by reflexivity. apply bpow_le. lia.

@@ -78,6 +78,61 @@ Qed.
 
 End Sampled.
 
+(** ** The paired rule the code checks (qpsafe.qpmode.QPMode._clear)
+
+    On each piece [j/N, (j+1)/N] the code accepts when f (j/N) + f ((j+1)/N) >= D/N.  For tau in
+    the piece, f tau >= f a - D (tau - a) and f tau >= f b - D (b - tau); adding them,
+    2 f tau >= f a + f b - D (b - a) = f a + f b - D/N >= 0.  Weaker than [samples_clear] on each
+    sample (a point leaving a face at the piece's start needs only f b >= D/N - f a), and the same
+    conclusion: the whole path is clear. *)
+Section Paired.
+
+Variables (f : R -> R) (D : R) (N : nat).
+Hypothesis D_nonneg : 0 <= D.
+Hypothesis N_pos : (0 < N)%nat.
+Hypothesis path_lipschitz :
+  forall s t, 0 <= s <= 1 -> 0 <= t <= 1 -> Rabs (f s - f t) <= D * Rabs (s - t).
+(** What the code checks: each piece's two end samples add up to at least D/N. *)
+Hypothesis pieces_clear :
+  forall j, (j < N)%nat -> D / INR N <= f (INR j / INR N) + f (INR (S j) / INR N).
+
+Theorem paired_samples_clear (t : R) : 0 <= t <= 1 -> 0 <= f t.
+Proof.
+  intros Ht.
+  assert (Hn : 0 < INR N) by (apply lt_0_INR; exact N_pos).
+  destruct N as [|n] eqn:EN; [lia|].
+  destruct (unit_cover n (t * INR (S n))) as (j & Hj & Hx).
+  { split; [nra|]. nra. }
+  set (nn := INR (S n)) in *.
+  assert (Hjn : INR j + 1 <= nn) by (unfold nn; rewrite <- S_INR; apply le_INR; lia).
+  assert (Hj0 : 0 <= INR j) by apply pos_INR.
+  assert (Hinv : 0 < / nn) by (apply Rinv_0_lt_compat; lra).
+  assert (Ha : 0 <= INR j / nn <= 1).
+  { split; [apply Rmult_le_pos; lra|].
+    apply Rmult_le_reg_r with nn; [lra|]. unfold Rdiv. rewrite Rmult_assoc, Rinv_l; lra. }
+  assert (Hb : 0 <= INR (S j) / nn <= 1).
+  { rewrite S_INR. split; [apply Rmult_le_pos; lra|].
+    apply Rmult_le_reg_r with nn; [lra|]. unfold Rdiv. rewrite Rmult_assoc, Rinv_l; lra. }
+  (* t lies in the piece: a <= t <= b *)
+  assert (Hta : INR j / nn <= t).
+  { apply Rmult_le_reg_r with nn; [lra|]. unfold Rdiv. rewrite Rmult_assoc, Rinv_l; lra. }
+  assert (Htb : t <= INR (S j) / nn).
+  { rewrite S_INR. apply Rmult_le_reg_r with nn; [lra|]. unfold Rdiv. rewrite Rmult_assoc, Rinv_l; lra. }
+  pose proof (path_lipschitz t (INR j / nn) Ht Ha) as La.
+  pose proof (path_lipschitz t (INR (S j) / nn) Ht Hb) as Lb.
+  rewrite (Rabs_right (t - INR j / nn)) in La by lra.
+  rewrite (Rabs_left1 (t - INR (S j) / nn)) in Lb by lra.
+  apply abs_le_inv' in La. apply abs_le_inv' in Lb.
+  pose proof (pieces_clear j ltac:(lia)) as P.
+  assert (Hw : INR (S j) / nn - INR j / nn = / nn) by (rewrite S_INR; field; lra).
+  assert (HD : D / nn = D * / nn) by reflexivity.
+  assert (E : D * (t - INR j / nn) + D * - (t - INR (S j) / nn) = D * / nn).
+  { rewrite <- Hw. ring. }
+  lra.
+Qed.
+
+End Paired.
+
 (** ** The clearances are 1-Lipschitz in the point (max-norm, hence also Euclidean)
 
     qpsafe.monitor.barriers: a keep-out box's clearance is the max over its faces of the outside

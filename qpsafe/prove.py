@@ -71,6 +71,8 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Fallback", "fallback_passes_every_row", "safe state => the fallback's command passes every row (binary64)"),
     Theorem("Sampling", "sampled_path_clear",
             "nonlinear check: clearance >= D/(2N) at tau = j/N, j = 0..N, D-Lipschitz path => clear for all tau in [0, 1]"),
+    Theorem("Sampling", "paired_samples_clear",
+            "nonlinear check as coded: f(j/N) + f((j+1)/N) >= D/N on every piece, D-Lipschitz path => clear for all tau"),
     Theorem("Sampling", "clearance_lipschitz", "a box's clearance (max / min over its faces) is 1-Lipschitz in the point (max-norm)"),
     Theorem("Sampling", "path_clearance_lipschitz", "so a path bound |p(s) - p(t)| <= D |s - t| makes the clearance D-Lipschitz"),
     Theorem("Safety", "monitored_invariant",

@@ -31,8 +31,9 @@ log = logging.getLogger("qpsafe")
 
 BISECTIONS = 10       # nonlinear fallback: bisection steps on s (s to 0.1 % of its bound)
 UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
-PATH_PIECES = 16      # the nonlinear check samples the tick's path in at most this many pieces
+PATH_PIECES = 64      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
+RECOVERY_HALVINGS = 40  # recovery: s = 1, 1/2, ..., 2^-39 for each candidate
 
 
 def reach_weights(arm: Arm, frame_ids: list[int]) -> np.ndarray:
@@ -78,6 +79,7 @@ class QPOutcome:
     iterations: int
     min_slack: float        # min over rows of γ(d − m) − g·q̇·dt (face rows, m) and joint rows (rad)
     p_end: np.ndarray       # endpoint position at q
+    solve_seconds: float = 0.0  # the solver's wall time: a measurement for logs, never a decision
 
 
 class QPMode:
@@ -158,46 +160,53 @@ class QPMode:
         """The nonlinear check over the whole tick, q + τ·x·dt for τ ∈ [0, 1] (not only τ = 1).
 
         Every control point moves at most D = dt · Σ_i w_i |x_i| along its path during the tick
-        (|∂p/∂q_i| ≤ w_i, :func:`reach_weights`), and each clearance is 1-Lipschitz in the point.
-        With N equal pieces, a point between two samples is within D/(2N) of one of them, so the
-        whole path is clear if every clearance is ≥ D/(2N) at τ = 0 (c0) and at τ = j/N, j = 1..N.
-        N = 1, 2, 4, ..., 16 is tried; far from every fixture N = 1 (one FK) settles it. A pair
-        already breached now (c0 < 0, recovery only) must instead not be worse at τ = 1. Recovery
-        passes c0 = Clearances.euclid (the true ball-to-box clearance) and samples with it too.
+        (|∂p/∂q_i| ≤ w_i, :func:`reach_weights`), and each clearance is 1-Lipschitz in the point,
+        so along the path it is D-Lipschitz in τ. With N equal pieces, a clearance f is ≥ 0 on the
+        piece [a, b] if f(a) + f(b) ≥ D/N (proofs/Sampling.v ``paired_samples_clear``: f(τ) ≥
+        f(a) − D(τ − a) and f(τ) ≥ f(b) − D(b − τ); add them). N = 1, 2, 4, ..., PATH_PIECES is
+        tried; far from every fixture N = 1 (one FK) settles it. A pair already breached now
+        (c0 < 0, recovery only) must instead not be worse at τ = 1. Recovery passes c0 =
+        Clearances.euclid (the true ball-to-box clearance) and samples with it too.
         c0 = None stands for a safe state: every clearance is then ≥ qp.margin (each is a row's
         d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius), and the
         tick's least clearance is ``_low_now`` (min over the face rows of d − radius, the same floats
-        as Clearances.of(P).min(); a clamped d only lowers it). If it is ≥ D the whole path is clear
-        with no FK at all: a point of the path is within τ·D ≤ D of its start, and every clearance
-        is 1-Lipschitz in the point (proofs/Sampling.v), so each stays ≥ low − D ≥ 0.
+        as Clearances.of(P).min(); a clamped d only lowers it), a lower bound of every pair's f(0).
+        If it is ≥ D the whole path is clear with no FK at all: a point of the path is within
+        τ·D ≤ D of its start, so each clearance stays ≥ low − D ≥ 0 (proofs/Sampling.v).
         """
         D = dt * float(self.reach_w @ np.abs(x))
         measure = self.clear_map.of if c0 is None else self.clear_map.euclid   # recovery: true clearance
         if c0 is None:
             if self._low_now >= D:         # also False on NaN
                 return True
-            healthy, ok0, low = True, None, self._low_now
+            if not D < np.inf:
+                return False
+            healthy, ok0, start = True, None, self._low_now
         else:
+            if not D < np.inf:
+                return False
             ok0 = c0 >= 0.0
             healthy = bool(ok0.all())
-            low = float(c0[ok0].min(initial=np.inf))
+            start = c0 if healthy else c0[ok0]
         samples: dict[int, np.ndarray] = {}
         N = 1
         while N <= PATH_PIECES:
-            half = D / (2 * N)
-            if low >= half:
-                good = True
-                for j in range(N, 0, -1):
-                    key = j * (PATH_PIECES // N)
-                    c = samples.get(key)
-                    if c is None:
-                        c = samples[key] = measure(self.positions(q + x * (dt * j / N)))
-                    clear = c.min(initial=np.inf) >= half if healthy else (c[ok0] >= half).all()
-                    if not clear:
-                        good = False
-                        break
-                if good:
-                    return healthy or bool((samples[PATH_PIECES][~ok0] >= c0[~ok0]).all())
+            piece = D / N
+            good = True
+            prev = None
+            # pieces from the end (the sample most likely to fail) back to τ = 0
+            for j in range(N, 0, -1):
+                key = j * (PATH_PIECES // N)
+                c = samples.get(key)
+                if c is None:
+                    c = samples[key] = measure(self.positions(q + x * (dt * j / N)))
+                cj = c if healthy else c[ok0]
+                if prev is not None and not bool((cj + prev >= piece).all()):
+                    good = False
+                    break
+                prev = cj
+            if good and bool((start + prev >= piece).all()):
+                return healthy or bool((samples[PATH_PIECES][~ok0] >= c0[~ok0]).all())
             N *= 2
         return False
 
@@ -253,9 +262,12 @@ class QPMode:
             # this tick's least true clearance, min over the face rows of d − radius (clamped d:
             # never larger); the same floats as Clearances.of(P).min() (see _clear)
             self._low_now = float((D[:R] - self._radius).min()) if R else np.inf
-            return self._safe_path(q, x, finite, res, h, hm, dtr, p_end, P)
-        zero_ok = hm >= 0.0                             # qpsafe.monitor.zero_accepted, per row
-        return self._recovery(q, x, finite, res, zero_ok, h, P, dt, dtr, p_end)
+            out = self._safe_path(q, x, finite, res, h, hm, dtr, p_end, P)
+        else:
+            zero_ok = hm >= 0.0                         # qpsafe.monitor.zero_accepted, per row
+            out = self._recovery(q, x, finite, res, zero_ok, h, hm, P, dt, dtr, p_end)
+        out.solve_seconds = res.seconds
+        return out
 
     def _tick_static_ok(self, d_ok: bool, dtr: float, gamma: float) -> bool:
         """= static_in_range(G, d_face, m, d_up, d_down, m_j, dtr, γ) of this tick, with the margins'
@@ -309,10 +321,8 @@ class QPMode:
     def _safe_path(self, q, x, finite, res, h, hm, dt, p_end, P) -> QPOutcome:
         c0 = None            # safe state: every clearance ≥ qp.margin (see _clear)
         why = None
-        if not res.ok:
+        if not res.ok:                  # (iteration caps bound the work: no wall-clock decision)
             why = f"solver: {res.status}"
-        elif res.seconds > self.p.time_budget:
-            why = f"solver took {res.seconds * 1e6:.0f} µs > budget {self.p.time_budget * 1e6:.0f} µs"
         if not finite:
             # no usable answer: fall back on the unconstrained eq. 9 command, scaled to the rows
             x = np.linalg.solve(self.H, -self.g)
@@ -370,14 +380,29 @@ class QPMode:
             s *= 0.5
         return 0.0
 
-    # -- unsafe state: move away only ------------------------------------------------------------------
-    def _recovery(self, q, x, finite, res, zero_ok, h, P, dt_true, dt, p_end) -> QPOutcome:
-        """Inside a margin or region: the first candidate the recovery monitor accepts (module doc).
+    # -- unsafe state: the proven row, else move away only ---------------------------------------
+    def _recovery(self, q, x, finite, res, zero_ok, h, hm, P, dt_true, dt, p_end) -> QPOutcome:
+        """Inside a margin or region (some row rejects q̇ = 0).
+
+        1. The barrier QP's answer under the proven rows with the true d (row_holds does not need
+           γ(d − m) ≥ 0: inside a margin the row asks to move away by γ(m − d) this tick, the
+           barrier's own decrease) and the nonlinear check → path "qp" when no guarded point is
+           inside a region and no joint outside its range (a point on or just inside its margin is
+           not an alarm), else "recovery" with why naming the region.
+        2. Otherwise the recovery monitor: every healthy row holds, every violated row strictly
+           moves away (row_holds with d = m: g·q̇·dt ≤ −eps), and the nonlinear check on the true
+           clearances (none breached, or if already breached, not worse). Candidates: the barrier
+           QP's answer, the QP that only asks every violated row to move away, and the least-norm
+           push that moves every violated row away at once; each is tried at s = 1, 1/2, 1/4, ...
+           (the violated rows stay away-moving at every s; healthy rows and the path check only get
+           easier as s shrinks), and the first accepted at s = 1, else the largest s, is taken.
+           None → "stop".
 
         dt_true is the tick's own dt, dt the rows' (max(dt_true, dt_min)). Raising dt and clamping d
         up to −d_abs_max keep an accepted row sound only when γ(d − m) ≥ 0 or Σ g q̇ ≥ 0
-        (proofs/Monitor.v row_exact_dt_mono, row_exact_d_mono), which recovery does not give: it
-        refuses such a tick (stop, the zero command) rather than check a row it cannot certify.
+        (proofs/Monitor.v row_exact_dt_mono, row_exact_d_mono), which an unsafe state does not give:
+        such a tick stops (the zero command) rather than check a row it cannot certify. With the
+        accepted rates (8 Hz – 4096 Hz) dt is never raised.
         """
         n, R = self.n, self.R
         if dt_true < CONSTANTS.dt_min or self._deep:
@@ -387,28 +412,63 @@ class QPMode:
             log.warning("qpsafe: %s: zero command", why)
             return QPOutcome(np.zeros(n), "stop", why + ": recovery refused, zero command", 0.0, res.status, 0,
                              self._slack(h, np.zeros(n), dt), p_end)
-        trows = self._trows()
+        c0 = self.clear_map.euclid(P)   # the true clearances: see Clearances.euclid
+        D = self.D
+        inside = bool((c0 < 0.0).any()) or bool((D[R:] < 0.0).any())
         ok_face, ok_up, ok_down = zero_ok[:R], zero_ok[R:R + n], zero_ok[R + n:]
         bad = [self.rows.labels[i] for i in np.flatnonzero(~ok_face)]
         bad += [f"joint {i + 1} upper" for i in np.flatnonzero(~ok_up)]
         bad += [f"joint {i + 1} lower" for i in np.flatnonzero(~ok_down)]
-        why = "inside a margin or region: " + ", ".join(bad[:4]) + (" ..." if len(bad) > 4 else "")
-        # the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly away)
-        rec = TickRows(trows.G, [trows.m[r] if not ok_face[r] else trows.d[r] for r in range(R)],
-                       trows.m, [trows.m_joint if not ok_up[i] else trows.d_up[i] for i in range(n)],
-                       [trows.m_joint if not ok_down[i] else trows.d_down[i] for i in range(n)],
-                       trows.m_joint, trows.vmax, trows.dt, trows.gamma, trows.static_ok, trows.n)
-        c0 = self.clear_map.euclid(P)   # the true clearances: see Clearances.euclid
+        where = ", ".join(bad[:4]) + (" ..." if len(bad) > 4 else "")
+        why = ("inside a region: " if inside else "inside a margin: ") + where
+        # 1: the proven rows with the true d (the barrier's decrease inside the margin)
+        if finite and res.ok and self._accepts(x, dt, hm) and self._clear(q, x, dt, c0):
+            slack = float((h - self.check.L).min())
+            if inside:
+                return QPOutcome(x.copy(), "recovery", why + "; barrier QP (proven rows)", 1.0, res.status,
+                                 res.iterations, slack, p_end)
+            return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations, slack, p_end)
+        # 2: the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly
+        # away): γ·(m − m) − eps = −eps exactly, so RowCheck decides them as row_holds does
+        hm_rec = hm.copy()
+        hm_rec[~zero_ok] = -CONSTANTS.eps
 
-        def accept(v: np.ndarray) -> bool:
-            if not np.isfinite(v).all() or first_failing_row(rec, v.tolist()) is not None:
-                return False
-            return self._clear(q, v, dt, c0)
+        def largest(v: np.ndarray) -> float:
+            """The largest s of 1, 1/2, ..., 2^-(RECOVERY_HALVINGS − 1) whose s·v passes, else 0."""
+            if not np.isfinite(v).all():
+                return 0.0
+            s = 1.0
+            for _ in range(RECOVERY_HALVINGS):
+                vs = v * s
+                if self._accepts(vs, dt, hm_rec) and self._clear(q, vs, dt, c0):
+                    return s
+                s *= 0.5
+            return 0.0
 
-        if finite and res.ok and accept(x):
-            return QPOutcome(x.copy(), "recovery", why + "; barrier QP", 1.0, res.status, res.iterations,
-                             self._slack(h, x, dt), p_end)
-        # 2: the QP that only asks every violated row to move away (rhs −δ/dt)
+        best: tuple[float, np.ndarray, str, SolveResult] | None = None
+        for name, v, r in self._recovery_candidates(x, finite, res, zero_ok, dt):
+            s = largest(v)
+            if s > 0.0 and (best is None or s > best[0]):
+                best = (s, v, name, r)
+                if s == 1.0:
+                    break
+        if best is not None:
+            s, v, name, r = best
+            qdot = v * s
+            log.info("qpsafe: recovery (%s, s = %.3g): %s", name, s, why)
+            return QPOutcome(qdot, "recovery", f"{why}; {name}", s, r.status, r.iterations,
+                             self._slack(h, qdot, dt), p_end)
+        log.warning("qpsafe: %s; no recovery command passed the monitor: zero command", why)
+        return QPOutcome(np.zeros(n), "stop", why + "; no recovery command passed the monitor", 0.0,
+                         res.status, 0, self._slack(h, np.zeros(n), dt), p_end)
+
+    def _recovery_candidates(self, x, finite, res, zero_ok, dt):
+        """Recovery's candidate commands in order of preference: (name, q̇, solver result)."""
+        n, R = self.n, self.R
+        if finite and res.ok:
+            yield "barrier QP", x, res
+        ok_face, ok_up, ok_down = zero_ok[:R], zero_ok[R:R + n], zero_ok[R + n:]
+        # the QP that only asks every violated row to move away (rhs −δ/dt)
         u2 = self.u.copy()
         u2[~ok_face] = -TIGHTEN / dt
         ub2, lb2 = self.ub.copy(), self.lb.copy()
@@ -416,30 +476,16 @@ class QPMode:
         lb2[~ok_down] = np.minimum(TIGHTEN / dt, ub2[~ok_down])
         res2 = self.solver.solve(self.H, self.g, self.rows.G, u2, lb2, ub2)
         x2 = np.asarray(res2.x, float)
-        if res2.ok and accept(x2):
-            return QPOutcome(x2.copy(), "recovery", why + "; move-away QP", 1.0, res2.status, res2.iterations,
-                             self._slack(h, x2, dt), p_end)
-        # 3: push along the violated rows' normals, at most the velocity limit, scaled down by halves
-        G = self.rows.G
-        push = np.zeros(n)
-        for r in np.flatnonzero(~ok_face):
-            gg = float(G[r] @ G[r])
-            if gg > 1e-12:
-                push -= G[r] * ((-h[r]) / dt + 1e-3) / gg
-        push[~ok_up] -= self.vmax[~ok_up]
-        push[~ok_down] += self.vmax[~ok_down]
-        peak = float(np.max(np.abs(push) / self.vmax)) if np.any(push) else 0.0
-        if peak > 1.0:
-            push /= peak
-        s = 1.0
-        for _ in range(24):
-            if accept(push * s):
-                return QPOutcome(push * s, "recovery", why + "; push away", s, res2.status, 0,
-                                 self._slack(h, push * s, dt), p_end)
-            s *= 0.5
-        log.warning("qpsafe: %s; no recovery command passed the monitor: zero command", why)
-        return QPOutcome(np.zeros(n), "stop", why + "; no recovery command passed the monitor", 0.0,
-                         res2.status, 0, self._slack(h, np.zeros(n), dt), p_end)
+        if res2.ok:
+            yield "move-away QP", x2, res2
+        # the least-norm q̇ that moves every violated row away at the same rate (A q̇ = −1, A the
+        # violated rows' g: face rows, +e_i above a joint's range, −e_i below), at the velocity limit
+        A = np.concatenate((self.rows.G[~ok_face], np.eye(n)[~ok_up], -np.eye(n)[~ok_down]))
+        if len(A):
+            push = np.linalg.lstsq(A, -np.ones(len(A)), rcond=None)[0]
+            peak = float(np.max(np.abs(push) / self.vmax))
+            if peak > 0.0 and np.isfinite(peak):
+                yield "push away", push / peak, res2
 
     # -- bookkeeping -----------------------------------------------------------------------------------
     def _slack(self, h: np.ndarray, x: np.ndarray, dt: float) -> float:

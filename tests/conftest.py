@@ -77,8 +77,9 @@ def pytest_terminal_summary(terminalreporter):
 
 
 def unhurried(cfg):
-    """The set-up with a 10 s solver time budget: for tests that count which path ran, so that a
-    loaded machine's slow solve is not relabelled "fallback" (the 2 ms budget is wall-clock)."""
+    """The set-up with a 10 s solver time budget. Since the budget became a measurement only (QP
+    ticks are pure functions of state, input and set-up), this changes no answer; kept so that
+    tests which count paths state that they do not depend on the machine's load."""
     import dataclasses
 
     return dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, time_budget=10.0))

@@ -198,8 +198,12 @@ def test_an_exhausted_bisection_budget_is_reported_as_unproven(monkeypatch):
     import qpsafe.fuzz.invariants as inv
 
     monkeypatch.setattr(inv, "MAX_BISECTIONS", 0)
+    # the paper-mode false alarms: their paths depend on the published law alone (the QP one's
+    # graze belonged to an earlier QP recovery, which now takes another path)
     for path in FALSE_ALARMS:
         case = Case.load(path)
+        if case.mode != "paper":
+            continue
         b = case.breach
         found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.what == b["what"]]
         assert found and all(v.key.endswith("between-ticks/unproven") and v.detail["unproven"]

@@ -101,7 +101,7 @@ def test_dt_rule():
 def test_raising_dt_is_unsound_for_a_row_inside_its_margin():
     """Why recovery refuses dt < dt_min (proofs/Monitor.v row_exact_dt_mono needs S ≥ 0 or
     γ(d − m) ≥ 0): moving away (S < 0) inside the margin, the row passes at dt_min, not at dt."""
-    g, qd, d, m, gamma, dt = [1.0], [-1.0], 0.0, 0.0007, 1.0, 0.0005
+    g, qd, d, m, gamma, dt = [1.0], [-1.0], 0.0, C.dt_min / 2, 1.0, C.dt_min / 4
     assert row_holds(g, qd, C.dt_min, d, m, gamma)          # checked at the raised dt: accepted
     assert not (g[0] * qd[0]) * dt <= gamma * (d - m)       # the exact row at the true dt: broken
     # recovery's form of a violated row (d = m, right side 0) stays sound at the raised dt

@@ -27,7 +27,7 @@ def independent_check(ctl, q, qd, dt):
     cfg, arm, p = ctl.cfg, ctl.arm, ctl.cfg.qp
     assert np.all(np.isfinite(qd)) and qd.shape == (arm.nq,)
     assert np.all(np.abs(qd) <= ctl.vmax + 1e-12)
-    g, m0, dtr = p.gamma, p.margin, max(dt, 2.0 ** -10)
+    g, m0, dtr = p.gamma, p.margin, max(dt, C.dt_min)
     rows = []   # (lhs, rhs) with lhs = g·q̇·dt, rhs = γ(d − m)
     for cp in cfg.control_points:
         x = arm.position(q, cp.frame)
@@ -81,12 +81,33 @@ def independent_check(ctl, q, qd, dt):
         assert viol <= 0.0, viol
         assert ctl.last.path in ("qp", "fallback"), ctl.last.why
         qp_record.note("margin intrusion at q + q̇·dt (m)", intrusion)
+    elif ctl.last.path == "qp":
+        # inside a margin only (no region): the proven rows with the true d, i.e. every violated
+        # row moves away by at least γ(m − d) this tick (the barrier's own decrease)
+        assert inside_margin_only(ctl, q), ctl.last.why
+        assert np.all(lhs <= rhs + 1e-15), float(np.max(lhs - rhs))
     else:
         assert ctl.last.path in ("recovery", "stop"), ctl.last.path
         bad = rhs <= 1e-12
         assert np.all(lhs[bad] <= 0.0)             # violated rows: only away
         assert np.all(lhs[~bad] <= rhs[~bad] + 1e-15)
     return safe
+
+
+def inside_margin_only(ctl, q) -> bool:
+    """No guarded point inside a region (its true clearance ≥ 0) and every joint in its range."""
+    arm, cfg = ctl.arm, ctl.cfg
+    if not arm.within_limits(q):
+        return False
+    for cp in cfg.control_points:
+        x = arm.position(q, cp.frame)
+        # the true (Euclidean) ball-to-box clearance: at a box's edges and corners it exceeds the
+        # largest face distance
+        if any(np.linalg.norm(np.maximum(np.maximum(b.lo - x, x - b.hi), 0.0)) < cp.radius for b in cfg.keepouts):
+            return False
+        if cp.workspace and float(np.min(np.concatenate((cfg.workspace.hi - x, x - cfg.workspace.lo)))) < cp.radius:
+            return False
+    return True
 
 
 def workspace_states(ctl, rng, n):
@@ -177,7 +198,9 @@ def test_start_inside_a_box_recovers(write_config, arm):
         new = face_distance_max(arm.endpoint(q), box)
         if not safe:                                          # inside the box or its margin
             recovering += 1
-            assert ctl.last.path == "recovery", ctl.last.why
+            # inside the box: recovery; only inside its margin, the proven row may hold as is (qp)
+            assert ctl.last.path == "recovery" or (ctl.last.path == "qp" and inside_margin_only(ctl, q - qd * dt)), \
+                (ctl.last.path, ctl.last.why)
             assert new > depth                                # only away, every tick
         depth = new
     assert recovering > 5
@@ -264,12 +287,12 @@ def test_recovery_refuses_a_dt_below_dt_min(seated_qp):
     proofs/Monitor.v row_exact_dt_mono): the tick stops. The old code recovered at dt_min."""
     q = seated_qp.cfg.start_q.copy()
     q[3] = seated_qp.arm.q_max[3] + 0.01        # unsafe: a joint past its limit
-    qd = seated_qp.step(q, np.zeros(3), 0.0005)
+    qd = seated_qp.step(q, np.zeros(3), C.dt_min / 2)
     assert np.all(qd == 0) and seated_qp.last.path == "stop" and "dt_min" in seated_qp.last.why
     qd = seated_qp.step(q, np.zeros(3), C.dt_min)  # at dt_min itself recovery runs as before
     assert seated_qp.last.path == "recovery" and qd[3] < 0
     q = seated_qp.cfg.start_q.copy()             # a safe state below dt_min: checked at dt_min (sound)
-    seated_qp.step(q, np.array([0.05, 0.0, 0.0]), 0.0005)
+    seated_qp.step(q, np.array([0.05, 0.0, 0.0]), C.dt_min / 2)
     assert seated_qp.last.path in ("qp", "fallback")
 
 
@@ -329,10 +352,14 @@ def test_solver_failure_goes_to_the_fallback(seated_qp, monkeypatch):
     qd = ctl.step(q2, np.array([0.3, 0.0, 0.0]), 0.1)
     assert ctl.last.path == "fallback" and ctl.last.fallback_scale < 1
     independent_check(ctl, q2, qd, 0.1)
-    # over the time budget
-    monkeypatch.setattr(ctl.qp, "_solve", lambda *a: SolveResult(np.zeros(7), True, "PROXQP_SOLVED", 1, 1.0))
-    ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02)
-    assert ctl.last.path == "fallback" and "budget" in ctl.last.why
+    # a slow solve (1 s by the wall clock) is only measured: the answer is the same as a fast one's
+    # (a tick is a pure function of state, input and set-up; the work is bounded by iterations)
+    answers = []
+    for seconds in (1e-6, 1.0):
+        monkeypatch.setattr(ctl.qp, "_solve", lambda *a, t=seconds: SolveResult(np.zeros(7), True, "PROXQP_SOLVED", 1, t))
+        answers.append(ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02))
+        assert ctl.last.path == "qp" and ctl.last.why is None
+    assert np.array_equal(answers[0], answers[1])
 
 
 def test_elbow_and_wrist_points_are_guarded(write_config, arm):

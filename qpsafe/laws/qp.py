@@ -53,7 +53,7 @@ class QPParams:
     joint_margin: float = 0.0017453292519943296  # radians (0.1°) kept from the Table I limits
     solver: str = "proxsuite"     # "proxsuite" (persistent object) or a qpsolvers name
     max_iterations: int = 50      # ProxSuite's outer iterations (each ≤ INNER_ITERATIONS inner ones)
-    time_budget: float = 0.002    # seconds; a solve that takes longer goes to the fallback
+    time_budget: float = 0.002    # seconds; a longer solve is counted late (a measurement only)
     eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
     polish: bool = False          # refine ProxSuite's answer on its active set (exact, ~20-35 µs)
 
@@ -191,7 +191,6 @@ class ProxQP:
         self.polish = p.polish
         self._retry = (proxsuite.proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
                        proxsuite.proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE)
-        self._retry_before = 0.5 * p.time_budget     # a cold retry only with half the budget left
         self.qp = self._make()
         self._ready = False                          # init (not update) on the next solve
 
@@ -243,10 +242,11 @@ class ProxQP:
             else:
                 qp.solve()
             iters = int(qp.results.info.iter)
-            if qp.results.info.status in self._retry and time.perf_counter() - t0 < self._retry_before:
+            if qp.results.info.status in self._retry:
                 # A warm start from a far-away previous answer can end in a false "infeasible"
                 # (seen on independent random problems): retry once from scratch in the same tick
-                # (not after running out of iterations, nor without time left for it).
+                # (not after running out of iterations). The work is bounded by iteration counts
+                # alone (2 solves × max_iterations × INNER_ITERATIONS): no wall-clock decision.
                 self._cold_solve(qp)
                 iters += int(qp.results.info.iter)
         except Exception as exc:  # noqa: BLE001 — an untrusted solver: any failure is a fallback

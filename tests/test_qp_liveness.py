@@ -1,0 +1,180 @@
+"""QP mode is live at every accepted rate, recovery always makes progress, and a tick is a pure
+function of state, input and set-up (issue: QP mode liveness and hardening, items 1-3)."""
+
+import logging
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import qpsafe
+from qpsafe.monitor import CONSTANTS as C
+
+from .conftest import CONFIGS
+
+# the seated start 21 mm inside the torso (the issue's witness of the recovery deadlock)
+Q_IN_TORSO = np.array([0.9532459044465148, -0.38772115143411856, 1.2694730451536291, 2.3245235250842624,
+                       -0.5517072887115181, -0.15446683760028002, 0.5002879151317143])
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    logging.disable(logging.WARNING)
+    yield
+    logging.disable(logging.NOTSET)
+
+
+def box_clearance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Signed Euclidean distance of a point from a box: > 0 outside, < 0 inside (depth)."""
+    out = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    if out.any():
+        return float(np.linalg.norm(out))
+    return -float(np.min(np.concatenate((p - lo, hi - p))))
+
+
+def outward(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The unit normal of the box face nearest to p, pointing out of the box."""
+    e = np.concatenate((p - hi, lo - p))
+    k = int(np.argmax(e))
+    n = np.zeros(3)
+    n[k % 3] = 1.0 if k < 3 else -1.0
+    return n
+
+
+def drive(ctl, q, v_of_t, rate, seconds, until=None):
+    """Closed loop q ← q + q̇·dt; returns (q, paths, longest run of consecutive stop ticks, ticks)."""
+    dt = 1.0 / rate
+    paths: dict[str, int] = {}
+    run = longest = 0
+    k = 0
+    for k in range(int(round(seconds * rate))):
+        qd = ctl.step(q, v_of_t(k * dt), dt)
+        path = ctl.last.path
+        paths[path] = paths.get(path, 0) + 1
+        run = run + 1 if path == "stop" else 0
+        longest = max(longest, run)
+        q = q + qd * dt
+        if until is not None and until(q):
+            break
+    return q, paths, longest, k + 1
+
+
+def test_accepted_rate_range_is_the_proven_dt_range():
+    """8 Hz – 4096 Hz: dt ∈ [2^-12, 2^-3] s, the range of proofs/constants.toml (no dt is raised)."""
+    assert C.dt_min == 2.0 ** -12 and C.dt_max == 2.0 ** -3
+    assert 1.0 / 4000 >= C.dt_min and 1.0 / 8 <= C.dt_max
+
+
+@pytest.mark.parametrize("rate", [1100, 2000, 4000])
+def test_move_away_after_resting_on_a_margin_is_live(rate):
+    """Seated, 1 s toward the torso then 1 s away: no tick holds still (at 1.1–4 kHz every
+    move-away tick used to stop: recovery refused every dt below 2^-10 s)."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    torso = next(b for b in ctl.cfg.keepouts if b.name == "torso")
+    q0 = ctl.cfg.start_q.copy()
+    p0 = ctl.arm.endpoint(q0)
+    toward = np.array([torso.hi[0], p0[1], torso.hi[2]]) - p0
+    toward = 0.3 * toward / np.linalg.norm(toward)
+    q, paths, _, _ = drive(ctl, q0, lambda t: toward, rate, 1.0)
+    assert paths.get("stop", 0) == 0, paths
+    end_in = box_clearance(ctl.arm.endpoint(q), torso.lo, torso.hi)
+    assert end_in < 0.06                                # the arm is held at the torso's margins
+    q, paths, _, _ = drive(ctl, q, lambda t: -toward, rate, 1.0)
+    assert paths.get("stop", 0) == 0, paths
+    assert box_clearance(ctl.arm.endpoint(q), torso.lo, torso.hi) > end_in + 0.1
+
+
+@pytest.mark.parametrize("rate", [10, 50, 1000])
+def test_start_inside_the_torso_gets_out(rate):
+    """The issue's witness: 21 mm inside the torso, 0.1 m/s straight out (+z). It used to stop for
+    good 0.3 mm outside at 50 Hz (the path check could not certify any motion that close)."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    torso = next(b for b in ctl.cfg.keepouts if b.name == "torso")
+    assert box_clearance(ctl.arm.endpoint(Q_IN_TORSO), torso.lo, torso.hi) == pytest.approx(-0.021, abs=1e-3)
+    m = ctl.cfg.qp.margin
+    q, paths, longest, _ = drive(ctl, Q_IN_TORSO, lambda t: np.array([0.0, 0.0, 0.1]), rate, 4.0)
+    assert longest == 0, paths
+    assert box_clearance(ctl.arm.endpoint(q), torso.lo, torso.hi) >= m
+
+
+def test_on_the_margin_is_not_recovery():
+    """Pushing against a face, the QP parks the hand on its margin (a hair inside, from the
+    linearisation): those ticks keep the proven row and are labelled "qp", not "recovery"."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    q = ctl.cfg.start_q.copy()
+    ws = ctl.cfg.workspace
+    rate = 50
+    q, paths, longest, ticks = drive(ctl, q, lambda t: np.array([0.3, 0.0, 0.0]), rate, 4.0)
+    # it reached the +x workspace face's margin and stayed there
+    assert ws.hi[0] - ctl.arm.endpoint(q)[0] == pytest.approx(ctl.cfg.qp.margin, abs=1e-3)
+    assert longest == 0
+    assert paths.get("recovery", 0) <= 0.01 * ticks, paths
+    for why in (ctl.last.why or "",):
+        assert "region" not in why
+
+
+def test_ticks_do_not_depend_on_the_wall_clock(monkeypatch):
+    """The same drive twice, the second with a clock that jumps 1 s at every reading (as if the
+    machine were loaded beyond any budget): bit-identical commands and paths."""
+    import time as _time
+
+    def run():
+        ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+        q = ctl.cfg.start_q.copy()
+        out = []
+        for k in range(300):
+            v = np.array([0.3, -0.1, -0.2]) if k < 200 else np.array([-0.2, 0.0, 0.3])
+            qd = ctl.step(q, v, 0.02)
+            out.append((qd.tobytes(), ctl.last.path))
+            q = q + qd * 0.02
+        return out
+
+    calm = run()
+    real = _time.perf_counter
+    state = {"t": real()}
+
+    def jumpy():
+        state["t"] += 1.0
+        return state["t"]
+
+    monkeypatch.setattr(_time, "perf_counter", jumpy)
+    loaded = run()
+    assert sum(a != b for a, b in zip(calm, loaded)) == 0
+    assert {p for _, p in calm} >= {"qp"}
+
+
+def _start_in_band(ctl, rng, lo_depth, hi_depth):
+    """A random q with the endpoint inside a keep-out by up to lo_depth, or inside its margin,
+    the endpoint in the workspace, no other guarded point inside a region."""
+    arm, cfg = ctl.arm, ctl.cfg
+    m = cfg.qp.margin
+    for _ in range(200000):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        p = arm.endpoint(q)
+        if not cfg.workspace.contains(p):
+            continue
+        for box in cfg.keepouts:
+            c = box_clearance(p, box.lo, box.hi)
+            if -lo_depth <= c < hi_depth * m:
+                return q, box
+    raise AssertionError("no start found")
+
+
+@settings(max_examples=12, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(setup=st.sampled_from(["seated", "lying"]), rate=st.sampled_from([10, 50, 200, 1000, 4000]),
+       seed=st.integers(0, 2 ** 32 - 1))
+def test_commanded_away_gets_clear_by_the_margin(setup, rate, seed):
+    """From a start inside a keep-out (up to 3 cm) or its margin, the user commanding the hand
+    straight out of the nearest face at 0.1 m/s: clear by the margin within 4 s, never more than
+    a few consecutive stop ticks."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / f"{setup}.toml"), mode="qp")
+    rng = np.random.default_rng(seed)
+    q0, box = _start_in_band(ctl, rng, 0.03, 1.0)
+    v = 0.1 * outward(ctl.arm.endpoint(q0), box.lo, box.hi)
+    m = ctl.cfg.qp.margin
+    q, paths, longest, ticks = drive(ctl, q0, lambda t: v, rate, 4.0,
+                                     until=lambda q: box_clearance(ctl.arm.endpoint(q), box.lo, box.hi) >= m)
+    assert longest <= 3, (paths, ctl.last.why)
+    assert box_clearance(ctl.arm.endpoint(q), box.lo, box.hi) >= m, (paths, ctl.last.why)
