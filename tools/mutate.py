@@ -56,6 +56,7 @@ class Mutant:
     start: tuple[int, int]   # (line, byte column) of the replaced segment
     end: tuple[int, int]
     replacement: str
+    lines: list[int] = field(default_factory=list)   # the lines a test must run to reach the mutant
     status: str = "pending"  # killed | survived | timeout | equivalent | invalid
     reason: str = ""         # why equivalent, or which test killed it
     seconds: float = 0.0
@@ -107,8 +108,18 @@ class _Finder(ast.NodeVisitor):
     def __init__(self, want):
         self.want = want          # (qualname, line) -> bool
         self.stack: list[str] = []
-        self.found: list[tuple[ast.AST, str, str, str]] = []   # (node, replacement source, change, qualname)
+        self.found: list[tuple[ast.AST, str, str, str, int]] = []   # (node, replacement, change, qualname, stmt line)
         self.bool_fn: list[bool] = []
+        self.stmt: list[int] = [0]  # first line of the innermost statement being visited
+
+    def visit(self, node):
+        if isinstance(node, ast.stmt):
+            self.stmt.append(node.lineno)
+            try:
+                return super().visit(node)
+            finally:
+                self.stmt.pop()
+        return super().visit(node)
 
     # scope -----------------------------------------------------------------------------------
     def _qual(self) -> str:
@@ -161,7 +172,7 @@ class _Finder(ast.NodeVisitor):
 
     def _add(self, node, replacement: str, change: str):
         if self.want(self._qual(), node.lineno):
-            self.found.append((node, replacement, change, self._qual()))
+            self.found.append((node, replacement, change, self._qual(), self.stmt[-1]))
 
     # operators -------------------------------------------------------------------------------
     def visit_Compare(self, node):
@@ -327,7 +338,7 @@ def mutants_of(root: Path, target: dict) -> list[Mutant]:
     finder.visit(tree)
     base = ast.dump(tree)
     out, seen = [], set()
-    for node, repl, change, qual in finder.found:
+    for node, repl, change, qual, stmt_line in finder.found:
         start, end = (node.lineno, node.col_offset), (node.end_lineno, node.end_col_offset)
         wrapped = repl if isinstance(node, ast.stmt) else f"({repl})"
         try:
@@ -343,7 +354,7 @@ def mutants_of(root: Path, target: dict) -> list[Mutant]:
             continue
         seen.add(dump)
         out.append(Mutant(rel, qual, node.lineno, text_lines[node.lineno - 1].strip(), change, start, end,
-                          wrapped))
+                          wrapped, lines=list(range(min(stmt_line or node.lineno, node.lineno), node.end_lineno + 1))))
     return out
 
 
@@ -434,10 +445,71 @@ class _FirstFailure:
         self.out.write_text(json.dumps({"first": self.first, "qpsafe": getattr(mod, "__file__", "")}))
 
 
+class _LineCoverage:
+    """pytest plugin for the clean run: which lines of the target module each test runs.
+
+    Lines run while a test's fixtures are set up count for every test of that file (a module or
+    session fixture is made once, for the first test that needs it); lines run at import or
+    collection (module level, class bodies, default arguments) count for every test ("*").
+    """
+
+    def __init__(self, target: str):
+        self.target = os.path.realpath(target)
+        self.where = "*"
+        self.lines: dict[str, set[int]] = {"*": set()}
+        self.order: list[str] = []
+
+    def _local(self, frame, event, arg):
+        if event == "line":
+            self.lines.setdefault(self.where, set()).add(frame.f_lineno)
+        return self._local
+
+    def _global(self, frame, event, arg):
+        if frame.f_code.co_filename == self.target or os.path.realpath(frame.f_code.co_filename) == self.target:
+            self.lines.setdefault(self.where, set()).add(frame.f_lineno)
+            return self._local
+        return None
+
+    def pytest_configure(self, config):
+        sys.settrace(self._global)
+
+    def pytest_runtest_setup(self, item):
+        self.where = item.nodeid.split("::")[0] + "::*"
+        self.order.append(item.nodeid)
+
+    def pytest_runtest_call(self, item):
+        self.where = item.nodeid
+
+    def pytest_runtest_teardown(self, item):
+        self.where = item.nodeid.split("::")[0] + "::*"
+
+    def pytest_runtest_logfinish(self, nodeid, location):
+        self.where = "*"
+
+    def pytest_sessionfinish(self, session, exitstatus):
+        sys.settrace(None)
+        (Path(session.config.rootpath) / ".mutation-coverage.json").write_text(json.dumps(
+            {"order": self.order, "lines": {k: sorted(v) for k, v in self.lines.items()}}))
+
+
+def select_tests(cov: dict, lines: list[int], all_tests: list[str]) -> list[str] | None:
+    """The tests (in the clean run's order) that run any of these lines; all of them for a line run at
+    import; [] when none does; None when the coverage is unknown."""
+    if not cov:
+        return None
+    want = set(lines)
+    if want & set(cov["lines"].get("*", ())):
+        return list(all_tests)
+    files = {k[:-3] for k, v in cov["lines"].items() if k.endswith("::*") and want & set(v)}
+    hit = {k for k, v in cov["lines"].items() if not k.endswith("*") and want & set(v)}
+    return [t for t in cov["order"] if t in hit or t.split("::")[0] in files]
+
+
 class Run:
     """One pytest run in a copy of the tree, started now (a fork of this process, or a subprocess)."""
 
-    def __init__(self, copy_root: Path, tests: list[str], timeout: float, extra: list[str]):
+    def __init__(self, copy_root: Path, tests: list[str], timeout: float, extra: list[str],
+                 coverage_of: str | None = None):
         self.root, self.tests = copy_root, tests
         self.t0 = time.perf_counter()
         self.deadline = time.monotonic() + timeout
@@ -464,7 +536,10 @@ class Run:
                 os.environ["PYTHONHASHSEED"] = "0"
                 import pytest
 
-                code = int(pytest.main(args[3:], plugins=[_FirstFailure(self.report)]))
+                plugins = [_FirstFailure(self.report)]
+                if coverage_of:
+                    plugins.append(_LineCoverage(str(copy_root / coverage_of)))
+                code = int(pytest.main(args[3:], plugins=plugins))
             except BaseException:                      # noqa: BLE001 — report and leave
                 import traceback
 
@@ -512,8 +587,9 @@ class Run:
         return ("survived" if rc == 0 else "killed"), secs, first or f"pytest exit {rc}"
 
 
-def run_tests(copy_root: Path, tests: list[str], timeout: float, extra: list[str]) -> tuple[str, float, str]:
-    run = Run(copy_root, tests, timeout, extra)
+def run_tests(copy_root: Path, tests: list[str], timeout: float, extra: list[str],
+              coverage_of: str | None = None) -> tuple[str, float, str]:
+    run = Run(copy_root, tests, timeout, extra, coverage_of)
     while (res := run.result()) is None:
         time.sleep(0.05)
     return res
@@ -551,6 +627,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write every mutant's outcome to this file")
     ap.add_argument("--config", type=Path, default=CONFIG)
     args = ap.parse_args(argv)
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # clean up the copies on a kill
     if FORK and not args.list:
         _preload()
 
@@ -599,7 +678,10 @@ def main(argv: list[str] | None = None) -> int:
             if missing:
                 print(f"{t['name']}: test files missing in this tree: {', '.join(missing)}", flush=True)
                 tests = [x for x in tests if x not in missing]
-            status, secs, why = run_tests(workers[0], tests, 1800, extra)
+            cov_file = workers[0] / ".mutation-coverage.json"
+            cov_file.unlink(missing_ok=True)
+            status, secs, why = run_tests(workers[0], tests, 3600, extra, coverage_of=None if not FORK else t["module"])
+            cov = json.loads(cov_file.read_text()) if cov_file.exists() else {}
             if status != "survived":
                 print(f"{t['name']}: the unmutated tree fails its tests ({status}: {why}); module skipped",
                       flush=True)
@@ -619,8 +701,16 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 while queue or running:
                     while queue and free:
-                        w, m = free.pop(), queue.pop(0)
-                        run, original = start_mutant(w, m, tests, timeout, extra)
+                        m = queue.pop(0)
+                        chosen = select_tests(cov, m.lines, tests)
+                        if chosen == []:
+                            m.status, m.reason = "survived", "no test runs this line"
+                            done += 1
+                            print(f"  [{done:4d}/{len(todo)}] survived  (no test runs it) {m.key}   {m.text[:60]}",
+                                  flush=True)
+                            continue
+                        w = free.pop()
+                        run, original = start_mutant(w, m, chosen or tests, timeout, extra)
                         running.append((w, m, run, original))
                     time.sleep(0.05)
                     for item in list(running):
