@@ -99,6 +99,36 @@ def test_proxsuite_agrees_with_qpsolvers(backend, rng, params):
     assert active > 30                      # the constraints do bind, on many problems
 
 
+@pytest.mark.parametrize("params", [QPParams(polish=True), QPParams()], ids=["polish", "default"])
+def test_proxsuite_answers_do_not_depend_on_the_clock(rng, monkeypatch, params):
+    """The cause of an order-dependent failure of test_proxsuite_agrees_with_qpsolvers[osqp-polish]
+    (it failed after test_qp_config.py and test_qp_controller.py, passed alone): about 1 in 5 of
+    these feasible problems ends in a false PRIMAL_INFEASIBLE from the warm start, and ProxQP.solve
+    used to retry it from scratch only while less than half of the 2 ms time budget had passed;
+    on a loaded machine (or after a slow first solve) the retry was skipped and the problem reported
+    infeasible. The retry is now bounded by iteration counts alone: with a clock that jumps a whole
+    second at every reading, every problem is still solved, in as many iterations, to the same answer
+    (to 1e-12: two ProxSuite objects fed the same problems can differ in the last bit)."""
+    import itertools
+
+    import qpsafe.laws.qp as qp_module
+
+    problems = [random_feasible(rng) for _ in range(100)]
+    steady = ProxQP(7, 12, params)
+    expect = []
+    for pb in problems:
+        e = steady.solve(*pb)
+        expect.append((e.ok, e.status, np.array(e.x), e.iterations))   # (x may be the solver's own buffer)
+    ticks = itertools.count()
+    monkeypatch.setattr(qp_module.time, "perf_counter", lambda: float(next(ticks)))   # +1 s a reading
+    jumpy = ProxQP(7, 12, params)
+    for pb, (ok, status, x, iterations) in zip(problems, expect):
+        a = jumpy.solve(*pb)
+        assert a.ok and ok, (a.status, status)
+        np.testing.assert_allclose(a.x, x, rtol=0, atol=1e-12)
+        assert a.iterations == iterations
+
+
 def test_default_proxsuite_answer_is_near_optimal_and_feasible(rng):
     prox = ProxQP(7, 12, QPParams())
     worst = 0.0
