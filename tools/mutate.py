@@ -451,6 +451,7 @@ class _LineCoverage:
     Lines run while a test's fixtures are set up count for every test of that file (a module or
     session fixture is made once, for the first test that needs it); lines run at import or
     collection (module level, class bodies, default arguments) count for every test ("*").
+    coverage.py's C tracer (the ``mutate`` extra) when installed, else a sys.settrace tracer.
     """
 
     def __init__(self, target: str):
@@ -458,6 +459,13 @@ class _LineCoverage:
         self.where = "*"
         self.lines: dict[str, set[int]] = {"*": set()}
         self.order: list[str] = []
+        self.cov = None
+        try:
+            import coverage
+
+            self.cov = coverage.Coverage(data_file=None, include=[self.target], branch=False)
+        except ImportError:
+            pass
 
     def _local(self, frame, event, arg):
         if event == "line":
@@ -470,24 +478,43 @@ class _LineCoverage:
             return self._local
         return None
 
+    def _at(self, where: str) -> None:
+        self.where = where
+        if self.cov is not None:
+            self.cov.switch_context(where)
+
     def pytest_configure(self, config):
-        sys.settrace(self._global)
+        if self.cov is not None:
+            self.cov.start()
+            self.cov.switch_context("*")
+        else:
+            sys.settrace(self._global)
 
     def pytest_runtest_setup(self, item):
-        self.where = item.nodeid.split("::")[0] + "::*"
+        self._at(item.nodeid.split("::")[0] + "::*")
         self.order.append(item.nodeid)
 
     def pytest_runtest_call(self, item):
-        self.where = item.nodeid
+        self._at(item.nodeid)
 
     def pytest_runtest_teardown(self, item):
-        self.where = item.nodeid.split("::")[0] + "::*"
+        self._at(item.nodeid.split("::")[0] + "::*")
 
     def pytest_runtest_logfinish(self, nodeid, location):
-        self.where = "*"
+        self._at("*")
 
     def pytest_sessionfinish(self, session, exitstatus):
-        sys.settrace(None)
+        if self.cov is not None:
+            self.cov.stop()
+            data = self.cov.get_data()
+            for f in data.measured_files():
+                if os.path.realpath(f) != self.target:
+                    continue
+                for line, contexts in data.contexts_by_lineno(f).items():
+                    for c in contexts:
+                        self.lines.setdefault(c or "*", set()).add(line)
+        else:
+            sys.settrace(None)
         (Path(session.config.rootpath) / ".mutation-coverage.json").write_text(json.dumps(
             {"order": self.order, "lines": {k: sorted(v) for k, v in self.lines.items()}}))
 
