@@ -18,6 +18,9 @@ from ..config import MODES, RATE_MAX, RATE_MIN, load_config
 from ..errors import ConfigError
 
 
+INPUT_RATE = 50.0   # Hz, the simulated input device (--sim-input)
+
+
 def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", help="python-can interface (socketcan, virtual, pcan, ...; default: python-can's "
                                        "configuration file or environment)")
@@ -54,6 +57,7 @@ def add_parsers(sub) -> None:
     r.add_argument("--mode", choices=MODES, help="law (default: the mode the log's Status frames name)")
     r.add_argument("--rate", type=positive_float, help="the rate the node ran at, if serve had --rate")
     r.add_argument("--out", help="folder for replay.png and path.png (default: beside the log, replay/)")
+    r.add_argument("--no-plot", action="store_true", help="only check, draw nothing")
     r.set_defaults(fn=_replay)
 
 
@@ -116,7 +120,7 @@ def _serve(args: argparse.Namespace) -> int:
             arm = SimArm(cfg, _open_bus(args))
             extra.append((threading.Thread(target=arm.run, args=(stop,), daemon=True), arm.bus))
         if commands is not None:
-            src = ScriptedInput(Sender(_open_bus(args)), commands, rate=cfg.controller.rate)
+            src = ScriptedInput(Sender(_open_bus(args)), commands, rate=INPUT_RATE)
             extra.append((threading.Thread(target=src.run, args=(stop,), daemon=True), src.sender.bus))
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         bus.shutdown()
@@ -133,9 +137,11 @@ def _serve(args: argparse.Namespace) -> int:
         bus.shutdown()
     p50, p99, mx = stats.lateness_us()
     print(f"{stats.ticks} ticks at {cfg.controller.rate:g} Hz ({node.mode} mode): lateness p50 {p50} us, "
-          f"p99 {p99} us, max {mx} us; late ticks {stats.late_ticks}; dropped {sum(stats.dropped.values())} "
+          f"p99 {p99} us, max {mx} us; late ticks {stats.late_ticks}, deadlines skipped {stats.missed}; dropped {sum(stats.dropped.values())} "
           f"{dict(sorted(stats.dropped.items()))}; bus errors {stats.bus_errors}; final state "
           f"{node.state.node_state.name.lower()}")
+    b50, b99, bmx = stats.busy_us()
+    print(f"work per tick (wake-up to frames sent and logged): p50 {b50} us, p99 {b99} us, max {bmx} us")
     print(f"wrote {log_dir / 'frames.blf'}, {log_dir / 'ticks.csv'} and {log_dir / 'node.log'}")
     if arm is not None and arm.history:
         p = np.array([arm.arm.endpoint(q) for q in arm.history])
@@ -182,7 +188,8 @@ def _replay(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.log}: no such CAN log")
     r = replay(args.log, cfg, args.mode)
     out = Path(args.out or Path(args.log).parent / "replay")
-    plot_replay(out, cfg, r, f"{Path(args.log).name} · {Path(args.config).name} · {r.mode} mode")
+    if not args.no_plot:
+        plot_replay(out, cfg, r, f"{Path(args.log).name} · {Path(args.config).name} · {r.mode} mode")
     if r.ticks == 0:
         print(f"{args.log}: no node ticks in the log")
         return 1
@@ -191,5 +198,6 @@ def _replay(args: argparse.Namespace) -> int:
         for line in r.mismatches[:5]:
             print("  " + line)
         return 1
-    print(f"{r.ticks} ticks reproduced bit for bit ({r.mode} mode); wrote {out / 'replay.png'}")
+    print(f"{r.ticks} ticks reproduced bit for bit ({r.mode} mode)"
+          + ("" if args.no_plot else f"; wrote {out / 'replay.png'} and {out / 'path.png'}"))
     return 0

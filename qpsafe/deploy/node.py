@@ -58,6 +58,7 @@ class Timing:
     max_us: int = 0
     late_ticks: int = 0
     bus_errors: int = 0
+    missed: int = 0          # deadlines skipped after an overrun (the runner re-bases its schedule)
 
 
 @dataclass(frozen=True)
@@ -215,7 +216,7 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
     def frame(name: str, signals: Mapping[str, float]) -> tuple[str, bytes]:
         c = tx.get(name, 0)
         tx[name] = (c + 1) & 0xFF
-        return name, proto.encode(name, signals, c)
+        return name, proto.encode(name, signals, c, strict=False)   # in range by construction (_sat, float32)
 
     dropped = s.dropped + len(drops)
     out = [frame("ArmCommand", joint_signals("Velocity", cmd))]
@@ -226,7 +227,8 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
         "State": int(state), "Mode": 0 if p.mode == "paper" else 1, "Path": PATHS.index(path),
         "Fault": int(fault), "Tick": _sat(k, 32), "LatenessP50": _sat(t.p50_us, 16),
         "LatenessP99": _sat(t.p99_us, 16), "LatenessMax": _sat(t.max_us, 16), "LateTicks": _sat(t.late_ticks, 32),
-        "Dropped": _sat(dropped, 32), "BusErrors": _sat(t.bus_errors, 16)}))
+        "Dropped": _sat(dropped, 32), "BusErrors": _sat(t.bus_errors, 16),
+        "MissedDeadlines": _sat(t.missed, 32)}))
     new = State(tick=k + 1, counters=counters, q=q, percept_tick=pt, intent=v, intent_tick=it, estop=estop,
                 rearm=rearm, tx=tx, dropped=dropped, node_state=state, fault=fault)
     return new, TickOutputs(tuple(out), cmd.astype(np.float64), v_des, path, tuple(drops), ignored, tuple(events))
@@ -239,6 +241,7 @@ class NodeStats:
     """Counts of one run (also in Status and the log)."""
     ticks: int = 0
     late_ticks: int = 0
+    missed: int = 0          # deadlines skipped: a tick ran more than a period late, the schedule moved on
     dropped: dict[str, int] = field(default_factory=dict)
     ignored: int = 0
     bus_errors: int = 0
@@ -246,6 +249,15 @@ class NodeStats:
     reopens: int = 0
     log_errors: int = 0
     lateness: array = field(default_factory=lambda: array("d"))   # seconds, every tick
+    busy: array = field(default_factory=lambda: array("d"))       # seconds from wake-up to frames sent and logged
+
+    def busy_us(self) -> tuple[int, int, int]:
+        """(p50, p99, max) of the work of one tick, microseconds: the rate the node can sustain here."""
+        if not self.busy:
+            return 0, 0, 0
+        x = np.frombuffer(self.busy, dtype=np.float64)
+        p50, p99 = np.percentile(x, [50, 99])
+        return int(round(p50 * 1e6)), int(round(p99 * 1e6)), int(round(x.max() * 1e6))
 
     def lateness_us(self, window: int | None = None) -> tuple[int, int, int]:
         """(p50, p99, max) in microseconds, over the last ``window`` ticks (max: over the run)."""
@@ -334,10 +346,9 @@ class Node:
         return msg
 
     def run(self, stop: threading.Event, *, duration: float | None = None, ticks: int | None = None) -> NodeStats:
-        """Tick at the set-up's rate until ``stop`` is set (or ``duration`` s / ``ticks`` ticks have run)."""
+        """Tick at the set-up's rate until ``stop`` is set, ``duration`` seconds (wall clock) have passed
+        or ``ticks`` ticks have run."""
         p = self.params
-        if duration is not None:
-            ticks = max(1, math.ceil(duration / p.dt)) if ticks is None else min(ticks, math.ceil(duration / p.dt))
         rx_stop = threading.Event()
         rx = threading.Thread(target=self._receive, args=(rx_stop,), name="qpsafe-node-rx", daemon=True)
         logs = _Logs(self.log_dir, self) if self.log_dir is not None else None
@@ -346,18 +357,28 @@ class Node:
                  p.mode, 1 / p.dt, p.percept_timeout, p.intent_timeout)
         timing = Timing()
         t0 = self._clock()
+        end = math.inf if duration is None else t0 + duration
+        last_late_log = -math.inf
         k = 0
         try:
-            while not stop.is_set() and (ticks is None or k < ticks):
+            while not stop.is_set() and (ticks is None or k < ticks) and self._clock() < end:
                 deadline = t0 + k * p.dt
                 wait = deadline - self._clock()
                 if wait > 0:
                     time.sleep(wait)
-                late = self._clock() - deadline
+                woke = self._clock()
+                late = woke - deadline
                 self.stats.lateness.append(late)
-                if late > LATE_FRACTION * p.dt:
-                    self.stats.late_ticks += 1
-                    log.warning("tick %d late by %.3f ms", k, late * 1e3)
+                if late > LATE_FRACTION * p.dt:   # every tick's lateness is in ticks.csv; node.log gets
+                    self.stats.late_ticks += 1     # one line a second at most (logging costs ~1 ms a line)
+                    missed = int(late // p.dt)
+                    if missed:                     # whole periods lost: skip their deadlines, no burst of ticks
+                        self.stats.missed += missed
+                        t0 += missed * p.dt
+                    if self._clock() - last_late_log >= 1.0:
+                        log.warning("tick %d late by %.3f ms (%d late ticks, %d deadlines skipped so far)", k,
+                                    late * 1e3, self.stats.late_ticks, self.stats.missed)
+                        last_late_log = self._clock()
                 msgs = []
                 while True:
                     try:
@@ -367,7 +388,7 @@ class Node:
                 frames = tuple(Frame(m.arbitration_id, bytes(m.data), m.is_error_frame) for m in msgs)
                 if k % p.heartbeat_every == 0:
                     p50, p99, mx = self.stats.lateness_us(STATS_WINDOW)
-                    timing = Timing(p50, p99, mx, self.stats.late_ticks, self.stats.bus_errors)
+                    timing = Timing(p50, p99, mx, self.stats.late_ticks, self.stats.bus_errors, self.stats.missed)
                 self.state, out = node_tick(self.ctx, self.state, TickInputs(frames, timing))
                 sent = [self._send(name, data) for name, data in out.frames]
                 self.stats.ticks += 1
@@ -386,14 +407,15 @@ class Node:
                             log.error("tick %d: writing the logs failed: %s: %s", k, type(exc).__name__, exc)
                 if self.keep_outputs:
                     self.outputs.append(out)
+                self.stats.busy.append(self._clock() - woke)
                 k += 1
         finally:
             rx_stop.set()
             rx.join(timeout=1.0)
             p50, p99, mx = self.stats.lateness_us()
-            log.info("node stopped after %d ticks: lateness p50 %d us, p99 %d us, max %d us; late %d; dropped %s; "
-                     "bus errors %d", self.stats.ticks, p50, p99, mx, self.stats.late_ticks, self.stats.dropped,
-                     self.stats.bus_errors)
+            log.info("node stopped after %d ticks: lateness p50 %d us, p99 %d us, max %d us; late %d, deadlines "
+                     "skipped %d; dropped %s; bus errors %d", self.stats.ticks, p50, p99, mx, self.stats.late_ticks,
+                     self.stats.missed, self.stats.dropped, self.stats.bus_errors)
             if logs is not None:
                 logs.close(self.stats)
             if self._own_bus:

@@ -115,14 +115,18 @@ class Protocol:
             used |= ((1 << s.length) - 1) << s.start
         return used.to_bytes(m.length, "little")
 
-    def encode(self, name: str, signals: Mapping[str, float], counter: int) -> bytes:
-        """The frame's data: signals (missing ones 0), Counter, then the CRC over ID + payload."""
+    def encode(self, name: str, signals: Mapping[str, float], counter: int, strict: bool = True) -> bytes:
+        """The frame's data: signals (missing ones 0), Counter, then the CRC over ID + payload.
+
+        ``strict`` checks every value against the DBC's range (the node's own outputs are built in
+        range and skip the check: it is most of cantools' encoding time).
+        """
         m = self.msg[name]
         values = {s.name: 0 for s in m.signals}
         values.update(signals)
         values["Counter"] = counter & 0xFF
         values["CRC"] = 0
-        data = bytearray(m.encode(values, scaling=True, strict=True, padding=False))
+        data = bytearray(m.encode(values, scaling=True, strict=strict, padding=False))
         data[0] = frame_crc(m.frame_id, bytes(data))
         return bytes(data)
 

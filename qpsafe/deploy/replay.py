@@ -89,7 +89,7 @@ def replay(path: str | Path, cfg: Config, mode: str | None = None) -> ReplayResu
         if logged_status is not None:
             sig = status.decode(logged_status, decode_choices=False)
             timing = Timing(int(sig["LatenessP50"]), int(sig["LatenessP99"]), int(sig["LatenessMax"]),
-                            int(sig["LateTicks"]), int(sig["BusErrors"]))
+                            int(sig["LateTicks"]), int(sig["BusErrors"]), int(sig["MissedDeadlines"]))
         s, out = node_tick(ctx, s, TickInputs(tuple(t.received), timing))
         if list(out.frames) != t.sent:
             mismatches.append(_diff(k, protocol, out.frames, t.sent))

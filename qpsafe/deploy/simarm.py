@@ -1,8 +1,8 @@
 """A simulated arm on the bus (hardware in the loop without hardware): ``qpsafe sim-arm``.
 
-Each of its ticks it takes the latest valid ``ArmCommand`` (E2E-checked like the node does; a
-command older than ``command_timeout`` ticks counts as zero, the drive's own watchdog), advances its
-plant over one tick and answers ``ArmPercepts`` (positions, and the velocities it applied).
+It answers each valid ``ArmCommand`` (E2E-checked like the node does): the plant advances one
+period (1/rate) under it and ``ArmPercepts`` (positions, and the velocities it applied) go back.
+With no command for a period it holds still (a drive's own watchdog) and reports anyway.
 
 Plants: :func:`kinematic_step`, q ← clip(q + q̇·dt, q_min, q_max) (a perfect velocity-controlled
 drive with hard stops).
@@ -14,7 +14,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Protocol as TypingProtocol
+from typing import Protocol as TypingProtocol
 
 import can
 import numpy as np
@@ -64,7 +64,6 @@ class SimArm:
     bus: can.BusABC
     rate: float | None = None
     q0: np.ndarray | None = None
-    command_timeout: int = 3            # ticks: an older ArmCommand counts as zero
     max_counter_jump: int | None = None
     plant_kind: str = "kinematic"
     keep_history: bool = True
@@ -102,38 +101,40 @@ class SimArm:
             return None
         return res
 
-    def run(self, stop: threading.Event, clock: Callable[[], float] = time.monotonic) -> None:
+    def run(self, stop: threading.Event) -> None:
+        """Answer each valid ArmCommand: advance the plant one period under it, send ArmPercepts.
+
+        With no command for a period the arm holds (its drive's watchdog) and still reports, so
+        a node that starts later finds percepts on the bus.
+        """
         dt = 1.0 / self.rate  # type: ignore[operator]
-        cmd, cmd_tick = np.zeros(N_JOINTS), None
-        t0, k = clock(), 0
         while not stop.is_set():
-            wait = t0 + k * dt - clock()
-            if wait > 0:
-                time.sleep(wait)
-            while True:
-                try:
-                    msg = self.bus.recv(timeout=0)
-                except Exception as exc:  # noqa: BLE001 - keep simulating
-                    log.warning("sim arm: receive error %s", exc)
-                    break
-                if msg is None:
-                    break
+            try:
+                msg = self.bus.recv(timeout=dt)
+            except Exception as exc:  # noqa: BLE001 - keep simulating
+                log.warning("sim arm: receive error %s", exc)
+                time.sleep(dt)
+                continue
+            if msg is None:
+                q, v = self.q, np.zeros(N_JOINTS)
+            else:
                 res = self._command(msg)
-                if res is not None:
-                    cmd, cmd_tick = joint_vector(res.signals, "Velocity"), k
-                    self.commands += 1
-            qdot = cmd if cmd_tick is not None and k - cmd_tick < self.command_timeout else np.zeros(N_JOINTS)
-            q, v = self.plant.step(qdot, dt)
-            self.q = q
-            if self.keep_history:
-                self.history.append(q)
+                if res is None:
+                    continue
+                self.commands += 1
+                q, v = self.plant.step(joint_vector(res.signals, "Velocity"), dt)
+                self.q = q
+                if self.keep_history:
+                    self.history.append(q)
             if self.send_percepts.is_set():
-                data = self.protocol.encode("ArmPercepts", {**joint_signals("Position", q), **joint_signals("Velocity", v)},
-                                            self._counter)
-                self._counter = (self._counter + 1) & 0xFF
-                try:
-                    self.bus.send(can.Message(arbitration_id=self.protocol.id["ArmPercepts"], data=data, is_fd=True,
-                                              bitrate_switch=True, is_extended_id=False))
-                except Exception as exc:  # noqa: BLE001
-                    log.warning("sim arm: send error %s", exc)
-            k += 1
+                self._send(q, v)
+
+    def _send(self, q: np.ndarray, v: np.ndarray) -> None:
+        data = self.protocol.encode("ArmPercepts", {**joint_signals("Position", q), **joint_signals("Velocity", v)},
+                                    self._counter, strict=False)
+        self._counter = (self._counter + 1) & 0xFF
+        try:
+            self.bus.send(can.Message(arbitration_id=self.protocol.id["ArmPercepts"], data=data, is_fd=True,
+                                      bitrate_switch=True, is_extended_id=False))
+        except Exception as exc:  # noqa: BLE001
+            log.warning("sim arm: send error %s", exc)
