@@ -103,8 +103,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from .config import RATE_MAX, RATE_MIN
     from .loop import load_commands, run_closed_loop, tick_count
-    from .report import (RUN_FILES, RunLog, TickLogger, is_run_log, liveness, plot_path,
-                         print_summary, sha256_of, summarize)
+    from .report import RUN_FILES, RunLog, TickLogger, is_run_log, plot_path, sha256_of
 
     cfg = load_config(args.config)
     commands = load_commands(args.commands)
@@ -154,10 +153,23 @@ def _run(args: argparse.Namespace) -> int:
 
     title = f"{Path(args.config).name} · {ctl.mode} mode · {Path(args.commands).name} · {rate:g} Hz"
     plot_path(out / "path.png", cfg, trace.p, trace.speed, title)
+    status = print_run_summary(cfg, trace, title)
+    print(f"wrote {log_path} and {out / 'path.png'}")
+    if caught:
+        name = signal.Signals(caught[0]).name
+        print(f"ended by {name} after {len(trace.t)} ticks: the summary of the ticks run, the log complete")
+        return 128 + caught[0]
+    return status
+
+
+def print_run_summary(cfg, trace, title: str) -> int:
+    """The run's summary (per fixture, zero commands by cause, liveness); its exit status 0 or 1."""
+    from .report import liveness, print_summary, summarize
+
     rows = summarize(cfg, trace)
     print_summary(rows, title)
     live = liveness(trace)
-    print(f"{len(trace.t)} ticks, {trace.t[-1]:.2f} s; faults: {len(trace.faults)}; "
+    print(f"{len(trace.t)} ticks, {trace.t[-1] if len(trace.t) else 0.0:.2f} s; faults: {len(trace.faults)}; "
           f"zero command on {live.stopped} ticks; "
           f"joint-velocity scaling on {int(np.sum((trace.scale < 1) & ~trace.stopped))} ticks")
     print(f"held still on {live.held} of {live.moving} ticks asked to move "
@@ -165,7 +177,6 @@ def _run(args: argparse.Namespace) -> int:
           f"on {live.bad_input} ticks")
     for key, count in live.causes.items():
         print(f"  zero command ×{count}: {key}")
-    print(f"wrote {log_path} and {out / 'path.png'}")
     status = 0
     if len(trace.t) and trace.stopped.all():
         first = trace.faults[0] if trace.faults else next(iter(live.causes), "")
@@ -179,10 +190,27 @@ def _run(args: argparse.Namespace) -> int:
     if breached:
         print(f"BREACH of: {', '.join(breached)}")
         status = 1
-    if caught:
-        name = signal.Signals(caught[0]).name
-        print(f"ended by {name} after {len(trace.t)} ticks: the summary of the ticks run, the log complete")
-        return 128 + caught[0]
+    return status
+
+
+def _report(args: argparse.Namespace) -> int:
+    """qpsafe report LOG: the run's summary again, from its log (one cut by a kill included)."""
+    from .report import read_log, sha256_of, trace_from_log
+
+    log = read_log(Path(args.log))
+    setup = Path(log.header.get("setup", ""))
+    if not setup.is_file():
+        raise ConfigError(f"{args.log}: the set-up {setup} named by the log is missing")
+    changed = sha256_of(setup) != log.header.get("setup_sha256")
+    cfg = load_config(setup)
+    trace = trace_from_log(log, cfg)
+    title = (f"{setup.name} · {log.header.get('mode', '?')} mode · {Path(log.header.get('commands', '?')).name} · "
+             f"{float(log.header.get('rate_hz', 'nan')):g} Hz (from {args.log})")
+    status = print_run_summary(cfg, trace, title)
+    if log.cut:
+        print("the log ends inside a line (a kill): that partial line was dropped")
+    if changed:
+        print(f"WARNING: {setup} changed since the run (sha256 differs): fixtures as they are now")
     return status
 
 
@@ -227,6 +255,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--ticks", type=positive_int, default=5000, help="ticks of the trajectory (≥ 2000 for a p99)")
     b.add_argument("--seed", type=seed_int, default=0, help="seed of the trajectory, 0 to 2**32 − 1")
     b.set_defaults(fn=_bench)
+
+    rp = sub.add_parser("report", help="the summary of a run again, from its log.csv (also one cut by a kill)")
+    rp.add_argument("log", help="a run's log.csv")
+    rp.set_defaults(fn=_report)
 
     pr = sub.add_parser("prove", help="build the Coq proofs of proofs/ and print each theorem's status")
     pr.add_argument("--clean", action="store_true", help="remove the build outputs first (clean-tree build time)")

@@ -174,12 +174,16 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
 def cause_key(rec: TickRecord) -> str:
     """A short key for why a tick answered the zero command, to count stops by cause: the path, and
     the record's why (or fault) with its numbers replaced by '#', cut to 70 characters."""
+    return cause_text(rec.path, rec.why or rec.fault or "")
+
+
+def cause_text(path: str, why: str) -> str:
+    """:func:`cause_key` from a path and a why (also as a run log holds them: commas as ';')."""
     import re
 
-    why = rec.why or rec.fault or "zero answer"
-    why = re.sub(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", "#", why)
+    why = re.sub(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", "#", why.replace(",", ";") or "zero answer")
     why = why if len(why) <= 70 else why[:69] + "…"
-    return f"{rec.path}: {why}"
+    return f"{path}: {why}"
 
 
 @dataclass(frozen=True)

@@ -164,7 +164,7 @@ def _g(x: float) -> str:
 
 class TickLogger:
     """Turns each tick into a log line: t, q, q̇, v_des (exact: repr, so the log replays bit for bit),
-    v_cmd = J·q̇, v_law (eq. 12, paper mode), the endpoint, path, why/fault, and the least clearance
+    v_cmd = J·q̇, v_law (eq. 12, paper mode), the endpoint, path, why, fault, bad_input, and the least clearance
     of every guarded point to every fixture (qpsafe.monitor.Clearances.euclid: the Euclidean
     clearance of the point's ball; the workspace: the least face distance inside)."""
 
@@ -189,7 +189,7 @@ class TickLogger:
         n = arm.nq
         self.columns = (["t", *[f"q{i + 1}" for i in range(n)], *[f"qdot{i + 1}" for i in range(n)],
                          "vdes_x", "vdes_y", "vdes_z", "vcmd_x", "vcmd_y", "vcmd_z", "vlaw_x", "vlaw_y", "vlaw_z",
-                         "x", "y", "z", "path", "why", "slowing", "pushing", "vel_scale"]
+                         "x", "y", "z", "path", "why", "fault", "bad_input", "slowing", "pushing", "vel_scale"]
                         + [f"clear_{c}" for c in names])
 
     def fields(self, t: float, q: np.ndarray, v_des: np.ndarray, qdot: np.ndarray, rec) -> list[str]:
@@ -197,10 +197,10 @@ class TickLogger:
         pin.forwardKinematics(m, d, q)
         P = np.array([pin.updateFramePlacement(m, d, f).translation for f in self._fids])
         c = self._clear.euclid(P[1:])
-        why = rec.why or rec.fault or ""
         return [repr(float(t)), *map(repr, q.tolist()), *map(repr, qdot.tolist()), *map(repr, v_des.tolist()),
                 *map(_g, rec.v_cmd.tolist()), *map(_g, rec.v_law.tolist()), *map(_g, P[0].tolist()),
-                rec.path, _clean(why), str(int(rec.slowing.sum())), str(int(rec.pushing.sum())),
+                rec.path, _clean(rec.why or ""), _clean(rec.fault or ""), str(int(rec.bad_input)),
+                str(int(rec.slowing.sum())), str(int(rec.pushing.sum())),
                 _g(rec.velocity_scale), *map(_g, c.tolist())]
 
 
@@ -221,6 +221,34 @@ class LogData:
 
     def matrix(self, prefix: str, n: int) -> np.ndarray:
         return np.stack([self.column(f"{prefix}{i + 1}") for i in range(n)], axis=1) if self.rows else np.empty((0, n))
+
+
+def trace_from_log(log: LogData, cfg: Config) -> Trace:
+    """The run's :class:`Trace` as its log holds it (``qpsafe report``): the same summary and
+    liveness as the run printed, for the ticks the log holds."""
+    from .loop import cause_text
+
+    n = sum(1 for c in log.columns if c.startswith("qdot"))
+    xyz = lambda prefix: (np.stack([log.column(f"{prefix}{a}") for a in "xyz"], axis=1)  # noqa: E731
+                          if log.rows else np.empty((0, 3)))
+    qdot, v_des = log.matrix("qdot", n), xyz("vdes_")
+    path, why, fault = log.text("path"), log.text("why"), log.text("fault")
+    bad = log.column("bad_input").astype(bool) if log.rows else np.zeros(0, bool)
+    stopped = np.array([p == "stop" for p in path], bool)
+    moving = (np.abs(v_des).max(axis=1, initial=0.0) > 0) & ~bad
+    held = moving & ~qdot.any(axis=1)
+    causes: dict[str, int] = {}
+    for k in np.flatnonzero(stopped | held):
+        key = cause_text(path[k], why[k] or fault[k])
+        causes[key] = causes.get(key, 0) + 1
+    t = log.column("t")
+    dt = float(log.header.get("dt", "nan"))
+    faults = [f"t={t[k]:.3f}: {fault[k]}" for k in range(len(t)) if fault[k]]
+    return Trace(t=t, q=log.matrix("q", n), p=np.stack([log.column(a) for a in "xyz"], axis=1) if log.rows
+                 else np.empty((0, 3)), v_des=v_des, v_cmd=xyz("vcmd_"), v_law=xyz("vlaw_"), qdot=qdot,
+                 slowing=log.column("slowing").astype(int), pushing=log.column("pushing").astype(int),
+                 scale=log.column("vel_scale"), stopped=stopped, held=held, moving=moving, bad_input=bad,
+                 faults=faults, dt=dt, causes=causes)
 
 
 def is_run_log(path: Path) -> bool:

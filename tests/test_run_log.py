@@ -49,7 +49,7 @@ def test_columns_hold_state_command_path_and_every_guarded_point(tmp_path, capsy
     clear = [c for c in log.columns if c.startswith("clear_")]
     assert clear == (["clear_endpoint_workspace"] + [f"clear_endpoint_{k}" for k in ko]
                      + [f"clear_wrist_{k}" for k in ko] + [f"clear_elbow_{k}" for k in ko])
-    for c in ("t", "q1", "q7", "qdot1", "qdot7", "vdes_x", "vcmd_z", "vlaw_x", "path", "why"):
+    for c in ("t", "q1", "q7", "qdot1", "qdot7", "vdes_x", "vcmd_z", "vlaw_x", "path", "why", "fault", "bad_input"):
         assert c in log.columns
     Q = log.matrix("q", 7)
     for k in (0, len(Q) - 1):
@@ -78,7 +78,24 @@ def test_a_stop_logs_its_path_and_fault(tmp_path, capsys):
     path, why = log.text("path"), log.text("why")
     stops = [i for i, p in enumerate(path) if p == "stop"]
     assert len(stops) == 10 and all("max_input_speed" in why[i] for i in stops)
+    assert log.text("fault") == why and [int(b) for b in log.text("bad_input")] == [p == "stop" for p in path]
     assert "," not in "".join(why)
+
+
+def _summary(text):
+    """The run summary's table rows and counts (not its title line)."""
+    return [ln for ln in text.splitlines() if "│" in ln or "ticks" in ln and not ln.startswith("wrote")]
+
+
+def test_report_of_a_log_prints_the_runs_summary(tmp_path, capsys):
+    """qpsafe report LOG: the same per-fixture table, counts, causes and exit status as the run."""
+    script = tmp_path / "glitch.csv"
+    script.write_text("t,vx,vy,vz\n0,0.05,0,0\n0.2,9.0,0,0\n0.4,0.05,0,0\n2,0.05,0,0\n")
+    rc = run(tmp_path, commands=script)
+    ran = capsys.readouterr().out
+    assert main(["report", str(tmp_path / "o" / "log.csv")]) == rc == 0
+    again = capsys.readouterr().out
+    assert _summary(again) == _summary(ran) and "zero command ×10" in again
 
 
 # -- streaming -----------------------------------------------------------------------------------------
@@ -240,6 +257,8 @@ def test_sigkill_leaves_a_log_cut_at_a_line_boundary_that_replays(tmp_path, caps
     assert not data.cut and len(data.rows) > 30
     assert main(["replay", str(log)]) == 0
     assert f"{len(data.rows)} ticks replayed" in capsys.readouterr().out
+    assert main(["report", str(log)]) == 0
+    assert f"{len(data.rows)} ticks" in capsys.readouterr().out
 
 
 # -- replay of a run log -------------------------------------------------------------------------------
