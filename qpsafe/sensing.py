@@ -60,7 +60,7 @@ _KEYS = {"backlash_deg": "backlash", "calibration_deg": "calibration", "encoder_
 
 def parse_sensing(table: object, path: Path | str) -> SensingConfig | None:
     """The ``[sensing]`` table (None when absent). Each key: one number for every joint or a list of
-    one per joint, degrees ≥ 0, at most 10° each; missing keys are 0. The list length is checked
+    one per joint, degrees ≥ 0, at most 30° each; missing keys are 0. The list length is checked
     against the arm when the margin is built."""
     if table is None:
         return None
@@ -76,8 +76,8 @@ def parse_sensing(table: object, path: Path | str) -> SensingConfig | None:
         v = table.get(key, 0.0)
         items = v if isinstance(v, list) else [v]
         if not items or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x)
-                            or not 0 <= x <= 10 for x in items):
-            raise ConfigError(f"{where}.{key}: must be a number or a list of numbers in [0, 10] degrees, got {v!r}")
+                            or not 0 <= x <= 30 for x in items):
+            raise ConfigError(f"{where}.{key}: must be a number or a list of numbers in [0, 30] degrees, got {v!r}")
         arr = np.deg2rad(np.asarray(items, float))
         if isinstance(v, list):
             sizes.add(arr.size)

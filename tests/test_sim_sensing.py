@@ -77,7 +77,7 @@ def test_sensing_section_errors(tmp_path):
     cfg = load_config(with_sensing(tmp_path, "backlash_deg = [1, 1]"))
     with pytest.raises(ConfigError, match="7 joints"):
         SafetyController(cfg, mode="qp")
-    cfg = load_config(with_sensing(tmp_path, "backlash_deg = 10\ncalibration_deg = 10\nencoder_deg = 10"))
+    cfg = load_config(with_sensing(tmp_path, "backlash_deg = 20\ncalibration_deg = 20\nencoder_deg = 20"))
     with pytest.raises(ConfigError, match="1 m"):
         SafetyController(cfg, mode="qp")
     assert parse_sensing(None, "x") is None

@@ -70,12 +70,12 @@ def _validate(args: argparse.Namespace) -> int:
         for cmds in scripts:
             name = Path(cmds.source).stem
             task = prog.add_task(name, total=None)
-            runs.append(run_series(cfg, args.mode, cmds, plant=Plant(cfg), duration=args.duration, series=name,
+            plant = Plant(cfg)
+            runs.append(run_series(cfg, args.mode, cmds, plant=plant, duration=args.duration, series=name,
                                    progress=lambda k, n, task=task: prog.update(task, completed=k, total=n)))
     out.mkdir(parents=True, exist_ok=True)
     doc = summary_document(cfg, args.mode, runs)
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
-    plant = Plant(cfg)
     note = (f"Plant: MuJoCo at {1 / plant.sim.timestep:g} Hz, fusion at {plant.sensor_params.fusion_rate:g} Hz, "
             f"controller at {cfg.controller.rate:g} Hz; backlash {', '.join(f'{x:.2g}' for x in plant.sim.backlash * 57.29577951308232)}°; "
             f"calibration offsets {', '.join(f'{x:.2g}' for x in plant.sensor_params.calibration * 57.29577951308232)}° "

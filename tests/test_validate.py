@@ -1,0 +1,126 @@
+"""qpsafe validate: summary.json, report.html, exit status, and the numbers behind them."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qpsafe.cli import main
+from qpsafe.config import load_config
+from qpsafe.loop import load_commands
+from qpsafe.sim.validate import point_clearances, run_series, speed_zones, GuardedPoint
+
+ROOT = Path(__file__).resolve().parent.parent
+SEATED = (ROOT / "configs" / "seated.toml").read_text()
+KEYS = {"series", "ticks", "truth_breaches", "percept_breaches", "truth_min_clearance_m",
+        "percept_min_clearance_m", "endpoint_error_m", "speed_m_s"}
+
+
+@pytest.fixture()
+def push_down(tmp_path) -> Path:
+    p = tmp_path / "push_down.csv"
+    p.write_text("t,vx,vy,vz\n0,0,-0.15,0\n6,0,0,0\n")
+    return p
+
+
+def miscalibrated(tmp_path, extra: str = "") -> Path:
+    """The seated set-up on an MPL whose shoulder reads 10° more flexed than it is."""
+    p = tmp_path / "miscal.toml"
+    p.write_text(SEATED + "\n[sensors]\ncalibration_offsets_deg = [-10, 0, 0, 0, 0, 0, 0]\n" + extra)
+    return p
+
+
+def test_validate_writes_the_summary_and_a_self_contained_report(tmp_path, capsys):
+    out = tmp_path / "v"
+    rc = main(["validate", "--config", "seated", "--mode", "paper", "--series", "series3_circumvent",
+               "--duration", "1", "--out", str(out), "--quiet"])
+    doc = json.loads((out / "summary.json").read_text())
+    assert set(doc) == {"config", "mode", "runs"} and doc["mode"] == "paper"
+    assert [r["series"] for r in doc["runs"]] == ["series3_circumvent"]
+    for r in doc["runs"]:
+        assert set(r) == KEYS
+        assert r["ticks"] == 51
+        assert set(r["endpoint_error_m"]) == {"mean", "std", "max"}
+        assert set(r["truth_min_clearance_m"]) == {"workspace", "head", "torso", "wheelchair", "mount"}
+        assert set(r["speed_m_s"]) == {"near_fixtures", "open_space"}
+        assert 0.005 < r["endpoint_error_m"]["mean"] < 0.08      # the uncalibrated MPL's centimetres
+    assert rc == (1 if any(r["truth_breaches"] for r in doc["runs"]) else 0)
+    page = (out / "report.html").read_text()
+    assert len(re.findall(r"src='data:image/png;base64,[A-Za-z0-9+/=]{1000,}'", page)) == 3   # Fig. 7, 8, 9
+    assert not re.search(r"(src|href)=['\"]?(https?:|/|file:)", page)                         # nothing outside
+    for fig in ("Fig. 7", "Fig. 8", "Fig. 9", "Closest approach", "open space"):
+        assert fig in page
+    assert "series3_circumvent" in capsys.readouterr().out
+
+
+def test_truth_breach_exits_1_while_the_percepts_stay_clear(tmp_path, push_down):
+    out = tmp_path / "v"
+    rc = main(["validate", "--config", str(miscalibrated(tmp_path)), "--mode", "paper", "--series", str(push_down),
+               "--duration", "3", "--out", str(out), "--quiet"])
+    r = json.loads((out / "summary.json").read_text())["runs"][0]
+    assert rc == 1
+    assert r["truth_breaches"] > 0 and r["percept_breaches"] == 0
+    assert r["truth_min_clearance_m"]["wheelchair"] < -0.01 < 0.01 < r["percept_min_clearance_m"]["wheelchair"]
+
+
+def test_qp_mode_with_a_sensing_margin_that_covers_the_error_keeps_the_truth_clear(tmp_path, push_down):
+    cfg = miscalibrated(tmp_path, "[sensing]\ncalibration_deg = [10.2, 0, 0, 0, 0, 0, 0]\n"
+                                  "backlash_deg = [2.6, 2.6, 2.6, 2.6, 1.6, 1.6, 1.6]\nencoder_deg = 0.1\n")
+    out = tmp_path / "v"
+    rc = main(["validate", "--config", str(cfg), "--mode", "qp", "--series", str(push_down),
+               "--duration", "3", "--out", str(out), "--quiet"])
+    r = json.loads((out / "summary.json").read_text())["runs"][0]
+    assert rc == 0 and r["truth_breaches"] == 0
+    assert min(r["truth_min_clearance_m"].values()) >= 0
+
+
+def test_the_endpoint_error_is_truth_minus_percept_at_the_host_ticks():
+    cfg = load_config("seated")
+    r = run_series(cfg, "paper", load_commands("series1_boundary"), duration=0.5)
+    e = np.linalg.norm(r.p_truth_tick[:, 0] - r.p_percept[:, 0], axis=1)
+    s = r.summary["endpoint_error_m"]
+    assert s == {"mean": pytest.approx(e.mean()), "std": pytest.approx(e.std()), "max": pytest.approx(e.max())}
+    # the plant's fusion-rate truth is sampled 10 times per 50 Hz tick and ends where the tick truth does
+    assert len(r.t_truth) == 10 * (len(r.t) - 1) + 10 + 1
+    assert np.allclose(r.p_truth[10, 0], r.p_truth_tick[1, 0])
+    # percepts and truth of the same instant: the FK of the percept differs by the sensing error only
+    assert 0.005 < e.mean() < 0.08
+
+
+def test_clearances_count_radii_and_skip_the_workspace_for_body_points():
+    cfg = load_config("seated")
+    pts = np.array([[[0.30, 0.0, 0.0], [0.30, 0.29, 0.0]]])       # endpoint; a body point 1 cm under the top face
+    c = point_clearances(cfg, pts, [GuardedPoint("endpoint", 0.0, True), GuardedPoint("elbow", 0.05, False)])
+    assert c["workspace"][0] == pytest.approx(0.25)                # the endpoint's: the elbow's is not counted
+    c = point_clearances(cfg, pts, [GuardedPoint("endpoint", 0.0, True), GuardedPoint("elbow", 0.05, True)])
+    assert c["workspace"][0] == pytest.approx(0.01 - 0.05)
+
+
+def test_speed_zones_split_near_fixtures_from_open_space():
+    cfg = load_config("seated")
+    p = np.zeros((11, 3))
+    p[:, 0] = 0.30 + 0.001 * np.arange(11)                         # 5 cm/s in open space (x 0.30..0.31)
+    z = speed_zones(cfg, p, 0.02)
+    assert z["open_space"]["mean"] == pytest.approx(0.05) and z["near_fixtures"]["seconds"] == 0
+    p[:, 1] = 0.25                                                 # 5 cm under the workspace's top: near
+    z = speed_zones(cfg, p, 0.02)
+    assert z["near_fixtures"]["mean"] == pytest.approx(0.05) and z["open_space"]["seconds"] == 0
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["validate", "--config", "seated", "--mode", "paper", "--series", str(tmp_path / "none.csv"),
+                 "--out", str(tmp_path / "v"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.csv" in err[0]
+    assert not (tmp_path / "v").exists()
+
+
+def test_sim_bench_prints_speed_against_real_time(capsys):
+    assert main(["sim-bench", "--config", "seated", "--seconds", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"plant alone .*: [0-9.]+× real time", out)
+    assert re.search(r"closed loop, paper mode.*: [0-9.]+× real time", out)
