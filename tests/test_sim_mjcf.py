@@ -116,7 +116,8 @@ def test_capsules_span_the_issue_10_frames(arm, model):
     mujoco.mj_kinematics(model, d)
     H = arm.frames(q)
     caps = {c.name: c for c in link_capsules(arm)}
-    assert {k: c.radius for k, c in caps.items()} == {"upper_arm": 0.045, "forearm": 0.04, "hand": 0.045}
+    assert {k: c.radius for k, c in caps.items()} == {c.name: c.radius for c in arm.capsules}   # the arm file's
+    assert caps["upper_arm"].radius >= 0.045 and caps["forearm"].radius >= 0.04 and caps["hand"].radius >= 0.045
 
     def ends(name):
         g = model.geom(name)
@@ -153,3 +154,18 @@ def test_scene_draws_every_keepout_and_the_workspace(arm):
         corners = {tuple(np.round([(lo, hi)[bx][0], (lo, hi)[by][1], (lo, hi)[bz][2]], 9))
                    for bx in (0, 1) for by in (0, 1) for bz in (0, 1)}
         assert len(ids) == 12 and ends == corners
+
+
+def test_capsules_from_the_arm_file_and_from_the_frames_agree():
+    """Without [[capsule]] tables the generator derives issue 10's list from the DH frames: the same
+    segments in the same bodies as the arm file's tables."""
+    arm = mpl_arm()
+    bare = mpl_arm()
+    bare.capsules = ()
+    a = {c.name: c for c in link_capsules(arm)}
+    b = {c.name: c for c in link_capsules(bare)}
+    assert set(a) == set(b) == {"upper_arm", "forearm", "hand"}
+    for k in a:
+        assert a[k].joint == b[k].joint
+        assert np.abs(a[k].a - b[k].a).max() < 1e-9 and np.abs(a[k].b - b[k].b).max() < 1e-9
+    mujoco.MjModel.from_xml_string(arm_mjcf(bare))          # and the model compiles either way

@@ -9,8 +9,8 @@ the MJCF and the controller's kinematics cannot disagree: each Pinocchio joint b
   modelling backlash (two coincident hinges, the first actuated with ``armature`` so the mass
   matrix stays regular, the second passive with a small range and stiff ``solref``);
 * one motor-housing sphere (mass only, no contact) so every moving body has inertia;
-* the link capsules of :func:`link_capsules` (visual, distance queries; no contact), with the
-  link's mass.
+* the link capsules of :func:`link_capsules` — the arm file's ``[[capsule]]`` tables (visual and
+  distance queries; no contact), with the link's estimated mass.
 
 World frame = Table I frame 0 (gravity along −y: +y is up in frame 0). Sites: every named frame of
 the arm (``endpoint`` = H₉⁰, ``elbow`` = frame 3's origin, ``wrist`` = frame 5's origin, and any
@@ -73,26 +73,38 @@ def _point_in_joint(arm: Arm, frame: int, joint: int, extend: np.ndarray | None 
     return pts[0]
 
 
+#: Estimated link masses (kg) by capsule name (docs/sim.md); a capsule not named here: 0.5 kg.
+LINK_MASS = {"upper_arm": 1.2, "forearm": 1.0, "hand": 1.1}
+
+
 def link_capsules(arm: Arm) -> list[Capsule]:
-    """The whole-arm capsules of the MPL (issue 10's list), from the DH frames.
+    """The arm's capsules in the bodies that carry them: the arm file's ``[[capsule]]`` tables
+    (:attr:`qpsafe.arm.Arm.capsules`, issue 10), each end a frame on one link. An arm file without
+    them gets the MPL list of issue 10 from the DH frames (7-joint DH arms only): upper arm frame
+    2 → 3, r 4.5 cm; forearm 4 → 5, r 4 cm; hand 6 → 10 cm past 7 along 6→7, r 4.5 cm."""
+    m = arm.model
+    if arm.capsules:
+        out = []
+        for c in arm.capsules:
+            fa, fb = m.frames[c.frame_a], m.frames[c.frame_b]
+            if fa.parentJoint != fb.parentJoint:
+                raise ValueError(f"capsule {c.name}: its ends are on different links")
+            out.append(Capsule(c.name, fb.parentJoint, fa.placement.translation.copy(),
+                               fb.placement.translation.copy(), c.radius, LINK_MASS.get(c.name, 0.5)))
+        return out
+    if len(arm.chain) < 8:
+        return []
+    ch = arm.chain
 
-    upper arm: frame 2's origin → frame 3's, r 4.5 cm; forearm: frame 4 → frame 5, r 4 cm; hand:
-    frame 6 → 10 cm past frame 7 along the frame 6→7 direction (the fingertips), r 4.5 cm. Masses
-    1.2, 1.0 and 1.1 kg (estimates). When the arm file declares ``[[capsule]]`` tables (issue 10),
-    this is the one function to switch over to them.
-    """
-    ch, m = arm.chain, arm.model
-
-    def seg(name: str, fa: int, fb: int, r: float, mass: float, past: float = 0.0) -> Capsule:
+    def seg(name: str, fa: int, fb: int, r: float, past: float = 0.0) -> Capsule:
         j = m.frames[ch[fb]].parentJoint
         a = _point_in_joint(arm, ch[fa], j)
         b = _point_in_joint(arm, ch[fb], j)
         if past:
             b = b + past * (b - a) / np.linalg.norm(b - a)
-        return Capsule(name, j, a, b, r, mass)
+        return Capsule(name, j, a, b, r, LINK_MASS[name])
 
-    return [seg("upper_arm", 2, 3, 0.045, 1.2), seg("forearm", 4, 5, 0.04, 1.0),
-            seg("hand", 6, 7, 0.045, 1.1, past=0.10)]
+    return [seg("upper_arm", 2, 3, 0.045), seg("forearm", 4, 5, 0.04), seg("hand", 6, 7, 0.045, past=0.10)]
 
 
 def _f(x: float) -> str:
@@ -124,7 +136,7 @@ def arm_mjcf(arm: Arm, *, backlash: np.ndarray | None = None, timestep: float = 
     n = m.njoints - 1
     names = names or (MPL_JOINTS if n == len(MPL_JOINTS) else tuple(f"joint{i}" for i in range(1, n + 1)))
     lash = np.zeros(n) if backlash is None else np.broadcast_to(np.asarray(backlash, float), (n,))
-    caps = link_capsules(arm) if n == len(MPL_JOINTS) else []
+    caps = link_capsules(arm)
     est = lambda seq, i: seq[min(i, len(seq) - 1)]  # noqa: E731
     children: dict[int, list[int]] = {}
     for j in range(1, m.njoints):
