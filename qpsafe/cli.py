@@ -43,6 +43,19 @@ def positive_int(text: str) -> int:
     return v
 
 
+def at_most(kind, cap: float):
+    """argparse type: ``kind`` (positive_int or positive_float), and at most ``cap`` (a documented cap)."""
+
+    def parse(text: str):
+        v = kind(text)
+        if v > cap:
+            raise argparse.ArgumentTypeError(f"must be at most {cap:g}, got {text!r}")
+        return v
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
 def seed_int(text: str) -> int:
     """argparse type: a seed, a whole number from 0 to 2**32 − 1 (numpy's default_rng accepts them)."""
     try:
@@ -252,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
 
     b = sub.add_parser("bench", help="per-tick latency of each law, median and p99")
     b.add_argument("--config", default="configs/seated.toml")
-    b.add_argument("--ticks", type=positive_int, default=5000, help="ticks of the trajectory (≥ 2000 for a p99)")
+    b.add_argument("--ticks", type=at_most(positive_int, 1_000_000), default=5000,
+                   help="ticks of the trajectory, 1 to 1 000 000 (≥ 2000 for a p99)")
     b.add_argument("--seed", type=seed_int, default=0, help="seed of the trajectory, 0 to 2**32 − 1")
     b.set_defaults(fn=_bench)
 

@@ -200,7 +200,7 @@ def read_capped(path: Path, cap: int) -> str:
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     if len(blob) > cap:
-        raise ConfigError(f"{path}: larger than {cap} bytes (the cap on a set-up or script file)")
+        raise ConfigError(f"{path}: larger than {cap} bytes (the documented cap on this kind of file)")
     try:
         return blob.decode("utf-8")
     except UnicodeDecodeError as exc:

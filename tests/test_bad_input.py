@@ -84,6 +84,16 @@ CASES = {
     "setup max_joint_velocity 1e308": lambda t: run("--out", str(t / "o"), config=_setup(
         t, "max_joint_velocity = 120.0", "max_joint_velocity = 1e308")),
     "setup paper mode 1 Hz": lambda t: run("--out", str(t / "o"), config=_setup(t, "rate = 50.0", "rate = 1.0")),
+    "replay deep JSON": lambda t: ["replay", _file(t, "d.json", "[" * 100_000 + "]" * 100_000)],
+    "replay huge file": lambda t: ["replay", "/dev/zero"],
+    "run --commands /dev/zero": lambda t: run("--out", str(t / "o"), commands="/dev/zero"),
+    "run --duration inf": lambda t: run("--duration", "inf", "--out", str(t / "o")),
+    "bench --ticks 10**9": lambda t: ["bench", "--ticks", "1000000000"],
+    "fuzz --workers 10**6": lambda t: ["fuzz", "--config", str(SEATED), "--mode", "paper", "--time", "1",
+                                       "--workers", "1000000", "--quiet"],
+    "fuzz --time 1e308": lambda t: ["fuzz", "--config", str(SEATED), "--mode", "paper", "--time", "1e308", "--quiet"],
+    "fuzz --rate-min 1": lambda t: ["fuzz", "--config", str(SEATED), "--mode", "paper", "--time", "1",
+                                    "--rate-min", "1", "--quiet"],
     "fuzz-bench --ticks 0": lambda t: ["fuzz-bench", "--ticks", "0"],
     "fuzz-bench --budget -1": lambda t: ["fuzz-bench", "--budget", "-1"],
 }

@@ -8,7 +8,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..cli import output_file, positive_float, positive_int, seed_int
+from ..cli import at_most, output_file, positive_float, positive_int, seed_int
 from ..config import MODES
 from ..errors import ConfigError
 from .case import Bounds
@@ -20,13 +20,16 @@ def add_parsers(sub) -> None:
     f = sub.add_parser("fuzz", help="adversarial campaign: search for command sequences that breach a fixture")
     f.add_argument("--config", required=True, help="set-up file, e.g. configs/seated.toml")
     f.add_argument("--mode", choices=MODES, required=True, help="the mode under test")
-    f.add_argument("--time", type=positive_float, required=True, help="seconds of search (rounds in flight then finish)")
+    f.add_argument("--time", type=at_most(positive_float, 7 * 86400), required=True,
+                   help="seconds of search, at most a week (rounds in flight then finish)")
     f.add_argument("--seed", type=seed_int, default=0, help="seed of the first round (default 0)")
     f.add_argument("--db", help="Hypothesis example database directory, replayed first and grown")
     f.add_argument("--report", help="write the JSON report here")
-    f.add_argument("--workers", type=positive_int, default=1, help="processes on this machine (or Dask tasks in flight)")
+    f.add_argument("--workers", type=at_most(positive_int, 1024), default=1,
+                   help="processes on this machine (or Dask tasks in flight), 1 to 1024")
     f.add_argument("--scheduler", help="Dask distributed scheduler, tcp://host:port")
-    f.add_argument("--shrink-seconds", type=positive_float, default=20.0, help="bound on shrinking per round")
+    f.add_argument("--shrink-seconds", type=at_most(positive_float, 3600), default=20.0,
+                   help="bound on shrinking per round, at most 3600 s")
     f.add_argument("--no-variations", action="store_true", help="only the set-up as given (no extra boxes)")
     f.add_argument("--quiet", action="store_true", help="no progress display")
     d = Bounds()
@@ -47,9 +50,12 @@ def add_parsers(sub) -> None:
 
     b = sub.add_parser("fuzz-bench", help="closed-loop ticks per second per core, and time to first breach")
     b.add_argument("--configs", nargs="+", default=["configs/seated.toml", "configs/lying.toml"])
-    b.add_argument("--ticks", type=positive_int, default=3000, help="ticks per throughput measurement")
-    b.add_argument("--budget", type=positive_float, default=60.0, help="seconds allowed to find a first paper-mode breach")
-    b.add_argument("--seeds", type=positive_int, default=3, help="fresh campaigns per config for the time to first breach")
+    b.add_argument("--ticks", type=at_most(positive_int, 1_000_000), default=3000,
+                   help="ticks per throughput measurement, 1 to 1 000 000")
+    b.add_argument("--budget", type=at_most(positive_float, 86400), default=60.0,
+                   help="seconds allowed to find a first paper-mode breach, at most a day")
+    b.add_argument("--seeds", type=at_most(positive_int, 100), default=3,
+                   help="fresh campaigns per config for the time to first breach, 1 to 100")
     b.set_defaults(fn=_bench)
 
 
