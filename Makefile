@@ -52,3 +52,20 @@ clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis
 	if [ -f proofs/Makefile.coq ]; then $(MAKE) -C proofs -f Makefile.coq clean; fi
 	rm -f proofs/Makefile.coq proofs/Makefile.coq.conf
+
+# Mutation testing of the safety modules (tools/mutate.py, tools/mutation.toml, docs/mutation.md):
+# long, not part of CI. JOBS mutants at once; MODULE=<name> for one module; REV=<commit> for another
+# snapshot (default HEAD). Exits 1 below a 95 % score.
+.PHONY: mutate test-random
+JOBS ?= 2
+$(VENV)/.installed-mutate: $(STAMP)
+	$(PY) -m pip install -q -e '.[test,fuzz,mutate]'
+	touch $@
+
+mutate: $(VENV)/.installed-mutate
+	$(PY) tools/mutate.py --jobs $(JOBS) --fail-under 95 $(if $(MODULE),--module $(MODULE)) $(if $(REV),--rev $(REV))
+
+# Every test in a random order (pytest-random-order; SEED=<n> repeats an order). `make test` keeps
+# the file order.
+test-random: $(STAMP) proofs
+	$(PY) -m pytest --random-order $(if $(SEED),--random-order-seed=$(SEED))
