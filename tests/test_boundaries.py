@@ -8,6 +8,7 @@ The rules (qpsafe.laws.paper, qpsafe.fixtures, docs/fixtures.md): eq. 12's slow-
 
 import itertools
 import logging
+import warnings
 
 import numpy as np
 import pytest
@@ -53,7 +54,9 @@ def test_just_past_a_plane_the_law_adds_nothing(axis):
     p[axis] = np.nextafter(1.0, 2.0)          # the smallest step past the +axis plane: d < 0
     v = np.zeros(3)
     v[axis] = 0.25
-    r = paper_velocity(p, v, planes, K)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")          # no invalid-value warning from a √ of d < 0 either
+        r = paper_velocity(p, v, planes, K)
     e = face(planes, f"ws:+{'xyz'[axis]}")
     assert r.distance[e] < 0 and not r.slowing[e] and not r.pushing[e]
     assert r.v_cmd[axis] == 0.25
