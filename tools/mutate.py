@@ -376,7 +376,10 @@ def snapshot(dest: Path, rev: str | None) -> str:
     files = git("ls-files", "-z", "--cached", "--others", "--exclude-standard").split("\0")
     for f in filter(None, files):
         src = ROOT / f
-        if src.is_file():
+        if src.is_symlink():                     # (tracked links, e.g. package data pointing up)
+            (dest / f).parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(os.readlink(src), dest / f)
+        elif src.is_file():
             (dest / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dest / f)
     head = git("rev-parse", "HEAD").strip()
@@ -624,7 +627,8 @@ def run_tests(copy_root: Path, tests: list[str], timeout: float, extra: list[str
 
 def _worker_copy(base: Path) -> Path:
     d = Path(tempfile.mkdtemp(prefix="qpsafe-mutant-"))
-    shutil.copytree(base, d, dirs_exist_ok=True, ignore=shutil.ignore_patterns("__pycache__", ".hypothesis"))
+    shutil.copytree(base, d, symlinks=True, dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("__pycache__", ".hypothesis"))
     return d
 
 
