@@ -86,6 +86,7 @@ class Plant:
                              f"timesteps ({sim.timestep:g} s)")
         self.fuse_every = int(round(ratio))
         self.sensors = Sensors(self.arm.q_min, self.arm.q_max, sensors)
+        self._views = (self.data.qpos, self.data.qvel, self.data.site_xpos)   # live views of MjData's buffers
         self.t = 0.0
         self._steps = 0
 
@@ -127,17 +128,19 @@ class Plant:
         first = (-self._steps) % self.fuse_every or self.fuse_every
         marks = list(range(first, n_steps + 1, self.fuse_every))
         K, S, n = len(marks), len(self.site_names), len(self._qm)
-        ts, qpos, qvel = np.empty(K), np.empty((K, m.nq)), np.empty((K, m.nv))
+        qpos, qvel = np.empty((K, m.nq)), np.empty((K, m.nv))
         sites = np.empty((K, S, 3))
+        v_qpos, v_qvel, v_sites = self._views
         done = 0
+        step, kin = mujoco.mj_step, mujoco.mj_kinematics
         for k, mark in enumerate(marks):
-            mujoco.mj_step(m, d, nstep=mark - done)
+            step(m, d, mark - done)
             done = mark
-            mujoco.mj_kinematics(m, d)
-            ts[k] = d.time
-            qpos[k] = d.qpos
-            qvel[k] = d.qvel
-            sites[k] = d.site_xpos
+            kin(m, d)
+            qpos[k] = v_qpos
+            qvel[k] = v_qvel
+            sites[k] = v_sites
+        ts = (self._steps + np.asarray(marks, float)) * self.sim.timestep
         qm = qpos[:, self._qm]
         qo = qm.copy()
         qo[:, self._has_lash] += qpos[:, self._ql]

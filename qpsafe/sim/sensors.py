@@ -62,21 +62,22 @@ class Encoder:
         phi = u + self.amp * np.sin(u + self.psi)
         full = 2 ** self.bits - 1
         mid = full / 2
-        s = np.sin(phi) * mid + mid
-        c = np.cos(phi) * mid + mid
+        # both channels at once: sin φ and cos φ = sin(φ + π/2), digitised with ±noise counts
+        ch = np.sin(phi[None] + _QUARTER.reshape((2,) + (1,) * phi.ndim)) * mid + mid
         if self.noise:
-            s = s + rng.uniform(-self.noise, self.noise, s.shape)
-            c = c + rng.uniform(-self.noise, self.noise, c.shape)
-        s = np.clip(np.round(s), 0, full) - mid
-        c = np.clip(np.round(c), 0, full) - mid
-        code = np.floor(np.mod(np.arctan2(s, c), 2 * np.pi) * (2 ** self.bits / (2 * np.pi)))
-        code = np.mod(code, 2 ** self.bits) + 0.5            # the middle of the code's interval
+            ch += rng.uniform(-self.noise, self.noise, ch.shape)
+        ch = np.clip(np.round(ch), 0, full) - mid
+        code = np.floor(np.arctan2(ch[0], ch[1]) * (2 ** self.bits / (2 * np.pi))) % 2 ** self.bits
         L = self.table.shape[1] - 1
-        x = code * (L / 2 ** self.bits)
-        k = np.minimum(x.astype(int), L - 1)
-        f = x - k
-        rows = np.arange(self.table.shape[0])
-        return self.table[rows, k] * (1 - f) + self.table[rows, k + 1] * f
+        x = (code + 0.5) * (L / 2 ** self.bits)       # the middle of the code's interval, in table steps
+        k = np.minimum(x.astype(np.intp), L - 1)
+        flat = self.table.ravel()
+        idx = k + np.arange(self.table.shape[0]) * (L + 1)
+        lo = flat[idx]
+        return lo + (x - k) * (flat[idx + 1] - lo)
+
+
+_QUARTER = np.array([0.0, np.pi / 2])
 
 
 @dataclass
@@ -119,13 +120,20 @@ class Sensors:
         uniform in [slip/2, slip]) in the old direction of motion."""
         st, p = self.state, self.p
         K, n = v.shape
-        s = np.where(np.abs(v) > self.DEAD_BAND, np.sign(v), 0.0)
+        absv = np.abs(v)
+        if absv.max() < p.slip_speed and st.peak.max() < p.slip_speed:
+            # no reversal can slip: only the direction of the last motion above the dead band is kept
+            moving = absv > self.DEAD_BAND
+            last = K - 1 - np.argmax(moving[::-1], axis=0)
+            st.direction = np.where(moving.any(axis=0), np.sign(v[last, np.arange(n)]), st.direction)
+            st.peak = np.maximum(st.peak, absv.max(axis=0))
+            return np.zeros((K, n))
+        s = np.where(absv > self.DEAD_BAND, np.sign(v), 0.0)
         idx = np.where(s != 0, np.arange(K)[:, None], -1)
         np.maximum.accumulate(idx, axis=0, out=idx)
         filled = np.where(idx >= 0, s[np.maximum(idx, 0), np.arange(n)], st.direction)
         prev = np.vstack([st.direction[None], filled[:-1]])
         rev = (filled != prev) & (prev != 0)
-        absv = np.abs(v)
         inc = np.zeros((K, n))
         if rev.any():
             u = self.rng.uniform(0.5, 1.0, (K, n))
@@ -156,12 +164,13 @@ class Sensors:
         hall = counts * hq
         target = enc - hall                      # where the correction would have to be
         lim = self.step_limit
-        corr = st.corr
-        out = np.empty_like(enc)
-        for k in range(len(enc)):                # move toward the encoder by at most lim per sample
-            corr = corr + np.minimum(np.maximum(target[k] - corr, -lim), lim)
-            out[k] = corr
-        st.corr, st.counts = corr, counts[-1]
+        corr = st.corr.tolist()
+        rows = []
+        for row in target.tolist():              # move toward the encoder by at most lim per sample
+            corr = [c + (lim if t - c > lim else -lim if t - c < -lim else t - c) for c, t in zip(corr, row)]
+            rows.append(corr)
+        out = np.array(rows)
+        st.corr, st.counts = out[-1].copy(), counts[-1]
         out += hall
         st.fused = out[-1].copy()
         return out
