@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,17 +66,31 @@ class TickRecord:
     min_slack: float = float("nan")  # min over rows of γ(d − m) − g·q̇·dt; < 0 = a row broken
 
     def __post_init__(self) -> None:
+        d = self.__dict__                       # (frozen: fields are set here, once, at construction)
         for f in _ARRAY_FIELDS:
-            a = getattr(self, f)
-            if a.flags.writeable or a.base is not None:    # not an owned read-only array already
-                a = np.array(a, copy=True)
-                a.setflags(write=False)
-                object.__setattr__(self, f, a)
+            a = d[f]
+            if not isinstance(a, np.ndarray):
+                a = np.array(a)
+            elif _SHARED.get(id(a)) is a:        # one of this module's read-only constants: kept as is
+                continue
+            else:
+                a = a.copy()
+            a.setflags(write=False)
+            d[f] = a
 
 
 _ARRAY_FIELDS = ("p", "v_des", "v_cmd", "v_law", "qdot", "distance", "slowing", "pushing", "position_clamped")
-_NAN3 = np.full(3, np.nan)
-_NAN3.setflags(write=False)
+_SHARED: "weakref.WeakValueDictionary[int, np.ndarray]" = weakref.WeakValueDictionary()
+
+
+def _shared(a: np.ndarray) -> np.ndarray:
+    """Make ``a`` a read-only constant that records may share without a copy (nothing else holds it)."""
+    a.setflags(write=False)
+    _SHARED[id(a)] = a
+    return a
+
+
+_NAN3 = _shared(np.full(3, np.nan))
 
 
 class SafetyController:
@@ -105,11 +120,10 @@ class SafetyController:
                 raise ConfigError(f"{cfg.path}: control_point {cp.frame!r}: {exc.args[0]}") from None
             points.append(ControlPoint(cp.frame, fid, cp.radius, cp.workspace))
         # QP mode's records share read-only all-false arrays for the paper-only flags
-        self._qp_no = (np.zeros(self.planes.count, bool), np.zeros(self.arm.nq, bool))
-        for a in self._qp_no:
-            a.setflags(write=False)
+        self._qp_no = (_shared(np.zeros(self.planes.count, bool)), _shared(np.zeros(self.arm.nq, bool)))
         self.qp = QPMode(self.arm, qp_params_with_sensing(cfg, self.arm, points), points, self.damping, self.vmax, cfg.workspace.lo,
-                         cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts])
+                         cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts],
+                         body=cfg.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
         self._mode = ""
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None

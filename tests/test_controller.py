@@ -218,6 +218,12 @@ def test_record_owns_read_only_copies(base_config, mode):
         assert not arr.flags.writeable, name
         with pytest.raises(ValueError):
             arr[...] = 0
+    ro = np.array([0.05, 0.0, 0.0])
+    ro.setflags(write=False)                      # a caller's read-only array is copied too
+    ctl.step(HOME, ro, 0.02)
+    ro.setflags(write=True)
+    ro[:] = 3.0
+    np.testing.assert_array_equal(ctl.last.v_des, [0.05, 0.0, 0.0])
     stop = ctl.step(HOME, v, 0.02)               # 9 m/s: a stop's record too
     assert ctl.last.path == "stop" and not ctl.last.v_des.flags.writeable and not np.any(stop)
     v[:] = 1.0
