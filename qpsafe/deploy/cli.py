@@ -16,6 +16,7 @@ import numpy as np
 from ..cli import positive_float
 from ..config import MODES, RATE_MAX, RATE_MIN, load_config
 from ..errors import ConfigError
+from .mud_cli import add_parsers as add_mud_parsers, add_serve_args as add_mud_serve_args, serve_bridge
 
 
 INPUT_RATE = 50.0   # Hz, the simulated input device (--sim-input)
@@ -41,6 +42,7 @@ def add_parsers(sub) -> None:
     s.add_argument("--sim-arm", action="store_true", help="also run the simulated arm on the same channel "
                                                           "(hardware in the loop without hardware)")
     s.add_argument("--sim-input", metavar="SCRIPT", help="also play a velocity command script as Intent frames")
+    add_mud_serve_args(s)   # --mud, --udp-port, --percept-port, ... (issue 13, qpsafe/deploy/mud_cli.py)
     s.set_defaults(fn=_serve)
 
     a = sub.add_parser("sim-arm", help="a simulated arm on the bus: integrates ArmCommand, answers ArmPercepts")
@@ -59,6 +61,7 @@ def add_parsers(sub) -> None:
     r.add_argument("--out", help="folder for replay.png and path.png (default: beside the log, replay/)")
     r.add_argument("--no-plot", action="store_true", help="only check, draw nothing")
     r.set_defaults(fn=_replay)
+    add_mud_parsers(sub)    # mud-send, mud-bench (issue 13)
 
 
 def _open_bus(args: argparse.Namespace) -> Any:
@@ -122,6 +125,8 @@ def _serve(args: argparse.Namespace) -> int:
         if commands is not None:
             src = ScriptedInput(Sender(_open_bus(args)), commands, rate=INPUT_RATE)
             extra.append((threading.Thread(target=src.run, args=(stop,), daemon=True), src.sender.bus))
+        if (mud_front := serve_bridge(args, cfg, _open_bus, stop)) is not None:   # the MUD front end (issue 13)
+            extra.append(mud_front)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         bus.shutdown()
         return _bus_error(exc)
