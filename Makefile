@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SERIES := series1_boundary series2_along series3_circumvent
 
-.PHONY: run test bench clean proofs
+.PHONY: run test bench clean proofs wheel-check bench-node
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV) || { echo "python3 -m venv failed: installing python3-venv"; \
@@ -47,6 +47,16 @@ $(VENV)/.installed-bench: $(STAMP)
 
 bench: $(VENV)/.installed-bench
 	$(VENV)/bin/qpsafe bench --config configs/seated.toml
+
+# The wheel, installed into a clean venv outside the checkout: run + the CAN node's smoke test (CI).
+wheel-check: $(STAMP)
+	PY=$(PY) bash .ci/wheel-check
+
+# The CAN node's tick lateness (docs/deploy.md): serve with the sim arm, 10 s at 50 Hz and at 1 kHz.
+bench-node: $(STAMP)
+	@for r in 50 1000; do $(VENV)/bin/qpsafe serve --config configs/seated.toml --rate $$r --interface virtual \
+	  --channel bench-$$r --sim-arm --sim-input configs/commands/series2_along.csv --duration 10 \
+	  --log-dir out/bench-node-$$r 2>/dev/null | head -2; done
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

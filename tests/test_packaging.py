@@ -44,7 +44,7 @@ def wheel(tmp_path_factory) -> Path:
 
 def test_wheel_holds_real_copies_of_the_package_data(wheel):
     sources = _shipped_sources()
-    assert "qpsafe/data/configs/seated.toml" in sources
+    assert "qpsafe/data/configs/seated.toml" in sources and "qpsafe/deploy/qpsafe.dbc" in sources
     with zipfile.ZipFile(wheel) as z:
         infos = {i.filename: i for i in z.infolist()}
         for member, src in sources.items():
@@ -52,7 +52,7 @@ def test_wheel_holds_real_copies_of_the_package_data(wheel):
             mode = infos[member].external_attr >> 16
             assert not stat.S_ISLNK(mode), f"{member} is a link in the wheel"
             assert z.read(member) == src.read_bytes(), f"{member} differs from {src}"
-        assert "qpsafe/data/__init__.py" in infos
+        assert "qpsafe/data/__init__.py" in infos and "qpsafe/deploy/__init__.py" in infos
 
 
 def test_checkout_has_one_source_of_truth():
