@@ -114,14 +114,18 @@ def setup_sections(path: Path | str, raw: dict) -> SensingConfig | None:
 
 
 def qp_params_with_sensing(cfg, arm, points) -> object:
-    """``cfg.qp`` with its margin raised by β of the lemma for QP mode's control points (``cfg.qp``
+    """``cfg.qp`` with its margin raised by β of the lemma for QP mode's control points and the arm's
+    capsules (``cfg.qp``
     itself without a ``[sensing]`` section). ConfigError when margin + β + a radius leaves the
     monitor's proven range (≤ 1 m)."""
     from dataclasses import replace
 
     if cfg.sensing is None:
         return cfg.qp
-    beta = sensing_margin(arm, [c.frame_id for c in points], for_arm(cfg.sensing, arm.nq, cfg.path))
+    # the control points and both ends of every capsule (a point of a segment moves no faster than its
+    # faster end: ∂p/∂q = (1 − s)·∂a/∂q + s·∂b/∂q), so β covers the whole arm QP mode guards
+    frames = [c.frame_id for c in points] + [f for cap in arm.capsules for f in (cap.frame_a, cap.frame_b)]
+    beta = sensing_margin(arm, frames, for_arm(cfg.sensing, arm.nq, cfg.path))
     worst = cfg.qp.margin + beta + max((c.radius for c in points), default=0.0)
     if worst > 1.0:
         raise ConfigError(f"{cfg.path}: sensing: the sensing margin {beta:.3f} m makes margin + radius "

@@ -47,8 +47,10 @@ def test_sensing_raises_qp_modes_margin_by_the_bound(tmp_path):
     base = load_config(ROOT / "configs" / "seated.toml")
     cfg = load_config(with_sensing(tmp_path, "backlash_deg = 0.3\ncalibration_deg = 0.05\nencoder_deg = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]"))
     ctl = SafetyController(cfg, mode="qp")
-    ids = [c.frame_id for c in ctl.qp.points]
+    ids = [c.frame_id for c in ctl.qp.points] + [f for c in ctl.arm.capsules for f in (c.frame_a, c.frame_b)]
+    assert ctl.arm.capsules                       # the whole arm: control points and both ends of every capsule
     beta = float(reach_weights(ctl.arm, ids) @ np.deg2rad(np.full(7, 0.45)))
+    assert beta > float(reach_weights(ctl.arm, ids[:len(ctl.qp.points)]) @ np.deg2rad(np.full(7, 0.45)))
     assert beta == pytest.approx(sensing_margin(ctl.arm, ids, cfg.sensing))
     assert ctl.qp.p.margin == pytest.approx(base.qp.margin + beta)
     assert SafetyController(base, mode="qp").qp.p.margin == base.qp.margin     # no [sensing]: unchanged

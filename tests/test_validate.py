@@ -124,3 +124,31 @@ def test_sim_bench_prints_speed_against_real_time(capsys):
     out = capsys.readouterr().out
     assert re.search(r"plant alone .*: [0-9.]+× real time", out)
     assert re.search(r"closed loop, paper mode.*: [0-9.]+× real time", out)
+
+
+def test_body_clearance_is_the_capsules_distance_less_radius_and_counts_in_qp_mode_only():
+    from qpsafe.arm import load_arm
+    from qpsafe.fixtures import box_signed_distance
+    from qpsafe.sim.validate import body_clearances, run_details
+
+    cfg = load_config("seated")
+    r = run_series(cfg, "paper", load_commands("series3_circumvent"), duration=0.3)
+    arm = load_arm(cfg.arm_file)
+    rng = np.random.default_rng(2)
+    qs = rng.uniform(arm.q_min, arm.q_max, (20, 7))
+    got = body_clearances(cfg, arm, qs)
+    s = np.linspace(0, 1, 2001)[:, None]
+    for k, q in enumerate(qs):                      # independent: dense samples along each segment
+        ends = arm.capsule_ends(q)
+        for box in cfg.keepouts:
+            want = min(float(box_signed_distance(ends.a[i] + s * (ends.b[i] - ends.a[i]), box.lo, box.hi).min())
+                       - cfg.body.radius_of(c) for i, c in enumerate(arm.capsules)
+                       if (c.name, box.name) not in cfg.body.exempt)
+            assert got[box.name][k] == pytest.approx(want, abs=1e-3)
+    det = run_details(r)
+    assert not r.body_guarded and det["body_truth_min_clearance_m"]          # reported beside, paper mode
+    assert "capsules" not in det["guarded_points"]
+    q = run_series(cfg, "qp", load_commands("series3_circumvent"), duration=0.3)
+    assert q.body_guarded and "capsules" in run_details(q)["guarded_points"]
+    for k, v in q.summary["truth_min_clearance_m"].items():
+        assert v <= run_details(q)["body_truth_min_clearance_m"].get(k, np.inf) + 1e-12

@@ -273,5 +273,6 @@ def write_calibrated_arm(arm_file: Path, out: Path, res: CalibrationResult) -> N
     head = ("# Calibrated by qpsafe calibrate: joint offsets (true minus percept, deg) "
             + ", ".join(f"{x:+.4f}" for x in d) + f"; endpoint RMS {1e3 * res.rms_before:.2f} mm -> "
             f"{1e3 * res.rms_after:.2f} mm over {res.samples} samples.\n")
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(head + dump_toml(raw))
     load_arm(out)                   # the written file reads back as an arm

@@ -113,6 +113,15 @@ def render(cfg: Config, mode: str, runs: list[RunResult], sim_note: str) -> str:
             bad = ' class="bad"' if v < 0 else ""
             parts.append(f"<tr><td>{html.escape(k)}</td><td>{_cm(pv)}</td><td{bad}>{_cm(v)}</td></tr>")
         parts.append("</table>")
+        det = run_details(r)
+        if det["body_truth_min_clearance_m"] and not r.body_guarded:
+            parts.append("<h3>The arm's capsules (not guarded by the published law): closest approach (cm)</h3><table>"
+                         "<tr><th>fixture</th><th>by percepts</th><th>by truth</th></tr>")
+            for k, v in det["body_truth_min_clearance_m"].items():
+                bad = ' class="bad"' if v < 0 else ""
+                parts.append(f"<tr><td>{html.escape(k)}</td><td>{_cm(det['body_percept_min_clearance_m'].get(k))}</td>"
+                             f"<td{bad}>{_cm(v)}</td></tr>")
+            parts.append("</table>")
         sp = s["speed_m_s"]
         parts.append("<h3>Endpoint speed (by percepts, m/s; the paper: ~0–0.03 near fixtures, 0.03–0.08 in open space)</h3>"
                      "<table><tr><th></th><th>mean</th><th>5th–95th percentile</th><th>time (s)</th></tr>")

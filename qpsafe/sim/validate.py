@@ -6,9 +6,10 @@ records the truth at every fusion sample — what Vicon gave the paper. Per seri
 
 * ``truth_breaches``: fusion-rate (500 Hz) samples at which a guarded point is inside a fixture
   by the truth; ``percept_breaches``: host ticks at which it is by the percepts;
-* closest approach per fixture, by truth and by percepts (guarded points: the endpoint in paper
-  mode — the only point the published law guards — and the set-up's control points, each less
-  its radius, in QP mode);
+* closest approach per fixture, by truth and by percepts, of what the mode guards: the endpoint in
+  paper mode (the only point the published law guards); in QP mode the set-up's control points,
+  each less its radius, and the arm's capsules (the whole arm). The capsules' closest approach is
+  reported in paper mode too, beside, as what the published law leaves unguarded;
 * the endpoint error |p_true − p_percept| at the host ticks: mean, sd, max, per axis (Fig. 9);
 * the endpoint speed (by percepts, as the paper's Fig. 7 inset) near fixtures (within d* of one)
   against open space.
@@ -57,6 +58,9 @@ class RunResult:
     faults: list[str]
     wall: float                   # s, wall clock
     cpu: float = float("nan")     # s, this process's CPU time (the wall clock counts other load too)
+    body_truth: dict = field(default_factory=dict)     # fixture → (M,) capsules by truth (500 Hz)
+    body_percept: dict = field(default_factory=dict)   # fixture → (T,) capsules by percepts
+    body_guarded: bool = False                         # QP mode guards the capsules; paper mode does not
     summary: dict = field(default_factory=dict)
 
     @property
@@ -90,6 +94,45 @@ def point_clearances(cfg: Config, pts: np.ndarray, points: list[GuardedPoint]) -
     return out
 
 
+def body_clearances(cfg: Config, arm, q: np.ndarray, chunk: int = 4000) -> dict[str, np.ndarray]:
+    """Per fixture, (N,) the least clearance of the arm's capsules at the poses q (N, n): the exact
+    segment-to-box distance less the radius (:func:`qpsafe.barriers.segment_box.segment_box`) for
+    each keep-out, the ends' inside distance less the radius for the workspace (capsules kept in it:
+    a segment is inside a box iff its ends are); the set-up's exemptions and radii apply."""
+    caps = list(arm.capsules)
+    if not caps or len(q) == 0:
+        return {}
+    from ..barriers.segment_box import segment_box
+
+    exempt = cfg.body.exempt
+    radius = np.array([cfg.body.radius_of(c) for c in caps])
+    out: dict[str, list[np.ndarray]] = {}
+    for lo_k in range(0, len(q), chunk):
+        qs = q[lo_k:lo_k + chunk]
+        ends = [arm.capsule_ends(x) for x in qs]
+        A = np.stack([e.a for e in ends])          # (N, C, 3)
+        B = np.stack([e.b for e in ends])
+        N, C = A.shape[:2]
+        for box in cfg.keepouts:
+            use = [i for i, c in enumerate(caps) if (c.name, box.name) not in exempt]
+            if not use:
+                continue
+            a, b = A[:, use].reshape(-1, 3), B[:, use].reshape(-1, 3)
+            lo, hi = np.broadcast_to(box.lo, a.shape), np.broadcast_to(box.hi, a.shape)
+            d = segment_box(a, b, lo, hi).distance.reshape(N, len(use)) - radius[use]
+            out.setdefault(box.name, []).append(d.min(axis=1))
+        ws = [i for i, c in enumerate(caps) if c.workspace and (c.name, cfg.workspace.name) not in exempt]
+        if ws:
+            ends_ws = np.concatenate([A[:, ws], B[:, ws]], axis=1)              # (N, 2W, 3)
+            c = clearances(cfg, ends_ws.reshape(-1, 3))[cfg.workspace.name].reshape(N, -1)
+            out.setdefault(cfg.workspace.name, []).append((c - np.concatenate([radius[ws], radius[ws]])).min(axis=1))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def _merge(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: np.minimum(a[k], b[k]) if k in a and k in b else (a[k] if k in a else b[k]) for k in {**a, **b}}
+
+
 def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | None = None,
                duration: float | None = None, progress=None, series: str = "") -> RunResult:
     """The controller on percepts at the host rate, the plant in between; ``progress(k, steps)``."""
@@ -106,8 +149,10 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     P = len(points)
     p_perc, p_tick = np.empty((steps, P, 3)), np.empty((steps, P, 3))
     stopped = np.zeros(steps, bool)
-    t_tr, p_tr, faults = [], [], []
+    t_tr, p_tr, q_tr, faults = [], [], [], []
+    q_hats = np.empty((steps, arm.nq))
     truth = plant.truth()
+    q_tr.append(truth.q[None])
 
     def true_points(q: np.ndarray, site_pos: np.ndarray | None) -> np.ndarray:
         if site_pos is not None and min(sites) >= 0:
@@ -133,6 +178,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         if rec is not None and rec.fault:
             faults.append(f"t={t:.3f}: {rec.fault}")
         p_perc[k] = arm.kinematics(q_hat, fids)[0]
+        q_hats[k] = q_hat
         p_tick[k] = last
         s = plant.step(qdot, dt)
         if len(s.t):
@@ -140,12 +186,17 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
                    else np.array([arm.kinematics(q, fids)[0] for q in s.q]))
             t_tr.append(s.t)
             p_tr.append(pts)
+            q_tr.append(s.q)
             last = pts[-1]
         if progress is not None:
             progress(k + 1, steps)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     res = RunResult(series or Path(commands.source).stem, dt, np.arange(steps) * dt, p_perc, p_tick,
                     np.concatenate(t_tr), np.concatenate(p_tr), points, stopped, faults, wall, cpu)
+    if arm.capsules:
+        res.body_truth = body_clearances(cfg, arm, np.concatenate(q_tr))
+        res.body_percept = body_clearances(cfg, arm, q_hats)
+        res.body_guarded = mode == "qp"
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -174,6 +225,8 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
     """The run's entry of summary.json, exactly the issue's keys (docs/validation.md)."""
     ct = point_clearances(cfg, r.p_truth, r.points)
     cp = point_clearances(cfg, r.p_percept, r.points)
+    if r.body_guarded:                                   # QP mode: the whole arm
+        ct, cp = _merge(ct, r.body_truth), _merge(cp, r.body_percept)
     tb = np.min(np.stack(list(ct.values())), axis=0) < 0
     pb = np.min(np.stack(list(cp.values())), axis=0) < 0
     return {
@@ -194,7 +247,9 @@ def run_details(r: RunResult) -> dict:
     err = r.endpoint_error
     return {
         "endpoint_error_axis_max_m": {a: float(np.abs(err[:, i]).max()) for i, a in enumerate("xyz")},
-        "guarded_points": [p.name for p in r.points],
+        "guarded_points": [p.name for p in r.points] + (["capsules"] if r.body_guarded else []),
+        "body_truth_min_clearance_m": {k: float(v.min()) for k, v in r.body_truth.items()},
+        "body_percept_min_clearance_m": {k: float(v.min()) for k, v in r.body_percept.items()},
         "zero_command_ticks": int(r.stopped.sum()),
         "real_time_factor": float(r.t[-1] / r.wall) if r.wall > 0 else float("nan"),
         "real_time_factor_cpu": float(r.t[-1] / r.cpu) if r.cpu > 0 else float("nan"),
