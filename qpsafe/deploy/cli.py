@@ -16,7 +16,8 @@ import numpy as np
 from ..cli import positive_float
 from ..config import MODES, RATE_MAX, RATE_MIN, load_config
 from ..errors import ConfigError
-from .mud_cli import add_parsers as add_mud_parsers, add_serve_args as add_mud_serve_args, serve_bridge
+from .simarm import PLANTS
+from .mud_cli import add_parsers as add_mud_parsers, add_serve_args as add_mud_serve_args, serve_bridge, virtual_bus_default
 
 
 INPUT_RATE = 50.0   # Hz, the simulated input device (--sim-input)
@@ -41,6 +42,7 @@ def add_parsers(sub) -> None:
                                                         "(default: the config's controller.rate)")
     s.add_argument("--sim-arm", action="store_true", help="also run the simulated arm on the same channel "
                                                           "(hardware in the loop without hardware)")
+    s.add_argument("--sim-plant", choices=PLANTS, default="kinematic", help="the sim arm's plant (default kinematic)")
     s.add_argument("--sim-input", metavar="SCRIPT", help="also play a velocity command script as Intent frames")
     add_mud_serve_args(s)   # --mud, --udp-port, --percept-port, ... (issue 13, qpsafe/deploy/mud_cli.py)
     s.set_defaults(fn=_serve)
@@ -50,7 +52,8 @@ def add_parsers(sub) -> None:
     _bus_args(a)
     a.add_argument("--rate", type=positive_float, help="arm cycle, Hz (default: the config's controller.rate)")
     a.add_argument("--duration", type=positive_float, help="seconds to run (default: until SIGINT/SIGTERM)")
-    a.add_argument("--plant", choices=("kinematic",), default="kinematic", help="the plant (default kinematic)")
+    a.add_argument("--plant", choices=PLANTS, default="kinematic",
+                   help="kinematic (q += q̇·dt) or mujoco (qpsafe.sim: backlash, sensors); default kinematic")
     a.set_defaults(fn=_sim_arm)
 
     r = sub.add_parser("replay-can", help="re-run the node on a CAN log, check the commands bit for bit, draw it")
@@ -107,6 +110,7 @@ def _serve(args: argparse.Namespace) -> int:
     from .siminput import ScriptedInput, Sender
 
     cfg = _with_rate(load_config(args.config), args.rate)
+    virtual_bus_default(args)   # --sim-arm and no interface configured: one process on a virtual bus (issue 13)
     commands = load_commands(args.sim_input) if args.sim_input else None
     log_dir = Path(args.log_dir or Path("out") / f"serve-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
@@ -120,7 +124,7 @@ def _serve(args: argparse.Namespace) -> int:
     arm = None
     try:
         if args.sim_arm:
-            arm = SimArm(cfg, _open_bus(args))
+            arm = SimArm(cfg, _open_bus(args), plant_kind=args.sim_plant)
             extra.append((threading.Thread(target=arm.run, args=(stop,), daemon=True), arm.bus))
         if commands is not None:
             src = ScriptedInput(Sender(_open_bus(args)), commands, rate=INPUT_RATE)

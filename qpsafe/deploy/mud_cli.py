@@ -71,6 +71,24 @@ def add_serve_args(s: argparse.ArgumentParser) -> None:
                                                                          "heartbeat (default big)")
 
 
+def virtual_bus_default(args: argparse.Namespace) -> None:
+    """serve --sim-arm with no CAN interface named anywhere (neither --interface nor python-can's
+    configuration): an in-process virtual CAN FD bus on a private channel — the whole loop in one process."""
+    import os
+
+    import can
+
+    if not getattr(args, "sim_arm", False) or args.interface is not None:
+        return
+    try:
+        can.util.load_config(config={"channel": args.channel} if args.channel else None)
+        return                                  # python-can's configuration names an interface: use it
+    except can.CanInterfaceNotImplementedError:
+        pass
+    args.interface = "virtual"
+    args.channel = args.channel or f"qpsafe-serve-{os.getpid()}"
+
+
 def settings_from(args: argparse.Namespace):
     """The front end's MudSettings from serve's options; None when none of them was given."""
     from .mudbridge import MudSettings
