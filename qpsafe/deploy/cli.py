@@ -131,6 +131,9 @@ def _serve(args: argparse.Namespace) -> int:
             extra.append((threading.Thread(target=src.run, args=(stop,), daemon=True), src.sender.bus))
         if (mud_front := serve_bridge(args, cfg, _open_bus, stop)) is not None:   # the MUD front end (issue 13)
             extra.append(mud_front)
+    except ConfigError:          # a set-up the sim arm cannot run (e.g. its plant's timestep)
+        bus.shutdown()
+        raise
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         bus.shutdown()
         return _bus_error(exc)
@@ -173,7 +176,11 @@ def _sim_arm(args: argparse.Namespace) -> int:
         bus = _open_bus(args)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
         return _bus_error(exc)
-    arm = SimArm(cfg, bus, rate=args.rate, plant_kind=args.plant, keep_history=False)
+    try:
+        arm = SimArm(cfg, bus, rate=args.rate, plant_kind=args.plant, keep_history=False)
+    except ConfigError:
+        bus.shutdown()
+        raise
     stop = threading.Event()
     _stop_on_signals(stop)
     if args.duration:

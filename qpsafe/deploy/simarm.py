@@ -5,7 +5,8 @@ period (1/rate) under it and ``ArmPercepts`` (positions, and the velocities it a
 With no command for a period it holds still (a drive's own watchdog) and reports anyway.
 
 Plants: :func:`kinematic_step`, q ← clip(q + q̇·dt, q_min, q_max) (a perfect velocity-controlled
-drive with hard stops).
+drive with hard stops), or :class:`MujocoPlant`, the simulated MPL of ``qpsafe.sim`` (backlash,
+the paper's sensors): ArmPercepts then carry what its sensors see.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from ..arm import Arm, load_arm
 from ..config import Config
+from ..errors import ConfigError
 from .protocol import N_JOINTS, Decoded, Protocol, counter_check, joint_signals, joint_vector
 
 log = logging.getLogger("qpsafe.deploy.simarm")
@@ -50,10 +52,43 @@ class KinematicPlant:
         return q_new.copy(), v
 
 
-def make_plant(kind: str, cfg: Config, arm: Arm, q0: np.ndarray) -> Plant:
+class MujocoPlant:
+    """The simulated MPL of ``qpsafe.sim`` (backlash, the paper's sensors; docs/sim.md) as the arm.
+
+    ArmPercepts carry what its sensors report (``Plant.percepts``, the fused angles), not the truth;
+    ``true_q`` keeps the true output angles for the hand's real clearance.
+    """
+
+    def __init__(self, cfg: Config, q0: np.ndarray, rate: float):
+        from ..sim import Plant as MjPlant   # MuJoCo is loaded only for this plant
+
+        self.plant = MjPlant(cfg)
+        steps = 1.0 / rate / self.plant.sim.timestep
+        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise ValueError(f"the MuJoCo plant needs a period (1/{rate:g} s) that is a whole number of its "
+                             f"timesteps ({self.plant.sim.timestep:g} s)")
+        self.plant.reset(np.asarray(q0, float))
+        self.true_q = self.plant.truth().q
+        self._last = self.plant.percepts()
+
+    def step(self, qdot: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        self.plant.step(qdot, dt)
+        q = self.plant.percepts()
+        v = (q - self._last) / dt
+        self._last = q
+        self.true_q = self.plant.truth().q
+        return q, v
+
+
+PLANTS = ("kinematic", "mujoco")
+
+
+def make_plant(kind: str, cfg: Config, arm: Arm, q0: np.ndarray, rate: float) -> Plant:
     if kind == "kinematic":
         return KinematicPlant(np.array(q0, float), arm.q_min.copy(), arm.q_max.copy())
-    raise ValueError(f"unknown plant {kind!r}: kinematic")
+    if kind == "mujoco":
+        return MujocoPlant(cfg, q0, rate)
+    raise ValueError(f"unknown plant {kind!r}: one of {', '.join(PLANTS)}")
 
 
 @dataclass
@@ -77,7 +112,10 @@ class SimArm:
         self.rate = self.rate or self.cfg.controller.rate
         q0 = self.q0 if self.q0 is not None else (self.cfg.start_q if self.cfg.start_q is not None else self.arm.home)
         self.q = np.array(q0, float)
-        self.plant = make_plant(self.plant_kind, self.cfg, self.arm, self.q)
+        try:
+            self.plant = make_plant(self.plant_kind, self.cfg, self.arm, self.q, self.rate)
+        except ValueError as exc:
+            raise ConfigError(f"{self.cfg.path}: sim arm: {exc}") from exc
         self.protocol = Protocol()
         self.max_counter_jump = self.max_counter_jump or self.cfg.node.max_counter_jump
         self.send_percepts.set()
@@ -124,8 +162,8 @@ class SimArm:
                 self.commands += 1
                 q, v = self.plant.step(joint_vector(res.signals, "Velocity"), dt)
                 self.q = q
-                if self.keep_history:
-                    self.history.append(q)
+                if self.keep_history:   # the true angles where the plant has a sensor model
+                    self.history.append(getattr(self.plant, "true_q", q))
             if self.send_percepts.is_set():
                 self._send(q, v)
 
