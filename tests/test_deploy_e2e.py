@@ -37,7 +37,7 @@ def cfg():
 class Rig:
     """Node, sim arm and an input device on one virtual channel, each on its own bus object."""
 
-    def __init__(self, cfg, tmp_path, node_bus=None, bus_factory=None, mode=None):
+    def __init__(self, cfg, tmp_path, node_bus=None, bus_factory=None, mode=None, plant="kinematic"):
         self.channel = f"qpsafe-test-{uuid.uuid4().hex}"
         self.cfg = cfg
         self.buses = []
@@ -46,7 +46,7 @@ class Rig:
                          bus_factory=(lambda: bus_factory(self.channel)) if bus_factory else None,
                          reopen_interval=0.05)
         self.node.keep_outputs = True
-        self.arm = SimArm(cfg, self._bus())
+        self.arm = SimArm(cfg, self._bus(), plant_kind=plant)
         self.input = Sender(self._bus())
         self.stop = threading.Event()
         self.threads = [threading.Thread(target=self.node.run, args=(self.stop,), daemon=True),
@@ -235,3 +235,24 @@ def test_a_dead_bus_is_reopened(cfg, tmp_path):
     assert st.reopens >= 1 and st.bus_errors >= 1
     assert r.node.state.node_state is NodeState.RUNNING and moving(r.outs[-1])
     assert "bus reopened" in (tmp_path / "log" / "node.log").read_text()
+
+
+def test_the_mujoco_plant_as_the_arm(cfg, tmp_path):
+    """The simulated MPL (qpsafe.sim: backlash, sensors) answers on the bus; the true hand stays out."""
+    with Rig(cfg, tmp_path, plant="mujoco") as r:
+        r.play(1.0, (0.0, 0.08, 0.0))
+    assert r.node.state.node_state is NodeState.RUNNING and not r.node.stats.dropped
+    assert sum(moving(o) for o in r.outs) > r.node.stats.ticks // 2
+    true_p = np.array([r.arm.arm.endpoint(q) for q in r.arm.history])
+    assert np.linalg.norm(true_p[-1] - true_p[0]) > 0.02
+    assert min(c.min() for c in clearances(cfg, true_p).values()) >= 0
+    assert not np.array_equal(r.arm.history[-1], r.node.state.q)    # percepts are the sensors', not the truth
+
+
+def test_sim_arm_refuses_a_period_off_the_plant_timestep(capsys):
+    from qpsafe.cli import main
+
+    assert main(["sim-arm", "--config", "configs/seated.toml", "--interface", "virtual", "--channel",
+                 f"qpsafe-test-{uuid.uuid4().hex}", "--plant", "mujoco", "--rate", "333", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "whole number of its timesteps" in err[0]
