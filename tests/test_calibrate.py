@@ -91,3 +91,19 @@ def test_sim_recovers_the_plants_offsets_to_5_hundredths_of_a_degree():
     assert np.abs(err).max() <= 0.05, err
     assert res.rms_before > 0.02 and res.rms_after < 0.001
     assert len(res.rounds) >= 2 and res.rounds[-1]["endpoint_rms_m"] < res.rounds[0]["endpoint_rms_m"]
+
+
+def test_the_calibrated_arm_closes_the_loop_in_validate(tmp_path):
+    """calibrate --sim writes an arm file; with it as the controller's arm (validate --arm) the
+    simulated MPL's endpoint error falls from centimetres to the backlash's millimetres."""
+    from qpsafe.loop import load_commands
+    from qpsafe.sim.calibrate import write_calibrated_arm
+    from qpsafe.sim.validate import run_series
+
+    cfg = load_config("seated")
+    out = tmp_path / "cal.toml"
+    write_calibrated_arm(cfg.arm_file, out, calibrate_sim(cfg, poses=30, threshold=0.001))
+    cmds = load_commands("series2_along")
+    before = run_series(cfg, "paper", cmds, duration=2.0).summary["endpoint_error_m"]
+    after = run_series(cfg, "paper", cmds, duration=2.0, controller_arm=out).summary["endpoint_error_m"]
+    assert before["mean"] > 0.015 and after["mean"] < 0.006 and after["max"] < 0.015

@@ -25,6 +25,8 @@ def add_parsers(sub) -> None:
     v.add_argument("--series", nargs="+", help="command scripts (default: the paper's three series)")
     v.add_argument("--out", help="output folder (default out/validate-CONFIG-MODE)")
     v.add_argument("--duration", type=_positive, help="seconds of each series (default: the whole script)")
+    v.add_argument("--arm", help="the arm file the controller believes, e.g. one written by qpsafe calibrate "
+                                 "(the simulated MPL keeps the set-up's, the true arm)")
     v.add_argument("--quiet", action="store_true", help="no progress display")
     v.set_defaults(fn=_validate)
 
@@ -54,6 +56,7 @@ def _validate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from ..config import load_config
+    from ..errors import ConfigError
     from ..loop import load_commands
     from .plant import Plant
     from .report import render
@@ -61,6 +64,11 @@ def _validate(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     scripts = [load_commands(s) for s in (args.series or SERIES)]   # every script read before any work
+    if args.arm:
+        from ..arm import load_arm
+
+        if load_arm(args.arm).nq != load_arm(cfg.arm_file).nq:
+            raise ConfigError(f"{args.arm}: not the set-up's arm (joint count)")
     out = Path(args.out or Path("out") / f"validate-{cfg.path.stem}-{args.mode}")
     logging.getLogger("qpsafe").setLevel(logging.CRITICAL)          # faults are counted in the summary
     console = Console(width=140, stderr=True)
@@ -72,6 +80,7 @@ def _validate(args: argparse.Namespace) -> int:
             task = prog.add_task(name, total=None)
             plant = Plant(cfg)
             runs.append(run_series(cfg, args.mode, cmds, plant=plant, duration=args.duration, series=name,
+                                   controller_arm=args.arm,
                                    progress=lambda k, n, task=task: prog.update(task, completed=k, total=n)))
     out.mkdir(parents=True, exist_ok=True)
     doc = summary_document(cfg, args.mode, runs)
@@ -79,7 +88,8 @@ def _validate(args: argparse.Namespace) -> int:
     note = (f"Plant: MuJoCo at {1 / plant.sim.timestep:g} Hz, fusion at {plant.sensor_params.fusion_rate:g} Hz, "
             f"controller at {cfg.controller.rate:g} Hz; backlash {', '.join(f'{x:.2g}' for x in plant.sim.backlash * 57.29577951308232)}°; "
             f"calibration offsets {', '.join(f'{x:.2g}' for x in plant.sensor_params.calibration * 57.29577951308232)}° "
-            f"(true − percept, unknown to the controller); sensing margin added to QP mode: "
+            f"(true − percept, unknown to the controller); the controller's arm file: "
+            f"{Path(args.arm).name if args.arm else 'the set-up' + chr(39) + 's'}; sensing margin added to QP mode: "
             f"{'none' if cfg.sensing is None else 'yes ([sensing])'}.")
     (out / "report.html").write_text(render(cfg, args.mode, runs, note))
     t = Table(title=f"{cfg.path.name} · {args.mode} mode · simulated MPL")

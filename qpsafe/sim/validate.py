@@ -20,7 +20,7 @@ Distances are :func:`qpsafe.report.clearances` (the one home of the box clearanc
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -134,17 +134,22 @@ def _merge(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.n
 
 
 def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | None = None,
-               duration: float | None = None, progress=None, series: str = "") -> RunResult:
-    """The controller on percepts at the host rate, the plant in between; ``progress(k, steps)``."""
+               duration: float | None = None, progress=None, series: str = "",
+               controller_arm: Path | None = None) -> RunResult:
+    """The controller on percepts at the host rate, the plant in between; ``progress(k, steps)``.
+    ``controller_arm``: the arm file the controller believes (a calibrated one, from ``qpsafe
+    calibrate``); the plant keeps the set-up's, the true arm."""
     plant = plant or Plant(cfg)
-    ctl = SafetyController(cfg, mode=mode)
+    ctl = SafetyController(cfg if controller_arm is None else replace(cfg, arm_file=Path(controller_arm)), mode=mode)
     arm = ctl.arm
     dt = 1.0 / cfg.controller.rate
     steps = tick_count(commands.duration if duration is None else duration, dt)
     q0 = arm.home if cfg.start_q is None else cfg.start_q
     plant.reset(q0)
     points = guarded_points(cfg, mode)
-    fids = [arm.frame_id(p.name) for p in points]
+    fids = [arm.frame_id(p.name) for p in points]                       # the controller's belief
+    true_arm = plant.arm                                                # the truth's kinematics
+    true_fids = [true_arm.frame_id(p.name) for p in points]
     sites = [plant.site_names.index(p.name) if p.name in plant.site_names else -1 for p in points]
     P = len(points)
     p_perc, p_tick = np.empty((steps, P, 3)), np.empty((steps, P, 3))
@@ -157,7 +162,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     def true_points(q: np.ndarray, site_pos: np.ndarray | None) -> np.ndarray:
         if site_pos is not None and min(sites) >= 0:
             return site_pos[sites]
-        return arm.kinematics(q, fids)[0]
+        return true_arm.kinematics(q, true_fids)[0]
 
     last = true_points(truth.q, np.array([truth.sites[n] for n in plant.site_names]))
     t_tr.append(np.array([0.0]))
@@ -183,7 +188,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         s = plant.step(qdot, dt)
         if len(s.t):
             pts = (s.sites[:, sites] if min(sites) >= 0
-                   else np.array([arm.kinematics(q, fids)[0] for q in s.q]))
+                   else np.array([true_arm.kinematics(q, true_fids)[0] for q in s.q]))
             t_tr.append(s.t)
             p_tr.append(pts)
             q_tr.append(s.q)
@@ -194,7 +199,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     res = RunResult(series or Path(commands.source).stem, dt, np.arange(steps) * dt, p_perc, p_tick,
                     np.concatenate(t_tr), np.concatenate(p_tr), points, stopped, faults, wall, cpu)
     if arm.capsules:
-        res.body_truth = body_clearances(cfg, arm, np.concatenate(q_tr))
+        res.body_truth = body_clearances(cfg, true_arm, np.concatenate(q_tr))
         res.body_percept = body_clearances(cfg, arm, q_hats)
         res.body_guarded = mode == "qp"
     res.summary = summarize_run(cfg, res)
