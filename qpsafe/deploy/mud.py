@@ -174,15 +174,22 @@ def arm_velocity(qdot: Sequence[float], roc: Sequence[tuple[int, int, float, flo
 
 # -- the decoder -------------------------------------------------------------------------------
 
-def _floats(body: bytes, n: int) -> np.ndarray | None:
-    x = np.frombuffer(body, dtype="<f4", count=n).astype(np.float64)
-    return x if np.isfinite(x).all() else None
+_UNPACK = {n: struct.Struct(f"<{n}f") for n in set(_FIXED.values()) | set(_WITH_ROC.values())}
+_ROC = struct.Struct("<BBff")
+_SUB_IDS = {int(s): s for s in SubId}
+
+
+def _floats(body: bytes, n: int) -> tuple[float, ...] | None:
+    """The first n little-endian float32 of body, or None if one is NaN or infinite (struct, not numpy:
+    the receiver decodes every datagram of a flood, so its cost is the front end's cost)."""
+    x = _UNPACK[n].unpack_from(body)
+    return x if all(map(math.isfinite, x)) else None
 
 
 def _check_roc(body: bytes, n: int) -> Malformed | None:
     """ROC entries: every mode 0/1/2, every value and weight finite."""
     for i in range(n):
-        _, mode, value, weight = struct.unpack_from("<BBff", body, i * ROC_BYTES)
+        _, mode, value, weight = _ROC.unpack_from(body, i * ROC_BYTES)
         if not (math.isfinite(value) and math.isfinite(weight)):
             return Malformed.NONFINITE
         if mode > 2:
@@ -202,15 +209,14 @@ def decode_command(data: bytes) -> Command | Malformed:
         return Malformed.TRUNCATED
     if n > length + 2 or length < 2:        # extra bytes; or no room for msgId and checksum
         return Malformed.LENGTH
-    if checksum(data[:-1]) != data[-1]:
+    if (sum(data) - data[-1]) & 0xFF != data[-1]:
         return Malformed.CHECKSUM
     if data[2] != MSG_ACTUATE_MPL:
         return Malformed.UNKNOWN_ID
     if length < 3:                          # ACTUATE_MPL without its sub-id
         return Malformed.LENGTH
-    try:
-        sub = SubId(data[3])
-    except ValueError:
+    sub = _SUB_IDS.get(data[3])
+    if sub is None:
         return Malformed.UNKNOWN_SUB_ID
     body = bytes(data[4:-1])
     if sub in _FIXED:
@@ -221,8 +227,8 @@ def decode_command(data: bytes) -> Command | Malformed:
         if x is None:
             return Malformed.NONFINITE
         if sub is SubId.ALL_JOINTS_PV:
-            return JointPositions(q=x[:N_ARM], qdot=x[N_ALL:N_ALL + N_ARM])
-        return EndpointVelocity(sub_id=int(sub), linear=x[:3], angular=x[3:6])
+            return JointPositions(q=np.array(x[:N_ARM]), qdot=np.array(x[N_ALL:N_ALL + N_ARM]))
+        return EndpointVelocity(sub_id=int(sub), linear=np.array(x[:3]), angular=np.array(x[3:6]))
     k = _WITH_ROC[sub]
     if len(body) < 4 * k + 1 or len(body) != 4 * k + 1 + ROC_BYTES * body[4 * k]:
         return Malformed.LENGTH
@@ -233,8 +239,8 @@ def decode_command(data: bytes) -> Command | Malformed:
     if bad is not None:
         return bad
     if sub is SubId.ARM_V_ROC:
-        return JointVelocities(qdot=x)
-    return EndpointVelocity(sub_id=int(sub), linear=x[:3], angular=x[3:6])
+        return JointVelocities(qdot=np.array(x))
+    return EndpointVelocity(sub_id=int(sub), linear=np.array(x[:3]), angular=np.array(x[3:6]))
 
 
 # -- percepts and heartbeat (node → host) ------------------------------------------------------

@@ -201,10 +201,12 @@ def run_bench(config: str = "seated", *, rate: float | None = None, samples: int
         proc = subprocess.run([sys.executable, "-c", _FLOOD, addr[0], str(addr[1]), str(flood), str(flood_seconds),
                                final.hex()] + [f.hex() for f in mix], capture_output=True, text=True, timeout=60)
         sent = int(proc.stdout.split()[0]) if proc.returncode == 0 and proc.stdout else 0
-        time.sleep(0.2 * period + 0.05)
         i2, m2 = len(node.stats.lateness), node.stats.missed
-        intent = node.state.intent
-        wins = intent is not None and np.array_equal(intent, np.array([0.0, 0.0, np.float32(0.01)], dtype=float))
+        want = np.array([0.0, 0.0, np.float32(0.01)])
+        end = time.monotonic() + 1.0          # the front end's backlog, then one node tick
+        while not (wins := node.state.intent is not None and np.array_equal(node.state.intent, want)) \
+                and time.monotonic() < end:
+            time.sleep(0.005)
     finally:
         stop.set()
         for t in threads:

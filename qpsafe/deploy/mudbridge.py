@@ -42,7 +42,8 @@ log = logging.getLogger("qpsafe.deploy.mud")
 HEARTBEAT_PERIOD = 1.0       # s
 PERCEPT_STALE = 0.25         # s: no ArmPercepts for this long → no MUD percepts sent (the host sees the arm gone)
 F32_MAX = float(np.finfo(np.float32).max)   # the Intent's signals are float32
-RECV_BUFFER = 1 << 16        # a whole datagram, however large, is read (and dropped as oversize)
+RECV_BUFFER = 1 << 16
+BATCH, BATCH_WINDOW, YIELD = 32, 0.01, 0.001   # 32 datagrams within 10 ms: sleep 1 ms (the GIL to the node)        # a whole datagram, however large, is read (and dropped as oversize)
 
 
 def ipv4_address(host: str) -> str:
@@ -188,9 +189,18 @@ class MudBridge:
         return res
 
     def _udp_loop(self, stop: threading.Event) -> None:
+        """Drain the socket. Under a flood it hands the GIL over after every BATCH datagrams (a 1 ms
+        sleep): otherwise the node's threads could wait a whole switch interval (5 ms) for it at each
+        of their own blocking calls. Datagrams past the kernel's buffer are dropped by the kernel."""
         buf = bytearray(RECV_BUFFER)
         view = memoryview(buf)
+        batch, t_batch = 0, self._clock()
         while not stop.is_set():
+            batch += 1
+            if batch >= BATCH:
+                if self._clock() - t_batch < BATCH_WINDOW:
+                    time.sleep(YIELD)
+                batch, t_batch = 0, self._clock()
             try:
                 n, addr = self.rx.recvfrom_into(buf)
             except socket.timeout:
