@@ -15,3 +15,8 @@ __all__ = [
     "Protocol", "ReplayResult", "ScriptedInput", "Sender", "SimArm", "State", "TickInputs", "TickOutputs",
     "Timing", "counter_check", "crc8_sae_j1850", "frame_crc", "kinematic_step", "node_tick", "read_log", "replay",
 ]
+
+from . import mud  # noqa: E402 - the MUD codec (issue 13): mud.decode_command, mud.encode_percepts, ...
+from .mudbridge import MudBridge, MudSettings, intent_of  # noqa: E402 - the MUD front end (issue 13)
+
+__all__ += ["MudBridge", "MudSettings", "intent_of", "mud"]
