@@ -182,8 +182,6 @@ class MudBridge:
             return res
         self.stats.valid += 1
         self._seq += 1
-        if self._new.is_set():
-            self.stats.superseded += 1
         self._latest = _Latest(res, self._seq)
         self._new.set()
         return res
@@ -290,6 +288,7 @@ class MudBridge:
                     self._new.clear()
                     latest = self._latest
                     if latest is not None and latest.seq != sent_seq:
+                        self.stats.superseded += latest.seq - sent_seq - 1    # valid ones never forwarded
                         sent_seq = latest.seq
                         self.forward(latest)
                         last_sent = now
