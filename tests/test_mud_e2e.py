@@ -4,7 +4,8 @@ the OS picks) → node → kinematic sim arm (in-process virtual CAN FD bus) →
 serve runs as its own process, as a user starts it (`qpsafe serve --config seated --sim-arm
 --udp-port 0 --percept-port P`); the client is `qpsafe mud-send` run in this process. A velocity
 script drives the hand at the workspace's front face (0.3 m away at 0.2 m/s for 1.5 s: the filter
-must stop it), then a joint-angle script (sub-id 1 PV) bends the elbow toward 70° for 1 s.
+must stop it), then a joint-angle script (sub-id 1 PV) bends the elbow toward 70° for 1 s. The
+node's CAN log of the run then replays bit for bit.
 """
 
 from __future__ import annotations
@@ -87,3 +88,5 @@ def test_mud_client_drives_serve_sim_arm_and_gets_percepts(tmp_path):
     assert ends[:, 0].max() < cfg.workspace.hi[0]                             # and was stopped before it
     q_joint = np.array([p.positions[3] for t, p in percepts if t > t_joint])
     assert q_joint.size and q_joint.min() < np.deg2rad(90) < np.deg2rad(100)   # the elbow followed the PV script
+    # the node's CAN log of the MUD-driven run replays bit for bit (the front end only adds Intent frames)
+    assert main(["replay-can", str(tmp_path / "log" / "frames.blf"), "--config", "seated", "--no-plot"]) == 0
