@@ -469,6 +469,12 @@ class _LineCoverage:
             self.cov = coverage.Coverage(data_file=None, include=[self.target], branch=False)
         except ImportError:
             pass
+        # started now, before pytest loads conftest.py (which imports qpsafe): import-time lines count
+        if self.cov is not None:
+            self.cov.start()
+            self.cov.switch_context("*")
+        else:
+            sys.settrace(self._global)
 
     def _local(self, frame, event, arg):
         if event == "line":
@@ -485,13 +491,6 @@ class _LineCoverage:
         self.where = where
         if self.cov is not None:
             self.cov.switch_context(where)
-
-    def pytest_configure(self, config):
-        if self.cov is not None:
-            self.cov.start()
-            self.cov.switch_context("*")
-        else:
-            sys.settrace(self._global)
 
     def pytest_runtest_setup(self, item):
         self._at(item.nodeid.split("::")[0] + "::*")
@@ -620,8 +619,12 @@ class Run:
 def run_tests(copy_root: Path, tests: list[str], timeout: float, extra: list[str],
               coverage_of: str | None = None) -> tuple[str, float, str]:
     run = Run(copy_root, tests, timeout, extra, coverage_of)
-    while (res := run.result()) is None:
-        time.sleep(0.05)
+    try:
+        while (res := run.result()) is None:
+            time.sleep(0.05)
+    except BaseException:                       # (SIGTERM, ^C): the child goes too
+        run._kill()
+        raise
     return res
 
 
@@ -657,6 +660,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fail-under", type=float, default=0.0, help="exit 1 if the score (%%) is below this")
     ap.add_argument("--json", type=Path, help="write every mutant's outcome to this file")
     ap.add_argument("--config", type=Path, default=CONFIG)
+    ap.add_argument("--resume", type=Path, help="a --json file of an earlier run: its killed mutants of a module "
+                    "whose source is byte-identical in this snapshot are not run again (the others are)")
     args = ap.parse_args(argv)
     import signal
 
@@ -682,6 +687,13 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
         all_mutants: list[Mutant] = []
         per_target: list[tuple[dict, list[Mutant]]] = []
+        prior = json.loads(args.resume.read_text()) if args.resume else {}
+        if "+" in prior.get("commit", "+"):
+            prior = {}                    # a working-tree snapshot cannot be compared byte for byte
+        prior_killed: dict[str, dict] = {}
+        for pm in prior.get("mutants", []):
+            if pm["status"] in ("killed", "timeout"):
+                prior_killed.setdefault(pm["module"], {})[(pm["function"], pm["text"], pm["change"])] = pm["reason"]
         for t in targets:
             if not (base / t["module"]).exists():
                 print(f"{t['name']}: {t['module']} is not in this tree, skipped", flush=True)
@@ -693,6 +705,16 @@ def main(argv: list[str] | None = None) -> int:
                 if k in equivalent:
                     m.status, m.reason = "equivalent", equivalent[k]
                     used.add(k)
+            if prior.get("commit") and t["module"] in prior_killed:
+                old = subprocess.run(["git", "show", f"{prior['commit']}:{t['module']}"], cwd=ROOT,
+                                     capture_output=True).stdout
+                if old == (base / t["module"]).read_bytes():
+                    for m in ms:
+                        why = prior_killed[t["module"]].get((m.function, m.text, m.change))
+                        if m.status == "pending" and why is not None:
+                            m.status, m.reason = "killed", f"{why} (in {prior['commit'][:10]})"
+                else:
+                    print(f"{t['name']}: {t['module']} differs from {prior['commit'][:10]}: every mutant runs", flush=True)
             per_target.append((t, ms))
             all_mutants += ms
         if args.list:
@@ -722,8 +744,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             timeout = 3.0 * secs + 30.0
             todo = [m for m in ms if m.status == "pending"]
-            print(f"== {t['name']} ({t['module']}): {len(ms)} mutants, {len(ms) - len(todo)} marked "
-                  f"equivalent; tests {' '.join(tests)} (clean run {secs:.1f} s, timeout {timeout:.0f} s)",
+            n_eq = sum(m.status == "equivalent" for m in ms)
+            print(f"== {t['name']} ({t['module']}): {len(ms)} mutants, {n_eq} marked equivalent, "
+                  f"{len(ms) - len(todo) - n_eq} killed in the resumed run; tests {' '.join(tests)} (clean run {secs:.1f} s, timeout {timeout:.0f} s)",
                   flush=True)
             free = list(workers)
             done = 0
