@@ -256,3 +256,14 @@ def test_sim_arm_refuses_a_period_off_the_plant_timestep(capsys):
                  f"qpsafe-test-{uuid.uuid4().hex}", "--plant", "mujoco", "--rate", "333", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "whole number of its timesteps" in err[0]
+
+
+def test_a_bus_off_error_frame_reopens_the_bus(cfg, tmp_path):
+    with Rig(cfg, tmp_path, bus_factory=lambda ch: vbus(ch)) as r:
+        r.play(0.3)
+        r.input.bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False))
+        r.play(0.5)
+    st = r.node.stats
+    assert st.reopens == 1 and st.bus_errors == 1 and st.dropped == {"error_frame": 1}
+    assert moving(r.outs[-1])
+    assert "bus error on bus-off" in (tmp_path / "log" / "node.log").read_text()

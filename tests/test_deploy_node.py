@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import qpsafe
 from qpsafe.deploy.node import Frame, NodeContext, NodeParams, State, TickInputs, node_tick
@@ -247,3 +249,72 @@ def test_node_params_from_the_node_section(tmp_path, cfg):
         f.write_text(cfg.path.read_text() + f"\n[node]\n{bad}\n")
         with pytest.raises(ConfigError, match=what):
             qpsafe.load_config(f)
+
+
+EVENTS = st.sampled_from(["percept", "intent_up", "intent_zero", "intent_fast", "estop_on", "estop_off",
+                          "corrupt", "replay", "garbage"])
+
+
+class E2EModel:
+    """The receiver's sequence rule as specified: first frame ok; delta 0 repeated; delta > 3 a jump
+    (dropped, reference moved to it); else ok."""
+
+    def __init__(self):
+        self.ref = None
+
+    def accept(self, counter: int) -> bool:
+        if self.ref is None:
+            self.ref = counter
+            return True
+        delta = (counter - self.ref) % 256
+        if delta == 0:
+            return False
+        self.ref = counter
+        return delta <= 3
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.lists(EVENTS, max_size=4), min_size=5, max_size=40))
+def test_property_zero_whenever_latched_waiting_stale_or_starting(cfg, ticks):
+    """Random frame sequences against an independent model of the latch, re-arm, percept age, counters."""
+    r = Rig(cfg)
+    vmax = cfg.controller.max_joint_velocity
+    latched = waiting = False
+    last_percept = last_intent = None
+    seq = E2EModel()
+    old = r.intent(UP)                     # recorded early (counter 0), delivered only as a replay
+    for k, events in enumerate(ticks):
+        frames = []
+        for e in events:
+            if e == "percept":
+                frames.append(r.percepts())
+                last_percept = k
+            elif e.startswith("intent") or e == "replay":
+                v = {"intent_up": UP, "intent_zero": (0.0, 0.0, 0.0), "intent_fast": (0.0, 0.25, 0.0),
+                     "replay": UP}[e]
+                f = old if e == "replay" else r.intent(v)
+                frames.append(f)
+                if seq.accept(f.data[1]):
+                    last_intent = k
+                    if waiting and not latched and v == (0.0, 0.0, 0.0):
+                        waiting = False
+            elif e == "estop_on":
+                frames.append(r.estop(True))
+                latched, waiting = True, False
+            elif e == "estop_off":
+                frames.append(r.estop(False))
+                if latched:
+                    latched, waiting = False, True
+            elif e == "corrupt":                      # a fast intent with one bit flipped (counter not used up)
+                f = r.intent((0.0, 0.0, 0.5), counter=r.counter.get("Intent", 0))
+                frames.append(Frame(f.arbitration_id, f.data[:5] + bytes([f.data[5] ^ 1]) + f.data[6:]))
+            elif e == "garbage":
+                frames.append(Frame(P.id["ArmPercepts"], bytes(64)))     # CRC 0 over zeros: wrong
+        out = r.tick(*frames)
+        assert np.isfinite(out.qdot).all()
+        assert np.all(np.abs(out.qdot) <= np.broadcast_to(vmax, out.qdot.shape) + 1e-12)
+        stale = last_percept is None or k - last_percept >= 2
+        if latched or waiting or stale or last_intent is None:
+            assert not moving(out), (k, events, r.s.node_state)
+        assert (r.s.node_state is NodeState.ESTOP) == latched
+        assert (r.s.node_state is NodeState.REARM) == (waiting and not latched)

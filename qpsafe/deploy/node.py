@@ -35,6 +35,7 @@ from .protocol import (N_JOINTS, PATHS, Drop, Fault, NodeState, Protocol, counte
 
 HEARTBEAT_RATE = 10.0       # Hz
 STATS_WINDOW = 1000         # ticks of lateness behind Status's p50 and p99
+CAN_ERR_BUSOFF = 0x40       # linux/can/error.h: the error class bit of a bus-off error frame
 LATE_FRACTION = 0.5         # a tick that starts more than half a period after its deadline is late
 
 log = logging.getLogger("qpsafe.deploy")
@@ -300,8 +301,9 @@ class Node:
         return self.params.mode
 
     # bus faults: count, log, reopen
-    def _bus_fault(self, where: str, exc: BaseException) -> None:
-        self.stats.bus_errors += 1
+    def _bus_fault(self, where: str, exc: BaseException, count: bool = True) -> None:
+        if count:
+            self.stats.bus_errors += 1
         log.warning("bus error on %s: %s: %s", where, type(exc).__name__, exc)
         now = self._clock()
         if self._factory is None or now - self._last_reopen < self._reopen_interval:
@@ -331,9 +333,11 @@ class Node:
                 self._bus_fault("receive", exc)
                 continue
             if msg is not None:
+                self._rx.put(msg)
                 if msg.is_error_frame:
                     self.stats.bus_errors += 1
-                self._rx.put(msg)
+                    if msg.arbitration_id & CAN_ERR_BUSOFF:   # SocketCAN's bus-off error class
+                        self._bus_fault("bus-off", can.CanOperationError("bus-off error frame"), count=False)
 
     def _send(self, name: str, data: bytes) -> can.Message:
         msg = can.Message(arbitration_id=self.ctx.protocol.id[name], data=data, is_fd=True, bitrate_switch=True,
