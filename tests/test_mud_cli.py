@@ -105,3 +105,13 @@ def test_play_sends_each_row_at_the_rate(tmp_path):
     assert np.allclose(frames[-1].q[0], np.deg2rad(41), atol=1e-6)
     assert all(isinstance(f, mud.EndpointVelocity) and f.sub_id == 3 for f in vel)
     assert vel[0].linear[0] == np.float32(0.1) and not vel[-1].linear.any()
+
+
+def test_mud_bench_runs_and_prints_its_figures(capsys):
+    """A small mud-bench (2 latency samples, a 200/s flood for 0.2 s): every figure is there."""
+    assert main(["mud-bench", "--config", "seated", "--samples", "2", "--flood", "200", "--flood-seconds", "0.2"]) == 0
+    out = capsys.readouterr().out
+    for line in ("MUD frame -> Intent on the bus:", "MUD frame -> the ArmCommand it causes:", "tick lateness, no flood:",
+                 "tick lateness, flood:", "flood: 41 datagrams", "the flood's last valid frame is the node's intent: yes"):
+        assert line in out, out
+    assert "(2)" in out and "'checksum':" in out and "'oversize':" in out
