@@ -153,7 +153,9 @@ def _serve(args: argparse.Namespace) -> int:
           f"{dict(sorted(stats.dropped.items()))}; bus errors {stats.bus_errors}; final state "
           f"{node.state.node_state.name.lower()}")
     b50, b99, bmx = stats.busy_us()
-    print(f"work per tick (wake-up to frames sent and logged): p50 {b50} us, p99 {b99} us, max {bmx} us")
+    c50, c99, cmx = stats.cpu_us()
+    print(f"work per tick (wake-up to frames sent and logged): p50 {b50} us, p99 {b99} us, max {bmx} us; "
+          f"its CPU time p50 {c50} us, p99 {c99} us")
     print(f"wrote {log_dir / 'frames.blf'}, {log_dir / 'ticks.csv'} and {log_dir / 'node.log'}")
     if arm is not None and arm.history:
         p = np.array([arm.arm.endpoint(q) for q in arm.history])

@@ -251,6 +251,15 @@ class NodeStats:
     log_errors: int = 0
     lateness: array = field(default_factory=lambda: array("d"))   # seconds, every tick
     busy: array = field(default_factory=lambda: array("d"))       # seconds from wake-up to frames sent and logged
+    cpu: array = field(default_factory=lambda: array("d"))        # the same, CPU time of the tick's thread
+
+    def cpu_us(self) -> tuple[int, int, int]:
+        """(p50, p99, max) CPU time of one tick's work, microseconds (what a core of its own would take)."""
+        if not self.cpu:
+            return 0, 0, 0
+        x = np.frombuffer(self.cpu, dtype=np.float64)
+        p50, p99 = np.percentile(x, [50, 99])
+        return int(round(p50 * 1e6)), int(round(p99 * 1e6)), int(round(x.max() * 1e6))
 
     def busy_us(self) -> tuple[int, int, int]:
         """(p50, p99, max) of the work of one tick, microseconds: the rate the node can sustain here."""
@@ -370,7 +379,7 @@ class Node:
                 wait = deadline - self._clock()
                 if wait > 0:
                     time.sleep(wait)
-                woke = self._clock()
+                woke, woke_cpu = self._clock(), time.thread_time()
                 late = woke - deadline
                 self.stats.lateness.append(late)
                 if late > LATE_FRACTION * p.dt:   # every tick's lateness is in ticks.csv; node.log gets
@@ -412,6 +421,7 @@ class Node:
                 if self.keep_outputs:
                     self.outputs.append(out)
                 self.stats.busy.append(self._clock() - woke)
+                self.stats.cpu.append(time.thread_time() - woke_cpu)
                 k += 1
         finally:
             rx_stop.set()
