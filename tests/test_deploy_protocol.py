@@ -132,7 +132,7 @@ def test_float32_rounding_never_grows_a_velocity(xs):
     f = to_f32_toward_zero(x)
     assert f.dtype == np.float32
     assert np.all(np.abs(f.astype(np.float64)) <= np.abs(x))
-    assert np.all(np.abs(f.astype(np.float64) - x) <= np.abs(x) * 2.0**-23 + 1e-45)
+    assert np.all(np.abs(f.astype(np.float64) - x) <= np.maximum(np.abs(x) * 2.0**-23, 2.0**-149))   # one ulp
 
 
 def test_encode_rejects_out_of_range_values():
