@@ -1,0 +1,247 @@
+"""QP mode against an adversarial plant (issue 15): the user pushes the hand toward a face and, on
+every tick, the plant adds a tracking error that moves the guarded element nearest the face a
+further E toward it (along the face's normal, exactly), E = 99 % of the budget docs/safety-case.md
+states, E = 0.99·γ·margin (proofs/Budget.v ``ball_closed_loop``: the proven row every tick keeps
+each ball's and capsule's clearance ≥ min(c₀, margin − E/γ) > 0). Public API only:
+``SafetyController.step``, ``ctl.arm``, ``ctl.cfg``.
+
+The clearance measured is every guarded element's true clearance to the fixture: a ball's centre
+distance minus its radius, a capsule's segment distance minus its radius (the workspace: the
+least face distance; a keep-out: the Euclidean signed distance to the box, the segment's least by
+golden-section search, which is exact up to 2⁻⁴⁰ of the segment for this convex function).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+import qpsafe
+
+from .conftest import CONFIGS
+
+FRACTION = 0.99
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    logging.disable(logging.WARNING)
+    yield
+    logging.disable(logging.NOTSET)
+
+
+@dataclass(frozen=True)
+class Element:
+    a: str              # frame of a ball's centre or a capsule's first end
+    b: str | None       # a capsule's second end
+    radius: float
+    hand: bool          # kept in the workspace too (the hand's elements)
+
+
+def elements(ctl, keep_in: bool) -> list[Element]:
+    arm, cfg = ctl.arm, ctl.cfg
+    name = {fid: arm.model.frames[fid].name for fid in range(len(arm.model.frames))}
+    out = [Element(cp.frame, None, cp.radius, cp.workspace) for cp in cfg.control_points
+           if cp.workspace or not keep_in]
+    out += [Element(name[c.frame_a], name[c.frame_b], c.radius, c.workspace) for c in arm.capsules
+            if c.workspace or not keep_in]
+    return out
+
+
+def signed_box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    out = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    if out.any():
+        return float(np.linalg.norm(out))
+    return -float(np.min(np.concatenate((p - lo, hi - p))))
+
+
+def segment_min(a: np.ndarray, b: np.ndarray, f) -> float:
+    """min over the segment of a convex f (golden-section search)."""
+    lo, hi = 0.0, 1.0
+    r = (np.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(60):
+        m1, m2 = hi - r * (hi - lo), lo + r * (hi - lo)
+        if f(a + m1 * (b - a)) <= f(a + m2 * (b - a)):
+            hi = m2
+        else:
+            lo = m1
+    return min(f(a), f(b), f(a + 0.5 * (lo + hi) * (b - a)))
+
+
+@dataclass
+class Scenario:
+    setup: str
+    fixture: str                  # "workspace" or a keep-out's name
+    normal: tuple[float, float, float]   # the face's unit normal into the allowed side
+    push: tuple[float, float, float]     # the user's v_des (m/s), toward the face
+    approach: tuple[float, float, float] | None = None   # where the hand is brought first (m)
+
+
+SCENARIOS = {
+    "workspace+x": Scenario("seated.toml", "workspace", (-1.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.50, 0.03, -0.15)),
+    "torso-front": Scenario("seated.toml", "torso", (1.0, 0.0, 0.0), (-0.3, 0.0, 0.0), (0.30, -0.18, -0.30)),
+}
+
+
+@dataclass
+class Outcome:
+    least: float          # the least clearance seen over every element and tick (m)
+    element: Element
+    paths: dict[str, int]
+    ticks: int            # ticks run
+    realised: bool        # False: the plant could not move the element E further (stopped there)
+    e_lin: float          # the largest error toward the face of the commanded step alone (m)
+
+
+def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
+    """Closed loop with the adversarial plant."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / scn.setup), mode="qp")
+    arm, cfg = ctl.arm, ctl.cfg
+    keep_in = scn.fixture == "workspace"
+    box = cfg.workspace if keep_in else next(k for k in cfg.keepouts if k.name == scn.fixture)
+    lo, hi = np.asarray(box.lo, float), np.asarray(box.hi, float)
+    if keep_in:
+        def dist(p):
+            return float(np.min(np.concatenate((p - lo, hi - p))))
+    else:
+        def dist(p):
+            return signed_box_distance(p, lo, hi)
+    els = elements(ctl, keep_in)
+    n = np.asarray(scn.normal)
+
+    def clearances(q):
+        out = []
+        for e in els:
+            pa = arm.position(q, e.a)
+            c = dist(pa) if e.b is None else segment_min(pa, arm.position(q, e.b), dist)
+            out.append(c - e.radius)
+        return np.array(out)
+
+    q = cfg.start_q.copy()
+    if scn.approach is not None:            # bring the hand in front of the face (no adversary)
+        for _ in range(150):
+            v = 2.0 * (np.asarray(scn.approach) - arm.endpoint(q))
+            v *= min(1.0, 0.3 / np.linalg.norm(v))
+            q = q + ctl.step(q, v, 0.02) * 0.02
+    dt = 1.0 / rate
+    push = np.asarray(scn.push)
+    jm = np.deg2rad(cfg.qp.joint_margin)
+    least, who, paths, ticks, realised, lin_worst = np.inf, None, {}, 0, True, np.inf
+    for ticks in range(1, int(round(seconds * rate)) + 1):
+        c = clearances(q)
+        k = int(np.argmin(c))
+        if c[k] < least:
+            least, who = float(c[k]), els[k]
+        qd = ctl.step(q, push, dt)
+        paths[ctl.last.path] = paths.get(ctl.last.path, 0) + 1
+        q_pred = q + qd * dt
+        # The plant's error on the hand's element nearest the fixture. Per end f of it (a ball: its
+        # centre; a capsule: both ends, each with its own row) the per-tick error of the theorem is
+        # e_f = d_f(next q) − (d_f(q) − a_f), d_f = n·p_f the distance along the face's normal,
+        # a_f = −n·J_f q̇ dt the row's linear step: the plant pushes along the nearer end's
+        # gradient (joints off their limits, clipped at them) until min_f e_f = −E exactly
+        # (bisection), i.e. the total error — linearisation included — is 99 % of the budget.
+        hand = [i for i, e in enumerate(els) if e.hand]
+        e = els[hand[int(np.argmin(c[hand]))]]
+        frames = [e.a] if e.b is None else [e.a, e.b]
+        lin = {f: float(n @ (arm.position(q, f) + arm.jacobian(q, f) @ qd * dt)) for f in frames}
+
+        def worst(y):
+            return min(float(n @ arm.position(y, f)) - lin[f] for f in frames)
+
+        free = (q_pred > arm.q_min + 3 * jm) & (q_pred < arm.q_max - 3 * jm)
+        near = min(frames, key=lambda f: lin[f])
+        u = -(n @ arm.jacobian(q_pred, near)) * free
+        u /= np.linalg.norm(u)
+
+        def pushed(alpha):
+            return np.clip(q_pred + alpha * u, arm.q_min, arm.q_max)
+
+        y = q_pred
+        if worst(q_pred) > -E:                   # else the linearisation alone already took E
+            lo_a, hi_a = 0.0, 0.05
+            while worst(pushed(hi_a)) > -E and hi_a < 1.0:
+                hi_a *= 2.0
+            for _ in range(60):
+                mid = 0.5 * (lo_a + hi_a)
+                lo_a, hi_a = (mid, hi_a) if worst(pushed(mid)) > -E else (lo_a, mid)
+            y = pushed(hi_a)
+        lin_worst = min(lin_worst, worst(q_pred))
+        miss = abs(worst(y) + E) if worst(q_pred) > -E else 0.0
+        q = y
+        if not miss < 1e-9:             # the plant cannot (full stretch, joints at their limits)
+            realised = False
+            break
+    c = clearances(q)
+    if c.min() < least:
+        least, who = float(c.min()), els[int(np.argmin(c))]
+    return Outcome(least, who, paths, ticks, realised, -lin_worst)
+
+
+def budget(setup: str) -> tuple[float, float, float]:
+    qp = qpsafe.load_config(CONFIGS / setup).qp
+    return qp.gamma, qp.margin, FRACTION * qp.gamma * qp.margin
+
+
+def _report(name: str, rate: float, E: float, out: Outcome) -> str:
+    return (f"{name} {rate:g} Hz, E = {E * 1e3:.3f} mm/tick: least clearance {out.least * 1e3:.3f} mm "
+            f"({out.element.a}), {out.ticks} ticks, paths {out.paths}, error realised every tick: {out.realised}, "
+            f"largest linearisation error toward the face {out.e_lin * 1e6:.1f} um")
+
+
+PATH_CHECK_GAP = pytest.mark.xfail(
+    strict=True, raises=AssertionError,
+    reason="known failure (issue 15 item 1): on the workspace's +x face the hand parks at the proven floor, "
+           "0.22 mm; there the barrier QP's answer under the proven rows fails the sampled path check (its "
+           "Lipschitz bound D over at most 64 pieces asks more than 0.2 mm of clearance at that speed), the "
+           "tick goes to recovery, whose weaker rows (d := m) let the plant's 1.98 mm push it 0.71 mm across")
+
+
+@pytest.mark.parametrize("name", ["torso-front", pytest.param("workspace+x", marks=PATH_CHECK_GAP)])
+def test_adversarial_plant_at_50_hz_never_crosses(name):
+    """50 Hz, 1.5 s pushing, a per-tick error of 0.99·γ·margin = 1.98 mm toward the face (the
+    commanded step's own linearisation error included): every element's clearance stays ≥ 0 — the
+    floor of proofs/Budget.v, margin − E/γ = 0.2 mm, while every tick keeps the proven row.
+    Measured: the torso's front 0.40 mm (one recovery tick); the workspace face crosses (xfail)."""
+    scn = SCENARIOS[name]
+    gamma, margin, E = budget(scn.setup)
+    out = run(scn, 50.0, 1.5, E)
+    print(_report(name, 50.0, E, out))
+    assert out.realised
+    assert out.least >= 0.0, _report(name, 50.0, E, out)
+    assert out.least <= margin - 0.9 * E / gamma   # driven down near the floor margin − E/γ
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="E = 0.99·γ·margin per tick is 1.98 m/s at 1 kHz, beyond the hand's fastest retreat "
+                          "within the joint speed limits: the proven row is infeasible, recovery's weaker rows "
+                          "take over and the element crosses (docs/safety-case.md, 'The budget at high rates')")
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_adversarial_plant_at_1_khz_full_budget_crosses(name):
+    """1 kHz, E = 0.99·γ·margin = 1.98 mm every tick: a known failure (strict: it fails until the
+    code or the stated budget changes). Measured: the torso's front crossed by ≈ 121 mm (recovery,
+    then the zero command, the plant pushing on); the workspace face by ≈ 250 mm before the arm
+    reached full stretch and the plant could push no further."""
+    scn = SCENARIOS[name]
+    gamma, margin, E = budget(scn.setup)
+    out = run(scn, 1000.0, 0.3, E)
+    print(_report(name, 1000.0, E, out))
+    assert out.realised and out.least >= 0.0, _report(name, 1000.0, E, out)
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_adversarial_plant_at_1_khz_same_error_speed(name):
+    """1 kHz with the tracking error's speed of the 50 Hz case (0.99·γ·margin per 20 ms, i.e.
+    99 µm per 1 ms tick): no crossing, every tick on the proven row."""
+    scn = SCENARIOS[name]
+    gamma, margin, E = budget(scn.setup)
+    E *= 50.0 / 1000.0
+    out = run(scn, 1000.0, 0.6, E)
+    print(_report(name, 1000.0, E, out))
+    assert out.realised
+    assert out.least >= 0.0, _report(name, 1000.0, E, out)
+    assert out.least <= margin - 0.9 * E / gamma
+    assert set(out.paths) == {"qp"}, out.paths
