@@ -14,6 +14,7 @@ import textwrap
 import tomllib
 from fractions import Fraction as Q
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -217,3 +218,158 @@ def test_the_bounds_themselves_are_in_range():
     assert in_range(*GOOD)
     assert in_range([C.g_abs_max] * n, [-C.qdot_abs_max] * n, C.dt_max, -C.d_abs_max, C.m_max, C.gamma_max)
     assert in_range([-C.g_abs_max] * n, [C.qdot_abs_max] * n, C.dt_min, C.d_abs_max, C.m_min, C.gamma_min)
+
+
+# -- proofs/Reach.v and proofs/Curvature.v: the chain model is the code's kinematics ---------------
+
+def _coq_chain(arm, fid):
+    """The Coq chain of frame ``fid`` (Reach.v ``ppos``): per joint from the root, the placement
+    (P, t) of Pinocchio's ``jointPlacements``, and the frame's offset t_f in its parent joint."""
+    m = arm.model
+    f = m.frames[fid]
+    joints = []
+    j = f.parentJoint
+    while j > 0:
+        joints.append(j)
+        j = m.parents[j]
+    joints.reverse()
+    links = [(np.array(m.jointPlacements[j].rotation), np.array(m.jointPlacements[j].translation)) for j in joints]
+    return joints, links, np.array(f.placement.translation)
+
+
+def _rotz(th, v):
+    c, s = math.cos(th), math.sin(th)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+def _ppos(links, tf, qs):
+    """Reach.v ``ppos`` at tau = 0: t_1 + P_1 Rz(q_1) (t_2 + ... (t_n + P_n Rz(q_n) t_f))."""
+    p = tf
+    for (P, t), qi in reversed(list(zip(links, qs))):
+        p = t + P @ _rotz(qi, p)
+    return p
+
+
+def _reach(links, tf):
+    """Reach.v ``reach``: |t_1| + (|t_2| + ... + (|t_n| + |t_f|))."""
+    r = float(np.linalg.norm(tf))
+    for _, t in reversed(links):
+        r = float(np.linalg.norm(t)) + r
+    return r
+
+
+def _weights(links, tf):
+    """Reach.v ``weights``: w_i = reach of the links after joint i."""
+    return [_reach(links[i + 1:], tf) for i in range(len(links))]
+
+
+def _guarded_frames(arm):
+    return {name: fid for name, fid in arm.named.items()}
+
+
+def test_the_coq_chain_is_the_arms_kinematics():
+    """Every named frame of the MPL arm file: each joint revolves about its own z (the model of
+    Reach.v), each placement rotation is orthogonal (the hypothesis ``all_orthogonal``), and the
+    Coq ``ppos`` evaluated on Pinocchio's placements is Pinocchio's forward kinematics."""
+    from qpsafe.arm import load_arm
+    from qpsafe.data import arm_file
+
+    arm = load_arm(arm_file("mpl_right"))
+    rng = np.random.default_rng(3)
+    for name, fid in _guarded_frames(arm).items():
+        joints, links, tf = _coq_chain(arm, fid)
+        assert joints, name
+        for j in joints:
+            assert arm.model.joints[j].shortname() == "JointModelRZ", (name, j)
+        for P, _ in links:
+            assert np.allclose(P.T @ P, np.eye(3), atol=1e-12)
+        for _ in range(50):
+            q = rng.uniform(arm.q_min, arm.q_max)
+            qs = [q[arm.model.joints[j].idx_q] for j in joints]
+            assert np.allclose(_ppos(links, tf, qs), arm.position(q, name), atol=1e-12), name
+
+
+def test_reach_weights_are_the_lemma_weights():
+    """qpmode.reach_weights (the code's D) is Reach.v's ``weights`` of each guarded frame's chain,
+    bit for bit, and the max over frames for several; |∂p/∂q_i| <= w_i holds on the Jacobian."""
+    from qpsafe.arm import load_arm
+    from qpsafe.data import arm_file
+    from qpsafe.qpmode import reach_weights
+
+    arm = load_arm(arm_file("mpl_right"))
+    rng = np.random.default_rng(4)
+    union = np.zeros(arm.nq)
+    frames = _guarded_frames(arm)
+    for name, fid in frames.items():
+        joints, links, tf = _coq_chain(arm, fid)
+        w = np.zeros(arm.nq)
+        for j, wi in zip(joints, _weights(links, tf)):
+            w[arm.model.joints[j].idx_v] = wi
+        assert reach_weights(arm, [fid]).tolist() == w.tolist(), name
+        union = np.maximum(union, w)
+        for _ in range(50):
+            q = rng.uniform(arm.q_min, arm.q_max)
+            cols = np.linalg.norm(arm.jacobian(q, name), axis=0)
+            assert (cols <= w + 1e-12).all(), (name, cols, w)
+    assert reach_weights(arm, list(frames.values())).tolist() == union.tolist()
+
+
+def test_the_path_bound_holds_along_sampled_ticks():
+    """Reach.v ``chain_lipschitz``: |p(s) − p(t)| ≤ (Σ w_i |Δ_i|)·|s − t| along q + τΔ, for steps
+    up to the joint speed limit at 8 Hz (the largest proven dt)."""
+    from qpsafe.qpmode import reach_weights
+
+    arm = qpsafe_arm()
+    rng = np.random.default_rng(5)
+    fid = arm.named["endpoint"]
+    w = reach_weights(arm, [fid])
+    for _ in range(200):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        delta = rng.uniform(-1, 1, arm.nq) * C.qdot_abs_max * C.dt_max
+        D = float(w @ np.abs(delta))
+        s, t = sorted(rng.uniform(0, 1, 2))
+        gap = np.linalg.norm(arm.endpoint(q + s * delta) - arm.endpoint(q + t * delta))
+        assert gap <= D * (t - s) * (1 + 1e-9) + 1e-15
+
+
+def qpsafe_arm():
+    from qpsafe.arm import mpl_arm
+
+    return mpl_arm()
+
+
+def _curv(w, delta):
+    """Curvature.v ``curv``: Σ_{i,k} |Δ_i| |Δ_k| w_max(i,k) (chain order)."""
+    a = np.abs(delta)
+    n = len(w)
+    return float(sum(a[i] * a[k] * w[max(i, k)] for i in range(n) for k in range(n)))
+
+
+def test_proven_K_of_the_mpl_bounds_the_sampled_K():
+    """Curvature.v: K = Σ_i w_i (``K_of``) for the MPL endpoint from the arm file, ≥ the sampled
+    max |p''[u, u]| of proofs/estimate_K.py (0.79 m/rad²); curv(Δ) bounds the sampled second
+    difference and is ≤ K |Δ|² (``curvature_bound``); docs/safety-case.md states the figure."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("estimate_K", PROOFS / "estimate_K.py")
+    est = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(est)
+    arm = qpsafe_arm()
+    _, links, tf = _coq_chain(arm, arm.named["endpoint"])
+    w = _weights(links, tf)
+    K = float(sum(w))
+    assert K == pytest.approx(2.9705, abs=1e-4)
+    sampled = est.sampled_K(arm, 4000)
+    assert 0.7 < sampled <= K
+    rng = np.random.default_rng(6)
+    step = 1e-4
+    for _ in range(200):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        u = rng.normal(size=arm.nq)
+        u /= np.linalg.norm(u)
+        acc = (arm.endpoint(q + step * u) - 2 * arm.endpoint(q) + arm.endpoint(q - step * u)) / step ** 2
+        c = _curv(w, u)
+        assert np.linalg.norm(acc) <= c * (1 + 1e-4)
+        assert c <= K * float(u @ u) * (1 + 1e-12)
+    text = (PROOFS.parent / "docs" / "safety-case.md").read_text()
+    assert f"K = {K:.2f} m/rad²" in text
