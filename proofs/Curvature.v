@@ -311,3 +311,32 @@ Proof.
   assert (0 <= K_of L tf) by (unfold K_of; clear; induction L; simpl; [lra|]; pose proof (reach_nonneg L tf); lra).
   pose proof (HH k). unfold Rdiv. apply Rmult_le_compat_r; [lra|]. apply Rmult_le_compat_l; assumption.
 Qed.
+
+(** ** The ball in closed loop with E_lin from the geometry
+
+    Budget.v's [ball_closed_loop] with its [linearisation] hypothesis discharged: tick k's state is
+    the chain at q_k with step Delta_k (js k, |Delta_k| <= H); D k, Dpred k and a_true k are the
+    centre's distance to the face at q_k, at q_k + Delta_k, and n.(J Delta_k).  Left named: the
+    gradient, tracking and percept errors, and the row every tick. *)
+Corollary ball_closed_loop_geometric (L : list Link) (tf : V3) (f : Face) (js : nat -> list (R * R))
+    (H gamma margin r : R) (dhat a : nat -> R) (E_grad E_track Z : R) :
+  all_orthogonal L -> nsq (normal f) = 1 -> 0 < gamma <= 1 ->
+  (forall k, sqn (js k) <= H ^ 2) ->
+  let D := fun k => dist f (ppos L tf (js k) 0) in
+  let Dpred := fun k => dist f (ppos L tf (js k) 1) in
+  let a_true := fun k => dot (normal f) (pvel L tf (js k) 0) in
+  (forall k, Rabs (a_true k - a k) <= E_grad) ->
+  (forall k, Rabs (D (S k) - Dpred k) <= E_track) ->
+  (forall k, Rabs (dhat k - D k) <= Z) ->
+  (forall k, a k <= gamma * (dhat k - (margin + r))) ->
+  K_of L tf * H ^ 2 / 2 + E_grad + E_track + gamma * Z <= gamma * margin ->
+  r <= D O -> forall k, r <= D k.
+Proof.
+  intros HL Hn Hg HH D Dpred a_true Hgr Htr Hpe Hrow Hb H0 k.
+  assert (Hlin : forall k, Rabs (Dpred k - (D k - a_true k)) <= K_of L tf * H ^ 2 / 2).
+  { apply (geometric_linearisation_budget L tf f js H D Dpred a_true HL Hn HH).
+    intros j. unfold D, Dpred, a_true. repeat split. }
+  destruct (ball_closed_loop gamma margin r D Dpred dhat a a_true (K_of L tf * H ^ 2 / 2) E_grad E_track Z
+              Hg Hlin Hgr Htr Hpe Hrow Hb H0 k) as [H1 H2].
+  lra.
+Qed.

@@ -108,6 +108,8 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Curvature", "geometric_linearisation",
             "unit-normal face: |d(q + Delta) - d(q) + n.(J Delta)| <= K |Delta|^2 / 2, K = sum_i w_i (Errors.v's hypotheses discharged)"),
     Theorem("Curvature", "geometric_linearisation_budget", "along a trajectory with |Delta_k| <= H: E_lin = K H^2 / 2 with that K"),
+    Theorem("Curvature", "ball_closed_loop_geometric",
+            "ball in closed loop with E_lin = K H^2/2 proven: K H^2/2 + E_grad + E_track + gamma Z <= gamma margin => centre >= r for all k"),
     Theorem("PaperLaw", "slowdown_approach_speed", "slow-down zone: approach speed alpha sqrt(d/d*), within [0, alpha]"),
     Theorem("PaperLaw", "paper_step_safe",
             "(alpha dt)^2 <= d* s dt and 2 (alpha dt)^2 <= d* d_c* => one tick does not cross the plane"),

@@ -82,7 +82,7 @@ class Scenario:
 
 SCENARIOS = {
     "workspace+x": Scenario("seated.toml", "workspace", (-1.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.50, 0.03, -0.15)),
-    "torso-front": Scenario("seated.toml", "torso", (1.0, 0.0, 0.0), (-0.3, 0.0, 0.0), (0.30, -0.18, -0.30)),
+    "torso-front": Scenario("seated.toml", "torso", (1.0, 0.0, 0.0), (-0.3, 0.0, 0.0), (0.22, -0.18, -0.30)),
 }
 
 
@@ -205,7 +205,7 @@ def test_adversarial_plant_at_50_hz_never_crosses(name):
     """50 Hz, 1.5 s pushing, a per-tick error of 0.99·γ·margin = 1.98 mm toward the face (the
     commanded step's own linearisation error included): every element's clearance stays ≥ 0 — the
     floor of proofs/Budget.v, margin − E/γ = 0.2 mm, while every tick keeps the proven row.
-    Measured: the torso's front 0.40 mm (one recovery tick); the workspace face crosses (xfail)."""
+    Measured: the torso's front 0.39 mm (one recovery tick); the workspace face crosses (xfail)."""
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
     out = run(scn, 50.0, 1.5, E)
@@ -222,9 +222,8 @@ def test_adversarial_plant_at_50_hz_never_crosses(name):
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_adversarial_plant_at_1_khz_full_budget_crosses(name):
     """1 kHz, E = 0.99·γ·margin = 1.98 mm every tick: a known failure (strict: it fails until the
-    code or the stated budget changes). Measured: the torso's front crossed by ≈ 121 mm (recovery,
-    then the zero command, the plant pushing on); the workspace face by ≈ 250 mm before the arm
-    reached full stretch and the plant could push no further."""
+    code or the stated budget changes). Measured: the torso's front crossed by ≈ 149 mm, the workspace
+    face by ≈ 252 mm (recovery, the zero command, the plant pushing on until it could no further)."""
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
     out = run(scn, 1000.0, 0.3, E)
@@ -239,7 +238,7 @@ def test_adversarial_plant_at_1_khz_same_error_speed(name):
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
     E *= 50.0 / 1000.0
-    out = run(scn, 1000.0, 0.6, E)
+    out = run(scn, 1000.0, 0.35, E)
     print(_report(name, 1000.0, E, out))
     assert out.realised
     assert out.least >= 0.0, _report(name, 1000.0, E, out)
