@@ -113,6 +113,7 @@ def _run(args: argparse.Namespace) -> int:
     130/143 when ended by SIGINT/SIGTERM (the summary so far, the log complete).
     """
     import signal
+    import threading
 
     from .config import RATE_MAX, RATE_MIN
     from .loop import load_commands, run_closed_loop, tick_count
@@ -135,7 +136,8 @@ def _run(args: argparse.Namespace) -> int:
         (out / name).unlink(missing_ok=True)
 
     logger = TickLogger(cfg, ctl.arm, ctl.mode)
-    header = [("setup", Path(cfg.path)), ("setup_sha256", sha256_of(cfg.path)), ("commands", commands.source),
+    header = [("setup", Path(cfg.path).resolve()), ("setup_sha256", sha256_of(cfg.path)),
+              ("commands", Path(commands.source).resolve()),
               ("commands_sha256", sha256_of(commands.source)), ("mode", ctl.mode), ("rate_hz", repr(float(rate))),
               ("dt", repr(1.0 / rate)), ("duration_s", repr(float(duration))),
               ("start_q", " ".join(map(repr, np.asarray(q0, float).tolist()))), ("qpsafe", _version())]
@@ -150,8 +152,6 @@ def _run(args: argparse.Namespace) -> int:
         caught.append(signum)
 
     old = {}
-    import threading
-
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             old[sig] = signal.signal(sig, on_signal)

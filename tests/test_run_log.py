@@ -16,7 +16,7 @@ from qpsafe.cli import main
 from qpsafe.fixtures import box_signed_distance
 from qpsafe.report import LOG_MAGIC, RunLog, read_log
 
-from .conftest import CONFIGS, ROOT
+from .conftest import BASE_TOML, CONFIGS, ROOT
 
 SEATED = CONFIGS / "seated.toml"
 SERIES1 = CONFIGS / "commands" / "series1_boundary.csv"
@@ -31,7 +31,7 @@ def test_header_names_the_setup_its_hash_mode_rate_and_version(tmp_path, capsys)
     assert run(tmp_path, "--mode", "qp", "--rate", "100", "--duration", "0.5") == 0
     log = read_log(tmp_path / "o" / "log.csv")
     h = log.header
-    assert h["setup"] == str(SEATED) and h["setup_sha256"] == hashlib.sha256(SEATED.read_bytes()).hexdigest()
+    assert h["setup"] == str(SEATED.resolve()) and h["setup_sha256"] == hashlib.sha256(SEATED.read_bytes()).hexdigest()
     assert h["mode"] == "qp" and float(h["rate_hz"]) == 100.0 and float(h["dt"]) == 0.01
     assert h["commands_sha256"] == hashlib.sha256(SERIES1.read_bytes()).hexdigest()
     assert h["qpsafe"] and h["qpsafe"] != ""
@@ -39,21 +39,29 @@ def test_header_names_the_setup_its_hash_mode_rate_and_version(tmp_path, capsys)
 
 
 def test_columns_hold_state_command_path_and_every_guarded_point(tmp_path, capsys, arm):
-    """QP mode guards every control point: the endpoint against the workspace and each keep-out, the
-    wrist and elbow (radius 4 and 5 cm) against each keep-out. The logged clearance is the Euclidean
-    distance to the box less the radius (checked against fixtures.box_signed_distance)."""
-    assert run(tmp_path, "--mode", "qp", "--duration", "1") == 0
+    """QP mode guards every control point: each one against the workspace (when kept in it) and each
+    keep-out. The logged clearance is the Euclidean distance to the box less the point's radius
+    (checked against fixtures.box_signed_distance), on a set-up with three points."""
+    text = BASE_TOML + ('\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n'
+                        '\n[[control_point]]\nframe = "endpoint"\n'
+                        '\n[[control_point]]\nframe = "wrist"\nradius = 0.04\nworkspace = false\n'
+                        '\n[[control_point]]\nframe = "elbow"\nradius = 0.05\nworkspace = false\n')
+    setup = tmp_path / "three.toml"
+    setup.write_text(text)
+    cfg = qpsafe.load_config(setup)
+    points = [(cp.frame, cp.radius, cp.workspace) for cp in cfg.control_points]
+    assert [p[0] for p in points] == ["endpoint", "wrist", "elbow"]
+    assert run(tmp_path, "--mode", "qp", "--duration", "1", config=setup) == 0
     log = read_log(tmp_path / "o" / "log.csv")
-    cfg = qpsafe.load_config(SEATED)
     ko = [k.name for k in cfg.keepouts]
     clear = [c for c in log.columns if c.startswith("clear_")]
-    assert clear == (["clear_endpoint_workspace"] + [f"clear_endpoint_{k}" for k in ko]
-                     + [f"clear_wrist_{k}" for k in ko] + [f"clear_elbow_{k}" for k in ko])
+    assert clear == ([f"clear_{f}_workspace" for f, _, w in points if w]
+                     + [f"clear_{f}_{k}" for f, _, _ in points for k in ko])
     for c in ("t", "q1", "q7", "qdot1", "qdot7", "vdes_x", "vcmd_z", "vlaw_x", "path", "why", "fault", "bad_input"):
         assert c in log.columns
     Q = log.matrix("q", 7)
     for k in (0, len(Q) - 1):
-        for point, radius in (("endpoint", 0.0), ("wrist", 0.04), ("elbow", 0.05)):
+        for point, radius, _ in points:
             p = arm.position(Q[k], point)
             for box in cfg.keepouts:
                 expect = box_signed_distance(p, box.lo, box.hi) - radius
@@ -285,3 +293,15 @@ def test_a_run_log_whose_setup_changed_is_refused(tmp_path, capsys):
     cfg.write_text(SEATED.read_text().replace("rate = 50.0", "rate = 60.0"))
     assert main(["replay", str(tmp_path / "o" / "log.csv")]) == 2
     assert "changed since the run" in capsys.readouterr().err
+
+
+def test_a_log_of_a_relative_setup_path_replays_from_elsewhere(tmp_path, capsys, monkeypatch):
+    """The header names the set-up and script by absolute path: replay and report work from any folder."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "setup.toml").write_text(SEATED.read_text())
+    monkeypatch.chdir(tmp_path / "a")
+    assert main(["run", "--config", "setup.toml", "--commands", str(SERIES1), "--duration", "0.5", "--out", "../o"]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert read_log(tmp_path / "o" / "log.csv").header["setup"] == str((tmp_path / "a" / "setup.toml").resolve())
+    assert main(["replay", "o/log.csv"]) == 0
+    assert main(["report", "o/log.csv"]) == 0
