@@ -122,7 +122,8 @@ class SafetyController:
         # QP mode's records share read-only all-false arrays for the paper-only flags
         self._qp_no = (_shared(np.zeros(self.planes.count, bool)), _shared(np.zeros(self.arm.nq, bool)))
         self.qp = QPMode(self.arm, qp_params_with_sensing(cfg, self.arm, points), points, self.damping, self.vmax, cfg.workspace.lo,
-                         cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts])
+                         cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts],
+                         body=cfg.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
         self._mode = ""
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None

@@ -24,8 +24,10 @@ import pinocchio as pin
 from scipy.linalg.lapack import dposv
 
 from .arm import Arm
-from .laws.qp import TIGHTEN, ControlPoint, QPParams, RowSet, SolveResult, eq9_hessian, make_solver
-from .monitor import CONSTANTS, Clearances, RowCheck, TickRows, first_failing_row, row_dt
+from .barriers import BarrierRows, BodySetup, Kinematics, qp_barriers
+from .barriers.segment_box import ROUNDING
+from .laws.qp import TIGHTEN, ControlPoint, QPParams, SolveResult, eq9_hessian, make_solver
+from .monitor import CONSTANTS, RowCheck, TickRows, first_failing_row, row_dt
 
 log = logging.getLogger("qpsafe")
 
@@ -86,28 +88,34 @@ class QPMode:
     """Everything QP mode keeps between ticks: the rows, the solver object, the monitor's FK data."""
 
     def __init__(self, arm: Arm, params: QPParams, points: list[ControlPoint], damping: float,
-                 vmax: np.ndarray, ws_lo: np.ndarray, ws_hi: np.ndarray, keepouts: list[tuple[str, np.ndarray, np.ndarray]]):
+                 vmax: np.ndarray, ws_lo: np.ndarray, ws_hi: np.ndarray, keepouts: list[tuple[str, np.ndarray, np.ndarray]],
+                 body: BodySetup | None = None, workspace_name: str = "workspace"):
         self.arm, self.p = arm, params
         n = arm.nq
         self.n = n
         self.points = points
         self.damping = damping if damping > 0 else 1e-4   # eq. 5 (λ = 0) is not a strictly convex QP
         self.vmax = np.minimum(np.asarray(vmax, float), CONSTANTS.qdot_abs_max)
-        ko_lo = np.array([k[1] for k in keepouts], float).reshape(-1, 3)
-        ko_hi = np.array([k[2] for k in keepouts], float).reshape(-1, 3)
-        self.rows = RowSet(points, ws_lo, ws_hi, ko_lo, ko_hi, [k[0] for k in keepouts], params.margin, n)
-        self.radius = np.array([c.radius for c in points])
-        self.in_ws = np.array([c.workspace for c in points])
-        self.clear_map = Clearances(self.radius, self.in_ws, np.asarray(ws_lo, float), np.asarray(ws_hi, float),
-                                    ko_lo, ko_hi)
-        ids = [c.frame_id for c in points]
+        # the barriers (qpsafe/barriers, docs/barriers.md): the control points' workspace and keep-out
+        # rows (RowSet's, bit for bit), every capsule of the arm (the set-up's body keys), the joint
+        # limits (the QP's box constraints). Face rows: every barrier but the joint limits.
+        self.body = BodySetup() if body is None else body
+        ws = (workspace_name, np.asarray(ws_lo, float), np.asarray(ws_hi, float))
+        self.barriers = qp_barriers(arm, points, self.body, ws, keepouts, params.margin, params.joint_margin)
+        faces = [b for b in self.barriers if not b.box]
         end = arm.named["endpoint"]
-        if end not in ids:
-            ids = ids + [end]
-        self.frames = ids
-        self.end_index = ids.index(end)
+        ids = [c.frame_id for c in points]
+        self.frames = [f for f in dict.fromkeys(ids + [end] + [f for b in faces for f in b.frame_ids])]
+        self._index = {f: i for i, f in enumerate(self.frames)}
+        self.end_index = self._index[end]
         self.k = len(points)
-        R = self.rows.count
+        R = sum(b.count for b in faces)
+        self._C_all = np.concatenate((np.zeros((R, n)), np.eye(n), -np.eye(n)))
+        # the rows' G is the first R rows of the shortcut's C_all: BarrierRows.build fills it in place
+        self.rows = BarrierRows(faces, n, G=self._C_all[:R])
+        # each face row's radius (m − margin): the clearance it stands for is d − radius
+        self._radius = np.concatenate([np.asarray(b.margins, float) - params.margin for b in faces]) if R else np.zeros(0)
+        self.reach_w = reach_weights(arm, [f for b in faces for f in b.frame_ids] or ids)
         self.R = R
         self.solver = make_solver(params, n, R)
         self._mdata = arm.model.createData()        # the monitor's own FK workspace
@@ -128,33 +136,36 @@ class QPMode:
         self._m_ok = bool(n <= c.max_terms and ((self.M >= c.m_min) & (self.M <= c.m_max)).all())
         self.check = RowCheck(R, n)                  # row_holds on every row at once (bit-identical)
         self._vlim = np.minimum(self.vmax, c.qdot_abs_max)   # |q̇_i| ≤ vmax_i and the proven range
-        # per face row, the radius of its control point (same order as RowSet): clearance = d − radius
-        self._radius = np.array([points[i].radius for i in self.rows.ws_points for _ in range(6)]
-                                + [pt.radius for pt in points for _ in range(self.rows._K)], float)
         self._low_now = np.inf                       # this tick's least clearance (set in tick)
         self._h = np.zeros(R + 2 * n)                # γ (d − m), every row
         self._hm = np.zeros(R + 2 * n)               # γ (d − m) − eps, every row
         self._deep, self._static_ok, self._dtr, self._tr = False, False, 0.0, None
         # every constraint of the QP as C_all x ≤ b_all: face rows, x ≤ ub, −x ≤ −lb (eq. 9 shortcut)
-        # (its first R rows are the rows' G itself: RowSet.build fills them in place, no copy)
-        self._C_all = np.concatenate((np.zeros((R, n)), np.eye(n), -np.eye(n)))
-        self.rows.G = self._C_all[:R]
         self._b_all = np.zeros(R + 2 * n)
         self._viol = np.zeros(R + 2 * n)
 
     # -- the monitor's nonlinear check --------------------------------------------------------------
     def positions(self, q: np.ndarray) -> np.ndarray:
-        """FK of every control point at q with the monitor's own Pinocchio data, (k, 3)."""
+        """FK of every frame the barriers read (``frames``) at q with the monitor's own Pinocchio
+        data, (F, 3): the control points first."""
         m, d = self.arm.model, self._mdata
         pin.forwardKinematics(m, d, q)
-        out = np.empty((self.k, 3))
-        for i, c in enumerate(self.points):
-            out[i] = pin.updateFramePlacement(m, d, c.frame_id).translation
+        out = np.empty((len(self.frames), 3))
+        for i, f in enumerate(self.frames):
+            out[i] = pin.updateFramePlacement(m, d, f).translation
         return out
 
     def clearances(self, P: np.ndarray) -> np.ndarray:
-        """True clearance of every (point, fixture) pair (qpsafe.monitor.Clearances layout)."""
-        return self.clear_map.of(P)
+        """The true clearance of every pair of every face barrier (points and capsules against each
+        fixture: ``pair_labels``) from the frames' positions P = positions(q): each barrier's own
+        geometry (qpsafe/barriers), not its rows. 1-Lipschitz in the frames' positions, so along a
+        tick each moves by at most D = dt·Σ w_i|q̇_i| (``reach_w`` covers every frame)."""
+        kin = Kinematics(q=None, P=P, J=None, index=self._index)  # type: ignore[arg-type]
+        return self.rows.clearances(kin)
+
+    @property
+    def pair_labels(self) -> list[str]:
+        return [p for b in self.rows.barriers for p in b.pairs]
 
     def _clear(self, q: np.ndarray, x: np.ndarray, dt: float, c0: np.ndarray | None) -> bool:
         """The nonlinear check over the whole tick, q + τ·x·dt for τ ∈ [0, 1] (not only τ = 1).
@@ -175,7 +186,7 @@ class QPMode:
         τ·D ≤ D of its start, so each clearance stays ≥ low − D ≥ 0 (proofs/Sampling.v).
         """
         D = dt * float(self.reach_w @ np.abs(x))
-        measure = self.clear_map.of if c0 is None else self.clear_map.euclid   # recovery: true clearance
+        measure = self.clearances                   # the barriers' true clearances (points, capsules)
         if c0 is None:
             if self._low_now >= D:         # also False on NaN
                 return True
@@ -214,13 +225,12 @@ class QPMode:
     def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray, jac: np.ndarray) -> QPOutcome:
         """pos (k', 3) and jac (k', 3, n) are the kinematics of ``self.frames`` at q."""
         p, rows, n, R = self.p, self.rows, self.n, self.R
-        P, Jc = pos[: self.k], jac[: self.k]
         p_end, J = pos[self.end_index], jac[self.end_index]
         dtr = row_dt(dt)
         if dtr is None:
             return QPOutcome(np.zeros(n), "stop", f"dt = {dt!r} s is above the monitor's proven range "
                              f"({CONSTANTS.dt_max} s): zero command", 0.0, "not solved", 0, np.nan, p_end)
-        rows.build(P, Jc)
+        rows.build(Kinematics(q=q, P=pos, J=jac, index=self._index))
         gamma = p.gamma
         D = self.D
         D[:R] = rows.d
@@ -259,13 +269,14 @@ class QPMode:
         self._dtr = dtr
         self._tr = None                                 # the Python-float rows, made when needed
         if safe:
-            # this tick's least true clearance, min over the face rows of d − radius (clamped d:
-            # never larger); the same floats as Clearances.of(P).min() (see _clear)
-            self._low_now = float((D[:R] - self._radius).min()) if R else np.inf
-            out = self._safe_path(q, x, finite, res, h, hm, dtr, p_end, P)
+            # a lower bound of this tick's least true clearance: min over the face rows of d − radius
+            # (a point's workspace rows: its clearance; a keep-out's max face: ≤ the Euclidean one; a
+            # capsule's d: its exact distance D, whose clearance takes ROUNDING off), clamped d never larger
+            self._low_now = float((D[:R] - self._radius).min()) - ROUNDING if R else np.inf
+            out = self._safe_path(q, x, finite, res, h, hm, dtr, p_end, pos)
         else:
             zero_ok = hm >= 0.0                         # qpsafe.monitor.zero_accepted, per row
-            out = self._recovery(q, x, finite, res, zero_ok, h, hm, P, dt, dtr, p_end)
+            out = self._recovery(q, x, finite, res, zero_ok, h, hm, pos, dt, dtr, p_end)
         out.solve_seconds = res.seconds
         return out
 
@@ -395,8 +406,8 @@ class QPMode:
            QP's answer, the QP that only asks every violated row to move away, and the least-norm
            push that moves every violated row away at once; each is tried at s = 1, 1/2, 1/4, ...
            (the violated rows stay away-moving at every s; healthy rows and the path check only get
-           easier as s shrinks), and the first accepted at s = 1, else the largest s, is taken.
-           None → "stop".
+           easier as s shrinks); the barrier QP's answer is taken if it passes at s = 1, else the
+           accepted candidate whose slowest violated row moves away the most. None → "stop".
 
         dt_true is the tick's own dt, dt the rows' (max(dt_true, dt_min)). Raising dt and clamping d
         up to −d_abs_max keep an accepted row sound only when γ(d − m) ≥ 0 or Σ g q̇ ≥ 0
@@ -412,7 +423,7 @@ class QPMode:
             log.warning("qpsafe: %s: zero command", why)
             return QPOutcome(np.zeros(n), "stop", why + ": recovery refused, zero command", 0.0, res.status, 0,
                              self._slack(h, np.zeros(n), dt), p_end)
-        c0 = self.clear_map.euclid(P)   # the true clearances: see Clearances.euclid
+        c0 = self.clearances(P)         # the true clearances (the Euclidean ones beside keep-outs)
         D = self.D
         inside = bool((c0 < 0.0).any()) or bool((D[R:] < 0.0).any())
         ok_face, ok_up, ok_down = zero_ok[:R], zero_ok[R:R + n], zero_ok[R + n:]
@@ -445,13 +456,22 @@ class QPMode:
                 s *= 0.5
             return 0.0
 
+        # the barrier QP's answer if it passes whole (it moves every violated row away at the
+        # barrier's own rate); else, of the accepted candidates, the one whose slowest violated row
+        # moves away the most this tick (the move-away QP asks only δ of each: beside many violated
+        # capsule rows it can pass at s = 1 while barely moving — a whole hand inside a box stayed)
         best: tuple[float, np.ndarray, str, SolveResult] | None = None
+        best_away = -np.inf
         for name, v, r in self._recovery_candidates(x, finite, res, zero_ok, dt):
             s = largest(v)
-            if s > 0.0 and (best is None or s > best[0]):
+            if not s > 0.0:
+                continue
+            if name == "barrier QP" and s == 1.0:
                 best = (s, v, name, r)
-                if s == 1.0:
-                    break
+                break
+            away = float(-self._lhs(v * s, dt)[~zero_ok].max())   # the slowest violated row's move away
+            if away > best_away:
+                best, best_away = (s, v, name, r), away
         if best is not None:
             s, v, name, r = best
             qdot = v * s
@@ -476,7 +496,10 @@ class QPMode:
         lb2[~ok_down] = np.minimum(TIGHTEN / dt, ub2[~ok_down])
         res2 = self.solver.solve(self.H, self.g, self.rows.G, u2, lb2, ub2)
         x2 = np.asarray(res2.x, float)
-        if res2.ok:
+        # an unconverged answer too (the monitor decides, not the solver): beside a row resting on
+        # its margin the move-away QP is degenerate and ProxSuite can run out of iterations with an
+        # answer that meets every row (a hand in a gap narrower than it needs, issue 10)
+        if res2.ok or np.isfinite(x2).all():
             yield "move-away QP", x2, res2
         # the least-norm q̇ that moves every violated row away at the same rate (A q̇ = −1, A the
         # violated rows' g: face rows, +e_i above a joint's range, −e_i below), at the velocity limit

@@ -9,6 +9,7 @@ import pytest
 import qpsafe
 from qpsafe.barriers import (BarrierRows, BodySetup, CapsuleKeepOut, CapsuleSpec, KeepOutBox, Point, WorkspaceBox,
                              evaluate, parse_body, qp_barriers, resolve_body, segment_box, start_breaches)
+from qpsafe.barriers.capsule import FREE
 from qpsafe.barriers.segment_box import ROUNDING
 from qpsafe.errors import ConfigError
 from qpsafe.fixtures import box_signed_distance
@@ -184,18 +185,25 @@ def test_capsule_rows_are_the_gradients_of_their_distances(seated):
         return np.concatenate((bar.distance(evaluate(arm, rows.frame_ids, q)).distance,
                                box_signed_distance(e.a[ci], bar.lo, bar.hi), box_signed_distance(e.b[ci], bar.lo, bar.hi)))
 
-    worst, checked = 0.0, 0
+    worst, checked, n_free = 0.0, 0, 0
     for _ in range(60):
         q = rng.uniform(arm.q_min, arm.q_max)
         rows.build(evaluate(arm, rows.frame_ids, q))
-        assert np.allclose(rows.d, dists(q), atol=1e-15)
+        expect = dists(q)
+        free = np.flatnonzero(rows.d[:P] == FREE)        # the witness is an end: its row is off
+        assert (rows.G[free] == 0.0).all()
+        assert np.allclose(np.minimum(expect[P + free], expect[2 * P + free]), expect[free], atol=1e-15)
+        expect[free] = FREE
+        assert np.allclose(rows.d, expect, atol=1e-15)
         v = rng.normal(size=arm.nq)
         e = 1e-6
         fd = (dists(q + e * v) - dists(q - e * v)) / (2 * e)
+        fd[free] = 0.0
         ok = rows.d > 1e-3
         worst = max(worst, float(np.abs(fd[ok] + rows.G[ok] @ v).max(initial=0.0)))
         checked += int(ok[:P].sum())
-    assert checked > 300
+        n_free += len(free)
+    assert checked > 300 and n_free > 0
     assert worst < 1e-5
 
 

@@ -43,17 +43,24 @@ workspace = false
     assert cfg.qp == QPParams(0.3, 0.01, np.deg2rad(2.0), "daqp", 50, 0.0005, 1e-10, True)
     assert cfg.control_points[1].frame == "frame7" and not cfg.control_points[1].workspace
     ctl = qpsafe.SafetyController(cfg)
-    assert ctl.mode == "qp" and ctl.qp.rows.count == 6 + 2
+    # the points' rows (6 + 2), then the capsules (the default, issue 10): the hand's two segment
+    # ends in the workspace (2 × 6) and three rows (witness, both ends) per capsule and keep-out (3 × 3)
+    assert ctl.mode == "qp" and ctl.qp.rows.count == 6 + 2 + 2 * 6 + 3 * 3
 
 
 @pytest.mark.parametrize("name", ["seated.toml", "lying.toml"])
-def test_shipped_setups_guard_three_points_and_start_clear(name, arm):
+def test_shipped_setups_guard_the_whole_arm_and_start_clear(name, arm):
+    """The endpoint as a control point, the arm's body as its capsules (issue 10: the wrist and
+    elbow balls of the three-point layout are gone), every pair well clear at the start."""
     cfg = qpsafe.load_config(CONFIGS / name)
-    assert [c.frame for c in cfg.control_points] == ["endpoint", "wrist", "elbow"]
+    assert [c.frame for c in cfg.control_points] == ["endpoint"]
     cfg = dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, time_budget=10.0))  # a loaded machine
     ctl = qpsafe.SafetyController(cfg, mode="qp")
     clear = ctl.qp.clearances(ctl.qp.positions(cfg.start_q))
-    assert np.all(clear >= cfg.qp.margin + 0.03)      # every point well clear of every fixture
+    pairs = ctl.qp.pair_labels
+    assert len(clear) == len(pairs) and {f"{c}@{b.name}" for c in ("upper_arm", "forearm", "hand")
+                                         for b in cfg.keepouts} <= set(pairs)
+    assert np.all(clear >= cfg.qp.margin + 0.025)     # every point and capsule well clear of every fixture
     ctl.step(cfg.start_q, np.zeros(3), 0.02)
     assert ctl.last.path == "qp"
 

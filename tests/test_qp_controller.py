@@ -1,6 +1,7 @@
 """QP mode in the controller: rows hold after every tick, degenerate cases end in the fallback,
 wrist and elbow control points, bad input. Every tick is re-checked here independently of
-qpsafe.monitor (rows re-derived from the boxes, true distances from Pinocchio at q + q̇·dt)."""
+qpsafe.monitor (rows re-derived from the boxes, true distances from Pinocchio at q + q̇·dt; the
+arm's capsules from dense samples along each segment, tests/body_check.py)."""
 
 import dataclasses
 
@@ -12,6 +13,7 @@ from qpsafe.fixtures import Box
 from qpsafe.monitor import CONSTANTS as C
 
 from . import qp_record
+from .body_check import capsule_clearances
 from .conftest import CONFIGS, unhurried
 
 PATHS = {"qp", "fallback", "recovery", "stop"}
@@ -72,15 +74,27 @@ def independent_check(ctl, q, qd, dt):
             for b in cfg.keepouts:
                 if face_distance_max(x0, b) >= cp.radius:
                     breach = max(breach, cp.radius - face_distance_max(xt, b))
+    # the capsules (issue 10): (lower, upper) bounds of every guarded pair's true clearance; safe
+    # for the capsules iff each keeps the margin (undecided within the sampling bound)
+    cap0 = capsule_clearances(cfg, arm, q)
+    cap_safe = True if bool((cap0[:, 0] > m0 + 1e-9).all()) else (False if bool((cap0[:, 1] < m0 - 1e-9).any()) else None)
+    for qt in (qn, q + qd * (0.5 * dt)):
+        capt = capsule_clearances(cfg, arm, qt)
+        clear0 = cap0[:, 0] >= 0.0
+        breach = max(breach, float(np.max(-capt[clear0, 1], initial=-np.inf)))   # not breached now: not next
+        assert np.all(capt[~clear0, 1] >= cap0[~clear0, 0] - 1e-12)               # breached: not worse
     qp_record.WORST["ticks checked"] += 1
     qp_record.note("breach at q + q̇·dt (m)", breach)
     assert breach <= 0.0, breach                   # no fixture breached that was not already
     if safe:
         viol = float(np.max(lhs - rhs))
         qp_record.note("linear row, safe state (m)", viol)
-        assert viol <= 0.0, viol
-        assert ctl.last.path in ("qp", "fallback"), ctl.last.why
-        qp_record.note("margin intrusion at q + q̇·dt (m)", intrusion)
+        assert viol <= 0.0, viol                   # the points' rows hold on every path here
+        if cap_safe:
+            assert ctl.last.path in ("qp", "fallback"), ctl.last.why
+            qp_record.note("margin intrusion at q + q̇·dt (m)", intrusion)
+        elif cap_safe is False:                    # a capsule inside its margin: the proven rows or recovery
+            assert ctl.last.path in ("qp", "recovery", "stop"), ctl.last.why
     elif ctl.last.path == "qp":
         # inside a margin only (no region): the proven rows with the true d, i.e. every violated
         # row moves away by at least γ(m − d) this tick (the barrier's own decrease)

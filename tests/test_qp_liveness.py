@@ -106,8 +106,11 @@ def test_on_the_margin_is_not_recovery():
     ws = ctl.cfg.workspace
     rate = 50
     q, paths, longest, ticks = drive(ctl, q, lambda t: np.array([0.3, 0.0, 0.0]), rate, 4.0)
-    # it reached the +x workspace face's margin and stayed there
-    assert ws.hi[0] - ctl.arm.endpoint(q)[0] == pytest.approx(ctl.cfg.qp.margin, abs=1e-3)
+    # the body reached the +x workspace face's margin and stayed there: the hand capsule (issue 10;
+    # the endpoint itself before the arm's capsules were guarded), its nearer end's ball
+    hand = next(c for c in ctl.arm.capsules if c.name == "hand")
+    gap = min(ws.hi[0] - ctl.arm.position(q, e)[0] for e in ("hand.a", "hand.b")) - hand.radius
+    assert gap == pytest.approx(ctl.cfg.qp.margin, abs=1e-3)
     assert longest == 0
     assert paths.get("recovery", 0) <= 0.01 * ticks, paths
     for why in (ctl.last.why or "",):
@@ -146,9 +149,13 @@ def test_ticks_do_not_depend_on_the_wall_clock(monkeypatch):
 
 def _start_in_band(ctl, rng, lo_depth, hi_depth):
     """A random q with the endpoint inside a keep-out by up to lo_depth, or inside its margin,
-    the endpoint in the workspace, no other guarded point inside a region."""
+    the endpoint in the workspace, no other guarded point inside a region: of the arm's capsules
+    (issue 10), only the hand may be inside that keep-out, by up to lo_depth too, and every other
+    pair keeps the margin (a start wedged between two fixtures' margins is the gap case, which
+    recovery leaves only slowly: docs/qp.md, "Capsules")."""
     arm, cfg = ctl.arm, ctl.cfg
     m = cfg.qp.margin
+    pairs = ctl.qp.pair_labels
     for _ in range(200000):
         q = rng.uniform(arm.q_min, arm.q_max)
         p = arm.endpoint(q)
@@ -157,7 +164,11 @@ def _start_in_band(ctl, rng, lo_depth, hi_depth):
         for box in cfg.keepouts:
             c = box_clearance(p, box.lo, box.hi)
             if -lo_depth <= c < hi_depth * m:
-                return q, box
+                body = dict(zip(pairs, ctl.qp.clearances(ctl.qp.positions(q))))
+                need = {k: (-lo_depth if k == f"hand@{box.name}" else 0.0 if k.endswith(f"@{box.name}") else m)
+                        for k in body if not k.startswith("endpoint@")}
+                if all(body[k] >= v for k, v in need.items()):
+                    return q, box
     raise AssertionError("no start found")
 
 

@@ -111,7 +111,7 @@ class BarrierRows:
     """The rows of a list of barriers stacked in order, in buffers made once: G (R, n), d (R,), m (R,).
 
     ``G`` may be given (a view into a larger matrix the caller owns, e.g. the QP's constraint
-    matrix), so that :meth:`fill` writes the rows in place. ``slices[i]`` is barrier i's rows.
+    matrix), so that :meth:`build` writes the rows in place. ``slices[i]`` is barrier i's rows.
     """
 
     def __init__(self, barriers: Sequence[Barrier], n: int, G: np.ndarray | None = None):
@@ -130,7 +130,7 @@ class BarrierRows:
         self._blocks = [RowBlock(self.G[s], self.d[s]) for s in self.slices]
         self.frame_ids = frame_list(self.barriers)
 
-    def fill(self, kin: Kinematics) -> None:
+    def build(self, kin: Kinematics) -> None:
         """Every barrier's rows at kin.q into G and d."""
         for b, blk in zip(self.barriers, self._blocks):
             b.rows(kin, blk)

@@ -26,6 +26,10 @@ worst: a segment parallel to a face, whose minimiser jumps between the ends from
 face the signed distance is affine along the segment, so its minimum is at an end and the two end
 rows together are exact to first order; the witness row covers a box edge or corner reaching the
 middle of the segment. Row order: every pair's witness row, then every pair's a row, then b row.
+When the witness is an end (t* within 1e-9 of 0 or 1) its row would repeat that end's row, which
+makes the QP's active set degenerate (the KKT system singular); it is then written as the row that
+holds for every q̇, g = 0 and d = ``FREE`` (the monitor's d_abs_max, 4 m), so the end row alone
+carries the pair (its d is then D itself).
 
 Clearance: D − r − ROUNDING (the floating-point allowance of segment_box). Reach: D is
 1-Lipschitz in the ends jointly — moving a and b by at most δ moves every p(t) by at most δ — so
@@ -40,7 +44,11 @@ import numpy as np
 
 from ..arm import Arm
 from .base import Barrier, Kinematics, RowBlock, point_reach
+from ..monitor import CONSTANTS
 from .segment_box import ROUNDING, segment_box
+
+FREE = CONSTANTS.d_abs_max   # d of a witness row that repeats an end row: g = 0, holds for every q̇
+END_T = 1e-9                 # a witness with t* ≤ END_T or ≥ 1 − END_T is that end
 
 
 class CapsuleSpec(NamedTuple):
@@ -95,6 +103,9 @@ class CapsuleKeepOut(Barrier):
         Jw = np.concatenate(((1.0 - t) * Ja + t * Jb, Ja, Jb))   # (3P, 3, n): each row's point Jacobian
         np.negative(np.einsum("pc,pcn->pn", r.normal, Jw), out=out.G)
         out.d[:] = r.distance
+        at_end = np.flatnonzero((r.t[:P] <= END_T) | (r.t[:P] >= 1.0 - END_T))
+        out.G[at_end] = 0.0
+        out.d[at_end] = FREE
 
     def clearance(self, kin: Kinematics) -> np.ndarray:
         if not len(self._ci):
