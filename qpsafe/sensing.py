@@ -1,6 +1,8 @@
 """Margins that know the sensors: the set-up's ``[sensing]`` section (issue 11, §4).
 
-Lemma (sensing margin; docs/sim.md — argued here and tested, not in proofs/): let |q_true,i − q̂_i| ≤ δ_i for every joint
+Lemma (sensing margin; proofs/Reach.v ``chain_lipschitz`` at s = 1, t = 0 with Δ = q_true − q̂ — the
+path bound |p(q̂ + sΔ) − p(q̂ + tΔ)| ≤ Σ_i w_i |Δ_i| · |s − t| on the chain model, whose weights are
+``reach_weights`` bit for bit (tests/test_proof_binding.py); tested here on the Pinocchio arm): let |q_true,i − q̂_i| ≤ δ_i for every joint
 i, and let w_i ≥ |∂p_c/∂q_i| at every q for a guarded point c (:func:`qpsafe.qpmode.reach_weights`).
 Then |p_c(q_true) − p_c(q̂)| ≤ Σ_i w_i δ_i =: β. Proof: along the straight joint-space segment from
 q̂ to q_true, p_c(q_true) − p_c(q̂) = ∫₀¹ J_c(q̂ + s Δ) Δ ds with Δ = q_true − q̂, and
