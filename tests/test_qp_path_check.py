@@ -8,8 +8,9 @@ safe state, for a command x over dt that passes the linear rows:
 * each clearance is 1-Lipschitz in the point, so D-Lipschitz along the path. With `low` the least
   clearance now, the path is proven clear if low ≥ D, or from samples at τ = j/N: the check must
   accept at least what "every sample ≥ D/(2N) for some N ≤ 16" proves (``must_accept``) and may
-  accept at most what "f(a) + f(b) ≥ D/N on every piece, for some N ≤ 64" proves (``may_accept``,
-  the weakest sound form); a rejection is path "fallback", why "nonlinear check: ...";
+  accept at most what "f(a) + f(b) ≥ D_c/N on every piece, for some N ≤ 64" proves pair by pair,
+  D_c from each point's own chain (``may_accept``, the weakest sound form); a rejection is path
+  "fallback", why "nonlinear check: ...";
 * the fallback returns s·x with the largest s ∈ [0, 1] passing both checks, bisected to 2⁻¹⁰ of
   its bound on the path check: s·x is provably clear and (s + 2⁻¹⁰)·x is not accepted.
 
@@ -38,6 +39,8 @@ DT = 0.1
 PIECES = (1, 2, 4, 8, 16)
 
 SETUP = """
+[arm]
+file = "arm_points_only.toml"
 [controller]
 mode = "qp"
 damping = 0.005
@@ -103,9 +106,16 @@ class Truth:
     def __init__(self, cfg, arm):
         self.cfg, self.arm = cfg, arm
         self.points = [(cp.frame, cp.radius, cp.workspace) for cp in cfg.control_points]
-        self.w = np.max([reach_bounds(arm, arm.frame_id(f)) for f, _, _ in self.points], axis=0)
+        self.w_point = [reach_bounds(arm, arm.frame_id(f)) for f, _, _ in self.points]
+        self.w = np.max(self.w_point, axis=0)
+        # the point of each clearance, in the order of clearances(): per point, workspace then keep-outs
+        self.pair_point = [i for i, (_, _, in_ws) in enumerate(self.points)
+                           for _ in range(int(in_ws) + len(cfg.keepouts))]
 
-    def clearances(self, q):
+    def clearances(self, q, euclid=False):
+        """Per (point, fixture): inside the workspace the least face distance, outside a keep-out
+        the largest face distance (a lower bound) or, with ``euclid``, the Euclidean distance (the
+        true clearance); minus the point's radius."""
         out = []
         ws = self.cfg.workspace
         for frame, r, in_ws in self.points:
@@ -113,7 +123,8 @@ class Truth:
             if in_ws:
                 out.append(float(np.min(np.concatenate((ws.hi - p, p - ws.lo)))) - r)
             for b in self.cfg.keepouts:
-                out.append(float(np.max(np.concatenate((p - b.hi, b.lo - p)))) - r)
+                far = b.signed_distance(p) if euclid else np.max(np.concatenate((p - b.hi, b.lo - p)))
+                out.append(float(far) - r)
         return np.array(out)
 
     def euclid_path_min(self, q, x, dt, samples=64):
@@ -143,24 +154,27 @@ class Truth:
         return False
 
     def may_accept(self, q, x, dt):
-        """The most any sound use of the argument can accept: low ≥ D, or for some N ≤ 64 every pair
-        of neighbouring samples has f(a) + f(b) ≥ D/N (f ≥ f(a) − D(τ − a) and ≥ f(b) − D(b − τ)),
-        per (point, fixture) pair, with f(0) ≥ low."""
-        D, low = self._bound(q, x, dt)
-        if low >= D:
-            return True
+        """The most any sound use of the argument can accept, pair by pair, on the true (Euclidean)
+        clearances: each (point, fixture) pair's clearance f is D_c-Lipschitz along the path with D_c = dt·Σ w_c,i |x_i| from that
+        point's own chain (w_c ≤ w), so the pair is clear if f(0) ≥ D_c, or if for some N ≤ 64
+        every piece has f(a) + f(b) ≥ D_c/N (f ≥ f(a) − D_c(τ − a) and ≥ f(b) − D_c(b − τ))."""
+        c0 = self.clearances(q, euclid=True)
+        Dc = dt * np.array([float(self.w_point[i] @ np.abs(x)) for i in self.pair_point])
+        todo = c0 < Dc
+        samples = {}
         for N in (1, 2, 4, 8, 16, 32, 64):
-            prev = np.full(len(self.clearances(q)), low)
-            good = True
+            if not todo.any():
+                break
+            ok = np.ones(len(c0), bool)
+            prev = c0
             for j in range(1, N + 1):
-                c = self.clearances(q + x * (dt * j / N))
-                if not np.all(c + prev >= D / N):
-                    good = False
-                    break
-                prev = c
-            if good:
-                return True
-        return False
+                key = j * (64 // N)
+                if key not in samples:
+                    samples[key] = self.clearances(q + x * (dt * j / N), euclid=True)
+                ok &= samples[key] + prev >= Dc / N
+                prev = samples[key]
+            todo &= ~ok
+        return not todo.any()
 
     def _bound(self, q, x, dt):
         return dt * float(self.w @ np.abs(x)), float(self.clearances(q).min())
@@ -171,9 +185,23 @@ class Truth:
                     and np.all(q - arm.q_min >= joint_margin + 1e-6))
 
 
+def points_only_arm(text):
+    """The MPL arm file without its [[capsule]] tables: the guarded geometry is then exactly the
+    set-up's control points, which is what Truth models (capsules have their own tests)."""
+    out, skip = [], False
+    for line in text.splitlines():
+        if line.startswith("["):
+            skip = line.startswith("[[capsule]]")
+        if not skip:
+            out.append(line)
+    return "\n".join(out) + "\n"
+
+
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     path = tmp_path_factory.mktemp("pathcheck") / "setup.toml"
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
     path.write_text(SETUP)
     cfg = qpsafe.load_config(path)
     ctl = qpsafe.SafetyController(cfg)
@@ -229,6 +257,8 @@ def test_the_path_check_accepts_what_is_proven_clear_and_the_fallback_the_larges
             np.testing.assert_array_equal(qd, x * s if s > 0 else np.zeros_like(x))
             if s > 0:
                 assert truth.may_accept(q, qd, DT), "the fallback's command is not provably clear"
+            k = s * 1024 / (1.0 - 1e-12)          # ten bisection steps on [0, s0]: s = k·s0/1024
+            assert abs(k - round(k)) < 1e-6 and 0 <= round(k) < 1024, k
             if s + 2.0 ** -10 < 1.0 - 1e-9:
                 assert not truth.must_accept(q, x * (s + 2.0 ** -10), DT), f"s = {s} is not the largest"
         assert truth.euclid_path_min(q, qd, DT) >= -1e-12
