@@ -147,6 +147,15 @@ class Arm:
             self.model, self.data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )[:3].copy()
 
+    def angular_jacobian(self, q: np.ndarray, name: str = "endpoint") -> np.ndarray:
+        """J_ω(q), (3, nq): the angular velocity of the frame's link in frame 0 per joint velocity
+        (the lower rows of the 6-row frame Jacobian; for 6-DoF intents, issue 13)."""
+        fid = self.frame_id(name)
+        q = np.asarray(q, dtype=float)
+        return pin.computeFrameJacobian(
+            self.model, self.data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )[3:].copy()
+
     def frames(self, q: np.ndarray) -> np.ndarray:
         """The chain's homogeneous transforms H_0^0 ... H_n^0 of eq. 1, shape (n+1, 4, 4)."""
         pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))

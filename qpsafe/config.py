@@ -384,7 +384,8 @@ def _covered(lo: np.ndarray, hi: np.ndarray, boxes: np.ndarray, axis: int = 0) -
 
 def _qp_section(r: _Reader) -> QPParams:
     """[qp]: every key optional, defaults in QPParams (docs/config.md, docs/qp.md)."""
-    r.only({"gamma", "margin", "joint_margin", "solver", "max_iterations", "time_budget_ms", "tolerance", "polish"})
+    r.only({"gamma", "margin", "joint_margin", "solver", "max_iterations", "time_budget_ms", "tolerance", "polish",
+            "orientation_weight"})
     d = QPParams()
     gamma = r.positive("gamma", d.gamma)
     if gamma > 1.0:
@@ -406,9 +407,13 @@ def _qp_section(r: _Reader) -> QPParams:
     tol = r.positive("tolerance", d.eps_abs)
     if tol > 1e-6:
         r.fail("tolerance", f"must be ≤ 1e-6, got {tol!r}")
+    ow = r.positive("orientation_weight", d.orientation_weight, allow_zero=True)   # issue 13, 6-DoF intents
+    if ow > 10.0:
+        r.fail("orientation_weight", f"must be ≤ 10 m/rad, got {ow!r}")
     return QPParams(gamma=gamma, margin=margin, joint_margin=float(np.deg2rad(joint_margin)), solver=solver,
                     max_iterations=r.integer("max_iterations", d.max_iterations, MAX_ITERATIONS),
-                    time_budget=budget * 1e-3, eps_abs=tol, polish=r.boolean("polish", d.polish))
+                    time_budget=budget * 1e-3, eps_abs=tol, polish=r.boolean("polish", d.polish),
+                    orientation_weight=ow)
 
 
 def _control_points(top: _Reader, path: Path, raw: Any, qp: QPParams) -> tuple[ControlPointConfig, ...]:

@@ -142,6 +142,11 @@ class SafetyController:
     def step(self, q: np.ndarray, v_des: np.ndarray, dt: float) -> np.ndarray:
         """One tick: joint velocities (nq,) for the desired endpoint velocity v_des (3,) over dt.
 
+        v_des may also be a 6-vector, linear (m/s) then angular (rad/s) velocity of the hand in frame
+        0 (issue 13 §2, our extension; docs/controller.md): paper mode applies eq. 10-12 to the linear
+        part and eq. 9 to the 6-row Jacobian; QP mode adds w²‖J_ω q̇ − ω‖² to its cost (``[qp]
+        orientation_weight``), rows unchanged. A zero angular part is the 3-D tick exactly.
+
         A refused call (``ValueError``: wrong shape, a dt that is not a finite number > 0) is no
         tick: it returns nothing and leaves ``last`` None (docs/controller.md).
         """
@@ -154,14 +159,22 @@ class SafetyController:
             raise ValueError(f"q and v_des must be arrays of numbers: {exc}") from None
         if q.shape != (n,):
             raise ValueError(f"q must have shape ({n},), got {q.shape}")
-        if v_des.shape != (3,):
-            raise ValueError(f"v_des must have shape (3,), got {v_des.shape}")
+        if v_des.shape not in ((3,), (6,)):
+            raise ValueError(f"v_des must have shape (3,) or (6,) (m/s, then rad/s), got {v_des.shape}")
+        omega = None
+        if v_des.shape == (6,):                      # a 6-DoF intent (issue 13 §2)
+            v_des, omega = v_des[:3], v_des[3:]
         dtf = _finite_positive(dt)
         if dtf is None:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         in_limits = bool((q >= self._q_lo).all() and (q <= self._q_hi).all())   # Arm.within_limits
         if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
             return self._stop(q, v_des, "non-finite q or v_des", bad_input=True)
+        if omega is not None:
+            if not np.isfinite(omega).all():
+                return self._stop(q, v_des, "non-finite angular velocity in v_des", bad_input=True)
+            if not omega.any():
+                omega = None                         # a zero angular part: the 3-D path, bit for bit
         speed = math.hypot(*v_des.tolist())            # (hypot does not overflow)
         if not speed <= self._v_in_max:
             return self._stop(q, v_des, f"desired speed {speed:.3g} m/s above "
@@ -173,12 +186,16 @@ class SafetyController:
             log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
 
         if self._mode == "qp":
-            return self._step_qp(q, v_des, dtf, fault)
+            return self._step_qp(q, v_des, dtf, fault, omega)
         try:
             pos, jac = self.arm.kinematics(q, self._frames)
             p, J = pos[0], jac[0]
             res = paper_velocity(p, v_des, self.planes, self.paper)
-            qdot = joint_velocity(J, res.v_cmd, self.damping)
+            if omega is None:
+                qdot = joint_velocity(J, res.v_cmd, self.damping)
+            else:   # eq. 10-12 on the linear part, eq. 9 on the 6-row Jacobian (ours, issue 13 §2)
+                qdot = joint_velocity(np.vstack([J, self.arm.angular_jacobian(q)]),
+                                      np.concatenate([res.v_cmd, omega]), self.damping)
             qdot, scale = scale_to_velocity_limits(qdot, self.vmax)
             with np.errstate(over="ignore"):    # a tiny dt: (q_max − q)/dt may overflow to ±inf, harmless
                 qdot, clamped = stop_at_position_limits(qdot, q, self.arm.q_min, self.arm.q_max, dtf)
@@ -193,12 +210,13 @@ class SafetyController:
                                fault=fault)
         return qdot.copy()
 
-    def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None) -> np.ndarray:
+    def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None,
+                 omega: np.ndarray | None = None) -> np.ndarray:
         """QP mode: barrier QP → monitor → fallback / recovery (qpsafe.qpmode, docs/qp.md)."""
         qp = self.qp
         try:
             pos, jac = self.arm.kinematics(q, qp.frames)
-            out = qp.tick(q, v_des, dt, pos, jac)
+            out = qp.tick(q, v_des, dt, pos, jac, omega, None if omega is None else self.arm.angular_jacobian(q))
         except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")

@@ -56,6 +56,7 @@ class QPParams:
     time_budget: float = 0.002    # seconds; a longer solve is counted late (a measurement only)
     eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
     polish: bool = False          # refine ProxSuite's answer on its active set (exact, ~20-35 µs)
+    orientation_weight: float = 0.1   # m/rad: w of w²‖J_ω q̇ − ω‖², a 6-DoF intent's angular cost (issue 13)
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,17 @@ def eq9_hessian(J: np.ndarray, damping: float, H: np.ndarray, g: np.ndarray, v: 
     H += lam2                        # + 0.0 off the diagonal: the same H as adding λ² to the diagonal
     np.dot(J.T, v, out=g)
     np.negative(g, out=g)
+
+
+def orientation_cost(J_w: np.ndarray, weight: float, omega: np.ndarray, H: np.ndarray, g: np.ndarray) -> None:
+    """Adds w²‖J_ω q̇ − ω‖² to eq9_hessian's cost in place: H += w² J_ωᵀJ_ω, g −= w² J_ωᵀω.
+
+    A 6-DoF intent's angular part (issue 13 §2, our extension): it enters the cost only, the rows
+    (and so every safety argument) are unchanged.
+    """
+    w2 = weight * weight
+    H += w2 * (J_w.T @ J_w)
+    g -= w2 * (J_w.T @ omega)
 
 
 class ProxQP:
