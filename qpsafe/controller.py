@@ -150,6 +150,33 @@ class SafetyController:
         A refused call (``ValueError``: wrong shape, a dt that is not a finite number > 0) is no
         tick: it returns nothing and leaves ``last`` None (docs/controller.md).
         """
+        return self._tick(q, v_des, dt, None)
+
+    def step_joint(self, q: np.ndarray, qdot_des: np.ndarray, dt: float) -> np.ndarray:
+        """One tick for a joint-space intent q̇* (nq,) in rad/s (teleoperation, joint scripts; issue 13 §3).
+
+        QP mode: the cost ‖q̇ − q̇*‖² with the same rows, monitor and fallback. Paper mode: V_des =
+        J(q) q̇* (eq. 6) through eq. 10-12, then eq. 9: the part of q̇* that J maps to zero (the
+        null-space motion, e.g. an elbow swivel) is lost. ``last.v_des`` is J(q) q̇* in both modes.
+        A desired joint position q* is q̇* = k_v (q* − q) (eq. 7 in joint space, the caller's).
+        """
+        n = self.arm.nq
+        try:
+            qa = np.asarray(q, dtype=float)
+            qd = np.asarray(qdot_des, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"q and qdot_des must be arrays of numbers: {exc}") from None
+        if qd.shape != (n,) or qa.shape != (n,):
+            raise ValueError(f"q and qdot_des must have shape ({n},), got {qa.shape} and {qd.shape}")
+        if np.isfinite(qd).all() and np.isfinite(qa).all():
+            with np.errstate(over="ignore", invalid="ignore"):
+                v = self.arm.jacobian(qa) @ qd
+        else:
+            v = np.full(3, np.nan)            # bad input: the tick below answers the zero command
+        return self._tick(qa, v, dt, qd if self._mode == "qp" else None)
+
+    def _tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, qdot_des: np.ndarray | None) -> np.ndarray:
+        """step's body; ``qdot_des``: QP mode's joint-space cost (step_joint)."""
         self.last = None                  # until this tick has an answer (a refused call has none)
         n = self.arm.nq
         try:
@@ -186,7 +213,7 @@ class SafetyController:
             log.warning("qpsafe: %s: %s", fault, np.rad2deg(q).round(2).tolist())
 
         if self._mode == "qp":
-            return self._step_qp(q, v_des, dtf, fault, omega)
+            return self._step_qp(q, v_des, dtf, fault, omega, qdot_des)
         try:
             pos, jac = self.arm.kinematics(q, self._frames)
             p, J = pos[0], jac[0]
@@ -211,12 +238,13 @@ class SafetyController:
         return qdot.copy()
 
     def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None,
-                 omega: np.ndarray | None = None) -> np.ndarray:
+                 omega: np.ndarray | None = None, qdot_des: np.ndarray | None = None) -> np.ndarray:
         """QP mode: barrier QP → monitor → fallback / recovery (qpsafe.qpmode, docs/qp.md)."""
         qp = self.qp
         try:
             pos, jac = self.arm.kinematics(q, qp.frames)
-            out = qp.tick(q, v_des, dt, pos, jac, omega, None if omega is None else self.arm.angular_jacobian(q))
+            out = qp.tick(q, v_des, dt, pos, jac, omega, None if omega is None else self.arm.angular_jacobian(q),
+                          qdot_des)
         except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")

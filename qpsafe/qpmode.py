@@ -26,7 +26,7 @@ from scipy.linalg.lapack import dposv
 from .arm import Arm
 from .barriers import BarrierRows, BodySetup, Kinematics, qp_barriers
 from .barriers.segment_box import ROUNDING
-from .laws.qp import TIGHTEN, ControlPoint, QPParams, SolveResult, eq9_hessian, make_solver, orientation_cost
+from .laws.qp import TIGHTEN, ControlPoint, QPParams, SolveResult, eq9_hessian, joint_cost, make_solver, orientation_cost
 from .monitor import CONSTANTS, RowCheck, TickRows, first_failing_row, row_dt
 
 log = logging.getLogger("qpsafe")
@@ -223,9 +223,11 @@ class QPMode:
 
     # -- one tick -------------------------------------------------------------------------------------
     def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray, jac: np.ndarray,
-             omega: np.ndarray | None = None, J_w: np.ndarray | None = None) -> QPOutcome:
+             omega: np.ndarray | None = None, J_w: np.ndarray | None = None,
+             qdot_des: np.ndarray | None = None) -> QPOutcome:
         """pos (k', 3) and jac (k', 3, n) are the kinematics of ``self.frames`` at q; ``omega`` (rad/s)
-        with the endpoint's angular Jacobian ``J_w``: a 6-DoF intent's angular part, in the cost only."""
+        with the endpoint's angular Jacobian ``J_w``: a 6-DoF intent's angular part, in the cost only;
+        ``qdot_des``: a joint-space intent, the cost ‖q̇ − q̇*‖² in place of eq. 9's (rows unchanged)."""
         p, rows, n, R = self.p, self.rows, self.n, self.R
         p_end, J = pos[self.end_index], jac[self.end_index]
         dtr = row_dt(dt)
@@ -255,9 +257,12 @@ class QPMode:
         safe = bool(hm.min() >= 0.0)                    # qpsafe.monitor.zero_accepted on every row
 
         # the QP (rows in m/s; joint rows and velocity limits as ProxSuite's box constraints)
-        eq9_hessian(J, self.damping, self.H, self.g, v_des)
-        if omega is not None:                           # 6-DoF intent (issue 13 §2): cost only
-            orientation_cost(J_w, p.orientation_weight, omega, self.H, self.g)
+        if qdot_des is not None:                        # joint-space intent (issue 13 §3)
+            joint_cost(qdot_des, self.H, self.g)
+        else:
+            eq9_hessian(J, self.damping, self.H, self.g, v_des)
+            if omega is not None:                       # 6-DoF intent (issue 13 §2): cost only
+                orientation_cost(J_w, p.orientation_weight, omega, self.H, self.g)
         B = self.B                                      # (γ (d − m) − δ)/dt for every row
         np.subtract(h, TIGHTEN, out=B)
         B /= dtr                                        # self.u is the view B[:R]

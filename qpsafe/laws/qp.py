@@ -185,6 +185,14 @@ def orientation_cost(J_w: np.ndarray, weight: float, omega: np.ndarray, H: np.nd
     g -= w2 * (J_w.T @ omega)
 
 
+def joint_cost(qdot_des: np.ndarray, H: np.ndarray, g: np.ndarray) -> None:
+    """H = I and g = −q̇* in place: the cost ‖q̇ − q̇*‖²/2 (up to a constant) of a joint-space intent
+    q̇* (issue 13 §3), in place of eq9_hessian's; the rows are unchanged."""
+    H.fill(0.0)
+    H.flat[:: H.shape[0] + 1] = 1.0
+    np.negative(qdot_des, out=g)
+
+
 class ProxQP:
     """One ProxSuite dense QP, made once: ``solve`` updates it and warm-starts from the last answer."""
 
