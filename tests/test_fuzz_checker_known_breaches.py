@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import qpsafe
+from qpsafe.config import ControlPointConfig
 from qpsafe.fixtures import Box
 from qpsafe.fuzz.invariants import JOINT_TOLERANCE, TOLERANCE, VELOCITY_RTOL, Checker
 from qpsafe.fuzz.plant import Tick
@@ -54,7 +55,7 @@ def only(cfg, *boxes):
 
 def box_around(p, depth_x):
     """A small box that holds p depth_x inside its +x face and deeper inside every other face (it
-    stays ≥ 6 cm from the wrist, 8.5 cm up the hand)."""
+    stays ≥ 6 cm from the wrist, 8.5 cm up the hand, when that is a control point)."""
     room = max(2 * depth_x, 0.01)
     return Box("probe", p - room, p + np.array([depth_x, room, room]))
 
@@ -95,8 +96,9 @@ def test_a_pose_outside_the_workspace_is_reported_on_every_axis(seated, mpl, q0,
 
 
 def test_a_point_with_a_radius_must_keep_that_clearance(seated, mpl, q0):
-    """The wrist has a 4 cm radius in the seated set-up: 3 cm from a box is a 1 cm breach."""
-    assert {cp.frame: cp.radius for cp in seated.control_points}["wrist"] == 0.04
+    """A wrist control point with a 4 cm radius: 3 cm from a box is a 1 cm breach."""
+    seated = dataclasses.replace(seated, control_points=tuple(seated.control_points) + (
+        ControlPointConfig(frame="wrist", radius=0.04, workspace=False),))
     w, p = mpl.position(q0, "wrist"), mpl.endpoint(q0)
     a = int(np.argmax(np.abs(w - p)))           # on the far side of the wrist from the hand
     s = np.sign((w - p)[a])
