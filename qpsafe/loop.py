@@ -23,6 +23,7 @@ from .laws.resolved_rate import velocity_toward
 
 
 MAX_SCRIPT_BYTES = 16 << 20      # a command script of at most 16 MiB
+JOINT_HEADER = ("t",) + tuple(f"q{i + 1}" for i in range(7))   # a joint-angle script (degrees; issue 13 §3)
 MAX_TICKS = 1_000_000             # ticks of one run: 250 s at 4 kHz, 5.5 h at 50 Hz (the trace is kept for the plot)
 
 
@@ -62,24 +63,27 @@ def load_commands(path: str | Path) -> Commands:
     if not rows:
         raise ConfigError(f"{path}: empty command script")
     header = [h.strip() for h in rows[0]]
-    kinds = {("t", "vx", "vy", "vz"): "velocity", ("t", "x", "y", "z"): "target"}
+    kinds = {("t", "vx", "vy", "vz"): "velocity", ("t", "x", "y", "z"): "target", JOINT_HEADER: "joint"}
     if tuple(header) not in kinds:
-        raise ConfigError(f"{path}: header must be 't,vx,vy,vz' or 't,x,y,z', got {','.join(header)!r}")
+        raise ConfigError(f"{path}: header must be 't,vx,vy,vz', 't,x,y,z' or 't,q1..q7' (degrees), "
+                          f"got {','.join(header)!r}")
     data = []
     for n, r in enumerate(rows[1:], start=2):
         try:
             vals = [float(x) for x in r]
         except ValueError:
             raise ConfigError(f"{path}: data row {n - 1}: not numbers: {r}") from None
-        if len(vals) != 4 or not all(np.isfinite(vals)):
-            raise ConfigError(f"{path}: data row {n - 1}: need 4 finite numbers, got {r}")
+        if len(vals) != len(header) or not all(np.isfinite(vals)):
+            raise ConfigError(f"{path}: data row {n - 1}: need {len(header)} finite numbers, got {r}")
         data.append(vals)
     if not data:
         raise ConfigError(f"{path}: no command rows")
     arr = np.array(data)
     if arr[0, 0] != 0.0 or np.any(np.diff(arr[:, 0]) <= 0):
         raise ConfigError(f"{path}: times must start at 0 and increase")
-    return Commands(arr[:, 0], arr[:, 1:], kinds[tuple(header)], str(path))
+    kind = kinds[tuple(header)]
+    value = np.deg2rad(arr[:, 1:]) if kind == "joint" else arr[:, 1:]   # joint scripts: degrees → rad
+    return Commands(arr[:, 0], value, kind, str(path))
 
 
 @dataclass(frozen=True)
@@ -126,6 +130,8 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
     """
     steps = tick_count(commands.duration if duration is None else duration, dt)
     n = ctl.arm.nq
+    if commands.kind == "joint" and commands.value.shape[1] != n:
+        raise ConfigError(f"{commands.source}: a joint script of {commands.value.shape[1]} joints, the arm has {n}")
     q = np.array(q0, dtype=float)
     T = dict(q=np.empty((steps, n)), p=np.empty((steps, 3)), v_des=np.empty((steps, 3)),
              v_cmd=np.empty((steps, 3)), v_law=np.empty((steps, 3)), qdot=np.empty((steps, n)),
@@ -139,14 +145,19 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
     for k in range(steps):
         t = k * dt
         cmd = commands.at(t)
-        if commands.kind == "target":
-            p = ctl.arm.kinematics(q, [endpoint])[0][0]
-            v_des = velocity_toward(cmd, p, ctl.cfg.controller.position_gain)
+        if commands.kind == "joint":             # eq. 7 in joint space toward the row's q* (issue 13 §3)
+            qdot = ctl.step_joint(q, velocity_toward(cmd, q, ctl.cfg.controller.position_gain), dt)
         else:
-            v_des = cmd
-        qdot = ctl.step(q, v_des, dt)
+            if commands.kind == "target":
+                p = ctl.arm.kinematics(q, [endpoint])[0][0]
+                v_des = velocity_toward(cmd, p, ctl.cfg.controller.position_gain)
+            else:
+                v_des = cmd
+            qdot = ctl.step(q, v_des, dt)
         rec = ctl.last
         assert rec is not None
+        if commands.kind == "joint":
+            v_des = rec.v_des                    # J(q) q̇*: the hand velocity the joint intent asks for
         # a stop's record has no p (the controller may not trust q); the loop's own q is the truth
         p = rec.p if np.isfinite(rec.p).all() else ctl.arm.kinematics(q, [endpoint])[0][0]
         T["q"][k], T["p"][k], T["v_des"][k], T["v_cmd"][k], T["qdot"][k] = q, p, v_des, rec.v_cmd, qdot
@@ -193,6 +204,22 @@ class LogReplay:
     detail: str
 
 
+def _joint_script(header, path) -> Commands | None:
+    """The joint-angle script a run log's header names (unchanged since the run), or None for other scripts."""
+    from .report import sha256_of
+
+    src = header.get("commands")
+    if not src or not Path(src).is_file():
+        return None
+    text = read_capped(Path(src), MAX_SCRIPT_BYTES)
+    first = next((ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")), "")
+    if tuple(h.strip() for h in first.split(",")) != JOINT_HEADER:
+        return None
+    if sha256_of(Path(src)) != header.get("commands_sha256"):
+        raise ConfigError(f"{path}: the joint script {src} changed since the run (sha256 differs)")
+    return load_commands(src)
+
+
 def replay_log(log, path: str | Path) -> LogReplay:
     """Re-run a run log (qpsafe.report.read_log) tick by tick: the set-up its header names (refused
     when its sha256 changed), its mode and dt, each row's q and v_des; the joint command must equal
@@ -218,10 +245,14 @@ def replay_log(log, path: str | Path) -> LogReplay:
         V = np.stack([log.column(f"vdes_{a}") for a in "xyz"], axis=1) if log.rows else np.empty((0, 3))
     except ValueError as exc:
         raise ConfigError(f"{path}: a row that is not numbers: {exc}") from None
+    joint = _joint_script(h, path)           # a joint-script run: each tick's q̇* again from its q (issue 13 §3)
     for k in range(len(Q)):
         if k and not np.array_equal(Q[k], Q[k - 1] + QD[k - 1] * dt):
             return LogReplay(k + 1, k, "its q is not the previous row's q + q̇·dt")
-        qd = ctl.step(Q[k], V[k], dt)
+        if joint is not None:
+            qd = ctl.step_joint(Q[k], velocity_toward(joint.at(k * dt), Q[k], ctl.cfg.controller.position_gain), dt)
+        else:
+            qd = ctl.step(Q[k], V[k], dt)
         if not np.array_equal(qd, QD[k]):
             return LogReplay(k + 1, k, f"largest |Δq̇| = {np.abs(qd - QD[k]).max():.3g} rad/s "
                              f"(path now {ctl.last.path if ctl.last else '-'})")
