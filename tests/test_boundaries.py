@@ -213,3 +213,17 @@ def test_a_joint_outside_its_range_on_any_index_is_flagged(base_config, arm, joi
     assert (qd[joint] >= 0.0) if side == "below" else (qd[joint] <= 0.0)    # never further out
     ctl.step(HOME, np.array([0.05, 0.0, 0.0]), 0.02)
     assert ctl.last.fault is None
+
+
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_within_the_range_tolerance_is_not_flagged(base_config, arm, joint):
+    """Arm.within_limits allows 1e-9 rad: a joint exactly that far outside is in range, 1e-8 is not."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+    for edge, out in ((arm.q_min[joint] - 1e-9, arm.q_min[joint] - 1e-8), (arm.q_max[joint] + 1e-9, arm.q_max[joint] + 1e-8)):
+        q = HOME.copy()
+        q[joint] = edge
+        ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+        assert ctl.last.fault is None, (joint, edge)
+        q[joint] = out
+        ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+        assert ctl.last.fault == "q outside the joint limits"
