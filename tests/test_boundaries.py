@@ -227,3 +227,18 @@ def test_a_joint_within_the_range_tolerance_is_not_flagged(base_config, arm, joi
         q[joint] = out
         ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
         assert ctl.last.fault == "q outside the joint limits"
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+def test_a_desired_speed_exactly_at_the_bound_is_accepted(base_config, mode):
+    """|v_des| ≤ max_input_speed is plausible: exactly at it is a command, one ulp above it is not."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config), mode=mode)
+    limit = ctl.cfg.controller.max_input_speed
+    for axis in AXES:
+        v = np.zeros(3)
+        v[axis] = limit
+        ctl.step(HOME, v, 0.02)
+        assert ctl.last.fault is None or "max_input_speed" not in ctl.last.fault
+        v[axis] = np.nextafter(limit, np.inf)
+        ctl.step(HOME, v, 0.02)
+        assert "max_input_speed" in ctl.last.fault

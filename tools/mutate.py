@@ -353,6 +353,9 @@ def mutants_of(root: Path, target: dict) -> list[Mutant]:
         if dump == base or dump in seen:         # a no-op, or the same program as another mutant
             continue
         seen.add(dump)
+        same = sum(1 for o in out if (o.function, o.line, o.change.split(" #")[0]) == (qual, node.lineno, change))
+        if same:                                 # the same change again on this line: number them
+            change = f"{change} #{same + 1}"
         out.append(Mutant(rel, qual, node.lineno, text_lines[node.lineno - 1].strip(), change, start, end,
                           wrapped, lines=list(range(min(stmt_line or node.lineno, node.lineno), node.end_lineno + 1))))
     return out
