@@ -242,3 +242,22 @@ def test_a_desired_speed_exactly_at_the_bound_is_accepted(base_config, mode):
         v[axis] = np.nextafter(limit, np.inf)
         ctl.step(HOME, v, 0.02)
         assert "max_input_speed" in ctl.last.fault
+
+
+@pytest.mark.parametrize("joint", [0, 6])
+def test_a_non_finite_joint_command_from_the_law_is_the_zero_command(base_config, monkeypatch, joint):
+    """Should the law ever return NaN on any joint (first or last), the tick is the zero command."""
+    import qpsafe.controller as controller
+
+    real = controller.joint_velocity
+
+    def broken(*args):
+        out = np.array(real(*args), float)
+        out[joint] = np.nan
+        return out
+
+    monkeypatch.setattr(controller, "joint_velocity", broken)
+    ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+    qd = ctl.step(HOME, np.array([0.05, 0.0, 0.0]), 0.02)
+    np.testing.assert_array_equal(qd, np.zeros(7))
+    assert ctl.last.fault == "non-finite joint command" and ctl.last.path == "stop"
