@@ -101,8 +101,10 @@ def test_dask_cluster_shares_the_database(tmp_path):
 
 
 def test_bad_arguments_exit_2(tmp_path, capsys):
-    assert main(["fuzz", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--time", "1",
-                 "--workers", "0", "--quiet"]) == 2
+    with pytest.raises(SystemExit) as exc:          # a typed argument: refused while parsing
+        main(["fuzz", "--config", str(CONFIGS / "seated.toml"), "--mode", "qp", "--time", "1",
+              "--workers", "0", "--quiet"])
+    assert exc.value.code == 2 and "--workers" in capsys.readouterr().err
     assert main(["fuzz", "--config", str(tmp_path / "missing.toml"), "--mode", "qp", "--time", "1", "--quiet"]) == 2
     for t in ("0", "-1", "nan"):      # a campaign that searches nothing must not pass as "no breach"
         with pytest.raises(SystemExit) as exc:

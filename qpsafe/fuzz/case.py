@@ -167,7 +167,7 @@ class Case:
         _only(raw_b, {f.name for f in dataclasses.fields(Bounds)}, "case.bounds")
         bounds = Bounds(**{k: _number(v, f"case.bounds.{k}") for k, v in raw_b.items()})
         raw_s = d["segments"]
-        if not isinstance(raw_s, list) or not raw_s:
+        if not isinstance(raw_s, (list, tuple)) or not raw_s:
             raise ConfigError(f"case: segments: must be a non-empty list, got {_short(raw_s)}")
         if len(raw_s) > MAX_SEGMENTS:
             raise ConfigError(f"case: segments: at most {MAX_SEGMENTS}, got {len(raw_s)}")
@@ -203,15 +203,15 @@ class Case:
         if total > MAX_TICKS:
             raise ConfigError(f"case: segments: {total} ticks in all, at most {MAX_TICKS}")
         q0 = d["q0"]
-        if not isinstance(q0, list) or not q0:
+        if not isinstance(q0, (list, tuple)) or not q0:
             raise ConfigError(f"case: q0: must be a list of joint angles (rad), got {_short(q0)}")
         q0 = tuple(_number(x, "case.q0") for x in q0)
         extra = d.get("extra_keepouts", [])
-        if not isinstance(extra, list):
+        if not isinstance(extra, (list, tuple)):
             raise ConfigError(f"case: extra_keepouts: must be a list, got {_short(extra)}")
         boxes = []
         for i, e in enumerate(extra):
-            if not (isinstance(e, list) and len(e) == 3 and isinstance(e[0], str)):
+            if not (isinstance(e, (list, tuple)) and len(e) == 3 and isinstance(e[0], str)):
                 raise ConfigError(f"case.extra_keepouts[{i}]: must be [name, min, max], got {_short(e)}")
             boxes.append((e[0], _triple(e[1], f"case.extra_keepouts[{i}]"), _triple(e[2], f"case.extra_keepouts[{i}]")))
         for key in ("variation", "start"):
@@ -265,7 +265,7 @@ def _number(v: Any, where: str) -> float:
 
 
 def _triple(v: Any, where: str) -> tuple[float, float, float]:
-    if not isinstance(v, list) or len(v) != 3:
+    if not isinstance(v, (list, tuple)) or len(v) != 3:     # JSON gives lists, a campaign tuples
         raise ConfigError(f"{where}: must be a list of 3 numbers, got {_short(v)}")
     return tuple(_number(x, where) for x in v)  # type: ignore[return-value]
 
