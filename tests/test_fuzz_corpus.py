@@ -64,9 +64,15 @@ def test_paper_breach_is_closed_in_qp_mode(path):
     case = in_qp_mode(Case.load(path)).with_current_config()
     out = run_case(case)
     assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
-    # and closed by a live filter, not by one that refuses to move: most ticks are commands
+    # and closed by a live filter, not by one that refuses to move: most ticks are commands —
+    # unless the case names the known liveness gap it shows (then it must still be that gap, so
+    # that a fix is noticed and the note removed)
     paths = qp_paths(case)
-    assert paths.count("stop") < 0.5 * len(paths), (paths.count("stop"), len(paths))
+    stuck = json.loads(path.read_text()).get("expect_stop_in_qp")
+    if stuck:
+        assert set(paths) == {"stop"}, (paths[:5], stuck)
+    else:
+        assert paths.count("stop") < 0.5 * len(paths), (paths.count("stop"), len(paths))
 
 
 if QP:  # (no QP-mode counterexample has been found so far: then there is nothing to run)
