@@ -264,6 +264,7 @@ def test_flood_of_10000_datagrams_a_second_leaves_the_node_ticking(cfg):
     bridge = MudBridge(cfg, buses[2], MudSettings(port=0, percept_port=sink.getsockname()[1]))
     stop = threading.Event()
     threads = [threading.Thread(target=f, args=(stop,), daemon=True) for f in (node.run, arm.run, bridge.run)]
+    t_start = time.monotonic()
     for t in threads:
         t.start()
     mix = [mud.endpoint_velocity((0.0, 0.0, 0.0))] + [MALFORMED[k] for k in sorted(MALFORMED)]
@@ -280,6 +281,7 @@ def test_flood_of_10000_datagrams_a_second_leaves_the_node_ticking(cfg):
         stop.set()
         for t in threads:
             t.join(timeout=2.0)
+        elapsed = time.monotonic() - t_start
         for b in buses:
             b.shutdown()
         sink.close()
@@ -289,5 +291,7 @@ def test_flood_of_10000_datagrams_a_second_leaves_the_node_ticking(cfg):
           f"{late.size} ticks; front end read {s.received}, dropped {s.dropped}, forwarded {s.intents}")
     assert late.size >= 25                         # the node kept ticking through ~1 s of flood at 50 Hz
     assert s.received <= 10001 and s.valid + s.dropped_total == s.received
-    assert s.intents <= 1.2 * late.size + 20       # at most one Intent per half node period reached the bus
+    # at most one Intent per half node period reached the bus, over the whole run (a loaded host
+    # skips node deadlines, so the bound is on the run's wall time, not on the ticks that ran)
+    assert s.intents <= 2.0 * cfg.controller.rate * elapsed + 2
     assert set(s.dropped) <= set(MALFORMED)

@@ -55,7 +55,8 @@ class QPParams:
     max_iterations: int = 50      # ProxSuite's outer iterations (each ≤ INNER_ITERATIONS inner ones)
     time_budget: float = 0.002    # seconds; a longer solve is counted late (a measurement only)
     eps_abs: float = 1e-9         # solver tolerance (ProxSuite eps_abs; eps_rel = 0)
-    polish: bool = False          # refine ProxSuite's answer on its active set (exact, ~20-35 µs)
+    polish: bool = True           # refine ProxSuite's answer on its active set (exact, ~20-35 µs): also what makes
+                                  # the answer bit-reproducible (ProxSuite alone differs in the last bit between objects)
     orientation_weight: float = 0.1   # m/rad: w of w²‖J_ω q̇ − ω‖², a 6-DoF intent's angular cost (issue 13)
 
 
