@@ -64,6 +64,8 @@ class TickRecord:
     solver_status: str = ""       # the QP solver's status
     iterations: int = 0           # the QP solver's iterations
     min_slack: float = float("nan")  # min over rows of γ(d − m) − g·q̇·dt; < 0 = a row broken
+    solve_seconds: float = 0.0    # QP mode: the solver's wall time, a measurement only (never a decision:
+                                  # the answer is the same however long it took; docs/qp.md)
 
     def __post_init__(self) -> None:
         d = self.__dict__                       # (frozen: fields are set here, once, at construction)
@@ -259,7 +261,8 @@ class SafetyController:
                                v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f,
                                pushing=no_f, velocity_scale=1.0, position_clamped=no_n, fault=fault,
                                why=out.why, fallback_scale=out.scale, solver_status=out.status,
-                               iterations=out.iterations, min_slack=out.min_slack)
+                               iterations=out.iterations, min_slack=out.min_slack,
+                               solve_seconds=out.solve_seconds)
         return qdot.copy()        # the caller's copy; the record keeps its own
 
     def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str, bad_input: bool = False) -> np.ndarray:

@@ -373,6 +373,7 @@ def test_solver_failure_goes_to_the_fallback(seated_qp, monkeypatch):
         monkeypatch.setattr(ctl.qp, "_solve", lambda *a, t=seconds: SolveResult(np.zeros(7), True, "PROXQP_SOLVED", 1, t))
         answers.append(ctl.step(q, np.array([0.3, 0.0, 0.0]), 0.02))
         assert ctl.last.path == "qp" and ctl.last.why is None
+        assert ctl.last.solve_seconds == seconds        # measured and recorded, nothing more
     assert np.array_equal(answers[0], answers[1])
 
 
