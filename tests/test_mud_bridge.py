@@ -271,11 +271,11 @@ def test_flood_of_10000_datagrams_a_second_leaves_the_node_ticking(cfg):
     final = mud.endpoint_velocity((0.0, -0.0125, 0.0))
     try:
         time.sleep(0.3)
-        i0 = len(node.stats.lateness)
+        s0 = node.stats.lateness.snapshot()
         proc = subprocess.run([sys.executable, "-c", FLOOD, str(bridge.address[1]), "10000", "10000", final.hex()]
                               + [m.hex() for m in mix], timeout=60)
         assert proc.returncode == 0
-        i1 = len(node.stats.lateness)
+        late = node.stats.lateness.since(s0)
         assert wait_for(lambda: node.state.intent is not None and node.state.intent[1] == np.float32(-0.0125), 1.0)
     finally:
         stop.set()
@@ -285,11 +285,10 @@ def test_flood_of_10000_datagrams_a_second_leaves_the_node_ticking(cfg):
         for b in buses:
             b.shutdown()
         sink.close()
-    late = np.array(node.stats.lateness)[i0:i1]
     s = bridge.stats
-    print(f"node lateness during the flood: p50 {np.median(late) * 1e3:.2f} ms, max {late.max() * 1e3:.2f} ms over "
-          f"{late.size} ticks; front end read {s.received}, dropped {s.dropped}, forwarded {s.intents}")
-    assert late.size >= 25                         # the node kept ticking through ~1 s of flood at 50 Hz
+    print(f"node lateness during the flood: p50 {late.p50 * 1e3:.2f} ms, max {late.max * 1e3:.2f} ms over "
+          f"{late.n} ticks; front end read {s.received}, dropped {s.dropped}, forwarded {s.intents}")
+    assert late.n >= 25                         # the node kept ticking through ~1 s of flood at 50 Hz
     assert s.received <= 10001 and s.valid + s.dropped_total == s.received
     # at most one Intent per half node period reached the bus, over the whole run (a loaded host
     # skips node deadlines, so the bound is on the run's wall time, not on the ticks that ran)

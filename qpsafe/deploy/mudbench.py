@@ -26,6 +26,7 @@ import numpy as np
 
 from ..config import load_config
 from . import mud
+from .durations import Snapshot, between
 from .mudbridge import MudBridge, MudSettings, MudStats
 from .node import Node
 from .protocol import Decoded, Protocol, joint_vector
@@ -65,6 +66,12 @@ class Percentiles:
             return cls(float("nan"), float("nan"), float("nan"), 0)
         p50, p99 = np.percentile(a, [50, 99])
         return cls(float(p50), float(p99), float(a.max()), int(a.size))
+
+    @classmethod
+    def between(cls, a: Snapshot, b: Snapshot) -> "Percentiles":
+        """The node's tick lateness between two snapshots of its bounded record (to 1 µs)."""
+        s = between(a, b)
+        return cls(s.p50, s.p99, s.max, s.n)
 
     def ms(self) -> str:
         return f"p50 {self.p50 * 1e3:.2f} ms, p99 {self.p99 * 1e3:.2f} ms, max {self.max * 1e3:.2f} ms ({self.n})"
@@ -187,10 +194,10 @@ def run_bench(config: str = "seated", *, rate: float | None = None, samples: int
                 to_intent.append(ti - t0)
             until(False, zero, time.monotonic())
             time.sleep(rng.uniform(0.0, period) + 2 * host_dt)   # a random phase against the node's tick
-        i0 = len(node.stats.lateness)
+        s0 = node.stats.lateness.snapshot()
         m0 = node.stats.missed
         hold(flood_seconds)
-        i1, m1 = len(node.stats.lateness), node.stats.missed
+        s1, m1 = node.stats.lateness.snapshot(), node.stats.missed
         final = mud.endpoint_velocity((0.0, 0.0, 0.01))
         nan = bytearray(mud.endpoint_velocity((0.0, 0.0, 0.0)))
         nan[4:8] = np.array([np.nan], "<f4").tobytes()
@@ -201,7 +208,7 @@ def run_bench(config: str = "seated", *, rate: float | None = None, samples: int
         proc = subprocess.run([sys.executable, "-c", _FLOOD, addr[0], str(addr[1]), str(flood), str(flood_seconds),
                                final.hex()] + [f.hex() for f in mix], capture_output=True, text=True, timeout=60)
         sent = int(proc.stdout.split()[0]) if proc.returncode == 0 and proc.stdout else 0
-        i2, m2 = len(node.stats.lateness), node.stats.missed
+        s2, m2 = node.stats.lateness.snapshot(), node.stats.missed
         want = np.array([0.0, 0.0, np.float32(0.01)])
         end = time.monotonic() + 1.0          # the front end's backlog, then one node tick
         while not (wins := node.state.intent is not None and np.array_equal(node.state.intent, want)) \
@@ -215,9 +222,8 @@ def run_bench(config: str = "seated", *, rate: float | None = None, samples: int
             b.shutdown()
         client.close()
         sink.close()
-    lat = np.array(node.stats.lateness, dtype=np.float64)      # a copy, taken after the node stopped
     return MudBench(rate=cfg.controller.rate, to_intent=Percentiles.of(to_intent), to_command=Percentiles.of(to_command),
-                    lateness_quiet=Percentiles.of(lat[i0:i1]), lateness_flood=Percentiles.of(lat[i1:i2]),
+                    lateness_quiet=Percentiles.between(s0, s1), lateness_flood=Percentiles.between(s1, s2),
                     missed_quiet=m1 - m0, missed_flood=m2 - m1, flood_sent=sent, flood_seconds=flood_seconds,
                     stats=bridge.stats, latest_wins=bool(wins), samples=tuple(zip(to_intent, to_command)))
 

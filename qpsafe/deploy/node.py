@@ -19,7 +19,6 @@ import math
 import queue
 import threading
 import time
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping
@@ -30,6 +29,7 @@ import numpy as np
 from ..config import Config
 from ..controller import SafetyController
 from ..errors import ConfigError
+from .durations import Durations, us
 from .protocol import (N_JOINTS, PATHS, Drop, Fault, NodeState, Protocol, counter_check, joint_signals,
                        joint_vector, to_f32_toward_zero)
 
@@ -249,34 +249,23 @@ class NodeStats:
     send_errors: int = 0
     reopens: int = 0
     log_errors: int = 0
-    lateness: array = field(default_factory=lambda: array("d"))   # seconds, every tick
-    busy: array = field(default_factory=lambda: array("d"))       # seconds from wake-up to frames sent and logged
-    cpu: array = field(default_factory=lambda: array("d"))        # the same, CPU time of the tick's thread
+    lateness: Durations = field(default_factory=lambda: Durations(STATS_WINDOW))   # seconds, every tick
+    busy: Durations = field(default_factory=lambda: Durations(STATS_WINDOW))       # wake-up to frames sent and logged
+    cpu: Durations = field(default_factory=lambda: Durations(STATS_WINDOW))        # the same, the tick thread's CPU time
 
     def cpu_us(self) -> tuple[int, int, int]:
         """(p50, p99, max) CPU time of one tick's work, microseconds (what a core of its own would take)."""
-        if not self.cpu:
-            return 0, 0, 0
-        x = np.frombuffer(self.cpu, dtype=np.float64)
-        p50, p99 = np.percentile(x, [50, 99])
-        return int(round(p50 * 1e6)), int(round(p99 * 1e6)), int(round(x.max() * 1e6))
+        return us(self.cpu.summary())
 
     def busy_us(self) -> tuple[int, int, int]:
         """(p50, p99, max) of the work of one tick, microseconds: the rate the node can sustain here."""
-        if not self.busy:
-            return 0, 0, 0
-        x = np.frombuffer(self.busy, dtype=np.float64)
-        p50, p99 = np.percentile(x, [50, 99])
-        return int(round(p50 * 1e6)), int(round(p99 * 1e6)), int(round(x.max() * 1e6))
+        return us(self.busy.summary())
 
-    def lateness_us(self, window: int | None = None) -> tuple[int, int, int]:
-        """(p50, p99, max) in microseconds, over the last ``window`` ticks (max: over the run)."""
-        if not self.lateness:
-            return 0, 0, 0
-        x = np.frombuffer(self.lateness, dtype=np.float64)
-        w = x[-window:] if window else x
-        p50, p99 = np.percentile(w, [50, 99])
-        return int(round(max(p50, 0) * 1e6)), int(round(max(p99, 0) * 1e6)), int(round(max(x.max(), 0) * 1e6))
+    def lateness_us(self, recent: bool = False) -> tuple[int, int, int]:
+        """(p50, p99, max) in microseconds: over the run (to 1 µs), or over the last STATS_WINDOW
+        ticks (``recent``, exact); max over the run either way."""
+        s = self.lateness.summary()
+        return us(s, self.lateness.recent() if recent else None)
 
 
 class Node:
@@ -400,7 +389,7 @@ class Node:
                         break
                 frames = tuple(Frame(m.arbitration_id, bytes(m.data), m.is_error_frame) for m in msgs)
                 if k % p.heartbeat_every == 0:
-                    p50, p99, mx = self.stats.lateness_us(STATS_WINDOW)
+                    p50, p99, mx = self.stats.lateness_us(recent=True)
                     timing = Timing(p50, p99, mx, self.stats.late_ticks, self.stats.bus_errors, self.stats.missed)
                 self.state, out = node_tick(self.ctx, self.state, TickInputs(frames, timing))
                 sent = [self._send(name, data) for name, data in out.frames]
