@@ -318,3 +318,50 @@ def test_property_zero_whenever_latched_waiting_stale_or_starting(cfg, ticks):
             assert not moving(out), (k, events, r.s.node_state)
         assert (r.s.node_state is NodeState.ESTOP) == latched
         assert (r.s.node_state is NodeState.REARM) == (waiting and not latched)
+
+
+# -- 6-DoF and joint-space intents (issue 13 §2-3): what the node hands the filter -------------------
+
+def _same_tick(cfg, mode, call):
+    """The command a fresh controller gives for ``call(ctl)``, through the node's float32 rounding."""
+    from qpsafe.deploy.protocol import to_f32_toward_zero
+    ctl = NodeContext.build(cfg, mode).controller
+    return to_f32_toward_zero(np.asarray(call(ctl), float)).astype(np.float64)
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+def test_angular_intent_reaches_the_filter_as_a_6_vector(cfg, mode):
+    r = Rig(cfg, mode)
+    v6 = (0.0, 0.03125, 0.0, 0.0, 0.0, 0.5)            # float32-exact
+    out = r.tick(r.percepts(), r.frame("Intent", dict(zip(("Vx", "Vy", "Vz", "Wx", "Wy", "Wz"), v6))))
+    q0 = r.s.q                                         # the percept as the node read it (float32)
+    want = _same_tick(cfg, mode, lambda c: c.step(q0, np.array(v6), r.ctx.params.dt))
+    lin = _same_tick(cfg, mode, lambda c: c.step(q0, np.array(v6[:3]), r.ctx.params.dt))
+    assert np.array_equal(out.qdot, want) and not np.array_equal(out.qdot, lin)   # the angular part counts
+    assert np.array_equal(out.omega, v6[3:]) and np.array_equal(out.v_des, v6[:3]) and out.qdot_des is None
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+def test_joint_intent_reaches_the_filter_as_step_joint_and_the_latest_intent_wins(cfg, mode):
+    r = Rig(cfg, mode)
+    qd = np.array([0.0625, 0.0, 0.0, -0.125, 0.25, 0.0, 0.0])
+    out = r.tick(r.percepts(), r.frame("JointIntent", joint_signals("Velocity", qd)))
+    q0 = r.s.q
+    want = _same_tick(cfg, mode, lambda c: c.step_joint(q0, qd, r.ctx.params.dt))
+    assert np.array_equal(out.qdot, want) and moving(out)
+    assert np.array_equal(out.qdot_des, qd) and not out.v_des.any() and r.s.intent_kind == "joint"
+    out = r.tick(r.percepts(), r.intent(UP))          # a later endpoint Intent takes over
+    assert r.s.intent_kind == "endpoint" and out.qdot_des is None and np.array_equal(out.v_des, UP)
+
+
+def test_nonfinite_joint_intent_is_dropped_and_a_zero_one_re_arms(cfg):
+    r = Rig(cfg)
+    r.tick(r.percepts(), r.intent(UP))
+    r.tick(r.percepts(), r.estop(True))
+    r.tick(r.percepts(), r.estop(False))
+    assert r.s.node_state is NodeState.REARM
+    bad = joint_signals("Velocity", np.array([np.nan, 0, 0, 0, 0, 0, 0]))
+    out = r.tick(r.percepts(), r.frame("JointIntent", bad))
+    assert (P.id["JointIntent"], Drop.NONFINITE) in out.drops and r.s.node_state is NodeState.REARM
+    out = r.tick(r.percepts(), r.frame("JointIntent", joint_signals("Velocity", np.zeros(7))))
+    assert r.s.node_state is NodeState.RUNNING and not moving(out)

@@ -51,12 +51,13 @@ def test_frame_crc_covers_id_little_endian_then_payload_with_crc_byte_zeroed(fid
 
 def test_dbc_names_lengths_and_layout():
     msgs = {m.name: m for m in P.db.messages}
-    assert set(msgs) == {"ArmPercepts", "ArmCommand", "Intent", "EStop", "Heartbeat", "Status"}
+    assert set(msgs) == {"ArmPercepts", "ArmCommand", "Intent", "JointIntent", "EStop", "Heartbeat", "Status"}
     sig = {n: [s.name for s in m.signals] for n, m in msgs.items()}
     assert sig["ArmPercepts"][:9] == ["CRC", "Counter"] + [f"Position{i}" for i in range(1, 8)]
     assert [f"Velocity{i}" for i in range(1, 8)] == sig["ArmPercepts"][9:]
     assert sig["ArmCommand"] == ["CRC", "Counter"] + [f"Velocity{i}" for i in range(1, 8)]
     assert sig["Intent"] == ["CRC", "Counter", "Vx", "Vy", "Vz", "Wx", "Wy", "Wz"]
+    assert sig["JointIntent"] == ["CRC", "Counter"] + [f"Velocity{i}" for i in range(1, 8)]
     assert sig["EStop"] == ["CRC", "Counter", "Engaged"]
     for name, m in msgs.items():
         assert m.is_fd and not m.is_extended_frame and m.frame_id <= 0x7FF, name

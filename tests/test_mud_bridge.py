@@ -64,7 +64,7 @@ class Rig:
     def _read_bus(self):
         while not self.stop.is_set():
             m = self.listen.recv(timeout=0.05)
-            if m is not None and m.arbitration_id == PROTO.id["Intent"]:
+            if m is not None and m.arbitration_id in (PROTO.id["Intent"], PROTO.id["JointIntent"]):
                 self.intents.append(PROTO.check(m.arbitration_id, bytes(m.data)))
 
     def _read_udp(self):
@@ -98,7 +98,13 @@ class Rig:
 
 
 def intent_vector(d: Decoded) -> np.ndarray:
+    assert d.name == "Intent"
     return np.array([d.signals[k] for k in ("Vx", "Vy", "Vz", "Wx", "Wy", "Wz")])
+
+
+def joint_intent(d: Decoded) -> np.ndarray:
+    assert d.name == "JointIntent"
+    return np.array([d.signals[f"Velocity{i + 1}"] for i in range(7)])
 
 
 def test_listens_where_asked_and_refuses_a_taken_port(cfg):
@@ -131,42 +137,42 @@ def test_endpoint_velocity_becomes_one_intent_with_counter_and_crc(cfg):
         assert rig.bridge.stats.valid == 3 and rig.bridge.stats.intents == 3
 
 
-def test_joint_commands_wait_for_percepts_then_go_through_the_jacobian(cfg):
-    arm = qpsafe.mpl_arm()
+def test_joint_commands_become_joint_intents_positions_after_a_percept(cfg):
     q = np.deg2rad([40.0, 0, 20, 100, 0, 0, 0]).astype(np.float32).astype(float)
     qd = np.array([0.1, -0.2, 0.05, 0.3, 0.0, 0.1, -0.1])
+    target = q + np.deg2rad([5.0, 0, 0, -10, 0, 0, 0])
     with Rig(cfg) as rig:
-        rig.send(mud.arm_velocity(qd))
+        rig.send(mud.all_joints_pv(target))
         assert wait_for(lambda: rig.bridge.stats.unformed == 1)
-        assert rig.intents == []                                        # no percept yet: nothing formed
+        assert rig.intents == []                                        # a position, no percept yet: nothing formed
+        time.sleep(0.03)
+        rig.send(mud.arm_velocity(qd))                                  # a velocity needs no percept
+        assert wait_for(lambda: len(rig.intents) == 1)
+        assert np.array_equal(joint_intent(rig.intents[0]), np.float32(qd))
         rig.percept(q)
         assert wait_for(lambda: rig.bridge.stats.percepts_in == 1)
-        rig.send(mud.arm_velocity(qd))
-        assert wait_for(lambda: len(rig.intents) == 1)
-        want = np.concatenate([arm.jacobian(q) @ np.float32(qd), np.zeros(3)]).astype(np.float32)
-        assert np.array_equal(intent_vector(rig.intents[0]), want)
         time.sleep(0.03)
-        target = q + np.deg2rad([5.0, 0, 0, -10, 0, 0, 0])
         rig.send(mud.all_joints_pv(target))
         assert wait_for(lambda: len(rig.intents) == 2)
         qdot = cfg.controller.position_gain * (np.float32(target) - q)      # eq. 7 in joint space
-        want = np.concatenate([arm.jacobian(q) @ qdot, np.zeros(3)]).astype(np.float32)
-        assert np.array_equal(intent_vector(rig.intents[1]), want)
+        assert np.array_equal(joint_intent(rig.intents[1]), qdot.astype(np.float32))
 
 
 def test_intent_of_directly(cfg):
-    arm = qpsafe.mpl_arm()
     q = np.deg2rad([40.0, 0, 20, 100, 0, 0, 0])
     ev = mud.decode_command(mud.endpoint_velocity((0.1, 0, 0), (0, 0, 0.5)))
-    assert np.array_equal(intent_of(ev, None, arm, 2.0), np.float32([0.1, 0, 0, 0, 0, 0.5]))
-    jv = mud.decode_command(mud.arm_velocity(np.zeros(7)))
-    assert intent_of(jv, None, arm, 2.0) is None
-    assert not intent_of(jv, q, arm, 2.0).any()
+    got = intent_of(ev, None, 2.0)
+    assert got.message == "Intent" and np.array_equal(got.values, np.float32([0.1, 0, 0, 0, 0, 0.5]))
+    jv = mud.decode_command(mud.arm_velocity(np.full(7, 0.25)))
+    got = intent_of(jv, None, 2.0)
+    assert got.message == "JointIntent" and np.array_equal(got.values, np.full(7, 0.25))
     huge = mud.decode_command(mud.all_joints_pv(np.full(7, 3e38)))
-    assert intent_of(huge, q, arm, 2.0) is None                  # k_v (q* − q) and J q̇ past float32: not formed
+    assert intent_of(huge, q, 2.0) is None                       # k_v (q* − q) past float32: not formed
     pv = mud.decode_command(mud.all_joints_pv(q, np.full(7, 0.1)))
-    got = intent_of(pv, q.astype(np.float32).astype(float), arm, 2.0)
-    assert np.allclose(got[:3], arm.jacobian(q) @ np.full(7, np.float32(0.1)), atol=1e-6)   # feed-forward only
+    assert intent_of(pv, None, 2.0) is None                      # a position needs the percept q
+    q32 = q.astype(np.float32).astype(float)
+    got = intent_of(pv, q32, 2.0)
+    assert got.message == "JointIntent" and np.allclose(got.values, np.full(7, np.float32(0.1)), atol=1e-7)  # feed-forward only
 
 
 MALFORMED = {

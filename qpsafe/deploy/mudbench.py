@@ -209,7 +209,7 @@ def run_bench(config: str = "seated", *, rate: float | None = None, samples: int
                                final.hex()] + [f.hex() for f in mix], capture_output=True, text=True, timeout=60)
         sent = int(proc.stdout.split()[0]) if proc.returncode == 0 and proc.stdout else 0
         s2, m2 = node.stats.lateness.snapshot(), node.stats.missed
-        want = np.array([0.0, 0.0, np.float32(0.01)])
+        want = np.array([0.0, 0.0, np.float32(0.01), 0.0, 0.0, 0.0])
         end = time.monotonic() + 1.0          # the front end's backlog, then one node tick
         while not (wins := node.state.intent is not None and np.array_equal(node.state.intent, want)) \
                 and time.monotonic() < end:

@@ -1,7 +1,7 @@
 """The MUD front end: VulcanX's UDP commands in, the node's Intent out on the bus, percepts back (docs/deploy.md, MUD).
 
 Like VulcanX it is a bridge, and the node is unchanged: each valid ACTUATE_MPL command becomes one
-``Intent`` frame (the node's DBC message, with its own rolling Counter and E2E CRC, sent through
+``Intent`` or ``JointIntent`` frame (the node's DBC message, with its own rolling Counter and E2E CRC, sent through
 :class:`~qpsafe.deploy.siminput.Sender`), and the node's ``ArmPercepts`` frames become MUD percepts
 (msgId 200) sent to the host at the host rate, with a heartbeat (msgId 203) at 1 Hz.
 
@@ -12,7 +12,8 @@ node period, so a flood of datagrams never becomes a flood of frames for the nod
 percepts and heartbeats. A command is forwarded once: when the host falls silent, no Intent comes
 and the node's own ``intent_timeout`` holds the arm still.
 
-Joint commands are turned into a hand velocity at the latest percept ``q`` (:func:`intent_of`).
+Joint commands become ``JointIntent`` frames (joint positions through eq. 7 at the latest percept ``q``,
+:func:`intent_of`): the node's filter takes them as joint-space intents.
 """
 
 from __future__ import annotations
@@ -24,12 +25,11 @@ import socket
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import can
 import numpy as np
 
-from ..arm import Arm, load_arm
 from ..config import Config
 from ..laws.resolved_rate import velocity_toward
 from .mud import (BYTE_ORDERS, COMMAND_PORT, HOST_RATE, PERCEPT_PORT, ByteOrder, Command, EndpointVelocity, Heartbeat, JointPositions, JointVelocities,
@@ -74,28 +74,37 @@ class MudSettings:
             raise ValueError(f"byte order must be 'big' or 'little', got {self.byte_order!r}")
 
 
-def intent_of(cmd: Command, q: np.ndarray | None, arm: Arm, k_v: float) -> np.ndarray | None:
-    """The node's Intent (Vx, Vy, Vz, Wx, Wy, Wz) for a MUD command; None when it cannot be formed.
+class IntentFrame(NamedTuple):
+    """The node message one MUD command becomes: ``Intent`` (Vx, Vy, Vz m/s, Wx, Wy, Wz rad/s) or
+    ``JointIntent`` (q̇*, rad/s, one per arm joint), with its values."""
 
-    Endpoint velocity: as sent (the node's filter uses the linear part; Wx..Wz ride along).
-    Joint velocities q̇*: V = J(q) q̇* (eq. 6 at the latest percept q). Joint positions q*, q̇*:
-    q̇ = k_v (q* − q) + q̇* (eq. 7 in joint space, k_v = controller.position_gain), then V = J(q) q̇.
-    A joint command before any percept, or whose V is not finite, gives None. The joint-space
-    motion that J maps to zero (the null space) is lost: only the hand's velocity reaches the filter.
+    message: str
+    values: np.ndarray
+
+
+def intent_of(cmd: Command, q: np.ndarray | None, k_v: float) -> IntentFrame | None:
+    """The node message for a MUD command; None when it cannot be formed.
+
+    Endpoint velocity: an ``Intent``, linear and angular as sent (the node's filter uses both:
+    issue 13 §2). Joint velocities q̇*: a ``JointIntent`` as sent. Joint positions q*, q̇*: q̇ =
+    k_v (q* − q) + q̇* (eq. 7 in joint space at the latest percept q, k_v = controller.position_gain),
+    a ``JointIntent``: the node's filter takes it as a joint-space intent (``step_joint``), so QP mode
+    keeps the teleoperation's null-space motion. A position command before any percept, or any
+    command whose values are not finite float32 numbers, gives None.
     """
     if isinstance(cmd, EndpointVelocity):
-        return np.concatenate([cmd.linear, cmd.angular])
-    if q is None:
-        return None
-    if isinstance(cmd, JointVelocities):
-        qdot = cmd.qdot
+        out = IntentFrame("Intent", np.concatenate([cmd.linear, cmd.angular]))
+    elif isinstance(cmd, JointVelocities):
+        out = IntentFrame("JointIntent", np.asarray(cmd.qdot, dtype=float))
     elif isinstance(cmd, JointPositions):
-        qdot = velocity_toward(cmd.q, q, k_v) + cmd.qdot
+        if q is None:
+            return None
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = IntentFrame("JointIntent", velocity_toward(cmd.q, q, k_v) + cmd.qdot)
     else:  # pragma: no cover - Command is a closed union
         raise TypeError(type(cmd).__name__)
-    v = arm.jacobian(q) @ qdot
-    out = np.concatenate([v, np.zeros(3)])
-    return out if np.isfinite(out).all() and np.abs(out).max() <= F32_MAX else None
+    v = out.values
+    return out if np.isfinite(v).all() and np.abs(v).max(initial=0.0) <= F32_MAX else None
 
 
 @dataclass
@@ -105,8 +114,8 @@ class MudStats:
     valid: int = 0               # decoded commands
     dropped: dict[str, int] = field(default_factory=dict)    # Malformed reason → count
     superseded: int = 0          # valid commands replaced by a later one before forwarding (latest wins)
-    unformed: int = 0            # joint commands with no percept yet, or a non-finite J q̇
-    intents: int = 0             # Intent frames sent
+    unformed: int = 0            # position commands with no percept yet, or values past float32
+    intents: int = 0             # Intent and JointIntent frames sent
     percepts_in: int = 0         # ArmPercepts frames taken from the bus
     percepts_out: int = 0        # MUD percept datagrams sent
     heartbeats: int = 0
@@ -138,7 +147,6 @@ class MudBridge:
     def __init__(self, cfg: Config, bus: can.BusABC, settings: MudSettings = MudSettings(), *,
                  clock: Callable[[], float] = time.monotonic):
         self.cfg, self.bus, self.settings = cfg, bus, settings
-        self.arm = load_arm(cfg.arm_file)
         self.k_v = cfg.controller.position_gain
         self.min_interval = 0.5 / cfg.controller.rate
         self.sender = Sender(bus)
@@ -244,18 +252,19 @@ class MudBridge:
                 self._node = (int(s["State"]), int(s["Fault"]), int(s["Tick"]))
 
     def forward(self, latest: _Latest) -> bool:
-        """Send the Intent of one command; False when it cannot be formed (counted)."""
-        v = intent_of(latest.cmd, self._q, self.arm, self.k_v)
-        if v is None:
+        """Send the Intent or JointIntent of one command; False when it cannot be formed (counted)."""
+        f = intent_of(latest.cmd, self._q, self.k_v)
+        if f is None:
             self.stats.unformed += 1
             return False
-        names = ("Vx", "Vy", "Vz", "Wx", "Wy", "Wz")
+        names = ("Vx", "Vy", "Vz", "Wx", "Wy", "Wz") if f.message == "Intent" else \
+            tuple(f"Velocity{i + 1}" for i in range(len(f.values)))
         try:
-            self.sender.send("Intent", {n: float(x) for n, x in zip(names, v.astype(np.float32))})
+            self.sender.send(f.message, {n: float(x) for n, x in zip(names, f.values.astype(np.float32))})
             self.stats.intents += 1
         except (can.CanError, ValueError) as exc:     # ValueError: outside float32 (cantools strict)
             self.stats.send_errors += 1
-            log.warning("MUD bridge: Intent not sent: %s", exc)
+            log.warning("MUD bridge: %s not sent: %s", f.message, exc)
             return False
         return True
 

@@ -95,8 +95,9 @@ class State:
     counters: Mapping[int, int] = field(default_factory=dict)   # last accepted Counter per arbitration ID
     q: np.ndarray | None = None          # latest valid ArmPercepts positions, rad
     percept_tick: int | None = None
-    intent: np.ndarray | None = None     # latest valid Intent (Vx, Vy, Vz), m/s
+    intent: np.ndarray | None = None     # latest valid intent: Intent (Vx..Vz m/s, Wx..Wz rad/s) or JointIntent (rad/s)
     intent_tick: int | None = None
+    intent_kind: str = "endpoint"        # "endpoint" (Intent) or "joint" (JointIntent): the latest one is in force
     estop: bool = False                  # latched
     rearm: bool = False                  # released, waiting for a zero intent
     tx: Mapping[str, int] = field(default_factory=dict)         # next Counter per sent message
@@ -109,11 +110,13 @@ class State:
 class TickOutputs:
     frames: tuple[tuple[str, bytes], ...]     # (message, data) in send order: ArmCommand, [Heartbeat], Status
     qdot: np.ndarray                          # the command sent (float32 values), rad/s
-    v_des: np.ndarray                         # the intent given to the controller (zeros when none)
+    v_des: np.ndarray                         # the hand's linear intent given to the controller (zeros when none or joint)
     path: str                                 # PATHS; "none" when the controller was not asked
     drops: tuple[tuple[int, Drop], ...]       # (arbitration ID, reason) of each frame not used
     ignored: int                              # frames of IDs the node does not listen to
     events: tuple[str, ...]                   # state changes, e-stop steps, controller faults
+    omega: np.ndarray = field(default_factory=lambda: np.zeros(3))   # the hand's angular intent, rad/s
+    qdot_des: np.ndarray | None = None        # a joint-space intent given to the controller (step_joint), rad/s
 
 
 @dataclass
@@ -140,7 +143,7 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
     p, proto = ctx.params, ctx.protocol
     k = s.tick
     counters = dict(s.counters)
-    q, pt, v, it, estop, rearm = s.q, s.percept_tick, s.intent, s.intent_tick, s.estop, s.rearm
+    q, pt, v, it, estop, rearm, kind = s.q, s.percept_tick, s.intent, s.intent_tick, s.estop, s.rearm, s.intent_kind
     drops: list[tuple[int, Drop]] = []
     events: list[str] = []
     ignored = 0
@@ -164,8 +167,12 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
         sig = res.signals
         if res.name == "ArmPercepts":
             q, pt = joint_vector(sig, "Position"), k
-        elif res.name == "Intent":
-            v, it = np.array([sig["Vx"], sig["Vy"], sig["Vz"]]), k
+        elif res.name in ("Intent", "JointIntent"):
+            if res.name == "Intent":
+                v, kind = np.array([sig[n] for n in ("Vx", "Vy", "Vz", "Wx", "Wy", "Wz")]), "endpoint"
+            else:
+                v, kind = joint_vector(sig, "Velocity"), "joint"
+            it = k
             if rearm and not estop and not v.any():
                 rearm = False
                 events.append("re-armed: zero intent after the e-stop release")
@@ -181,7 +188,7 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
     percepts_fresh = pt is not None and k - pt < p.percept_timeout
     intent_fresh = it is not None and k - it < p.intent_timeout
     qdot = np.zeros(N_JOINTS)
-    v_des = np.zeros(3)
+    v_des, omega, qdot_des = np.zeros(3), np.zeros(3), None
     path, fault = "none", Fault.NONE
     if estop:
         state = NodeState.ESTOP
@@ -193,10 +200,17 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
         state = NodeState.STARTING
     else:
         state = NodeState.RUNNING if intent_fresh else NodeState.HOLDING
-        if intent_fresh:
-            v_des = v  # type: ignore[assignment]
+        if intent_fresh and kind == "joint":
+            qdot_des = v
+        elif intent_fresh:
+            v_des, omega = v[:3], v[3:]  # type: ignore[index]
         try:
-            qdot = np.asarray(ctx.controller.step(q, v_des, p.dt), dtype=float)
+            if qdot_des is not None:      # teleoperation, scripts: the joint-space cost (issue 13 §3)
+                qdot = np.asarray(ctx.controller.step_joint(q, qdot_des, p.dt), dtype=float)
+            elif omega.any():             # a 6-DoF intent (issue 13 §2); a zero angular part is the 3-D tick
+                qdot = np.asarray(ctx.controller.step(q, np.concatenate((v_des, omega)), p.dt), dtype=float)
+            else:
+                qdot = np.asarray(ctx.controller.step(q, v_des, p.dt), dtype=float)
             rec = ctx.controller.last
             path = rec.path if rec is not None else "stop"
             if path == "stop" or not np.isfinite(qdot).all():
@@ -230,9 +244,10 @@ def node_tick(ctx: NodeContext, s: State, inp: TickInputs) -> tuple[State, TickO
         "LatenessP99": _sat(t.p99_us, 16), "LatenessMax": _sat(t.max_us, 16), "LateTicks": _sat(t.late_ticks, 32),
         "Dropped": _sat(dropped, 32), "BusErrors": _sat(t.bus_errors, 16),
         "MissedDeadlines": _sat(t.missed, 32)}))
-    new = State(tick=k + 1, counters=counters, q=q, percept_tick=pt, intent=v, intent_tick=it, estop=estop,
-                rearm=rearm, tx=tx, dropped=dropped, node_state=state, fault=fault)
-    return new, TickOutputs(tuple(out), cmd.astype(np.float64), v_des, path, tuple(drops), ignored, tuple(events))
+    new = State(tick=k + 1, counters=counters, q=q, percept_tick=pt, intent=v, intent_tick=it, intent_kind=kind,
+                estop=estop, rearm=rearm, tx=tx, dropped=dropped, node_state=state, fault=fault)
+    return new, TickOutputs(tuple(out), cmd.astype(np.float64), v_des, path, tuple(drops), ignored, tuple(events),
+                            omega=omega, qdot_des=qdot_des)
 
 
 # -- the runner --------------------------------------------------------------------------------
@@ -440,7 +455,8 @@ class _Logs:
         self.csv = csv.writer(self._csv_file)
         self.csv.writerow(["tick", "t", "lateness_us", "state", "fault", "path", "n_in", "dropped",
                            "vx", "vy", "vz"] + [f"q{i + 1}" for i in range(N_JOINTS)]
-                          + [f"qdot{i + 1}" for i in range(N_JOINTS)])
+                          + [f"qdot{i + 1}" for i in range(N_JOINTS)] + ["wx", "wy", "wz"]
+                          + [f"qdot_des{i + 1}" for i in range(N_JOINTS)])
         self.handler = logging.FileHandler(folder / "node.log")
         self.handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.handler.setLevel(logging.INFO)
@@ -463,7 +479,9 @@ class _Logs:
         q = s.q if s.q is not None else np.full(N_JOINTS, np.nan)
         self.csv.writerow([k, f"{t:.6f}", round(late * 1e6), s.node_state.name.lower(), s.fault.name.lower(),
                            out.path, len(msgs), len(out.drops)] + [repr(float(x)) for x in out.v_des]
-                          + [repr(float(x)) for x in q] + [repr(float(x)) for x in out.qdot])
+                          + [repr(float(x)) for x in q] + [repr(float(x)) for x in out.qdot]
+                          + [repr(float(x)) for x in out.omega]
+                          + ([repr(float(x)) for x in out.qdot_des] if out.qdot_des is not None else [""] * N_JOINTS))
         if k % self.every == 0:
             self._csv_file.flush()
 

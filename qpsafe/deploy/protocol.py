@@ -97,7 +97,7 @@ class Decoded:
 class Protocol:
     """The DBC's messages: encode with counter and CRC, check and decode received frames."""
 
-    INPUTS = ("ArmPercepts", "Intent", "EStop")           # what the node listens to
+    INPUTS = ("ArmPercepts", "Intent", "JointIntent", "EStop")   # what the node listens to
     OUTPUTS = ("ArmCommand", "Status", "Heartbeat")       # what the node sends
 
     def __init__(self, dbc: Path = DBC_FILE):
