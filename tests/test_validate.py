@@ -152,3 +152,17 @@ def test_body_clearance_is_the_capsules_distance_less_radius_and_counts_in_qp_mo
     assert q.body_guarded and "capsules" in run_details(q)["guarded_points"]
     for k, v in q.summary["truth_min_clearance_m"].items():
         assert v <= run_details(q)["body_truth_min_clearance_m"].get(k, np.inf) + 1e-12
+
+
+def test_teleoperation_series_runs_through_step_joint_against_the_truth():
+    """series4_teleop (joint angles, issue 13 §3) in QP mode: each tick is step_joint toward the row's
+    q* (eq. 7 in joint space) on the plant's percepts; the hand is carried toward the head and the
+    filter slows it (the closest percept approach to the head stays above the margin less sensing)."""
+    from qpsafe.sim.validate import SERIES
+    assert SERIES[-1] == "series4_teleop" and load_commands("series4_teleop").kind == "joint"
+    cfg = load_config("configs/seated.toml")
+    r = run_series(cfg, "qp", load_commands("series4_teleop"), duration=3.0, series="series4_teleop")
+    assert r.summary["ticks"] == 151 and not r.faults
+    p = r.p_percept[:, [g.name for g in r.points].index("endpoint")]
+    assert np.linalg.norm(p[-1] - p[0]) > 0.1                    # the teleoperation moved the hand
+    assert r.summary["percept_min_clearance_m"]["head"] > 0.0     # and the filter kept it out of the head

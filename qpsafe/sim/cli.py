@@ -19,10 +19,10 @@ def _positive(text: str) -> float:
 
 
 def add_parsers(sub) -> None:
-    v = sub.add_parser("validate", help="the paper's three series on the simulated MPL: percepts against truth")
+    v = sub.add_parser("validate", help="the paper's three series and a teleoperation series on the simulated MPL: percepts against truth")
     v.add_argument("--config", required=True, help="set-up file, e.g. configs/seated.toml")
     v.add_argument("--mode", choices=MODES, required=True)
-    v.add_argument("--series", nargs="+", help="command scripts (default: the paper's three series)")
+    v.add_argument("--series", nargs="+", help="command scripts (default: the paper's three series and series4_teleop)")
     v.add_argument("--out", help="output folder (default out/validate-CONFIG-MODE)")
     v.add_argument("--duration", type=_positive, help="seconds of each series (default: the whole script)")
     v.add_argument("--arm", help="the arm file the controller believes, e.g. one written by qpsafe calibrate "

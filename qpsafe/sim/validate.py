@@ -32,7 +32,7 @@ from ..loop import Commands, load_commands, tick_count
 from ..report import clearances
 from .plant import Plant
 
-SERIES = ("series1_boundary", "series2_along", "series3_circumvent")
+SERIES = ("series1_boundary", "series2_along", "series3_circumvent", "series4_teleop")   # 4: joint-angle teleoperation (ours)
 
 
 @dataclass(frozen=True)
@@ -173,11 +173,14 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         t = k * dt
         q_hat = plant.percepts()
         cmd = commands.at(t)
-        if commands.kind == "target":
-            v_des = velocity_toward(cmd, arm.kinematics(q_hat, [endpoint])[0][0], cfg.controller.position_gain)
+        if commands.kind == "joint":               # teleoperation: eq. 7 in joint space toward the row's q*
+            qdot = ctl.step_joint(q_hat, velocity_toward(cmd, q_hat, cfg.controller.position_gain), dt)
         else:
-            v_des = cmd
-        qdot = ctl.step(q_hat, v_des, dt)
+            if commands.kind == "target":
+                v_des = velocity_toward(cmd, arm.kinematics(q_hat, [endpoint])[0][0], cfg.controller.position_gain)
+            else:
+                v_des = cmd
+            qdot = ctl.step(q_hat, v_des, dt)
         rec = ctl.last
         stopped[k] = not np.any(qdot)
         if rec is not None and rec.fault:
