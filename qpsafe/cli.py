@@ -244,8 +244,13 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _prove(args: argparse.Namespace) -> int:
-    from .prove import main as prove_main
+    from .prove import main as prove_main, proofs_folder
 
+    try:
+        args.root = proofs_folder(args.proofs)
+    except ConfigError as exc:          # before any work: one line, exit 2
+        print(f"qpsafe prove: {exc}", file=sys.stderr)
+        return 2
     return prove_main(args)
 
 
@@ -277,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     pr = sub.add_parser("prove", help="build the Coq proofs of proofs/ and print each theorem's status")
     pr.add_argument("--clean", action="store_true", help="remove the build outputs first (clean-tree build time)")
     pr.add_argument("-v", "--verbose", action="store_true", help="also print each theorem's statement")
+    pr.add_argument("--proofs", help="the proofs/ folder of a qpsafe checkout (default: this package's own "
+                    "checkout's, else ./proofs); an installed wheel carries no Coq sources")
     pr.set_defaults(fn=_prove)
 
     from .fuzz.cli import add_parsers as add_fuzz_parsers  # fuzz, replay, fuzz-bench (issue 4)

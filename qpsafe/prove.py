@@ -247,16 +247,30 @@ def status_of(axioms: set[str]) -> tuple[bool, str]:
     return True, "proved" if axioms else "proved, closed"
 
 
+def proofs_folder(given: str | None = None) -> Path:
+    """The proofs/ folder to build: ``given``, else this package's checkout's (:data:`PROOFS`), else
+    ./proofs. ConfigError when it holds no _CoqProject (an installed wheel has no Coq sources)."""
+    from .errors import ConfigError
+
+    cands = [Path(given)] if given else [PROOFS, Path.cwd() / "proofs"]
+    for c in cands:
+        if (c / "_CoqProject").is_file():
+            return c.resolve()
+    where = given or f"{PROOFS} or ./proofs"
+    raise ConfigError(f"no Coq proofs at {where} (no _CoqProject): run it in a qpsafe checkout, or give --proofs DIR")
+
+
 def main(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
     console = Console()
+    root = getattr(args, "root", None) or proofs_folder(getattr(args, "proofs", None))
     try:
-        bad = {p.name: forbidden_uses(p.read_text()) for p in sources()}
+        bad = {p.name: forbidden_uses(p.read_text()) for p in sources(root)}
         bad = {k: v for k, v in bad.items() if v}
-        seconds, per_file = build(clean=args.clean)
-        found = assumptions()
+        seconds, per_file = build(root, clean=args.clean)
+        found = assumptions(root=root)
     except (ProofToolError, subprocess.CalledProcessError) as exc:
         console.print(f"qpsafe prove: {exc}", markup=False)
         return 1

@@ -105,3 +105,11 @@ def test_run_counts_zero_command_ticks_apart_from_velocity_scaling(tmp_path, cap
     with open(tmp_path / "o" / "log.csv") as fh:
         rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
     assert all(abs(float(r["x"])) < 1.0 for r in rows)          # a position, not NaN
+
+
+def test_prove_without_coq_sources_is_one_line_and_exit_2(tmp_path, capsys):
+    """`qpsafe prove` where there are no proofs (an installed wheel, a wrong --proofs): refused before
+    any work, one line on stderr naming the folder."""
+    assert main(["prove", "--proofs", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no Coq proofs at" in err[0] and str(tmp_path) in err[0]
