@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y python3-venv \
 	  && rm -rf $(VENV) && python3 -m venv $(VENV); }
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,fuzz]'
+	$(PY) -m pip install -q -e '.[test,fuzz,bench]'
 	touch $(STAMP)
 
 # The main job: the paper's three test series on the seated set-up, summary + log + plot each.
@@ -40,7 +40,7 @@ proofs:
 	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y $(COQ_PKGS); fi
 	cd proofs && coq_makefile -f _CoqProject -o Makefile.coq && $(MAKE) --no-print-directory -f Makefile.coq
 
-# The benchmark compares with pink, a bench-only extra: install it first.
+# The benchmark compares with pink and mink, the bench extra (make test installs it too: tests/test_bench.py).
 $(VENV)/.installed-bench: $(STAMP)
 	$(PY) -m pip install -q -e '.[test,bench]'
 	touch $@

@@ -7,10 +7,22 @@ same (q, V_des) states, interleaved tick by tick so that machine noise falls on 
 
 * paper mode (eq. 10-12, eq. 9, limits), and its Pinocchio kinematics alone;
 * QP mode with the persistent ProxSuite object (rows, solve, monitor, fallback), and its kinematics;
-* QP mode with the same problem through each installed qpsolvers backend;
+* QP mode with the same problem through qpsolvers' daqp, quadprog and proxqp when installed (osqp
+  is left out: on the whole-arm problems it stops at its iteration limit after seconds per solve);
 * pink (``pin-pink``, the ``bench`` extra): the same MPL model, a FrameTask on the endpoint whose
   target moves by V_des·dt, its ``PositionBarrier`` on the workspace box, and its configuration and
-  velocity limits (``solve_ik`` on daqp, and on proxqp).
+  velocity limits (``solve_ik`` on daqp, and on proxqp);
+* mink (``mink``, the ``bench`` extra): the same arm as MuJoCo sees it — the MJCF that
+  :func:`qpsafe.sim.mjcf.scene_mjcf` generates from the arm file (Table I), its capsules at the
+  set-up's radii and the keep-out boxes made collision geoms — a FrameTask on the ``endpoint`` site
+  (target moved by V_des·dt), its ``ConfigurationLimit``, ``VelocityLimit`` and
+  ``CollisionAvoidanceLimit`` on every guarded (capsule, keep-out) pair (QP mode's per-tick rate γ
+  and margin), on daqp; a second row adds the workspace as six slabs outside its faces, so that
+  the hand capsule is kept inside it as QP mode keeps it;
+* the native QP tick (``qpsafe.native``), when it is built; the table says so when it is not.
+
+Every peer runs its own whole tick on the same (q, V_des): its own kinematics, its own rows, its
+own solve; nothing is carried from one tick to the next that the peer would not carry itself.
 
 ``breakdown`` times the stages of the QP tick separately (one more pass, not interleaved), and
 ``solver_study`` times the solvers alone on the very problems QP mode handed its solver on that
@@ -30,6 +42,8 @@ from .config import Config
 from .controller import SafetyController
 
 PINK_SOLVERS = ("daqp", "proxqp")
+#: qpsolvers backends QP mode's own problem is also timed through (cross-checks of the solve).
+QPSOLVERS_BACKENDS = ("daqp", "quadprog", "proxqp")
 
 
 def sample_states(ctl: SafetyController, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -121,6 +135,124 @@ def pink_tick(ctl: SafetyController, dt: float, solver: str) -> Callable[[np.nda
     return tick
 
 
+#: mink's collision pairs are evaluated (``mj_geomDistance``) only within this distance (m). QP mode's
+#: rows are always on; beyond 0.3 m a mink row at γ = 0.1 still allows ≥ 1.4 m/s at 50 Hz, more
+#: than the bench's commands move any capsule, so the rows left out could not bind.
+MINK_DETECTION_DISTANCE = 0.3
+#: Thickness (m) of the six slabs that stand for the workspace box in mink's scene (a keep-in box as
+#: six keep-outs: a capsule inside the box is clear of every slab; one that leaves it meets a slab).
+WORKSPACE_SLAB = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class MinkScene:
+    """The MuJoCo model mink works on and its collision pairs ((capsule geom, box geom) names)."""
+
+    model: object                     # mujoco.MjModel
+    pairs: tuple[tuple[str, str], ...]
+
+
+def workspace_slabs(cfg: Config) -> tuple:
+    """The workspace [lo, hi] as six boxes just outside its faces, each ``WORKSPACE_SLAB`` thick and
+    reaching ``WORKSPACE_SLAB`` past the other faces (so the edges and corners are covered too)."""
+    from .fixtures import Box
+
+    lo, hi, t = cfg.workspace.lo, cfg.workspace.hi, WORKSPACE_SLAB
+    out = []
+    for axis in range(3):
+        for side, name in ((0, "min"), (1, "max")):
+            a, b = lo - t, hi + t
+            a, b = a.copy(), b.copy()
+            if side == 0:
+                b[axis] = lo[axis]
+            else:
+                a[axis] = hi[axis]
+            out.append(Box(f"workspace_{'xyz'[axis]}{name}", a, b))
+    return tuple(out)
+
+
+def mink_scene(cfg: Config, arm, workspace: bool = False) -> MinkScene:
+    """The set-up for mink: :func:`qpsafe.sim.mjcf.scene_mjcf`'s MJCF of the arm (no backlash, no
+    gravity: kinematics only) with the keep-outs (and, with ``workspace``, the six slabs of
+    :func:`workspace_slabs`) as boxes; the capsules get the set-up's radii and, with the boxes, contact
+    flags so that mink's ``CollisionAvoidanceLimit`` sees them. Pairs: every capsule against every
+    keep-out but the set-up's exemptions; with ``workspace``, each capsule QP mode keeps inside the
+    workspace against every slab."""
+    import mujoco
+
+    from .sim.mjcf import scene_mjcf
+
+    slabs = workspace_slabs(cfg) if workspace else ()
+    xml = scene_mjcf(arm, dataclasses.replace(cfg, keepouts=tuple(cfg.keepouts) + slabs), gravity=False)
+    spec = mujoco.MjSpec.from_string(xml)
+    exempt = cfg.body.exempt
+    pairs: list[tuple[str, str]] = []
+    for c in arm.capsules:
+        g = spec.geom(c.name)
+        g.size[0] = cfg.body.radius_of(c)
+        g.contype = g.conaffinity = 1
+        pairs += [(c.name, "keepout_" + b.name) for b in cfg.keepouts if (c.name, b.name) not in exempt]
+        if c.workspace and (c.name, cfg.workspace.name) not in exempt:
+            pairs += [(c.name, "keepout_" + b.name) for b in slabs]
+    for b in tuple(cfg.keepouts) + slabs:
+        g = spec.geom("keepout_" + b.name)
+        g.contype = g.conaffinity = 1
+    return MinkScene(spec.compile(), tuple(pairs))
+
+
+def mink_tick(ctl: SafetyController, dt: float, solver: str = "daqp",
+              workspace: bool = False) -> Callable[[np.ndarray, np.ndarray], object] | None:
+    """mink's differential IK on the same MPL problem (:func:`mink_scene`), or None if mink is not
+    installed. ``tick.pairs``: the collision pairs; ``tick.failures``: ticks mink found no answer."""
+    try:
+        import mink
+    except ImportError:
+        return None
+    scene = mink_scene(ctl.cfg, ctl.arm, workspace)
+    model = scene.model
+    conf = mink.Configuration(model, ctl.arm.home)
+    task = mink.FrameTask("endpoint", "site", position_cost=1.0, orientation_cost=0.0)
+    joints = [model.joint(j).name for j in range(model.njnt)]
+    # mink's variable is the displacement Δq = q̇·dt, and its collision row bounds the approach of a
+    # pair by gain·(d − d_min)/dt (mink/limits/collision_avoidance_limit.py): gain = γ·dt is QP mode's
+    # per-tick rate, n·J·q̇·dt ≤ γ (d − margin) (tests/test_bench.py checks it on mink's answers).
+    collision = mink.CollisionAvoidanceLimit(model, [([a], [b]) for a, b in scene.pairs], gain=ctl.cfg.qp.gamma * dt,
+                                             minimum_distance_from_collisions=ctl.cfg.qp.margin,
+                                             collision_detection_distance=MINK_DETECTION_DISTANCE)
+    limits = [mink.ConfigurationLimit(model), mink.VelocityLimit(model, dict(zip(joints, ctl.vmax))), collision]
+    damping = ctl.damping ** 2
+    failures = [0]
+
+    def tick(q: np.ndarray, v: np.ndarray) -> object:
+        conf.update(q)
+        here = conf.get_transform_frame_to_world("endpoint", "site")
+        task.set_target(mink.SE3.from_rotation_and_translation(here.rotation(), here.translation() + v * dt))
+        try:
+            return mink.solve_ik(conf, [task], dt, solver, damping=damping, limits=limits)
+        except mink.NoSolutionFound:
+            failures[0] += 1
+            return None
+
+    tick.failures = failures  # type: ignore[attr-defined]
+    tick.pairs = scene.pairs  # type: ignore[attr-defined]
+    tick.mink_pairs = len(collision.geom_id_pairs)  # type: ignore[attr-defined]  # the pairs mink kept
+    tick.configuration = conf  # type: ignore[attr-defined]
+    return tick
+
+
+def native_tick(cfg: Config, dt: float) -> Callable[[np.ndarray, np.ndarray], object] | None:
+    """The compiled QP tick (``qpsafe.native``), or None when it is not built."""
+    try:
+        from . import native  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    make = getattr(native, "NativeQPMode", None)
+    if make is None or not getattr(native, "available", lambda: True)():
+        return None
+    ctl = make(cfg)
+    return lambda q, v: ctl.step(q, v, dt)
+
+
 def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.ndarray]:
     """All laws on one trajectory, interleaved; the keys are the table's rows."""
     import qpsolvers
@@ -146,15 +278,37 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     same = SafetyController(dataclasses.replace(cfg, keepouts=(), control_points=(ControlPointConfig("endpoint"),)),
                             mode="qp")
     fns["qp mode, ProxSuite, pink's problem (endpoint, workspace only)"] = lambda q, v: same.step(q, v, dt)
-    for name in ("daqp", "quadprog", "osqp", "proxqp"):
+    # osqp is left out: on the whole-arm problems it ends at its iteration limit after seconds per solve
+    for name in QPSOLVERS_BACKENDS:
         if name in qpsolvers.available_solvers:
             c = SafetyController(dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, solver=name)), mode="qp")
             fns[f"qp mode, qpsolvers {name}"] = lambda q, v, c=c: c.step(q, v, dt)
+    missing: list[str] = []
+    nat = native_tick(cfg, dt)
+    if nat is not None:
+        fns["qp mode, native tick (qpsafe._native)"] = nat
+    else:
+        missing.append("native tick: not built")
     for s in PINK_SOLVERS:
         t = pink_tick(qp, dt, s)
-        if t is not None and s in qpsolvers.available_solvers:
-            fns[f"pink 4 {s} (PositionBarrier box + limits)"] = t
+        if t is None:
+            missing.append("pink: not installed (the bench extra: pip install -e '.[bench]'; make bench does it)")
+            break
+        if s in qpsolvers.available_solvers:
+            fns[f"pink {s} (PositionBarrier box + limits)"] = t
+        else:
+            missing.append(f"pink {s}: qpsolvers has no {s}")
+    for ws in (False, True):
+        t = mink_tick(qp, dt, "daqp", workspace=ws) if "daqp" in qpsolvers.available_solvers else None
+        if t is None:
+            missing.append("mink: not installed (the bench extra: pip install -e '.[bench]'; make bench does it)"
+                           if "daqp" in qpsolvers.available_solvers else "mink: qpsolvers has no daqp")
+            break
+        n_pairs = t.mink_pairs  # type: ignore[attr-defined]
+        what = f"{n_pairs} capsule–box pairs" + (", workspace as 6 slabs" if ws else "") + " + limits"
+        fns[f"mink daqp ({what})"] = t
     out = time_ticks(fns, qs, vs)
+    out["__missing__"] = missing  # type: ignore[assignment]
     out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
     out["__stages__"] = breakdown(cfg, qs, vs)  # type: ignore[assignment]
     out["__solvers__"] = solver_study(cfg, qs, vs)  # type: ignore[assignment]
@@ -292,20 +446,24 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     paths = results.pop("__paths__", None)  # type: ignore[arg-type]
     solvers = results.pop("__solvers__", None)  # type: ignore[arg-type]
     stages = results.pop("__stages__", None) or stages  # type: ignore[arg-type]
+    missing = results.pop("__missing__", None) or []  # type: ignore[arg-type]
     n = len(next(iter(results.values())))
     ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
     ref = float(np.median(results[ref_name])) if ref_name else None
-    table = Table(title=f"per-tick latency, µs ({n} ticks, one trajectory, interleaved)")
-    for col in ("path", "median", "p99", "max", "pink daqp ÷ this"):
+    mink_name = next((k for k in results if k.startswith("mink")), None)
+    mref = float(np.median(results[mink_name])) if mink_name else None
+    table = Table(title=f"per-tick latency, µs ({n} ticks, one trajectory, interleaved tick by tick)")
+    for col in ("path", "median", "p99", "max", "pink daqp ÷ this", "mink daqp ÷ this"):
         table.add_column(col, justify="right" if col != "path" else "left")
     for name, t in results.items():
         med = float(np.median(t))
         ratio = "" if ref is None or name.startswith("  ") else f"{ref / med:.2f}×"
-        table.add_row(name, f"{med:.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}", ratio)
-    console = Console(width=130)
+        mratio = "" if mref is None or name.startswith("  ") else f"{mref / med:.2f}×"
+        table.add_row(name, f"{med:.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}", ratio, mratio)
+    console = Console(width=150)
     console.print(table)
-    if ref is None:
-        console.print("pink is not installed: `pip install -e '.[bench]'` (make bench does it)", markup=False)
+    for line in missing:
+        console.print(line, markup=False)
     if paths:
         console.print("QP mode paths on this trajectory: " + ", ".join(f"{k} {v}" for k, v in sorted(paths.items())))
     if stages:
