@@ -5,9 +5,12 @@
                   └─rejected, unsolved, over budget──▶ "fallback": largest s ∈ [0, 1] whose s·q̇
                      passes both checks (s = 0 always does in a safe state)
     unsafe state (some row rejects q̇ = 0: inside a margin or a region, a bad start, a bump):
-        "recovery": the first of (the barrier QP, the QP that only asks to move away, a push along
-        the violated rows' normals) that the recovery monitor accepts: every healthy row holds,
-        every violated row strictly moves away (row_holds with d = m: g·q̇·dt ≤ −eps), and no
+        first the proven rows with the true d (a move away by ≥ γ(m − d)): the barrier QP's answer,
+        else the slowest command under the same rows blended toward it (proofs/Budget.v
+        `proven_row_never_crosses`) → "qp" in a margin, "recovery" inside a region; only then
+        "recovery" on weaker rows: the first of (the barrier QP, the QP that only asks to move away,
+        a push along the violated rows' normals) that the recovery monitor accepts: every healthy
+        row holds, every violated row strictly moves away (row_holds with d = m: g·q̇·dt ≤ −eps), and no
         fixture's true clearance at q + q̇·dt is breached or, if already breached, worse. None → "stop".
 
 docs/qp.md has the argument; the tick record (``path``, ``why``) says which branch ran and why.
@@ -36,6 +39,7 @@ UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
 PATH_PIECES = 64      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
 RECOVERY_HALVINGS = 40  # recovery: s = 1, 1/2, ..., 2^-39 for each candidate
+RETREAT_BISECTIONS = 6  # recovery's proven-row retreat: the blend toward the QP's answer to 1/64
 
 
 def reach_weights(arm: Arm, frame_ids: list[int]) -> np.ndarray:
@@ -131,7 +135,9 @@ class QPMode:
         self.vmax_list = self.vmax.tolist()
         self.vbox = self.vmax * (1.0 - 1e-7)           # the QP's velocity box, inside the monitor's
         self._neg_vbox = -self.vbox
-        self.reach_w = reach_weights(arm, [c.frame_id for c in points])
+        # (reach_w, set above, covers every frame a face barrier reads, capsule ends included: the
+        # control points' weights alone are smaller than a capsule end's beyond them, 0.678 against
+        # 0.766 m/rad for the MPL's hand.b, and would make the path check's D too small)
         c = CONSTANTS
         self._m_ok = bool(n <= c.max_terms and ((self.M >= c.m_min) & (self.M <= c.m_max)).all())
         self.check = RowCheck(R, n)                  # row_holds on every row at once (bit-identical)
@@ -409,7 +415,11 @@ class QPMode:
            barrier's own decrease) and the nonlinear check → path "qp" when no guarded point is
            inside a region and no joint outside its range (a point on or just inside its margin is
            not an alarm), else "recovery" with why naming the region.
-        2. Otherwise the recovery monitor: every healthy row holds, every violated row strictly
+        2. Otherwise the same proven rows for another command (:meth:`_proven_retreat`, issue 15 §1):
+           the slowest retreat they allow, blended toward the barrier QP's answer as far as the
+           path check lets it; labelled as in 1. Only if the rows are infeasible within the velocity
+           limits, or even the slowest retreat fails the path check, the weaker rows of 3.
+        3. Otherwise the recovery monitor: every healthy row holds, every violated row strictly
            moves away (row_holds with d = m: g·q̇·dt ≤ −eps), and the nonlinear check on the true
            clearances (none breached, or if already breached, not worse). Candidates: the barrier
            QP's answer, the QP that only asks every violated row to move away, and the least-norm
@@ -448,8 +458,20 @@ class QPMode:
                 return QPOutcome(x.copy(), "recovery", why + "; barrier QP (proven rows)", 1.0, res.status,
                                  res.iterations, slack, p_end)
             return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations, slack, p_end)
-        # 2: the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly
+        # 2: still the proven rows with the true d (issue 15 §1; proofs/Budget.v
+        # `recovery_proven_branch`): the slowest retreat under them, blended toward the QP's answer
+        kept = self._proven_retreat(q, x, finite, hm, dt, c0)
+        if kept is not None:
+            v, t, r = kept
+            slack = float((h - self._lhs(v, dt)).min())
+            label = f"{why}; proven-row retreat (t = {t:.3g} of the barrier QP's answer)"
+            log.info("qpsafe: %s", label)
+            return QPOutcome(v, "recovery" if inside else "qp", label, 1.0, r.status, r.iterations, slack, p_end)
+        # 3: the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly
         # away): γ·(m − m) − eps = −eps exactly, so RowCheck decides them as row_holds does
+        # (proofs/Budget.v `recovery_weak_branch`: each violated row's linear part moves away by
+        # more than eps, and by the chosen candidate's `away`; with a per-tick error ≤ E the distance
+        # may still fall by up to E − away: no floor is proven for this branch)
         hm_rec = hm.copy()
         hm_rec[~zero_ok] = -CONSTANTS.eps
 
@@ -490,6 +512,38 @@ class QPMode:
         log.warning("qpsafe: %s; no recovery command passed the monitor: zero command", why)
         return QPOutcome(np.zeros(n), "stop", why + "; no recovery command passed the monitor", 0.0,
                          res.status, 0, self._slack(h, np.zeros(n), dt), p_end)
+
+    def _proven_retreat(self, q, x, finite, hm, dt, c0) -> tuple[np.ndarray, float, SolveResult] | None:
+        """Inside a margin, a command that keeps the proven rows with the true d (a move away by at
+        least γ(m − d) this tick, proofs/Budget.v `proven_row_never_crosses`), when the barrier QP's
+        own answer failed the monitor (most often the path check: its D is large at the user's speed).
+
+        v₀ = argmin Σ_i (w_i² + λ²) q̇_i² over the barrier QP's constraints — its face rows
+        (γ(d − m) − δ)/dt, joint rows and velocity box, unchanged (``u``, ``lb``, ``ub``), w =
+        ``reach_w``, so the path bound D = dt·Σ w_i|q̇_i| is (nearly) the least the rows allow: the
+        slowest retreat. The rows are linear, so every v₀ + t(x − v₀), t ∈ [0, 1], meets them too
+        when x does; the largest t of a short bisection whose blend passes the monitor (RowCheck
+        with the true d, the path check) is returned, t = 0 when only v₀ passes; None when v₀ does
+        not (the rows infeasible within the velocity limits, or the path check fails even for v₀):
+        then only recovery's weaker rows remain.
+        """
+        w = self.reach_w
+        Hw = np.diag(w * w + self.damping ** 2)
+        r = self.solver.solve(Hw, np.zeros(self.n), self.rows.G, self.u, self.lb, self.ub)
+        v0 = np.asarray(r.x, float)
+        if not (np.isfinite(v0).all() and self._accepts(v0, dt, hm) and self._clear(q, v0, dt, c0)):
+            return None
+        best, t = v0, 0.0
+        if finite:
+            lo, hi = 0.0, 1.0               # t = 1 (x itself) already failed
+            for _ in range(RETREAT_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                y = v0 + mid * (x - v0)
+                if self._accepts(y, dt, hm) and self._clear(q, y, dt, c0):
+                    lo, best, t = mid, y, mid
+                else:
+                    hi = mid
+        return best.copy(), t, r
 
     def _recovery_candidates(self, x, finite, res, zero_ok, dt):
         """Recovery's candidate commands in order of preference: (name, q̇, solver result)."""

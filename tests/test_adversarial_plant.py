@@ -2,8 +2,11 @@
 every tick, the plant adds a tracking error that moves the guarded element nearest the face a
 further E toward it (along the face's normal, exactly), E = 99 % of the budget docs/safety-case.md
 states, E = 0.99·γ·margin (proofs/Budget.v ``ball_closed_loop``: the proven row every tick keeps
-each ball's and capsule's clearance ≥ min(c₀, margin − E/γ) > 0). Public API only:
-``SafetyController.step``, ``ctl.arm``, ``ctl.cfg``.
+each ball's and capsule's clearance ≥ min(c₀, margin − E/γ) > 0) — and, at high rates, the
+budget's second part, E ≤ dt·v_r (v_r the fastest retreat of the element's row within the joint
+speed limits, :func:`retreat_speed`): beyond it the proven row asks a retreat no command within
+the velocity limits makes. Public API only: ``SafetyController.step``, ``ctl.arm``, ``ctl.cfg``,
+``ctl.last``.
 
 The clearance measured is every guarded element's true clearance to the fixture: a ball's centre
 distance minus its radius, a capsule's segment distance minus its radius (the workspace: the
@@ -94,6 +97,7 @@ class Outcome:
     ticks: int            # ticks run
     realised: bool        # False: the plant could not move the element E further (stopped there)
     e_lin: float          # the largest error toward the face of the commanded step alone (m)
+    retreats: int = 0     # ticks whose command is recovery's proven-row retreat (issue 15 §1)
 
 
 def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
@@ -120,16 +124,11 @@ def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
             out.append(c - e.radius)
         return np.array(out)
 
-    q = cfg.start_q.copy()
-    if scn.approach is not None:            # bring the hand in front of the face (no adversary)
-        for _ in range(150):
-            v = 2.0 * (np.asarray(scn.approach) - arm.endpoint(q))
-            v *= min(1.0, 0.3 / np.linalg.norm(v))
-            q = q + ctl.step(q, v, 0.02) * 0.02
+    q = approach(ctl, scn)                  # bring the hand in front of the face (no adversary)
     dt = 1.0 / rate
     push = np.asarray(scn.push)
     jm = np.deg2rad(cfg.qp.joint_margin)
-    least, who, paths, ticks, realised, lin_worst = np.inf, None, {}, 0, True, np.inf
+    least, who, paths, ticks, realised, lin_worst, retreats = np.inf, None, {}, 0, True, np.inf, 0
     for ticks in range(1, int(round(seconds * rate)) + 1):
         c = clearances(q)
         k = int(np.argmin(c))
@@ -137,6 +136,7 @@ def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
             least, who = float(c[k]), els[k]
         qd = ctl.step(q, push, dt)
         paths[ctl.last.path] = paths.get(ctl.last.path, 0) + 1
+        retreats += "proven-row retreat" in (ctl.last.why or "")
         q_pred = q + qd * dt
         # The plant's error on the hand's element nearest the fixture. Per end f of it (a ball: its
         # centre; a capsule: both ends, each with its own row) the per-tick error of the theorem is
@@ -178,7 +178,36 @@ def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
     c = clearances(q)
     if c.min() < least:
         least, who = float(c.min()), els[int(np.argmin(c))]
-    return Outcome(least, who, paths, ticks, realised, -lin_worst)
+    return Outcome(least, who, paths, ticks, realised, -lin_worst, retreats)
+
+
+def approach(ctl, scn: Scenario) -> np.ndarray:
+    """The pose in front of the face where every run starts pushing (the same drive as ``run``)."""
+    q = ctl.cfg.start_q.copy()
+    if scn.approach is not None:
+        for _ in range(150):
+            v = 2.0 * (np.asarray(scn.approach) - ctl.arm.endpoint(q))
+            v *= min(1.0, 0.3 / np.linalg.norm(v))
+            q = q + ctl.step(q, v, 0.02) * 0.02
+    return q
+
+
+def retreat_speed(ctl, scn: Scenario, q: np.ndarray) -> float:
+    """v_r: the fastest the hand capsule's binding end (``hand.a``, nearer the face in both
+    scenarios) can move away from the face within the joint speed limits, max n·J q̇ over
+    |q̇_i| ≤ vmax_i = Σ_i |n·J_i| vmax_i (m/s). A per-tick error above dt·v_r out-pushes every
+    command the monitor could accept."""
+    g = np.asarray(scn.normal) @ ctl.arm.jacobian(q, "hand.a")
+    return float(np.abs(g) @ ctl.qp.vmax)
+
+
+def rate_budget(scn: Scenario, rate: float) -> tuple[float, float, float, float]:
+    """(γ, margin, v_r, E): E = 99 % of the stated budget min(γ·margin, dt·v_r), v_r at the
+    approach pose (docs/safety-case.md, "The budget")."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / scn.setup), mode="qp")
+    gamma, margin = ctl.cfg.qp.gamma, ctl.cfg.qp.margin
+    vr = retreat_speed(ctl, scn, approach(ctl, scn))
+    return gamma, margin, vr, FRACTION * min(gamma * margin, vr / rate)
 
 
 def budget(setup: str) -> tuple[float, float, float]:
@@ -192,38 +221,65 @@ def _report(name: str, rate: float, E: float, out: Outcome) -> str:
             f"largest linearisation error toward the face {out.e_lin * 1e6:.1f} um")
 
 
-PATH_CHECK_GAP = pytest.mark.xfail(
-    strict=True, raises=AssertionError,
-    reason="known failure (issue 15 item 1): on the workspace's +x face the hand parks at the proven floor, "
-           "0.22 mm; there the barrier QP's answer under the proven rows fails the sampled path check (its "
-           "Lipschitz bound D over at most 64 pieces asks more than 0.2 mm of clearance at that speed), the "
-           "tick goes to recovery, whose weaker rows (d := m) let the plant's 1.98 mm push it 0.71 mm across")
-
-
-@pytest.mark.parametrize("name", ["torso-front", pytest.param("workspace+x", marks=PATH_CHECK_GAP)])
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_adversarial_plant_at_50_hz_never_crosses(name):
     """50 Hz, 1.5 s pushing, a per-tick error of 0.99·γ·margin = 1.98 mm toward the face (the
-    commanded step's own linearisation error included): every element's clearance stays ≥ 0 — the
-    floor of proofs/Budget.v, margin − E/γ = 0.2 mm, while every tick keeps the proven row.
-    Measured: the torso's front 0.39 mm (one recovery tick); the workspace face crosses (xfail)."""
+    commanded step's own linearisation error included; dt·v_r ≥ 12 mm does not bind): every
+    element's clearance stays ≥ 0 — the floor of proofs/Budget.v, margin − E/γ = 0.2 mm — and every
+    tick keeps the proven row (path "qp"). On the workspace's +x face the barrier QP's own answer
+    at the floor fails the path check (its D at the user's speed); recovery's proven-row retreat
+    (the slowest command under the same rows, blended toward the answer) keeps the row there.
+    Measured: torso's front 0.26 mm, workspace +x 0.21 mm (it crossed by 0.71 mm under recovery's
+    weaker rows before issue 15)."""
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
     out = run(scn, 50.0, 1.5, E)
-    print(_report(name, 50.0, E, out))
+    print(_report(name, 50.0, E, out), f"proven-row retreats {out.retreats}")
     assert out.realised
     assert out.least >= 0.0, _report(name, 50.0, E, out)
     assert out.least <= margin - 0.9 * E / gamma   # driven down near the floor margin − E/γ
+    assert set(out.paths) == {"qp"}, out.paths     # the proven row on every tick, no weaker row
+    if name == "workspace+x":
+        assert out.retreats > 0                    # the retreat is what holds this face
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_adversarial_plant_at_1_khz_at_the_rate_budget_never_crosses(name):
+    """1 kHz, 0.3 s pushing, E = 0.99·min(γ·margin, dt·v_r) per tick: dt·v_r binds (v_r = 0.62 m/s
+    on the workspace face, 1.26 m/s on the torso's front at the approach pose), E = 0.61 and
+    1.25 mm per 1 ms tick — a tracking error of 0.6–1.2 m/s. No crossing; the clearance is driven
+    to the proven floor margin − E/γ (13.9 mm, 7.5 mm), every tick on the proven row."""
+    scn = SCENARIOS[name]
+    gamma, margin, vr, E = rate_budget(scn, 1000.0)
+    assert E < FRACTION * gamma * margin            # the rate part binds at 1 kHz
+    out = run(scn, 1000.0, 0.3, E)
+    print(_report(name, 1000.0, E, out), f"v_r {vr:.3f} m/s")
+    assert out.realised
+    assert out.least >= 0.0, _report(name, 1000.0, E, out)
+    assert out.least <= margin - 0.9 * E / gamma
+    assert set(out.paths) == {"qp"}, out.paths
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_full_per_tick_budget_at_1_khz_is_beyond_the_arms_retreat(name):
+    """Why γ·margin per tick alone is not the budget at 1 kHz: 1.98 mm per 1 ms is 1.98 m/s toward
+    the face, faster than the hand's binding end can move away with every joint at its speed limit
+    (v_r, at the approach pose): no command, accepted or not, keeps the element out against it."""
+    scn = SCENARIOS[name]
+    gamma, margin, vr, _ = rate_budget(scn, 1000.0)
+    assert FRACTION * gamma * margin > vr / 1000.0
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="E = 0.99·γ·margin per tick is 1.98 m/s at 1 kHz, beyond the hand's fastest retreat "
-                          "within the joint speed limits: the proven row is infeasible, recovery's weaker rows "
-                          "take over and the element crosses (docs/safety-case.md, 'The budget at high rates')")
+                   reason="the residual of issue 15 item 1, physical: E = 0.99·γ·margin per tick is 1.98 m/s at 1 kHz, "
+                          "beyond the hand's fastest retreat within the joint speed limits "
+                          "(test_full_per_tick_budget_at_1_khz_is_beyond_the_arms_retreat): the proven row is "
+                          "infeasible, only recovery's weaker rows remain and the element crosses")
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
-def test_adversarial_plant_at_1_khz_full_budget_crosses(name):
-    """1 kHz, E = 0.99·γ·margin = 1.98 mm every tick: a known failure (strict: it fails until the
-    code or the stated budget changes). Measured: the torso's front crossed by ≈ 149 mm, the workspace
-    face by ≈ 252 mm (recovery, the zero command, the plant pushing on until it could no further)."""
+def test_adversarial_plant_at_1_khz_beyond_the_rate_budget_crosses(name):
+    """1 kHz, E = 1.98 mm every tick, outside the stated budget (dt·v_r): a known failure (strict:
+    it fails until the code or the arm changes). Measured: the torso's front crossed by ≈ 149 mm,
+    the workspace face by ≈ 256 mm (the plant pushing on until it could no further)."""
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
     out = run(scn, 1000.0, 0.3, E)

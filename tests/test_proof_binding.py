@@ -314,6 +314,25 @@ def test_reach_weights_are_the_lemma_weights():
     assert reach_weights(arm, list(frames.values())).tolist() == union.tolist()
 
 
+@pytest.mark.parametrize("setup", ["seated.toml", "lying.toml"])
+def test_the_path_checks_weights_cover_every_guarded_frame(setup):
+    """The weights QP mode's path check uses (``QPMode.reach_w``, its D = dt·Σ w_i|q̇_i|) are
+    Reach.v's weights over every frame a face barrier reads — the capsules' ends included, not the
+    control points alone (whose weights are smaller than the hand capsule's far end's: 0.678 against
+    0.766 m/rad on joint 1 of the MPL, a D too small by 13 %)."""
+    import qpsafe
+    from qpsafe.qpmode import reach_weights
+
+    from .conftest import CONFIGS
+
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / setup), mode="qp")
+    frames = [f for b in ctl.qp.barriers if not b.box for f in b.frame_ids]
+    assert {ctl.arm.model.frames[f].name for f in frames} >= {"hand.a", "hand.b", "forearm.a", "forearm.b"}
+    assert ctl.qp.reach_w.tolist() == reach_weights(ctl.arm, frames).tolist()
+    for f in frames:
+        assert (ctl.qp.reach_w >= reach_weights(ctl.arm, [f])).all(), ctl.arm.model.frames[f].name
+
+
 def test_the_path_bound_holds_along_sampled_ticks():
     """Reach.v ``chain_lipschitz``: |p(s) − p(t)| ≤ (Σ w_i |Δ_i|)·|s − t| along q + τΔ, for steps
     up to the joint speed limit at 8 Hz (the largest proven dt)."""
