@@ -9,6 +9,7 @@ the true site positions (MuJoCo's own kinematics, not Pinocchio's).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -72,6 +73,7 @@ class Plant:
         self._vm = np.array([m.joint(j).dofadr[0] for j in names])
         lash = [m.joint(j + "_lash").qposadr[0] if sim.backlash[i] > 0 else -1 for i, j in enumerate(names)]
         self._has_lash = np.array([a >= 0 for a in lash])
+        self._lashed = np.flatnonzero(self._has_lash)          # the same selection, as indices
         self._ql = np.array([a for a in lash if a >= 0], int)
         self._act = np.array([m.actuator_actadr[i] for i in range(m.nu)])
         # The motor controllers keep their own (perceived) angle inside Table I: in true angles the
@@ -118,15 +120,16 @@ class Plant:
         dt seconds, a whole number of timesteps. Returns the fusion-rate samples taken meanwhile."""
         m, d = self.model, self.data
         n_steps = dt / self.sim.timestep
-        if not np.isfinite(n_steps) or abs(n_steps - round(n_steps)) > 1e-6 or round(n_steps) < 1:
+        if not math.isfinite(n_steps) or abs(n_steps - round(n_steps)) > 1e-6 or round(n_steps) < 1:
             raise ValueError(f"dt = {dt!r} s is not a whole number of timesteps ({self.sim.timestep:g} s)")
         n_steps = int(round(n_steps))
         cmd = np.asarray(qdot_cmd, float)
         cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-        d.ctrl[:] = np.clip(cmd, -self.sim.max_velocity, self.sim.max_velocity)
+        vmax = self.sim.max_velocity
+        np.minimum(np.maximum(cmd, -vmax), vmax, out=d.ctrl)   # np.clip's values, without its wrapper
         # fusion instants inside this step: every fuse_every-th timestep counted since reset
         first = (-self._steps) % self.fuse_every or self.fuse_every
-        marks = list(range(first, n_steps + 1, self.fuse_every))
+        marks = range(first, n_steps + 1, self.fuse_every)
         K, S, n = len(marks), len(self.site_names), len(self._qm)
         qpos, qvel = np.empty((K, m.nq)), np.empty((K, m.nv))
         sites = np.empty((K, S, 3))
@@ -140,10 +143,10 @@ class Plant:
             qpos[k] = v_qpos
             qvel[k] = v_qvel
             sites[k] = v_sites
-        ts = (self._steps + np.asarray(marks, float)) * self.sim.timestep
+        ts = (self._steps + np.array(marks, float)) * self.sim.timestep
         qm = qpos[:, self._qm]
         qo = qm.copy()
-        qo[:, self._has_lash] += qpos[:, self._ql]
+        qo[:, self._lashed] += qpos[:, self._ql]
         vm = qvel[:, self._vm]
         if done < n_steps:
             mujoco.mj_step(m, d, nstep=n_steps - done)

@@ -20,6 +20,7 @@ angle by at most ``correction_rate``/``fusion_rate`` per sample (the paper's ≤
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,15 +67,24 @@ class Encoder:
         ch = np.sin(phi[None] + _QUARTER.reshape((2,) + (1,) * phi.ndim)) * mid + mid
         if self.noise:
             ch += rng.uniform(-self.noise, self.noise, ch.shape)
-        ch = np.clip(np.round(ch), 0, full) - mid
+        ch = np.round(ch, out=ch)
+        ch = np.minimum(np.maximum(ch, 0, out=ch), full, out=ch) - mid     # np.clip's values, without its wrapper
         code = np.floor(np.arctan2(ch[0], ch[1]) * (2 ** self.bits / (2 * np.pi))) % 2 ** self.bits
         L = self.table.shape[1] - 1
         x = (code + 0.5) * (L / 2 ** self.bits)       # the middle of the code's interval, in table steps
         k = np.minimum(x.astype(np.intp), L - 1)
         flat = self.table.ravel()
-        idx = k + np.arange(self.table.shape[0]) * (L + 1)
+        idx = k + _row_offsets(self.table.shape[0], L + 1)
         lo = flat[idx]
         return lo + (x - k) * (flat[idx + 1] - lo)
+
+
+@functools.lru_cache(maxsize=8)
+def _row_offsets(n: int, stride: int) -> np.ndarray:
+    """Where each joint's row starts in the flattened lookup table (read-only, cached)."""
+    out = np.arange(n) * stride
+    out.setflags(write=False)
+    return out
 
 
 _QUARTER = np.array([0.0, np.pi / 2])
@@ -115,9 +125,10 @@ class Sensors:
         self.state = FusionState(counts, enc - counts * self.hall_quantum, np.zeros(n), np.zeros(n),
                                  np.zeros(n), enc)
 
-    def _slips(self, v: np.ndarray) -> np.ndarray:
+    def _slips(self, v: np.ndarray) -> np.ndarray | None:
         """(K, n) slip increments: on a reversal from a peak speed ≥ slip_speed, up to ``slip`` (seeded
-        uniform in [slip/2, slip]) in the old direction of motion."""
+        uniform in [slip/2, slip]) in the old direction of motion. None: no reversal can slip (every
+        increment is zero)."""
         st, p = self.state, self.p
         K, n = v.shape
         absv = np.abs(v)
@@ -127,7 +138,7 @@ class Sensors:
             last = K - 1 - np.argmax(moving[::-1], axis=0)
             st.direction = np.where(moving.any(axis=0), np.sign(v[last, np.arange(n)]), st.direction)
             st.peak = np.maximum(st.peak, absv.max(axis=0))
-            return np.zeros((K, n))
+            return None
         s = np.where(absv > self.DEAD_BAND, np.sign(v), 0.0)
         idx = np.where(s != 0, np.arange(K)[:, None], -1)
         np.maximum.accumulate(idx, axis=0, out=idx)
@@ -156,9 +167,13 @@ class Sensors:
         enc = self.encoder.read(q_out, self.rng)
         hq = self.hall_quantum
         if self.p.slip:
-            slip = st.slip + np.cumsum(self._slips(v_motor), axis=0)
-            st.slip = slip[-1]
-            counts = np.floor((q_motor + slip) / hq)
+            inc = self._slips(v_motor)
+            if inc is None:        # st.slip + 0 is st.slip exactly (the accumulated slip is never −0.0)
+                counts = np.floor((q_motor + st.slip) / hq)
+            else:
+                slip = st.slip + np.cumsum(inc, axis=0)
+                st.slip = slip[-1]
+                counts = np.floor((q_motor + slip) / hq)
         else:
             counts = np.floor(q_motor / hq)
         hall = counts * hq

@@ -94,6 +94,28 @@ def point_clearances(cfg: Config, pts: np.ndarray, points: list[GuardedPoint]) -
     return out
 
 
+def frame_positions(arm, frame_ids: list[int], data=None):
+    """A function q ↦ (k, 3) positions in frame 0 of ``frame_ids``: Pinocchio's forward kinematics and
+    frame placements, no Jacobians — the same positions as :meth:`qpsafe.arm.Arm.kinematics`, bit
+    for bit (the same pass: oMi from the parents, oMf = oMi·placement; tests/test_sim_speed.py), at a
+    fraction of its cost. ``data``: a Pinocchio data of ``arm.model`` to work in (default: a fresh
+    one, the controller's ``arm.data`` untouched)."""
+    import pinocchio as pin
+
+    m = arm.model
+    d = m.createData() if data is None else data
+    fk, place, k = pin.forwardKinematics, pin.updateFramePlacement, len(frame_ids)
+
+    def positions(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        out = np.empty((k, 3)) if out is None else out
+        fk(m, d, q)
+        for i, fid in enumerate(frame_ids):
+            out[i] = place(m, d, fid).translation
+        return out
+
+    return positions
+
+
 def body_clearances(cfg: Config, arm, q: np.ndarray, chunk: int = 4000) -> dict[str, np.ndarray]:
     """Per fixture, (N,) the least clearance of the arm's capsules at the poses q (N, n): the exact
     segment-to-box distance less the radius (:func:`qpsafe.barriers.segment_box.segment_box`) for
@@ -107,12 +129,15 @@ def body_clearances(cfg: Config, arm, q: np.ndarray, chunk: int = 4000) -> dict[
     exempt = cfg.body.exempt
     radius = np.array([cfg.body.radius_of(c) for c in caps])
     out: dict[str, list[np.ndarray]] = {}
+    C = len(caps)
+    ends = frame_positions(arm, [c.frame_a for c in caps] + [c.frame_b for c in caps])   # capsule_ends' points
     for lo_k in range(0, len(q), chunk):
-        qs = q[lo_k:lo_k + chunk]
-        ends = [arm.capsule_ends(x) for x in qs]
-        A = np.stack([e.a for e in ends])          # (N, C, 3)
-        B = np.stack([e.b for e in ends])
-        N, C = A.shape[:2]
+        qs = np.asarray(q[lo_k:lo_k + chunk], dtype=float)
+        N = len(qs)
+        AB = np.empty((N, 2 * C, 3))
+        for i in range(N):
+            ends(qs[i], AB[i])
+        A, B = AB[:, :C], AB[:, C:]                # (N, C, 3) each
         for box in cfg.keepouts:
             use = [i for i, c in enumerate(caps) if (c.name, box.name) not in exempt]
             if not use:
@@ -167,17 +192,18 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     last = true_points(truth.q, np.array([truth.sites[n] for n in plant.site_names]))
     t_tr.append(np.array([0.0]))
     p_tr.append(last[None])
-    endpoint = arm.named["endpoint"]
+    believed = frame_positions(arm, fids)          # the guarded points by percepts; fids[0] is the endpoint
     wall, cpu = time.perf_counter(), time.process_time()
     for k in range(steps):
         t = k * dt
         q_hat = plant.percepts()
         cmd = commands.at(t)
+        believed(q_hat, p_perc[k])                 # one FK per tick, for the record and for eq. 7's h(q̂)
         if commands.kind == "joint":               # teleoperation: eq. 7 in joint space toward the row's q*
             qdot = ctl.step_joint(q_hat, velocity_toward(cmd, q_hat, cfg.controller.position_gain), dt)
         else:
             if commands.kind == "target":
-                v_des = velocity_toward(cmd, arm.kinematics(q_hat, [endpoint])[0][0], cfg.controller.position_gain)
+                v_des = velocity_toward(cmd, p_perc[k, 0], cfg.controller.position_gain)
             else:
                 v_des = cmd
             qdot = ctl.step(q_hat, v_des, dt)
@@ -185,7 +211,6 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         stopped[k] = not np.any(qdot)
         if rec is not None and rec.fault:
             faults.append(f"t={t:.3f}: {rec.fault}")
-        p_perc[k] = arm.kinematics(q_hat, fids)[0]
         q_hats[k] = q_hat
         p_tick[k] = last
         s = plant.step(qdot, dt)
