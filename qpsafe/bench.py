@@ -46,6 +46,13 @@ PINK_SOLVERS = ("daqp", "proxqp")
 QPSOLVERS_BACKENDS = ("daqp", "quadprog", "proxqp")
 
 
+def python_qp(cfg: Config) -> SafetyController:
+    """A QP-mode controller on the Python tick (the reference), whatever ``[qp] engine`` would pick."""
+    ctl = SafetyController(cfg, mode="qp")
+    ctl.native = None           # the controller's compiled engine, when there is one (docs/native.md)
+    return ctl
+
+
 def sample_states(ctl: SafetyController, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Independent random joint poses whose endpoint lies in the workspace, random V_des ≤ 0.5 m/s."""
     rng = np.random.default_rng(seed)
@@ -62,7 +69,7 @@ def sample_states(ctl: SafetyController, n: int, seed: int = 0) -> tuple[np.ndar
 def trajectory(cfg: Config, n: int, seed: int = 0, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """n consecutive closed-loop states (q_k, V_des,k) of QP mode from the set-up's start pose."""
     rng = np.random.default_rng(seed)
-    ctl = SafetyController(cfg, mode="qp")
+    ctl = python_qp(cfg)
     dt = dt or 1.0 / cfg.controller.rate
     q = (ctl.arm.home if cfg.start_q is None else cfg.start_q).copy()
     ws = cfg.workspace
@@ -240,17 +247,27 @@ def mink_tick(ctl: SafetyController, dt: float, solver: str = "daqp",
     return tick
 
 
-def native_tick(cfg: Config, dt: float) -> Callable[[np.ndarray, np.ndarray], object] | None:
-    """The compiled QP tick (``qpsafe.native``), or None when it is not built."""
+def native_tick(cfg: Config, dt: float) -> tuple[Callable[[np.ndarray, np.ndarray], object] | None, str]:
+    """The controller's QP step on the compiled tick (``qpsafe.native``: kinematics, rows, solve,
+    monitor in C++; the same input checks and record as the Python row), and a line saying what it
+    is; (None, why) when it is not built or does not run this set-up. ``tick.controller``: the
+    controller (its ``native.delegated`` counts the ticks handed back to the Python tick)."""
     try:
-        from . import native  # type: ignore[attr-defined]
+        from . import native
     except ImportError:
-        return None
-    make = getattr(native, "NativeQPMode", None)
-    if make is None or not getattr(native, "available", lambda: True)():
-        return None
-    ctl = make(cfg)
-    return lambda q, v: ctl.step(q, v, dt)
+        return None, "native tick: not built (no qpsafe.native)"
+    if not native.available():
+        return None, f"native tick: not built ({native.why_unavailable()})"
+    ctl = SafetyController(cfg, mode="qp")
+    if getattr(ctl, "native", None) is None:
+        why = native.unsupported(ctl.qp) or "[qp] engine or QPSAFE_NATIVE=0 chose the Python tick"
+        return None, f"native tick: not used ({why})"
+
+    def tick(q: np.ndarray, v: np.ndarray) -> object:
+        return ctl.step(q, v, dt)
+
+    tick.controller = ctl  # type: ignore[attr-defined]
+    return tick, "native tick: qpsafe._native"
 
 
 def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.ndarray]:
@@ -265,30 +282,29 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     dt = 1.0 / cfg.controller.rate
     qs, vs = trajectory(cfg, ticks, seed, dt)
     paper = SafetyController(cfg, mode="paper")
-    qp = SafetyController(cfg, mode="qp")
+    qp = python_qp(cfg)
     fns: dict[str, Callable[[np.ndarray, np.ndarray], object]] = {
         "paper mode (FK, J, eq. 10-12, eq. 9, limits)": lambda q, v: paper.step(q, v, dt),
         "  of which kinematics (Pinocchio FK + J, endpoint)": lambda q, v: paper.arm.kinematics(q, paper._frames),
-        "qp mode, ProxSuite (FK, J, rows, solve, monitor)": lambda q, v: qp.step(q, v, dt),
+        "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)": lambda q, v: qp.step(q, v, dt),
         f"  of which kinematics ({len(qp.qp.frames)} points)": lambda q, v: qp.arm.kinematics(q, qp.qp.frames),
     }
     # the problem pink solves: the endpoint only, the workspace box only (no keep-outs)
     from .config import ControlPointConfig
 
-    same = SafetyController(dataclasses.replace(cfg, keepouts=(), control_points=(ControlPointConfig("endpoint"),)),
-                            mode="qp")
+    same = python_qp(dataclasses.replace(cfg, keepouts=(), control_points=(ControlPointConfig("endpoint"),)))
     fns["qp mode, ProxSuite, pink's problem (endpoint, workspace only)"] = lambda q, v: same.step(q, v, dt)
     # osqp is left out: on the whole-arm problems it ends at its iteration limit after seconds per solve
     for name in QPSOLVERS_BACKENDS:
         if name in qpsolvers.available_solvers:
-            c = SafetyController(dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, solver=name)), mode="qp")
+            c = python_qp(dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, solver=name)))
             fns[f"qp mode, qpsolvers {name}"] = lambda q, v, c=c: c.step(q, v, dt)
     missing: list[str] = []
-    nat = native_tick(cfg, dt)
+    nat, why = native_tick(cfg, dt)
     if nat is not None:
-        fns["qp mode, native tick (qpsafe._native)"] = nat
+        fns["qp mode, native tick (qpsafe._native; same checks and record)"] = nat
     else:
-        missing.append("native tick: not built")
+        missing.append(why)
     for s in PINK_SOLVERS:
         t = pink_tick(qp, dt, s)
         if t is None:
@@ -308,6 +324,9 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
         what = f"{n_pairs} capsule–box pairs" + (", workspace as 6 slabs" if ws else "") + " + limits"
         fns[f"mink daqp ({what})"] = t
     out = time_ticks(fns, qs, vs)
+    if nat is not None:
+        c = nat.controller.native  # type: ignore[attr-defined]
+        missing.append(f"native tick: {c.delegated} of {c.ticks} ticks handed to the Python tick (delegated)")
     out["__missing__"] = missing  # type: ignore[assignment]
     out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
     out["__stages__"] = breakdown(cfg, qs, vs)  # type: ignore[assignment]
@@ -318,7 +337,7 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
 def captured_problems(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> list[tuple[np.ndarray, ...]]:
     """(H, g, C, u, lb, ub) of every tick on which QP mode called its solver, in order."""
     dt = 1.0 / cfg.controller.rate
-    ctl = SafetyController(cfg, mode="qp")
+    ctl = python_qp(cfg)
     solve = ctl.qp.solver.solve
     probs: list[tuple[np.ndarray, ...]] = []
 
@@ -393,7 +412,7 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
     from . import qpmode
 
     dt = 1.0 / cfg.controller.rate
-    ctl = SafetyController(cfg, mode="qp")
+    ctl = python_qp(cfg)
     m = ctl.qp
     clock = time.perf_counter_ns
     acc: dict[str, float] = {}

@@ -15,19 +15,29 @@ from qpsafe.controller import SafetyController
 
 from .conftest import CONFIGS
 
-NATIVE = importlib.util.find_spec("qpsafe.native") is not None
+
+
+def native_built() -> bool:
+    if importlib.util.find_spec("qpsafe.native") is None:
+        return False
+    from qpsafe import native
+
+    return native.available()
 
 
 def test_bench_command_prints_every_table_and_every_peer(capsys):
     assert main(["bench", "--config", str(CONFIGS / "seated.toml"), "--ticks", "30"]) == 0
     out = capsys.readouterr().out
-    for text in ("per-tick latency", "paper mode", "qp mode, ProxSuite", "where the QP tick's time goes",
+    for text in ("per-tick latency", "paper mode", "qp mode, Python tick, ProxSuite", "where the QP tick's time goes",
                  "QP mode paths on this trajectory", "pink daqp (PositionBarrier box + limits)",
                  "mink daqp (12 capsule–box pairs + limits)",
                  "mink daqp (18 capsule–box pairs, workspace as 6 slabs + limits)",
                  "pink daqp ÷ this", "mink daqp ÷ this"):
         assert text in out, text
-    assert ("qp mode, native tick" in out) if NATIVE else ("native tick: not built" in out)
+    if native_built():
+        assert "qp mode, native tick" in out and "ticks handed to the Python tick" in out
+    else:
+        assert "native tick: not built" in out and "qp mode, native tick" not in out
     assert "not installed" not in out      # the bench extra is installed by make test and make bench
 
 
