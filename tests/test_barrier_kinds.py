@@ -230,6 +230,39 @@ def test_capsule_witness_close_to_an_end_is_the_free_row_and_just_inside_is_not(
             assert d[0] == r.distance[0]
 
 
+def test_capsule_witness_exactly_at_end_t_is_that_end():
+    """The free row takes t* ≤ END_T and t* ≥ 1 − END_T, both bounds included: segments that touch a
+    box's vertical edge (in plan) above the box exactly at t* = END_T, 1 − END_T (exact in binary64:
+    the breakpoints (0 − a)/u), and 0.8·END_T from either end."""
+    rng = np.random.default_rng(10)
+    lo, hi = -np.ones(3), np.zeros(3)
+    u = np.array([1.0, -1.0, 0.0])
+    for t_star in (END_T, 1.0 - END_T, 0.8 * END_T, 1.0 - 0.8 * END_T):
+        a = np.array([-t_star, t_star, 5.0])          # at t*, (0, 0, 5): above the box's edge x = y = 0
+        r = segment_box(a[None], (a + u)[None], lo[None], hi[None])
+        if t_star in (END_T, 1.0 - END_T):
+            assert r.t[0] == t_star                   # the case is the boundary itself
+        else:
+            assert r.t[0] == pytest.approx(t_star, abs=1e-15)
+        kin = _kin({1: a, 2: a + u}, rng)
+        cap = CapsuleKeepOut([CapsuleSpec("c", 1, 2, 0.0)], [("box", lo, hi)], margin=0.0)
+        G, d = _fill(cap, kin)
+        assert not G[0].any() and d[0] == FREE, t_star
+
+
+def test_every_kind_has_one_margin_and_one_label_per_row():
+    rng = np.random.default_rng(11)
+    boxes, caps, pos = _capsule_case(rng)
+    kinds = [CapsuleKeepOut(caps, boxes, 0.02, exempt=frozenset({("fore", "b0")})),
+             KeepOutBox([Point("p", 1, 0.01), Point("q", 2)], boxes, 0.03),
+             WorkspaceBox([Point("p", 1, 0.01), Point("q", 2)], -np.ones(3), np.ones(3), 0.02),
+             JointLimits(-np.ones(N), np.ones(N), 0.05)]
+    for bar in kinds:
+        assert bar.margins.shape == (bar.count,) and len(bar.labels) == bar.count, type(bar).__name__
+        assert len(set(bar.labels)) == bar.count and len(set(bar.pairs)) == len(bar.pairs)
+    assert BarrierRows(kinds, N).m.shape == (sum(b.count for b in kinds),)
+
+
 def test_capsule_clearance_and_reach():
     """Clearance D − r − ROUNDING per pair (capsule-major); reach max of the ends' weights."""
     rng = np.random.default_rng(7)
@@ -242,8 +275,10 @@ def test_capsule_clearance_and_reach():
             a, b = np.array(pos[c.frame_a], float), np.array(pos[c.frame_b], float)
             want.append(segment_box(a[None], b[None], lo[None], hi[None]).distance[0] - c.radius - ROUNDING)
     assert np.array_equal(cap.clearance(kin), np.array(want))
-    assert CapsuleKeepOut(caps, boxes, 0.02, exempt=frozenset((c.name, b[0]) for c in caps for b in boxes)
-                          ).clearance(kin).shape == (0,)
+    none = CapsuleKeepOut(caps, boxes, 0.02, exempt=frozenset((c.name, b[0]) for c in caps for b in boxes))
+    assert none.count == 0 and none.clearance(kin).shape == (0,)
+    G, d = _fill(none, kin)
+    assert G.shape == (0, N) and d.shape == (0,)
 
 
 def test_capsule_reach_on_the_arm(arm):
