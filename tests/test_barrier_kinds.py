@@ -285,6 +285,7 @@ def test_capsule_reach_on_the_arm(arm):
     """Per pair, w_i = max(w_i(a), w_i(b)) of the ends' reach weights (qpmode.reach_weights)."""
     caps = [CapsuleSpec(c.name, c.frame_a, c.frame_b, c.radius)
             for c in arm.capsules]
+    caps.append(CapsuleSpec("reversed", arm.capsules[-1].frame_b, arm.capsules[-1].frame_a, 0.01))   # far end first
     boxes = [("b0", np.zeros(3), np.ones(3)), ("b1", -np.ones(3), np.zeros(3))]
     cap = CapsuleKeepOut(caps, boxes, margin=0.0, exempt=frozenset({(caps[0].name, "b1")}))
     R = cap.reach(arm)
@@ -294,6 +295,9 @@ def test_capsule_reach_on_the_arm(arm):
         want = np.maximum(reach_weights(arm, [c.frame_a]), reach_weights(arm, [c.frame_b]))
         assert np.array_equal(row, want)
     assert (R[0] > 0).any()
+    assert np.array_equal(R[-1], R[-3])          # the reversed capsule: the same weights, whichever end is a
+    none = CapsuleKeepOut(caps, boxes, 0.0, exempt=frozenset((c.name, b[0]) for c in caps for b in boxes))
+    assert none.reach(arm).shape == (0, arm.nq)
 
 
 # -- base ---------------------------------------------------------------------------------------
