@@ -5,7 +5,7 @@ K bounds how fast the directional derivative of a distance changes along one tic
 This script samples q within the joint limits and unit u, takes a central second difference of
 the endpoint position, and prints the largest value seen with the resulting linearisation error
 K h^2 / 2 (linearisation_error_half) and arc dip K h^2 / 8 (arc_min) at the set-up's joint speed
-limit and rate, next to the QP's per-tick budget gamma * m.
+limit and rate, next to the QP's per-tick budget gamma * margin (against the margin alone, proofs/Budget.v).
 
     .venv/bin/python proofs/estimate_K.py --config configs/seated.toml --samples 4000
 """
@@ -50,7 +50,7 @@ def main() -> None:
     print(f"E_lin <= K h^2/2 = {K * h * h / 2 * 1e3:.2f} mm; arc dip <= K h^2/8 = {K * h * h / 8 * 1e3:.2f} mm")
     qp = getattr(cfg, "qp", None)
     if qp is not None:
-        print(f"QP budget gamma*m = {qp.gamma * qp.margin * 1e3:.2f} mm per tick "
+        print(f"QP budget gamma*margin = {qp.gamma * qp.margin * 1e3:.2f} mm per tick "
               f"(|qdot| <= {np.sqrt(2 * qp.gamma * qp.margin / K) / dt:.2f} rad/s keeps E_lin within it)")
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 import qpsafe
+from qpsafe.monitor import CONSTANTS, TickRows, first_failing_row, row_holds
 
 from .conftest import CONFIGS
 
@@ -100,8 +101,49 @@ class Outcome:
     retreats: int = 0     # ticks whose command is recovery's proven-row retreat (issue 15 §1)
 
 
-def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
-    """Closed loop with the adversarial plant."""
+def loop_branch(ctl, qdot: np.ndarray) -> str:
+    """proofs/Loop.v's hypothesis ``tick`` checked on the tick just taken, on the code's own rows
+    (the monitor's TickRows: G, clamped d, m, dt, γ), and the branch it took for them:
+
+    - "BQP" (path qp, a safe state) / "BFallback" (path fallback; a safe state required) /
+      "BProven" (path qp inside a margin, or recovery by the proven rows: the barrier QP's answer
+      or the proven-row retreat): row_holds accepts the command on every row with its true d;
+    - "BWeak" (any other recovery): every healthy row with its true d, every violated row with
+      d := m (recovery's weaker row);
+    - "BStop": the zero command.
+    An AssertionError names the row that breaks the branch's hypothesis."""
+    rec, qp = ctl.last, ctl.qp
+    x = [float(v) for v in qdot]
+    if rec.path == "stop":
+        assert not np.any(qdot), rec.why
+        return "BStop"
+    rows = qp._trows()
+    zero = [0.0] * len(x)
+    safe = first_failing_row(rows, zero) is None           # zero_accepted on every row
+    if rec.path == "fallback" or (rec.path == "qp" and safe):
+        assert safe, rec.why
+        assert first_failing_row(rows, x) is None, (rec.path, rec.why)
+        return "BFallback" if rec.path == "fallback" else "BQP"
+    if rec.path == "qp" or "proven" in (rec.why or ""):
+        fail = first_failing_row(rows, x)
+        assert fail is None, (fail, rec.path, rec.why)
+        return "BProven"
+    assert rec.path == "recovery", rec.path
+    dt, gamma, eps, mj = rows.dt, rows.gamma, CONSTANTS.eps, rows.m_joint
+
+    def weak(d, m, g):           # a violated row (q̇ = 0 rejected) is checked with d := m
+        return m if not row_holds(g, zero, dt, d, m, gamma, eps) else d
+    rows_w = TickRows(rows.G, [weak(d, m, g) for g, d, m in zip(rows.G, rows.d, rows.m)], rows.m,
+                      [weak(d, mj, [1.0]) for d in rows.d_up], [weak(d, mj, [-1.0]) for d in rows.d_down],
+                      mj, rows.vmax, dt, gamma)
+    fail = first_failing_row(rows_w, x)
+    assert fail is None, (fail, rec.why)
+    return "BWeak"
+
+
+def run(scn: Scenario, rate: float, seconds: float, E: float, branches: dict | None = None) -> Outcome:
+    """Closed loop with the adversarial plant; ``branches`` (if given) counts each tick's
+    proofs/Loop.v branch, its hypothesis checked (:func:`loop_branch`)."""
     ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / scn.setup), mode="qp")
     arm, cfg = ctl.arm, ctl.cfg
     keep_in = scn.fixture == "workspace"
@@ -137,6 +179,9 @@ def run(scn: Scenario, rate: float, seconds: float, E: float) -> Outcome:
         qd = ctl.step(q, push, dt)
         paths[ctl.last.path] = paths.get(ctl.last.path, 0) + 1
         retreats += "proven-row retreat" in (ctl.last.why or "")
+        if branches is not None:
+            b = loop_branch(ctl, qd)
+            branches[b] = branches.get(b, 0) + 1
         q_pred = q + qd * dt
         # The plant's error on the hand's element nearest the fixture. Per end f of it (a ball: its
         # centre; a capsule: both ends, each with its own row) the per-tick error of the theorem is
@@ -233,12 +278,14 @@ def test_adversarial_plant_at_50_hz_never_crosses(name):
     weaker rows before issue 15)."""
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
-    out = run(scn, 50.0, 1.5, E)
-    print(_report(name, 50.0, E, out), f"proven-row retreats {out.retreats}")
+    branches: dict[str, int] = {}
+    out = run(scn, 50.0, 1.5, E, branches)
+    print(_report(name, 50.0, E, out), f"proven-row retreats {out.retreats}, Loop.v branches {branches}")
     assert out.realised
     assert out.least >= 0.0, _report(name, 50.0, E, out)
     assert out.least <= margin - 0.9 * E / gamma   # driven down near the floor margin − E/γ
     assert set(out.paths) == {"qp"}, out.paths     # the proven row on every tick, no weaker row
+    assert set(branches) <= {"BQP", "BProven"}, branches   # Loop.v decision_tree_never_crosses applies
     if name == "workspace+x":
         assert out.retreats > 0                    # the retreat is what holds this face
 
@@ -252,12 +299,14 @@ def test_adversarial_plant_at_1_khz_at_the_rate_budget_never_crosses(name):
     scn = SCENARIOS[name]
     gamma, margin, vr, E = rate_budget(scn, 1000.0)
     assert E < FRACTION * gamma * margin            # the rate part binds at 1 kHz
-    out = run(scn, 1000.0, 0.3, E)
-    print(_report(name, 1000.0, E, out), f"v_r {vr:.3f} m/s")
+    branches: dict[str, int] = {}
+    out = run(scn, 1000.0, 0.3, E, branches)
+    print(_report(name, 1000.0, E, out), f"v_r {vr:.3f} m/s, Loop.v branches {branches}")
     assert out.realised
     assert out.least >= 0.0, _report(name, 1000.0, E, out)
     assert out.least <= margin - 0.9 * E / gamma
     assert set(out.paths) == {"qp"}, out.paths
+    assert set(branches) <= {"BQP", "BProven"}, branches
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))

@@ -333,6 +333,43 @@ def test_the_path_checks_weights_cover_every_guarded_frame(setup):
         assert (ctl.qp.reach_w >= reach_weights(ctl.arm, [f])).all(), ctl.arm.model.frames[f].name
 
 
+@pytest.mark.parametrize("setup", ["seated.toml", "lying.toml"])
+def test_the_budget_is_against_the_margin_alone(setup):
+    """proofs/Budget.v ``ball_budget_invariant`` / Loop.v ``decision_tree_closed_loop``: the row of an
+    element of radius r uses m = margin + r (hypotheses ``row`` / ``tick``), and the budget its
+    conclusion needs is γ·margin (hypothesis ``budget``), not γ·(margin + r). Bound here: every
+    face row's m is the QP's margin plus the radius of the element the row guards (the set-up's
+    control point or the arm's capsule, by the row's label), and the margin the budget uses is that
+    same number, ``[qp] margin`` (plus the ``[sensing]`` bound β when a set-up has one: the percept
+    error Z ≤ β is then inside γ·(margin + β)); the theorems state exactly these shapes."""
+    import qpsafe
+
+    from .conftest import CONFIGS
+
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / setup), mode="qp")
+    cfg, qp = ctl.cfg, ctl.qp
+    radius = {cp.frame: cp.radius for cp in cfg.control_points}
+    radius |= {c.name: c.radius for c in ctl.arm.capsules}
+    radius |= {f"{c.name}.{e}": c.radius for c in ctl.arm.capsules for e in "ab"}
+    margin = qp.p.margin
+    assert margin >= cfg.qp.margin and (cfg.sensing is not None or margin == cfg.qp.margin)
+    rows = 0
+    for b in qp.barriers:
+        if b.box:
+            continue
+        for label, m in zip(b.labels, b.margins):
+            element = label.split("@")[0]
+            assert m == margin + radius[element], (label, m, margin, radius[element])
+            rows += 1
+    assert rows == qp.R and any(r > 0 for r in radius.values())
+    budget = (PROOFS / "Budget.v").read_text()
+    loop = (PROOFS / "Loop.v").read_text()
+    for text in (budget, loop):
+        assert "Hypothesis budget : E_lin + E_grad + E_track + gamma * Z <= gamma * margin." in text
+    assert "Hypothesis row : forall k, a k <= gamma * (dhat k - (margin + r))." in budget
+    assert "Local Notation m := (margin + r)." in loop
+
+
 def test_the_path_bound_holds_along_sampled_ticks():
     """Reach.v ``chain_lipschitz``: |p(s) − p(t)| ≤ (Σ w_i |Δ_i|)·|s − t| along q + τΔ, for steps
     up to the joint speed limit at 8 Hz (the largest proven dt)."""

@@ -94,3 +94,20 @@ def test_qpsafe_prove_without_coq_says_how_to_get_it(capsys, monkeypatch):
     monkeypatch.setattr(prove.shutil, "which", lambda tool: None)
     assert main(["prove"]) == 1
     assert "make proofs" in capsys.readouterr().out
+
+
+# The end-to-end theorem's hypotheses (proofs/Loop.v, Section DecisionTree), each named in
+# docs/safety-case.md with what discharges it or how it is measured.
+LOOP_HYPOTHESES = ["gamma_pos", "linearisation", "gradient_error", "tracking", "percept", "budget",
+                   "dt_rule", "recovery_dt", "clamp", "tick"]
+
+
+def test_the_end_to_end_theorem_has_exactly_the_named_hypotheses():
+    text = (PROOFS / "Loop.v").read_text()
+    section = text[text.index("Section DecisionTree."):text.index("End DecisionTree.")]
+    assert re.findall(r"^Hypothesis (\w+)", section, re.M) == LOOP_HYPOTHESES
+    case = (PROOFS.parent / "docs" / "safety-case.md").read_text()
+    for name in LOOP_HYPOTHESES:
+        assert f"`{name}`" in case, name
+    names = {t.name for t in THEOREMS if t.module == "Loop"}
+    assert {"decision_tree_closed_loop", "decision_tree_never_crosses", "proven_branch_row"} <= names

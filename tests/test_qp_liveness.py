@@ -189,3 +189,30 @@ def test_commanded_away_gets_clear_by_the_margin(setup, rate, seed):
                                      until=lambda q: box_clearance(ctl.arm.endpoint(q), box.lo, box.hi) >= m)
     assert longest <= 3, (paths, ctl.last.why)
     assert box_clearance(ctl.arm.endpoint(q), box.lo, box.hi) >= m, (paths, ctl.last.why)
+
+
+@pytest.mark.parametrize("rate, seconds", [(10, 4.0), (50, 4.0), (1000, 0.5)])
+def test_every_tick_out_of_the_torso_keeps_its_loop_v_branch(rate, seconds):
+    """proofs/Loop.v's hypothesis ``tick`` (the decision tree qp → fallback → recovery → stop) on
+    the code's own rows, every tick of the issue's witness (21 mm inside the torso, 0.1 m/s out)
+    until 10 ticks in a safe state (the whole arm clear by its margins): recovery by the proven rows (BProven)
+    accepts every row with its true d, recovery's weaker rows (BWeak) every healthy row with its
+    true d and every violated row with d := m; out past the margin the ticks are BQP. At 1 kHz deep
+    inside the box the proven row asks γ(m − d) ≈ 4 mm per 1 ms (4 m/s): infeasible, so the ticks
+    there are BWeak — Loop.v's bound then loses up to E per such tick (``weak_count``); there only
+    the hypothesis is checked, over 0.5 s."""
+    from .test_adversarial_plant import loop_branch
+
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    q, dt, seen, after = Q_IN_TORSO.copy(), 1.0 / rate, {}, 0
+    for _ in range(int(seconds * rate)):
+        qd = ctl.step(q, np.array([0.0, 0.0, 0.1]), dt)
+        b = loop_branch(ctl, qd)
+        seen[b] = seen.get(b, 0) + 1
+        q = q + qd * dt
+        after += b == "BQP"                 # a safe state: every row accepts q̇ = 0
+        if after >= 10:
+            break
+    assert "BStop" not in seen and seen.get("BWeak", 0) + seen.get("BProven", 0) > 0, seen
+    if rate <= 50:                          # (at 1 kHz the whole arm takes longer than 0.5 s)
+        assert after >= 10, seen
