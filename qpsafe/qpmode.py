@@ -458,8 +458,8 @@ class QPMode:
                 return QPOutcome(x.copy(), "recovery", why + "; barrier QP (proven rows)", 1.0, res.status,
                                  res.iterations, slack, p_end)
             return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations, slack, p_end)
-        # 2: still the proven rows with the true d (issue 15 §1; proofs/Budget.v
-        # `recovery_proven_branch`): the slowest retreat under them, blended toward the QP's answer
+        # 2: still the proven rows with the true d (issue 15 §1; proofs/Loop.v branch BProven,
+        # `proven_branch_row`): the slowest retreat under them, blended toward the QP's answer
         kept = self._proven_retreat(q, x, finite, hm, dt, c0)
         if kept is not None:
             v, t, r = kept
@@ -469,9 +469,9 @@ class QPMode:
             return QPOutcome(v, "recovery" if inside else "qp", label, 1.0, r.status, r.iterations, slack, p_end)
         # 3: the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly
         # away): γ·(m − m) − eps = −eps exactly, so RowCheck decides them as row_holds does
-        # (proofs/Budget.v `recovery_weak_branch`: each violated row's linear part moves away by
-        # more than eps, and by the chosen candidate's `away`; with a per-tick error ≤ E the distance
-        # may still fall by up to E − away: no floor is proven for this branch)
+        # (proofs/Loop.v branch BWeak, `weak_branch_row`: each violated row's linear part does not
+        # approach; with a per-tick error ≤ E the distance may fall by up to E on such a tick, which
+        # `decision_tree_closed_loop` counts: no floor is proven for this branch alone)
         hm_rec = hm.copy()
         hm_rec[~zero_ok] = -CONSTANTS.eps
 
