@@ -88,7 +88,10 @@ class Plant:
                              f"timesteps ({sim.timestep:g} s)")
         self.fuse_every = int(round(ratio))
         self.sensors = Sensors(self.arm.q_min, self.arm.q_max, sensors)
-        self._views = (self.data.qpos, self.data.qvel, self.data.site_xpos)   # live views of MjData's buffers
+        # live views of MjData's buffers, copied into one row per fusion sample by one call
+        self._views = (self.data.qpos, self.data.qvel, self.data.site_xpos.reshape(-1))
+        if not np.shares_memory(self._views[2], self.data.site_xpos):
+            raise RuntimeError("MjData.site_xpos is not contiguous: no live flat view of it")
         self.t = 0.0
         self._steps = 0
 
@@ -131,18 +134,18 @@ class Plant:
         first = (-self._steps) % self.fuse_every or self.fuse_every
         marks = range(first, n_steps + 1, self.fuse_every)
         K, S, n = len(marks), len(self.site_names), len(self._qm)
-        qpos, qvel = np.empty((K, m.nq)), np.empty((K, m.nv))
-        sites = np.empty((K, S, 3))
-        v_qpos, v_qvel, v_sites = self._views
+        nq, nv = m.nq, m.nv
+        rows = np.empty((K, nq + nv + 3 * S))           # per sample: qpos | qvel | site positions
+        views = self._views
         done = 0
-        step, kin = mujoco.mj_step, mujoco.mj_kinematics
+        step, kin, cat = mujoco.mj_step, mujoco.mj_kinematics, np.concatenate
         for k, mark in enumerate(marks):
             step(m, d, mark - done)
             done = mark
             kin(m, d)
-            qpos[k] = v_qpos
-            qvel[k] = v_qvel
-            sites[k] = v_sites
+            cat(views, out=rows[k])
+        qpos, qvel = rows[:, :nq], rows[:, nq:nq + nv]
+        sites = rows[:, nq + nv:].reshape(K, S, 3)
         ts = (self._steps + np.array(marks, float)) * self.sim.timestep
         qm = qpos[:, self._qm]
         qo = qm.copy()
