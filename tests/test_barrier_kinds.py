@@ -137,6 +137,21 @@ def test_keepout_clearance_is_the_signed_distance_minus_the_radius():
     assert KeepOutBox(pts, [], 0.0).clearance(kin).shape == (0,)
 
 
+def test_box_barriers_with_no_point_or_no_box_have_no_rows():
+    """No points, or a keep-out with no boxes: zero rows, written without error; a bare Point (no
+    radius given) is a point: its rows' margin is the margin itself."""
+    rng = np.random.default_rng(12)
+    kin = _kin({1: [0.1, 0.2, 0.3], 2: [1.5, 0.5, 0.5]}, rng)
+    boxes = [("b", np.zeros(3), np.ones(3))]
+    for bar in (KeepOutBox([Point("p", 1), Point("q", 2)], [], 0.03), KeepOutBox([], boxes, 0.03),
+                WorkspaceBox([], np.zeros(3), np.ones(3), 0.02)):
+        G, d = _fill(bar, kin)
+        assert bar.count == 0 and G.shape == (0, N) and d.shape == (0,)
+        assert bar.clearance(kin).shape == (0,)
+    assert np.array_equal(KeepOutBox([Point("p", 1)], boxes, 0.03).margins, [0.03])
+    assert np.array_equal(WorkspaceBox([Point("p", 1)], np.zeros(3), np.ones(3), 0.02).margins, np.full(6, 0.02))
+
+
 # -- joints -------------------------------------------------------------------------------------
 
 def test_joint_limit_rows_clearance_and_reach():
