@@ -66,6 +66,40 @@ def rng():
     return np.random.default_rng(1234)
 
 
+# Under pytest-xdist (`make test`: -n auto --dist loadgroup) each of these files runs whole on one
+# worker: they build into the checkout (the wheel into build/, the Coq proofs in proofs/), which two
+# processes must not do at once, and their module fixtures (the wheel, the proofs' assumptions) are
+# dear to make twice.
+ONE_WORKER = {"test_packaging.py": "wheel-build", "test_proofs.py": "proof-build"}
+
+
+def pytest_collection_modifyitems(config, items):
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        group = ONE_WORKER.get(item.path.name)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+def pytest_sessionfinish(session):
+    """Under pytest-xdist (`make test` runs the suite on every core): a worker hands its QP figures
+    (tests/qp_record.py) to the controlling process, which prints them for the whole suite."""
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:
+        from . import qp_record
+
+        workeroutput["qp_record"] = dict(qp_record.WORST)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """pytest-xdist, in the controlling process: one worker's QP figures folded into the session's."""
+    from . import qp_record
+
+    qp_record.merge(getattr(node, "workeroutput", {}).get("qp_record", {}))
+
+
 def pytest_terminal_summary(terminalreporter):
     """Print the largest constraint violations the QP tests recorded (tests/qp_record.py)."""
     from . import qp_record

@@ -11,3 +11,16 @@ WORST = {
 def note(key: str, value: float) -> None:
     if value > WORST[key]:
         WORST[key] = float(value)
+
+
+def merge(other: dict) -> None:
+    """Fold another process's WORST into this one (pytest-xdist: each worker records its own tests'
+    figures; the controller prints them all): counts add up, "least ..." figures take the minimum,
+    every other figure the maximum."""
+    for key, value in other.items():
+        if key == "ticks checked":
+            WORST[key] = WORST.get(key, 0) + int(value)
+        elif key.startswith("least "):
+            WORST[key] = min(WORST.get(key, float("inf")), float(value))
+        else:
+            WORST[key] = max(WORST.get(key, 0.0), float(value))
