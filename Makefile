@@ -4,15 +4,26 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SERIES := series1_boundary series2_along series3_circumvent
 
-.PHONY: run test bench clean proofs wheel-check bench-node
+.PHONY: run test bench clean proofs wheel-check bench-node cxx
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml CMakeLists.txt $(wildcard native/*)
 	python3 -m venv $(VENV) || { echo "python3 -m venv failed: installing python3-venv"; \
 	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y python3-venv \
 	  && rm -rf $(VENV) && python3 -m venv $(VENV); }
+	@$(MAKE) --no-print-directory cxx
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,fuzz,bench]'
+	@# the native QP tick (docs/native.md) compiles against the headers of the pin, proxsuite and
+	@# cmeel-eigen wheels, which this line installs: the package first without it, then with it
+	QPSAFE_NATIVE_BUILD=0 $(PY) -m pip install -q -e '.[test,fuzz,bench,native]'
+	$(PY) -m pip install -q --no-build-isolation --no-deps -e . \
+	  && $(PY) -c "import qpsafe.native as n; print('native QP tick:', 'built' if n.available() else 'NOT built (Python tick only): ' + str(n.why_unavailable()))"
 	touch $(STAMP)
+
+# A C++ compiler and cmake for the native QP tick (docs/native.md), from Debian's packages when one
+# is missing (as `proofs` installs Coq). Without them the package still installs: Python tick only.
+cxx:
+	@command -v c++ >/dev/null && command -v cmake >/dev/null || { echo "installing a C++ compiler and cmake: g++ cmake"; \
+	  $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y g++ cmake; }
 
 # The main job: the paper's three test series on the seated set-up, summary + log + plot each.
 run: $(STAMP)

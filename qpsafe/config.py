@@ -67,6 +67,7 @@ class Config:
     node: "NodeConfig" = field(default_factory=lambda: NodeConfig())   # [node]: qpsafe serve (docs/deploy.md)
     body: BodySetup = field(default_factory=BodySetup)   # [[capsule]] radii, [[exemption]]s (qpsafe.barriers.setup)
     sensing: "SensingConfig | None" = None   # [sensing]: the percept's error bound, added to QP mode's margin (qpsafe.sensing)
+    qp_engine: str = "auto"   # [qp] engine: "auto" | "python" | "native", the QP tick's implementation (docs/native.md)
 
 
 @dataclass(frozen=True)
@@ -304,7 +305,7 @@ def parse_config(text: str, path: Path) -> Config:
     return Config(path, controller, fixtures, workspace, tuple(keepouts), arm_file, start_q, qp, points,
                   node=_node_section(top.sub("node", required=False)),
                   body=load_body(path, raw, workspace.name, [b.name for b in keepouts], qp.margin, arm_file),
-                  sensing=setup_sections(path, raw))
+                  sensing=setup_sections(path, raw), qp_engine=_qp_engine(top.sub("qp", required=False)))
 
 
 def _check_arm(path: Path, arm_file: Path, start_q: np.ndarray | None, vmax: np.ndarray) -> None:
@@ -385,7 +386,7 @@ def _covered(lo: np.ndarray, hi: np.ndarray, boxes: np.ndarray, axis: int = 0) -
 def _qp_section(r: _Reader) -> QPParams:
     """[qp]: every key optional, defaults in QPParams (docs/config.md, docs/qp.md)."""
     r.only({"gamma", "margin", "joint_margin", "solver", "max_iterations", "time_budget_ms", "tolerance", "polish",
-            "orientation_weight"})
+            "orientation_weight", "engine"})
     d = QPParams()
     gamma = r.positive("gamma", d.gamma)
     if gamma > 1.0:
@@ -414,6 +415,14 @@ def _qp_section(r: _Reader) -> QPParams:
                     max_iterations=r.integer("max_iterations", d.max_iterations, MAX_ITERATIONS),
                     time_budget=budget * 1e-3, eps_abs=tol, polish=r.boolean("polish", d.polish),
                     orientation_weight=ow)
+
+
+def _qp_engine(r: _Reader) -> str:
+    """[qp] engine: which implementation runs QP mode's tick (docs/native.md); the same answers."""
+    engine = r.string("engine", "auto")
+    if engine not in ("auto", "python", "native"):
+        r.fail("engine", f"must be 'auto', 'python' or 'native', got {engine!r}")
+    return engine
 
 
 def _control_points(top: _Reader, path: Path, raw: Any, qp: QPParams) -> tuple[ControlPointConfig, ...]:

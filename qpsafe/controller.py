@@ -126,6 +126,7 @@ class SafetyController:
         self.qp = QPMode(self.arm, qp_params_with_sensing(cfg, self.arm, points), points, self.damping, self.vmax, cfg.workspace.lo,
                          cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts],
                          body=cfg.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
+        self.native = _qp_engine(cfg, self.qp)   # [qp] engine: the compiled tick, or None (docs/native.md)
         self._mode = ""
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None
@@ -244,9 +245,15 @@ class SafetyController:
         """QP mode: barrier QP → monitor → fallback / recovery (qpsafe.qpmode, docs/qp.md)."""
         qp = self.qp
         try:
-            pos, jac = self.arm.kinematics(q, qp.frames)
-            out = qp.tick(q, v_des, dt, pos, jac, omega, None if omega is None else self.arm.angular_jacobian(q),
-                          qdot_des)
+            if self.native is not None:         # the compiled tick: the same outcome (docs/native.md)
+                st = self.native.step(q, v_des, dt, omega,
+                                      None if omega is None else self.arm.angular_jacobian(q), qdot_des)
+                out, J_end = st.outcome, st.jac_end
+            else:
+                pos, jac = self.arm.kinematics(q, qp.frames)
+                out = qp.tick(q, v_des, dt, pos, jac, omega, None if omega is None else self.arm.angular_jacobian(q),
+                              qdot_des)
+                J_end = jac[qp.end_index]
         except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")
@@ -257,7 +264,7 @@ class SafetyController:
         if out.path == "stop" and fault is None:
             fault = out.why
         no_f, no_n = self._qp_no
-        self.last = TickRecord(mode=self._mode, path=out.path, p=p, v_des=v_des, v_cmd=jac[qp.end_index] @ qdot,
+        self.last = TickRecord(mode=self._mode, path=out.path, p=p, v_des=v_des, v_cmd=J_end @ qdot,
                                v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f,
                                pushing=no_f, velocity_scale=1.0, position_clamped=no_n, fault=fault,
                                why=out.why, fallback_scale=out.scale, solver_status=out.status,
@@ -274,6 +281,16 @@ class SafetyController:
                                position_clamped=np.zeros(n, bool), fault=why, bad_input=bad_input,
                                why=why, fallback_scale=0.0)
         return np.zeros(n)
+
+
+def _qp_engine(cfg: Config, qp: QPMode):
+    """The QP tick's implementation: ``qpsafe.native.engine_for`` of ``[qp] engine`` (None: Python)."""
+    from .native import engine_for
+
+    try:
+        return engine_for(cfg.qp_engine, qp)
+    except RuntimeError as exc:
+        raise ConfigError(f"{cfg.path}: qp.engine: {exc}") from None
 
 
 def _finite_positive(x: object) -> float | None:

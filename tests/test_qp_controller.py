@@ -442,6 +442,7 @@ def test_tick_range_check_equals_static_in_range(seated_qp, rng):
     from qpsafe.monitor import static_in_range
 
     ctl = seated_qp
+    ctl.native = None            # this test reads the Python tick's internals after each step (docs/native.md)
     m = ctl.qp
     R, n = m.R, m.n
     for q in workspace_states(ctl, rng, 50):

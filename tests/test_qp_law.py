@@ -201,6 +201,7 @@ def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
     from qpsafe.qpmode import UNCONSTRAINED
 
     ctl = qpsafe.SafetyController(unhurried(seated), mode="qp")
+    ctl.native = None            # this test reads the Python tick's H, g and bounds after each step
     m = ctl.qp
     exact = ProxQP(m.n, m.R, QPParams(polish=True))
     took = solved = 0

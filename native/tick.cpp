@@ -1,0 +1,920 @@
+// qpsafe._native: QP mode's safe-state tick in C++ (docs/native.md).
+//
+// A port of qpsafe.qpmode.QPMode.tick for a safe state — kinematics (Pinocchio, header-only), the
+// barriers' rows (qpsafe/barriers), the eq. 9 shortcut, ProxSuite's dense QP with qpsafe.laws.qp's
+// settings and polish, the monitor's row check in row_holds' operation order, the path check
+// (QPMode._clear, proofs/Sampling.v paired_samples_clear) and the fallback (QPMode._largest_scale).
+// Every ported function names its Python home; the Python tick is the reference: the differential
+// tests (tests/test_native.py, tools/native_diff.py) compare rows and verdicts bit for bit.
+// An unsafe state (recovery), a dt above the monitor's range and a 6-DoF intent are handed back to
+// the Python tick by qpsafe/native.py (DELEGATE below), never answered differently here.
+//
+// Built with -O3 -ffp-contract=off and no fast-math: every product and sum is one correctly rounded
+// binary64 operation in the order written (the row check's order is what proofs/ bind).
+
+#include "kinematics.hpp"
+#include "prox.hpp"
+
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace nb = nanobind;
+using qpsafe_native::Kinematics;
+using qpsafe_native::ProxSolver;
+
+using Vec = Eigen::VectorXd;
+using Mat = Eigen::MatrixXd;
+using RMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using Arr1 = nb::ndarray<double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using Arr2 = nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using Arr3 = nb::ndarray<double, nb::ndim<3>, nb::c_contig, nb::device::cpu>;
+using Bool1 = nb::ndarray<bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+
+static constexpr double NaN = std::numeric_limits<double>::quiet_NaN();
+static constexpr double Inf = std::numeric_limits<double>::infinity();
+
+// tick paths (qpsafe/native.py maps them to QPOutcome.path)
+enum Path : int { QP = 0, FALLBACK = 1, DELEGATE = 2 };
+
+// qpsafe.qpmode constants
+static constexpr int BISECTIONS = 10;
+static constexpr int PATH_PIECES = 64;
+static constexpr int HALVINGS = 60;
+static constexpr double TIGHTEN = 1e-9;   // qpsafe.laws.qp.TIGHTEN
+static constexpr double QP_INF = 1e20;    // qpsafe.laws.qp.INF
+static constexpr int INNER_ITERATIONS = 10;
+static constexpr double ROUNDING = 1e-12; // qpsafe.barriers.segment_box.ROUNDING
+static constexpr double TOUCH = 1e-9;     // qpsafe.barriers.segment_box.TOUCH
+static constexpr double END_T = 1e-9;     // qpsafe.barriers.capsule.END_T
+
+static const char* UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
+
+struct Constants {  // qpsafe.monitor.MonitorConstants (proofs/constants.toml)
+  double eps, g_abs_max, qdot_abs_max, dt_min, dt_max, d_abs_max, m_min, m_max, gamma_min, gamma_max;
+  int max_terms;
+};
+
+// numpy semantics the Python code relies on -------------------------------------------------------
+// np.argmax / np.argmin: the first extreme, the first NaN if any
+template <class F>
+static int arg_first(const double* v, int n, F better) {
+  int best = 0;
+  if (std::isnan(v[0])) return 0;
+  for (int i = 1; i < n; ++i) {
+    if (std::isnan(v[i])) return i;
+    if (better(v[i], v[best])) best = i;
+  }
+  return best;
+}
+static int argmax(const double* v, int n) { return arg_first(v, n, [](double a, double b) { return a > b; }); }
+static int argmin(const double* v, int n) { return arg_first(v, n, [](double a, double b) { return a < b; }); }
+// np.maximum / np.minimum propagate NaN
+static double npmax(double a, double b) { return (a >= b || std::isnan(a)) ? a : b; }
+static double npmin(double a, double b) { return (a <= b || std::isnan(a)) ? a : b; }
+// np.min / np.max of an array: NaN if any
+static double vmin(const double* v, int n) {
+  double m = Inf;
+  for (int i = 0; i < n; ++i) {
+    if (std::isnan(v[i])) return NaN;
+    if (v[i] < m) m = v[i];
+  }
+  return m;
+}
+static double vmaxv(const double* v, int n) {
+  double m = -Inf;
+  for (int i = 0; i < n; ++i) {
+    if (std::isnan(v[i])) return NaN;
+    if (v[i] > m) m = v[i];
+  }
+  return m;
+}
+
+// qpsafe.monitor.row_holds, the proven row check (proofs/Monitor.v monitor_row_sound_constants):
+// accept iff fl((Σ g_i q̇_i) dt) ≤ fl(γ (d − m)) − eps, the sum from 0.0 left to right. Every row
+// check of this file is this function or its per-row twin Tick::lhs (the same operations, in order).
+static bool row_holds(const double* g, const double* qdot, int n, double dt, double d, double m, double gamma,
+                      double eps) {
+  double s = 0.0;
+  for (int i = 0; i < n; ++i) s = s + g[i] * qdot[i];
+  double lhs = s * dt;
+  double rhs = gamma * (d - m);
+  return lhs <= rhs - eps;
+}
+
+// qpsafe.barriers.segment_box.segment_box, one pair --------------------------------------------------
+struct SegBox {
+  double distance, t;
+  double w[3], normal[3];
+};
+
+static void face_gaps(const double* p, const double* lo, const double* hi, double* out) {
+  for (int c = 0; c < 3; ++c) {
+    out[2 * c] = p[c] - hi[c];
+    out[2 * c + 1] = lo[c] - p[c];
+  }
+}
+
+static SegBox segment_box(const double* a, const double* b, const double* lo, const double* hi) {
+  SegBox r;
+  double u[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+  double ts[8] = {0, 0, 0, 0, 0, 0, 0, 1.0};
+  for (int c = 0; c < 3; ++c) {
+    if (u[c] != 0.0) {
+      ts[1 + c] = (lo[c] - a[c]) / u[c];
+      ts[4 + c] = (hi[c] - a[c]) / u[c];
+    }
+  }
+  for (double& v : ts) v = npmin(npmax(v, 0.0), 1.0);
+  std::sort(ts, ts + 8);
+  double s[8];
+  for (int k = 0; k < 8; ++k) {
+    double off[3];
+    for (int c = 0; c < 3; ++c) {
+      double pt = a[c] + ts[k] * u[c];
+      off[c] = pt - npmin(npmax(pt, lo[c]), hi[c]);
+    }
+    s[k] = (off[0] * u[0] + off[2] * u[2]) + off[1] * u[1];  // np.einsum's order on 3 terms
+  }
+  int k = 7;
+  if (s[7] >= 0.0)
+    for (int j = 0; j < 8; ++j)
+      if (s[j] >= 0.0) { k = j; break; }
+  int km = std::max(k - 1, 0);
+  double s0 = s[km], s1 = s[k], t0 = ts[km], t1 = ts[k];
+  double t = t1;
+  if (k > 0 && s1 > s0) t = t0 - (s0 * (t1 - t0)) / (s1 - s0);
+  t = npmin(npmax(t, t0), t1);
+  double w[3], cw[3];
+  for (int c = 0; c < 3; ++c) {
+    w[c] = a[c] + t * u[c];
+    cw[c] = w[c] - npmin(npmax(w[c], lo[c]), hi[c]);
+  }
+  double distance = std::sqrt((cw[0] * cw[0] + cw[2] * cw[2]) + cw[1] * cw[1]);
+  bool apart = distance > TOUCH;
+  if (!apart) {  // _meets: the 1-D linear programme over the 17 candidates
+    double alpha[6], beta[6] = {u[0], -u[0], u[1], -u[1], u[2], -u[2]};
+    face_gaps(a, lo, hi, alpha);
+    double cand[17] = {0.0, 1.0};
+    int i = 2;
+    for (int j = 0; j < 6; ++j)
+      for (int kk = j + 1; kk < 6; ++kk, ++i) {
+        double den = beta[kk] - beta[j];
+        cand[i] = den != 0.0 ? (alpha[j] - alpha[kk]) / den : 0.0;
+      }
+    double gval[17];
+    for (int c = 0; c < 17; ++c) {
+      cand[c] = npmin(npmax(cand[c], 0.0), 1.0);
+      double e[6];
+      for (int f = 0; f < 6; ++f) e[f] = alpha[f] + beta[f] * cand[c];
+      gval[c] = vmaxv(e, 6);
+    }
+    int best = argmin(gval, 17);
+    distance = gval[best];
+    t = cand[best];
+    for (int c = 0; c < 3; ++c) w[c] = a[c] + t * u[c];
+  }
+  double g6[6];
+  face_gaps(w, lo, hi, g6);
+  int f = argmax(g6, 6);
+  for (int c = 0; c < 3; ++c) r.normal[c] = 0.0;
+  r.normal[f >> 1] = (f & 1) ? -1.0 : 1.0;
+  if (apart)
+    for (int c = 0; c < 3; ++c) r.normal[c] = cw[c] / distance;
+  r.distance = distance;
+  r.t = t;
+  for (int c = 0; c < 3; ++c) r.w[c] = w[c];
+  return r;
+}
+
+// the barriers (qpsafe/barriers): rows and true clearances -----------------------------------------
+struct Barrier {
+  enum Kind { WORKSPACE, KEEPOUT, CAPSULE } kind;
+  int row0 = 0, rows = 0, pair0 = 0, pairs = 0;
+  // WORKSPACE: pts (frame rows), lo/hi (3), radius per point
+  // KEEPOUT:   pts, boxes lo/hi (K×3), radius per (point, box)
+  // CAPSULE:   fa/fb per pair (frame rows), lo/hi per pair, radius per pair
+  std::vector<int> pts, fa, fb;
+  std::vector<double> lo, hi, radius;
+  int K = 0;
+};
+
+class Tick {
+ public:
+  Tick(int n, Constants c) : n_(n), c_(c) {}
+
+  // -- the model: Pinocchio joints and frames as the Python model has them ---------------------------
+  int add_joint(int parent, const std::string& kind, Arr1 axis, Arr2 R, Arr1 t) {
+    return kin_.add_joint(parent, kind, axis.data(), R.data(), t.data());
+  }
+
+  // a frame the barriers read (row i of P and J, in QPMode.frames order)
+  int add_frame(int parent_joint, Arr2 R, Arr1 t) { return kin_.add_frame(parent_joint, R.data(), t.data()); }
+
+  void add_workspace(std::vector<int> pts, Arr1 lo, Arr1 hi, std::vector<double> radius) {
+    Barrier b;
+    b.kind = Barrier::WORKSPACE;
+    b.pts = pts;
+    b.lo.assign(lo.data(), lo.data() + 3);
+    b.hi.assign(hi.data(), hi.data() + 3);
+    b.radius = radius;
+    b.rows = 6 * int(pts.size());
+    b.pairs = int(pts.size());
+    push(b);
+  }
+
+  void add_keepout(std::vector<int> pts, Arr2 lo, Arr2 hi, std::vector<double> radius) {
+    Barrier b;
+    b.kind = Barrier::KEEPOUT;
+    b.pts = pts;
+    b.K = int(lo.shape(0));
+    b.lo.assign(lo.data(), lo.data() + 3 * b.K);
+    b.hi.assign(hi.data(), hi.data() + 3 * b.K);
+    b.radius = radius;
+    b.rows = b.pairs = int(pts.size()) * b.K;
+    push(b);
+  }
+
+  void add_capsules(std::vector<int> fa, std::vector<int> fb, Arr2 lo, Arr2 hi, std::vector<double> radius) {
+    Barrier b;
+    b.kind = Barrier::CAPSULE;
+    b.fa = fa;
+    b.fb = fb;
+    int P = int(fa.size());
+    b.lo.assign(lo.data(), lo.data() + 3 * P);
+    b.hi.assign(hi.data(), hi.data() + 3 * P);
+    b.radius = radius;
+    b.pairs = P;
+    b.rows = 3 * P;
+    push(b);
+  }
+
+  // QPMode's fixed data: every array as QPMode.__init__ made it
+  void finish(Arr1 q_min, Arr1 q_max, Arr1 M, Arr1 radius, Arr1 reach_w, Arr1 vmax, Arr1 vbox, Arr1 vlim,
+              double gamma, double damping, double joint_margin, bool m_ok, int end_row, double eps_abs,
+              int max_iter, bool polish, double orientation_weight) {
+    int n = n_;
+    kin_.finish();
+    if (kin_.nq() != n) throw std::invalid_argument("qpsafe._native: model nq != n");
+    auto cp = [](Arr1 a) { return Vec(Eigen::Map<const Vec>(a.data(), a.shape(0))); };
+    qmin_ = cp(q_min);
+    qmax_ = cp(q_max);
+    M_ = cp(M);
+    radius_ = cp(radius);
+    reach_w_ = cp(reach_w);
+    vmax_ = cp(vmax);
+    vbox_ = cp(vbox);
+    vlim_ = cp(vlim);
+    gamma_ = gamma;
+    damping_ = damping;
+    mj_ = joint_margin;
+    m_ok_ = m_ok;
+    end_ = end_row;
+    eps_abs_ = eps_abs;
+    max_iter_ = max_iter;
+    polish_ = polish;
+    orientation_weight_ = orientation_weight;
+    R_ = R_sum_;
+    int F = kin_.frames();
+    if (M_.size() != R_ + 2 * n || radius_.size() != R_) throw std::invalid_argument("qpsafe._native: row sizes");
+    P_.resize(F, 3);
+    J_.assign(F, Mat::Zero(3, n));
+    Pm_.resize(F, 3);
+    G_ = RMat::Zero(R_, n);
+    D_ = Vec::Zero(R_ + 2 * n);
+    h_ = Vec::Zero(R_ + 2 * n);
+    hm_ = Vec::Zero(R_ + 2 * n);
+    L_ = Vec::Zero(R_ + 2 * n);
+    H_ = Mat::Zero(n, n);
+    g_ = Vec::Zero(n);
+    u_ = Vec::Zero(R_);
+    ub_ = Vec::Zero(n);
+    lb_ = Vec::Zero(n);
+    l_ = Vec::Constant(R_, -QP_INF);
+    solver_ = std::make_unique<ProxSolver>(n, R_, eps_abs_, max_iter_, INNER_ITERATIONS);
+    ready_ = true;
+  }
+
+  int rows() const { return R_; }
+  int pairs() const { return P_sum_; }
+
+  // -- one tick --------------------------------------------------------------------------------------
+  // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment).
+  std::tuple<int, double, std::string, int, double, std::string, double> tick(
+      Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in, bool six, Arr1 qdot_out,
+      Arr1 p_out, Arr2 J_out) {
+    int n = n_;
+    Eigen::Map<const Vec> q(q_in.data(), n);
+    evaluate(q, dt);
+    Eigen::Map<Vec> qd_out(qdot_out.data(), n);
+    for (int c = 0; c < 3; ++c) p_out.data()[c] = P_(end_, c);
+    for (int r = 0; r < 3; ++r)
+      for (int j = 0; j < n; ++j) J_out.data()[r * n + j] = J_[end_](r, j);
+    if (!dtr_ok_ || !safe_) {
+      qd_out.setZero();
+      return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
+    }
+    // the cost: eq. 9 (qpsafe.laws.qp.eq9_hessian) or the joint-space cost (joint_cost)
+    if (joint) {
+      H_.setIdentity();
+      g_ = -Eigen::Map<const Vec>(qdot_des.data(), n);
+    } else {
+      const Mat& J = J_[end_];
+      Eigen::Map<const Vec> v(v_in.data(), 3);
+      H_.noalias() = J.transpose() * J;
+      H_.diagonal().array() += damping_ * damping_;
+      g_.noalias() = -(J.transpose() * v);
+      if (six) {  // a 6-DoF intent's angular part (qpsafe.laws.qp.orientation_cost): cost only
+        Eigen::Map<const RMat> Jw(Jw_in.data(), 3, n);
+        Eigen::Map<const Vec> w(omega_in.data(), 3);
+        double w2 = orientation_weight_ * orientation_weight_;
+        H_ += w2 * (Jw.transpose() * Jw);
+        g_ -= w2 * (Jw.transpose() * w);
+      }
+    }
+    // bounds (QPMode.tick): B = (γ (d − m) − δ)/dt
+    for (int r = 0; r < R_; ++r) u_[r] = (h_[r] - TIGHTEN) / dtr_;
+    for (int i = 0; i < n; ++i) {
+      double Bu = (h_[R_ + i] - TIGHTEN) / dtr_, Bd = (h_[R_ + n + i] - TIGHTEN) / dtr_;
+      double ub = npmin(vbox_[i], Bu);
+      double lb = npmax(-vbox_[i], -Bd);
+      ub_[i] = npmax(ub, lb);
+      lb_[i] = lb;
+    }
+    auto t0 = std::chrono::steady_clock::now();
+    Solve res = solve();
+    double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    Vec x = res.x;
+    bool finite = x.allFinite();
+    low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
+    return safe_path(q, x, finite, res, seconds, qd_out);
+  }
+
+  // -- the pieces, exposed for the differential tests ------------------------------------------------
+  // rows at q (QPMode.tick's first half): G (R, n), D (R + 2n), h, hm; returns (safe, static_ok, deep)
+  std::tuple<bool, bool, bool, bool> rows_at(Arr1 q_in, double dt, Arr2 G, Arr1 D, Arr1 h, Arr1 hm, Arr2 P, Arr3 J) {
+    Eigen::Map<const Vec> q(q_in.data(), n_);
+    evaluate(q, dt);
+    std::copy(G_.data(), G_.data() + G_.size(), G.data());
+    std::copy(D_.data(), D_.data() + D_.size(), D.data());
+    std::copy(h_.data(), h_.data() + h_.size(), h.data());
+    std::copy(hm_.data(), hm_.data() + hm_.size(), hm.data());
+    int F = kin_.frames();
+    for (int i = 0; i < F; ++i)
+      for (int c = 0; c < 3; ++c) {
+        P.data()[3 * i + c] = P_(i, c);
+        for (int j = 0; j < n_; ++j) J.data()[(i * 3 + c) * n_ + j] = J_[i](c, j);
+      }
+    return {safe_, static_ok_, deep_, dtr_ok_};
+  }
+
+  // RowCheck.holds on this tick's rows (after rows_at) for x: per row, faces then joints
+  void holds(Arr1 x_in, Bool1 out) {
+    Eigen::Map<const Vec> x(x_in.data(), n_);
+    lhs(x, dtr_);
+    for (int r = 0; r < R_ + 2 * n_; ++r) out.data()[r] = L_[r] <= hm_[r];
+  }
+  // QPMode._accepts and first_failing_row on this tick's rows (after rows_at)
+  bool accepts_py(Arr1 x_in) { return accepts(Eigen::Map<const Vec>(x_in.data(), n_)); }
+  std::string first_failing_py(Arr1 x_in) { return first_failing(Eigen::Map<const Vec>(x_in.data(), n_)); }
+  // every pair's true clearance at q (QPMode.clearances(QPMode.positions(q)))
+  void clearances_at(Arr1 q_in, Arr1 out) {
+    Eigen::Map<const Vec> q(q_in.data(), n_);
+    positions(q);
+    clearances(Pm_, out.data());
+  }
+  // QPMode._largest_scale(q, x, h, hm, dt, None) on this tick (after rows_at, a safe state)
+  double largest_scale_py(Arr1 q_in, Arr1 x_in) {
+    low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
+    return largest_scale(Eigen::Map<const Vec>(q_in.data(), n_), Vec(Eigen::Map<const Vec>(x_in.data(), n_)));
+  }
+  // QPMode._clear(q, x, dt, None) on this tick (after rows_at; low_now from its rows)
+  bool clear_py(Arr1 q_in, Arr1 x_in, double dt) {
+    low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
+    return clear(Eigen::Map<const Vec>(q_in.data(), n_), Eigen::Map<const Vec>(x_in.data(), n_), dt);
+  }
+
+ private:
+  struct Solve {
+    Vec x;
+    bool ok;
+    std::string status;
+    int iterations;
+  };
+
+  void push(Barrier& b) {
+    b.row0 = R_sum_;
+    b.pair0 = P_sum_;
+    R_sum_ += b.rows;
+    P_sum_ += b.pairs;
+    bars_.push_back(std::move(b));
+  }
+
+  static double vmin_minus(const double* a, const double* b, int n) {
+    double m = Inf;
+    for (int i = 0; i < n; ++i) {
+      double v = a[i] - b[i];
+      if (std::isnan(v)) return NaN;
+      if (v < m) m = v;
+    }
+    return m;
+  }
+
+  void kinematics(const Eigen::Ref<const Vec>& q) { kin_.full(q, P_, J_); }       // Arm.kinematics
+  void positions(const Eigen::Ref<const Vec>& q) { kin_.positions(q, Pm_); }   // QPMode.positions
+
+  // every barrier's rows (BarrierRows.build) into G_, D_[:R]
+  void build_rows() {
+    int n = n_;
+    for (const Barrier& b : bars_) {
+      if (b.kind == Barrier::WORKSPACE) {  // qpsafe.barriers.workspace.WorkspaceBox.rows
+        for (size_t k = 0; k < b.pts.size(); ++k) {
+          int f = b.pts[k];
+          for (int a = 0; a < 3; ++a) {
+            int r = b.row0 + 6 * int(k) + 2 * a;
+            D_[r] = b.hi[a] - P_(f, a);
+            D_[r + 1] = P_(f, a) - b.lo[a];
+            for (int j = 0; j < n; ++j) {
+              G_(r, j) = J_[f](a, j);
+              G_(r + 1, j) = -J_[f](a, j);
+            }
+          }
+        }
+      } else if (b.kind == Barrier::KEEPOUT) {  // qpsafe.barriers.keepout.KeepOutBox.rows
+        for (size_t k = 0; k < b.pts.size(); ++k) {
+          int f = b.pts[k];
+          for (int j = 0; j < b.K; ++j) {
+            double E[6];
+            for (int a = 0; a < 3; ++a) {
+              E[2 * a] = P_(f, a) - b.hi[3 * j + a];
+              E[2 * a + 1] = b.lo[3 * j + a] - P_(f, a);
+            }
+            int face = argmax(E, 6);
+            int r = b.row0 + int(k) * b.K + j;
+            D_[r] = E[face];
+            double sgn = (face & 1) ? 1.0 : -1.0;
+            for (int i = 0; i < n; ++i) G_(r, i) = J_[f](face >> 1, i) * sgn;
+          }
+        }
+      } else {  // qpsafe.barriers.capsule.CapsuleKeepOut.rows: witness rows, then a rows, then b rows
+        int P = b.pairs;
+        for (int p = 0; p < P; ++p) {
+          const double *lo = &b.lo[3 * p], *hi = &b.hi[3 * p];
+          double A[3], Bp[3];
+          for (int c = 0; c < 3; ++c) {
+            A[c] = P_(b.fa[p], c);
+            Bp[c] = P_(b.fb[p], c);
+          }
+          const Mat &Ja = J_[b.fa[p]], &Jb = J_[b.fb[p]];
+          for (int e = 0; e < 3; ++e) {
+            const double* s0 = e == 2 ? Bp : A;
+            const double* s1 = e == 1 ? A : Bp;
+            SegBox sb = segment_box(s0, s1, lo, hi);
+            int r = b.row0 + e * P + p;
+            D_[r] = sb.distance;
+            for (int i = 0; i < n; ++i) {
+              double jw[3];
+              for (int c = 0; c < 3; ++c)
+                jw[c] = e == 0 ? (1.0 - sb.t) * Ja(c, i) + sb.t * Jb(c, i) : (e == 1 ? Ja(c, i) : Jb(c, i));
+              G_(r, i) = -((sb.normal[0] * jw[0] + sb.normal[1] * jw[1]) + sb.normal[2] * jw[2]);
+            }
+            if (e == 0 && (sb.t <= END_T || sb.t >= 1.0 - END_T)) {
+              for (int i = 0; i < n; ++i) G_(r, i) = 0.0;
+              D_[r] = c_.d_abs_max;  // capsule.FREE
+            }
+          }
+        }
+      }
+    }
+  }
+
+  // BarrierRows.clearances at the frame positions P: every pair, barrier order
+  void clearances(const Eigen::MatrixX3d& P, double* out) const {
+    for (const Barrier& b : bars_) {
+      double* o = out + b.pair0;
+      if (b.kind == Barrier::WORKSPACE) {
+        for (size_t k = 0; k < b.pts.size(); ++k) {
+          int f = b.pts[k];
+          double g[6];
+          for (int a = 0; a < 3; ++a) {
+            g[2 * a] = b.hi[a] - P(f, a);
+            g[2 * a + 1] = P(f, a) - b.lo[a];
+          }
+          o[k] = vmin(g, 6) - b.radius[k];
+        }
+      } else if (b.kind == Barrier::KEEPOUT) {  // fixtures.box_signed_distance − radius
+        for (size_t k = 0; k < b.pts.size(); ++k) {
+          int f = b.pts[k];
+          for (int j = 0; j < b.K; ++j) {
+            double qq[3], mx[3];
+            for (int a = 0; a < 3; ++a) {
+              double lo = b.lo[3 * j + a], hi = b.hi[3 * j + a];
+              double centre = (lo + hi) / 2.0, half = (hi - lo) / 2.0;
+              qq[a] = std::fabs(P(f, a) - centre) - half;
+              mx[a] = npmax(qq[a], 0.0);
+            }
+            double outside = std::sqrt((mx[0] * mx[0] + mx[1] * mx[1]) + mx[2] * mx[2]);
+            double inside = npmin(vmaxv(qq, 3), 0.0);
+            int i = int(k) * b.K + j;
+            o[i] = (outside + inside) - b.radius[i];
+          }
+        }
+      } else {
+        for (int p = 0; p < b.pairs; ++p) {
+          double A[3], Bp[3];
+          for (int c = 0; c < 3; ++c) {
+            A[c] = P(b.fa[p], c);
+            Bp[c] = P(b.fb[p], c);
+          }
+          o[p] = (segment_box(A, Bp, &b.lo[3 * p], &b.hi[3 * p]).distance - b.radius[p]) - ROUNDING;
+        }
+      }
+    }
+  }
+
+  // QPMode.tick up to the solve: kinematics, rows, D (clamped), h, hm, safe, static_ok
+  void evaluate(const Eigen::Ref<const Vec>& q, double dt) {
+    int n = n_, R = R_;
+    kinematics(q);
+    build_rows();
+    for (int i = 0; i < n; ++i) {
+      D_[R + i] = qmax_[i] - q[i];
+      D_[R + n + i] = q[i] - qmin_[i];
+    }
+    dtr_ok_ = dt <= c_.dt_max;  // qpsafe.monitor.row_dt
+    dtr_ = dtr_ok_ ? std::max(dt, c_.dt_min) : NaN;
+    double dmax = c_.d_abs_max;
+    int N = R + 2 * n;
+    double d_lo = vmin(D_.data(), N), d_hi = vmaxv(D_.data(), N);
+    deep_ = false;
+    bool d_ok = true;
+    if (!(d_lo >= -dmax && d_hi <= dmax)) {
+      deep_ = !(d_lo >= -dmax);
+      for (int r = 0; r < N; ++r) D_[r] = npmax(npmin(D_[r], dmax), -dmax);
+      double a = -Inf;
+      bool nan = false;
+      for (int r = 0; r < N; ++r) {
+        if (std::isnan(D_[r])) nan = true;
+        a = std::max(a, std::fabs(D_[r]));
+      }
+      d_ok = !nan && a <= dmax;
+    }
+    bool all_ok = true;
+    for (int r = 0; r < N; ++r) {
+      h_[r] = (D_[r] - M_[r]) * gamma_;
+      hm_[r] = h_[r] - c_.eps;
+      if (!(hm_[r] >= 0.0)) all_ok = false;
+    }
+    safe_ = all_ok;
+    // QPMode._tick_static_ok
+    bool g_ok = true;
+    for (int i = 0; i < G_.size(); ++i)
+      if (!(std::fabs(G_.data()[i]) <= c_.g_abs_max)) { g_ok = false; break; }
+    static_ok_ = m_ok_ && d_ok && g_ok && (c_.dt_min <= dtr_ && dtr_ <= c_.dt_max) &&
+                 (c_.gamma_min <= gamma_ && gamma_ <= c_.gamma_max);
+  }
+
+  // RowCheck.lhs: fl((Σ g_i q̇_i)·dt) per row, the sum from 0.0 left to right (row_holds' order)
+  void lhs(const Eigen::Ref<const Vec>& x, double dt) {
+    int n = n_, R = R_;
+    for (int r = 0; r < R; ++r) {
+      double s = 0.0;
+      for (int i = 0; i < n; ++i) s = s + G_(r, i) * x[i];
+      L_[r] = s * dt;
+    }
+    for (int i = 0; i < n; ++i) {
+      L_[R + i] = (x[i] + 0.0) * dt;
+      L_[R + n + i] = (0.0 - x[i]) * dt;
+    }
+  }
+
+  // QPMode._accepts: the range check, the velocity limits, every row (RowCheck)
+  bool accepts(const Eigen::Ref<const Vec>& x) {
+    if (!static_ok_) return false;
+    for (int i = 0; i < n_; ++i)
+      if (!(std::fabs(x[i]) <= vlim_[i])) return false;
+    lhs(x, dtr_);
+    for (int r = 0; r < R_ + 2 * n_; ++r)
+      if (!(L_[r] <= hm_[r])) return false;
+    return true;
+  }
+
+  // qpsafe.monitor.first_failing_row on this tick's TickRows (its strings)
+  std::string first_failing(const Eigen::Ref<const Vec>& x) const {
+    int n = n_;
+    // rows_in_range
+    bool in = n <= c_.max_terms && (c_.dt_min <= dtr_ && dtr_ <= c_.dt_max) &&
+              (c_.gamma_min <= gamma_ && gamma_ <= c_.gamma_max);
+    for (int i = 0; in && i < n; ++i)
+      if (!(std::fabs(x[i]) <= c_.qdot_abs_max)) in = false;
+    if (in) in = static_ok_;
+    if (!in) return "inputs outside the proven ranges";
+    for (int i = 0; i < n; ++i)
+      if (!(std::fabs(x[i]) <= vmax_[i])) return "joint " + std::to_string(i + 1) + " velocity limit";
+    double dt = dtr_, eps = c_.eps;
+    for (int r = 0; r < R_; ++r)
+      if (!row_holds(G_.row(r).data(), x.data(), n, dt, D_[r], M_[r], gamma_, eps)) return "face row " + std::to_string(r);
+    static const double plus = 1.0, minus = -1.0;
+    for (int i = 0; i < n; ++i) {
+      if (!row_holds(&plus, x.data() + i, 1, dt, D_[R_ + i], mj_, gamma_, eps))
+        return "joint " + std::to_string(i + 1) + " upper limit row";
+      if (!row_holds(&minus, x.data() + i, 1, dt, D_[R_ + n + i], mj_, gamma_, eps))
+        return "joint " + std::to_string(i + 1) + " lower limit row";
+    }
+    return "";
+  }
+
+  // QPMode._clear(q, x, dt, c0=None): the safe state's path check (paired samples, PATH_PIECES)
+  bool clear(const Eigen::Ref<const Vec>& q, const Eigen::Ref<const Vec>& x, double dt) {
+    double w = 0.0;
+    for (int i = 0; i < n_; ++i) w = w + reach_w_[i] * std::fabs(x[i]);  // reach_w @ |x| (ddot's order)
+    double D = dt * w;
+    if (low_now_ >= D) return true;
+    if (!(D < Inf)) return false;
+    int Pn = P_sum_;
+    samples_.assign(PATH_PIECES + 1, {});
+    Vec qs(n_);
+    for (int N = 1; N <= PATH_PIECES; N *= 2) {
+      double piece = D / N;
+      bool good = true;
+      const std::vector<double>* prev = nullptr;
+      for (int j = N; j > 0; --j) {
+        int key = j * (PATH_PIECES / N);
+        std::vector<double>& c = samples_[key];
+        if (c.empty()) {
+          double tau = dt * j / N;
+          for (int i = 0; i < n_; ++i) qs[i] = q[i] + x[i] * tau;
+          positions(qs);
+          c.resize(Pn);
+          clearances(Pm_, c.data());
+        }
+        if (prev) {
+          for (int p = 0; p < Pn; ++p)
+            if (!(c[p] + (*prev)[p] >= piece)) { good = false; break; }
+          if (!good) break;
+        }
+        prev = &c;
+      }
+      if (good) {
+        bool ok = true;
+        for (int p = 0; p < Pn; ++p)
+          if (!(low_now_ + (*prev)[p] >= piece)) { ok = false; break; }
+        if (ok) return true;
+      }
+    }
+    return false;
+  }
+
+  // QPMode._safe_path
+  std::tuple<int, double, std::string, int, double, std::string, double> safe_path(
+      const Eigen::Ref<const Vec>& q, Vec x, bool finite, const Solve& res, double seconds, Eigen::Map<Vec>& out) {
+    std::string why;
+    bool has_why = false;
+    if (!res.ok) { why = "solver: " + res.status; has_why = true; }
+    if (!finite) {
+      x = H_.partialPivLu().solve(-g_);
+      why = (has_why ? why : std::string("solver")) + "; non-finite answer, eq. 9 command scaled instead";
+      has_why = true;
+    }
+    if (!has_why) {
+      if (accepts(x)) {
+        if (clear(q, x, dtr_)) {
+          double slack = Inf;
+          bool nan = false;
+          for (int r = 0; r < R_ + 2 * n_; ++r) {
+            double v = h_[r] - L_[r];
+            if (std::isnan(v)) nan = true;
+            slack = std::min(slack, v);
+          }
+          out = x;
+          return {QP, 1.0, res.status, res.iterations, nan ? NaN : slack, "", seconds};
+        }
+        why = "nonlinear check: a fixture breached on the way to q + q̇·dt";
+      } else {
+        why = "linear check: " + first_failing(x);
+      }
+    }
+    double s = largest_scale(q, x);
+    Vec qdot = s > 0 ? Vec(x * s) : Vec::Zero(n_);
+    out = qdot;
+    return {FALLBACK, s, res.status, res.iterations, slack(qdot), why, seconds};
+  }
+
+  double slack(const Vec& x) {  // QPMode._slack
+    lhs(x, dtr_);
+    double s = Inf;
+    for (int r = 0; r < R_ + 2 * n_; ++r) {
+      double v = h_[r] - L_[r];
+      if (std::isnan(v)) return NaN;
+      s = std::min(s, v);
+    }
+    return s;
+  }
+
+  // QPMode._largest_scale (c0 = None)
+  double largest_scale(const Eigen::Ref<const Vec>& q, const Vec& x) {
+    lhs(x, dtr_);
+    double two_eps = 2 * c_.eps;
+    double rows_min = Inf, vel_min = Inf;
+    bool nan_r = false, nan_v = false;
+    for (int r = 0; r < R_ + 2 * n_; ++r) {
+      double a = L_[r];
+      double v = a > 0 ? (h_[r] - two_eps) / a : Inf;
+      if (std::isnan(v)) nan_r = true;
+      else rows_min = std::min(rows_min, v);
+    }
+    for (int i = 0; i < n_; ++i) {
+      double ax = std::fabs(x[i]);
+      double v = ax > 0 ? vmax_[i] / ax : Inf;
+      if (std::isnan(v)) nan_v = true;
+      else vel_min = std::min(vel_min, v);
+    }
+    double s = 1.0;  // Python's min(1.0, a, b): a NaN never replaces the current value
+    if (!nan_r && rows_min < s) s = rows_min;
+    if (!nan_v && vel_min < s) s = vel_min;
+    if (!(s > 0)) return 0.0;
+    s *= 1.0 - 1e-12;
+    for (int it = 0; it < HALVINGS; ++it) {
+      if (!clear(q, x * s, dtr_)) {
+        double lo = 0.0, hi = s;
+        for (int b = 0; b < BISECTIONS; ++b) {
+          double mid = 0.5 * (lo + hi);
+          if (clear(q, x * mid, dtr_)) lo = mid;
+          else hi = mid;
+        }
+        s = lo;
+        if (s <= 0.0) return 0.0;
+      }
+      if (accepts(x * s)) return s;
+      s *= 0.5;
+    }
+    return 0.0;
+  }
+
+  // QPMode._solve: the eq. 9 shortcut, else ProxSuite (ProxQP.solve)
+  Solve solve() {
+    int n = n_, R = R_;
+    Eigen::LLT<Mat> llt(H_);  // LAPACK dposv's Cholesky
+    if (llt.info() == Eigen::Success) {
+      Vec xf = -llt.solve(g_);
+      double vmx = -Inf;
+      bool nan = false;
+      for (int r = 0; r < R; ++r) {
+        double s = 0.0;
+        for (int i = 0; i < n; ++i) s = s + G_(r, i) * xf[i];
+        double v = s - u_[r];
+        if (std::isnan(v)) nan = true;
+        vmx = std::max(vmx, v);
+      }
+      for (int i = 0; i < n; ++i) {
+        double a = xf[i] - ub_[i], b = -xf[i] + lb_[i];
+        if (std::isnan(a) || std::isnan(b)) nan = true;
+        vmx = std::max(vmx, std::max(a, b));
+      }
+      if (!nan && vmx <= 0.0) return {xf, true, UNCONSTRAINED, 0};
+    }
+    return prox();
+  }
+
+  // ProxQP.solve: ProxSuite (prox.cpp), then the polish
+  Solve prox() {
+    Mat Gc = G_;  // column-major, as ProxSuite's dense model stores C
+    ProxSolver::Result r = solver_->solve(H_, g_, Gc, l_, u_, lb_, ub_);
+    Vec x = r.x;
+    if (r.ok && polish_) x = polish(x, r.z);
+    return {x, r.ok, r.status, r.iterations};
+  }
+
+  // qpsafe.laws.qp.polish: the KKT system of the active set read off ProxSuite's answer
+  Vec polish(const Vec& x, const Vec& z, double tol = 1e-4) const {
+    int n = n_, m = R_;
+    Vec Cx = m ? Vec(G_ * x) : Vec(0);
+    std::vector<int> act, up, lo;
+    for (int r = 0; r < m; ++r)
+      if (z[r] > 1e-9 && u_[r] - Cx[r] < tol) act.push_back(r);
+    for (int i = 0; i < n; ++i) {
+      double zb = z[m + i];
+      if (zb > 1e-9 && ub_[i] - x[i] < tol) up.push_back(i);
+      if (zb < -1e-9 && x[i] - lb_[i] < tol) lo.push_back(i);
+    }
+    int k = int(act.size() + up.size() + lo.size());
+    Vec xp;
+    if (k == 0) {
+      Eigen::FullPivLU<Mat> chk(H_);
+      if (!chk.isInvertible()) return x;
+      xp = H_.partialPivLu().solve(-g_);
+    } else if (k > n) {
+      return x;
+    } else {
+      Mat A = Mat::Zero(k, n);
+      Vec b = Vec::Zero(k);
+      int row = 0;
+      for (int r : act) { A.row(row) = G_.row(r); b[row++] = u_[r]; }
+      for (int i : up) { A(row, i) = 1.0; b[row++] = ub_[i]; }
+      for (int i : lo) { A(row, i) = -1.0; b[row++] = -lb_[i]; }
+      Mat K = Mat::Zero(n + k, n + k);
+      K.topLeftCorner(n, n) = H_;
+      K.topRightCorner(n, k) = A.transpose();
+      K.bottomLeftCorner(k, n) = A;
+      Vec rhs(n + k);
+      rhs << -g_, b;
+      Eigen::PartialPivLU<Mat> lu(K);
+      // numpy.linalg.solve raises on an exactly singular system: then the solver's answer stays
+      for (int i = 0; i < n + k; ++i)
+        if (lu.matrixLU()(i, i) == 0.0) return x;
+      Vec sol = lu.solve(rhs);
+      xp = sol.head(n);
+      for (int i = 0; i < k; ++i)
+        if (!(sol[n + i] >= -1e-10)) return x;
+    }
+    for (int i = 0; i < n; ++i)
+      if (!(xp[i] <= ub_[i] + 1e-13) || !(xp[i] >= lb_[i] - 1e-13)) return x;
+    if (m) {
+      Vec Cxp = G_ * xp;
+      for (int r = 0; r < m; ++r)
+        if (!(Cxp[r] <= u_[r] + 1e-13)) return x;
+    }
+    return xp;
+  }
+
+  int n_;
+  Constants c_;
+  Kinematics kin_;
+  std::vector<Barrier> bars_;
+  int R_sum_ = 0, P_sum_ = 0, R_ = 0, end_ = 0;
+  Vec qmin_, qmax_, M_, radius_, reach_w_, vmax_, vbox_, vlim_;
+  double gamma_ = 0, damping_ = 0, mj_ = 0, eps_abs_ = 1e-9, orientation_weight_ = 0;
+  int max_iter_ = 50;
+  bool polish_ = true, m_ok_ = false, ready_ = false;
+  // per-tick buffers (preallocated in finish)
+  Eigen::MatrixX3d P_, Pm_;
+  std::vector<Mat> J_;
+  RMat G_;
+  Vec D_, h_, hm_, L_;
+  Mat H_;
+  Vec g_, u_, ub_, lb_, l_;
+  double dtr_ = 0, low_now_ = Inf;
+  bool dtr_ok_ = false, safe_ = false, static_ok_ = false, deep_ = false;
+  std::vector<std::vector<double>> samples_;
+  std::unique_ptr<ProxSolver> solver_;
+};
+
+static bool row_holds_py(std::vector<double> g, std::vector<double> qdot, double dt, double d, double m, double gamma,
+                         double eps) {
+  if (g.size() != qdot.size()) throw std::invalid_argument("row_holds: g and qdot differ in length");
+  return row_holds(g.data(), qdot.data(), int(g.size()), dt, d, m, gamma, eps);
+}
+
+NB_MODULE(_native, m) {
+  m.doc() = "qpsafe's compiled QP tick (docs/native.md): qpsafe.native wraps it";
+  m.def("row_holds", &row_holds_py, "qpsafe.monitor.row_holds in C++ (the same operations, in order)");
+  m.attr("DELEGATE") = int(DELEGATE);
+  m.attr("QP") = int(QP);
+  m.attr("FALLBACK") = int(FALLBACK);
+  nb::class_<Constants>(m, "Constants")
+      .def(nb::init<>())
+      .def_rw("eps", &Constants::eps)
+      .def_rw("max_terms", &Constants::max_terms)
+      .def_rw("g_abs_max", &Constants::g_abs_max)
+      .def_rw("qdot_abs_max", &Constants::qdot_abs_max)
+      .def_rw("dt_min", &Constants::dt_min)
+      .def_rw("dt_max", &Constants::dt_max)
+      .def_rw("d_abs_max", &Constants::d_abs_max)
+      .def_rw("m_min", &Constants::m_min)
+      .def_rw("m_max", &Constants::m_max)
+      .def_rw("gamma_min", &Constants::gamma_min)
+      .def_rw("gamma_max", &Constants::gamma_max);
+  nb::class_<Tick>(m, "Tick")
+      .def(nb::init<int, Constants>())
+      .def("add_joint", &Tick::add_joint)
+      .def("add_frame", &Tick::add_frame)
+      .def("add_workspace", &Tick::add_workspace)
+      .def("add_keepout", &Tick::add_keepout)
+      .def("add_capsules", &Tick::add_capsules)
+      .def("finish", &Tick::finish)
+      .def_prop_ro("rows", &Tick::rows)
+      .def_prop_ro("pairs", &Tick::pairs)
+      .def("tick", &Tick::tick)
+      .def("rows_at", &Tick::rows_at)
+      .def("holds", &Tick::holds)
+      .def("accepts", &Tick::accepts_py)
+      .def("first_failing", &Tick::first_failing_py)
+      .def("clearances_at", &Tick::clearances_at)
+      .def("clear", &Tick::clear_py)
+      .def("largest_scale", &Tick::largest_scale_py);
+}

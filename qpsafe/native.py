@@ -1,0 +1,527 @@
+"""The compiled QP tick: ``qpsafe._native`` (native/tick.cpp) behind :class:`qpsafe.qpmode.QPMode`'s tick.
+
+:func:`available` says whether the extension was built and imports; :class:`NativeQP` builds the
+C++ tick from a ready :class:`~qpsafe.qpmode.QPMode` (its arm model, barriers and parameters, the
+same arrays) and answers :meth:`NativeQP.tick` with the same :class:`~qpsafe.qpmode.QPOutcome`.
+The Python tick stays the reference: the native one ports a safe state's tick (kinematics, rows,
+eq. 9 shortcut, ProxSuite with polish, the monitor's rows in row_holds' order, the path check and
+the fallback; 3-D, 6-DoF and joint-space intents) and hands every other tick — an unsafe state
+(recovery), a dt above the monitor's range, a QPMode changed after start-up — back to the Python
+tick, counted in ``delegated`` (docs/native.md).
+
+:func:`engine_for` is the controller's choice: ``[qp] engine`` (``auto``: native when it imports and
+supports the set-up) unless the environment variable ``QPSAFE_NATIVE=0`` forces the Python tick.
+
+``python -m qpsafe.native --diff N`` runs the differential test over N ticks and prints its counts;
+``python -m qpsafe.native --time N`` prints the native and Python ticks' median and p99 on one
+trajectory (docs/native.md). :func:`bench_tick` gives ``qpsafe bench`` a callable.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from .qpmode import QPMode, QPOutcome
+
+try:                                   # the extension is optional (docs/native.md)
+    from . import _native              # type: ignore[attr-defined]
+except ImportError as exc:             # not built, or built for another interpreter
+    _native = None
+    _IMPORT_ERROR: str | None = f"{type(exc).__name__}: {exc}"
+else:
+    _IMPORT_ERROR = None
+
+ENGINES = ("auto", "python", "native")
+# QPMode attributes the C++ tick copies at start-up, and its methods (replaced on an instance: delegate)
+_WATCHED = ("arm", "p", "damping", "vmax", "vbox", "_vlim", "M", "_radius", "reach_w", "barriers", "rows",
+            "frames", "end_index", "solver", "_m_ok", "R", "n")
+_METHODS = frozenset(k for k, v in vars(QPMode).items() if callable(v))
+_PATHS = {0: "qp", 1: "fallback"}
+_JOINTS = {"RX", "RY", "RZ", "PX", "PY", "PZ", "RevoluteUnaligned", "PrismaticUnaligned"}
+
+
+def available() -> bool:
+    """Whether ``qpsafe._native`` was built and imports."""
+    return _native is not None
+
+
+def why_unavailable() -> str | None:
+    """None when :func:`available`, else why not (the import error)."""
+    return None if _native is not None else (_IMPORT_ERROR or "not built")
+
+
+def unsupported(qp: QPMode) -> str | None:
+    """None when the native tick can run this QPMode's set-up, else the reason."""
+    from .barriers import CapsuleKeepOut, JointLimits, KeepOutBox, WorkspaceBox
+    from .laws.qp import ProxQP
+
+    if not available():
+        return f"qpsafe._native is not available ({why_unavailable()})"
+    if not isinstance(qp.solver, ProxQP):
+        return f"[qp] solver = {qp.p.solver!r}: the native tick runs ProxSuite only"
+    for b in qp.barriers:
+        if not isinstance(b, (WorkspaceBox, KeepOutBox, CapsuleKeepOut, JointLimits)):
+            return f"barrier kind {type(b).__name__} has no native port"
+    m = qp.arm.model
+    for j in range(1, m.njoints):
+        kind = m.joints[j].shortname().replace("JointModel", "")
+        if kind not in _JOINTS:
+            return f"joint {j} of kind {kind} has no native port"
+    return None
+
+
+class NativeStep(NamedTuple):
+    """One tick of :meth:`NativeQP.step`: the outcome, the endpoint's Jacobian J(q) (3, n) for the
+    record's v_cmd, and whether the Python tick answered it (a delegated tick)."""
+
+    outcome: QPOutcome
+    jac_end: np.ndarray
+    delegated: bool
+
+
+class NativeQP:
+    """The C++ tick made from ``qp`` (a :class:`QPMode`, which it keeps for delegated ticks).
+
+    ``ticks`` and ``delegated`` count the ticks answered and those handed to the Python tick.
+    """
+
+    def __init__(self, qp: QPMode):
+        why = unsupported(qp)
+        if why is not None:
+            raise RuntimeError(why)
+        from .barriers import CapsuleKeepOut, KeepOutBox, WorkspaceBox
+        from .monitor import CONSTANTS
+
+        self.qp = qp
+        c = _native.Constants()
+        for k in ("eps", "max_terms", "g_abs_max", "qdot_abs_max", "dt_min", "dt_max", "d_abs_max", "m_min", "m_max",
+                  "gamma_min", "gamma_max"):
+            setattr(c, k, getattr(CONSTANTS, k))
+        n = qp.n
+        t = _native.Tick(n, c)
+        m = qp.arm.model
+        for j in range(1, m.njoints):
+            jm = m.joints[j]
+            kind = jm.shortname().replace("JointModel", "")
+            axis = np.zeros(3)
+            if kind.endswith("Unaligned"):
+                axis = np.ascontiguousarray(jm.extract().axis, float)
+            pl = m.jointPlacements[j]
+            got = t.add_joint(int(m.parents[j]), kind, axis, np.ascontiguousarray(pl.rotation),
+                              np.ascontiguousarray(pl.translation))
+            if got != j:
+                raise RuntimeError(f"qpsafe._native: joint {j} became {got}")
+        for f in qp.frames:                              # row i of P, J: QPMode.frames[i]
+            fr = m.frames[f]
+            t.add_frame(int(fr.parentJoint), np.ascontiguousarray(fr.placement.rotation),
+                        np.ascontiguousarray(fr.placement.translation))
+        ix = qp._index
+        for b in qp.rows.barriers:                      # the face barriers, in row order
+            if isinstance(b, WorkspaceBox):
+                t.add_workspace([ix[p.frame_id] for p in b.points], b.lo, b.hi, [float(r) for r in b.radius])
+            elif isinstance(b, KeepOutBox):
+                t.add_keepout([ix[p.frame_id] for p in b.points], np.ascontiguousarray(b.lo),
+                              np.ascontiguousarray(b.hi), [float(r) for r in b.radius])
+            elif isinstance(b, CapsuleKeepOut):
+                caps = b.capsules
+                t.add_capsules([ix[caps[i].frame_a] for i in b._ci], [ix[caps[i].frame_b] for i in b._ci],
+                               np.ascontiguousarray(b.lo), np.ascontiguousarray(b.hi), [float(r) for r in b.radius])
+        p = qp.p
+        a = np.ascontiguousarray
+        t.finish(a(qp.arm.q_min, float), a(qp.arm.q_max, float), a(qp.M, float), a(qp._radius, float),
+                 a(qp.reach_w, float), a(qp.vmax, float), a(qp.vbox, float), a(qp._vlim, float), float(p.gamma),
+                 float(qp.damping), float(p.joint_margin), bool(qp._m_ok), int(qp.end_index), float(p.eps_abs),
+                 int(p.max_iterations), bool(p.polish), float(p.orientation_weight))
+        if t.rows != qp.R or t.pairs != len(qp.pair_labels):
+            raise RuntimeError(f"qpsafe._native: {t.rows} rows / {t.pairs} pairs, QPMode has {qp.R} / "
+                               f"{len(qp.pair_labels)}")
+        self._t = t
+        # what the C++ tick was built from: a QPMode changed after (a solver or a method replaced, a
+        # parameter re-set: tests inject them) is no longer what it runs, so its ticks are delegated
+        self._watch = [(k, getattr(qp, k)) for k in _WATCHED]
+        self.n = n
+        self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
+        self.ticks = 0
+        self.delegated = 0
+
+    # -- the tick ---------------------------------------------------------------------------------
+    def step(self, q: np.ndarray, v_des: np.ndarray, dt: float, omega: np.ndarray | None = None,
+             J_w: np.ndarray | None = None, qdot_des: np.ndarray | None = None) -> NativeStep:
+        """QPMode.tick's answer at (q, v_des, dt) (kinematics included), with J(q) of the endpoint."""
+        self.ticks += 1
+        q = np.ascontiguousarray(q, dtype=float)
+        n = self.n
+        if self._intact():
+            qdot, p, J = np.empty(n), np.empty(3), np.empty((3, n))
+            joint = qdot_des is not None
+            qd = np.ascontiguousarray(qdot_des, dtype=float) if joint else self._zero
+            six = omega is not None and not joint
+            w = np.ascontiguousarray(omega, dtype=float) if six else self._zero3
+            Jw = np.ascontiguousarray(J_w, dtype=float) if six else self._zero3n
+            code, s, status, iters, slack, why, secs = self._t.tick(
+                q, np.ascontiguousarray(v_des, dtype=float), float(dt), qd, joint, w, Jw, six, qdot, p, J)
+            if code != _native.DELEGATE:
+                path = _PATHS[code]
+                if path == "fallback":
+                    import logging
+
+                    logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
+                return NativeStep(QPOutcome(qdot, path, why or None, s, status, iters, slack, p, secs), J, False)
+        # handed to the Python tick, the reference (docs/native.md)
+        self.delegated += 1
+        qp = self.qp
+        pos, jac = qp.arm.kinematics(q, qp.frames)
+        out = qp.tick(q, v_des, dt, pos, jac, omega, J_w, qdot_des)
+        return NativeStep(out, jac[qp.end_index], True)
+
+    def _intact(self) -> bool:
+        """Whether ``qp`` is still what the C++ tick was made from (no attribute re-set, no method or
+        row builder replaced on the instance)."""
+        qp = self.qp
+        d = vars(qp)
+        return (all(d.get(k) is v for k, v in self._watch) and not (_METHODS & d.keys())
+                and "build" not in vars(qp.rows))
+
+    def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray | None = None,
+             jac: np.ndarray | None = None, omega: np.ndarray | None = None, J_w: np.ndarray | None = None,
+             qdot_des: np.ndarray | None = None) -> QPOutcome:
+        """QPMode.tick's signature and outcome; ``pos`` and ``jac`` are not needed (the native tick
+        evaluates the kinematics itself) and are ignored."""
+        return self.step(q, v_des, dt, omega, J_w, qdot_des).outcome
+
+    # -- the pieces, for the differential tests ---------------------------------------------------
+    def rows_at(self, q: np.ndarray, dt: float) -> dict:
+        """The tick's rows at q: G, D, h, hm, P, J and the flags safe, static_ok, deep, dt_ok."""
+        qp = self.qp
+        R, n, F = qp.R, self.n, len(qp.frames)
+        G, D, h, hm = np.empty((R, n)), np.empty(R + 2 * n), np.empty(R + 2 * n), np.empty(R + 2 * n)
+        P, J = np.empty((F, 3)), np.empty((F, 3, n))
+        safe, static_ok, deep, dt_ok = self._t.rows_at(np.ascontiguousarray(q, float), float(dt), G, D, h, hm, P, J)
+        return dict(G=G, D=D, h=h, hm=hm, P=P, J=J, safe=safe, static_ok=static_ok, deep=deep, dt_ok=dt_ok)
+
+    def holds(self, x: np.ndarray) -> np.ndarray:
+        """RowCheck.holds on the rows of the last :meth:`rows_at`, per row (faces, joints up, down)."""
+        out = np.empty(self.qp.R + 2 * self.n, bool)
+        self._t.holds(np.ascontiguousarray(x, float), out)
+        return out
+
+    def accepts(self, x: np.ndarray) -> bool:
+        """QPMode._accepts on the rows of the last :meth:`rows_at`."""
+        return bool(self._t.accepts(np.ascontiguousarray(x, float)))
+
+    def first_failing(self, x: np.ndarray) -> str | None:
+        """qpsafe.monitor.first_failing_row on the rows of the last :meth:`rows_at`."""
+        return self._t.first_failing(np.ascontiguousarray(x, float)) or None
+
+    def clearances(self, q: np.ndarray) -> np.ndarray:
+        """QPMode.clearances(QPMode.positions(q)): every pair's true clearance."""
+        out = np.empty(len(self.qp.pair_labels))
+        self._t.clearances_at(np.ascontiguousarray(q, float), out)
+        return out
+
+    def largest_scale(self, q: np.ndarray, x: np.ndarray) -> float:
+        """QPMode._largest_scale(q, x, h, hm, dt, None) on the rows of the last :meth:`rows_at`."""
+        return float(self._t.largest_scale(np.ascontiguousarray(q, float), np.ascontiguousarray(x, float)))
+
+    def clear(self, q: np.ndarray, x: np.ndarray, dt: float) -> bool:
+        """QPMode._clear(q, x, dt, None) on the rows of the last :meth:`rows_at` (a safe state)."""
+        return bool(self._t.clear(np.ascontiguousarray(q, float), np.ascontiguousarray(x, float), float(dt)))
+
+
+def engine_for(engine: str, qp: QPMode) -> NativeQP | None:
+    """The controller's QP engine: a NativeQP, or None for the Python tick.
+
+    ``QPSAFE_NATIVE=0`` in the environment forces the Python tick whatever ``engine`` says.
+    ``auto``: native when the extension imports and supports the set-up; ``native``: the native
+    tick or a RuntimeError saying why not; ``python``: the Python tick.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"unknown QP engine {engine!r}; known: {', '.join(ENGINES)}")
+    if os.environ.get("QPSAFE_NATIVE", "") == "0" or engine == "python":
+        return None
+    why = unsupported(qp)
+    if why is not None:
+        if engine == "native":
+            raise RuntimeError(f"[qp] engine = \"native\": {why}")
+        return None
+    return NativeQP(qp)
+
+
+def bench_tick(qp: QPMode) -> Callable[[np.ndarray, np.ndarray, float], QPOutcome]:
+    """A callable (q, v_des, dt) → QPOutcome running the native tick for ``qp``'s set-up (qpsafe
+    bench): kinematics included, as the controller calls it."""
+    nat = NativeQP(qp)
+    return lambda q, v, dt: nat.step(q, v, dt).outcome
+
+
+# -- the differential test and the timing (python -m qpsafe.native; docs/native.md) -----------------
+CMD_TOL = 1e-12      # commands, fallback scales and slacks: equal to this (absolute); rows: bit for bit
+CMD_LOOSE = 1e-10    # ... and always to this: an ill-conditioned solve (κ(H) ~ 1e4 with λ = 5 mm) amplifies
+                     # the last-bit differences of Eigen's and LAPACK's factorisations (docs/native.md)
+
+
+class Inputs(NamedTuple):
+    """One tick's inputs: q (n,), v_des (3,), dt, and where they came from."""
+
+    q: np.ndarray
+    v: np.ndarray
+    dt: float
+    source: str
+
+
+def drive_inputs(cfg, ticks: int, seed: int) -> list[Inputs]:
+    """Closed-loop QP-mode drives (the Python tick) toward random targets about the workspace, many
+    beside or inside the fixtures, at 50-1000 Hz: the states QP mode meets, constrained ones included."""
+    from .controller import SafetyController
+
+    rng = np.random.default_rng(seed)
+    ctl = SafetyController(cfg, mode="qp")
+    ctl.native = None                           # the reference drives
+    arm = ctl.arm
+    lo, hi = np.asarray(cfg.workspace.lo, float), np.asarray(cfg.workspace.hi, float)
+    out: list[Inputs] = []
+    while len(out) < ticks:
+        q = np.array(cfg.start_q if cfg.start_q is not None else arm.home, float)
+        dt = float(rng.choice([1 / 50, 1 / 100, 1 / 250, 1 / 1000]))
+        speed = float(rng.choice([rng.uniform(0.05, 0.8), rng.uniform(0.8, 3.0)]))
+        for _ in range(int(rng.integers(2, 6))):
+            target = rng.uniform(lo - 0.15, hi + 0.15)
+            for _ in range(int(rng.integers(20, 120))):
+                p = arm.endpoint(q)
+                e = target - p
+                v = e * min(4.0, speed / max(float(np.linalg.norm(e)), 1e-9))
+                out.append(Inputs(q.copy(), v, dt, "drive"))
+                qd = ctl.step(q, v, dt)
+                q = q + qd * dt * float(rng.uniform(0.9, 1.0))
+                if len(out) >= ticks:
+                    return out
+    return out
+
+
+def random_inputs(cfg, arm, ticks: int, seed: int) -> list[Inputs]:
+    """Random states: q uniform in the joint ranges (a few just outside), random v_des and dt."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(ticks):
+        q = rng.uniform(arm.q_min - 0.01, arm.q_max + 0.01)
+        v = rng.normal(size=3) * rng.uniform(0.0, 0.6)
+        out.append(Inputs(q, v, float(rng.choice([1 / 50, 1 / 100, 1 / 1000, 0.3])), "random"))
+    return out
+
+
+def corpus_inputs(setup: str, ticks: int) -> list[Inputs]:
+    """The fuzz corpus's cases on this set-up (tests/corpus/*.json, run in QP mode by the Python
+    tick): each tick's measured q, v_des and dt."""
+    import dataclasses
+    import pathlib
+
+    from .fuzz.case import Case
+    from .fuzz.plant import make_plant
+
+    root = pathlib.Path(__file__).resolve().parent.parent / "tests" / "corpus"
+    out: list[Inputs] = []
+    for f in sorted(root.glob(f"*-{setup}-*.json")):
+        case = Case.load(f)
+        try:
+            plant = make_plant(case)
+        except Exception:  # noqa: BLE001 — a case this checkout cannot build is not an input
+            continue
+        plant.ctl.native = None
+        for i, seg in enumerate(case.segments):
+            for t in plant.run(dataclasses.replace(seg, mode="qp"), i):
+                out.append(Inputs(np.array(t.q_measured, float), np.array(t.v_des, float), float(t.dt), f.stem))
+                if len(out) >= ticks:
+                    return out
+    return out
+
+
+def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool = True) -> dict:
+    """The differential test on one shipped set-up: the native tick against the Python tick on
+    ``ticks`` inputs (a third random states, the rest closed-loop drives and the fuzz corpus).
+
+    Per tick: rows (G, D, h, hm), kinematics (P, J) and every pair's clearance bit for bit; the
+    monitor's verdicts (RowCheck per row, _accepts, first_failing_row) on the Python answer and on a
+    random command, identical; path and why identical; command, fallback scale and min_slack
+    within CMD_TOL. Returns the counts (mismatches listed in ``bad``, at most 20).
+    """
+    from .config import load_config
+    from .controller import SafetyController
+    from .monitor import first_failing_row
+
+    cfg = load_config(setup)
+    py = SafetyController(cfg, mode="qp")
+    py.native = None
+    qp = py.qp
+    nat = NativeQP(SafetyController(cfg, mode="qp").qp)
+    arm = py.arm
+    rng = np.random.default_rng(seed + 1)
+    n_rand = ticks // 3
+    src = random_inputs(cfg, arm, n_rand, seed)
+    if corpus:
+        src += corpus_inputs(setup, (ticks - n_rand) // 3)
+    src += drive_inputs(cfg, ticks - len(src), seed)
+    c = dict(setup=setup, ticks=0, delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0,
+             verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
+             max_command_diff=0.0, solver_disagreements=0, paths={}, bad=[], disagreements=[])
+
+    def bad(i, what):
+        if len(c["bad"]) < 20:
+            c["bad"].append(f"tick {i} ({src[i].source}): {what}")
+
+    for i, s in enumerate(src):
+        c["ticks"] += 1
+        pos, jac = arm.kinematics(s.q, qp.frames)
+        ref = qp.tick(s.q, s.v, s.dt, pos, jac)
+        st = nat.step(s.q, s.v, s.dt)
+        c["delegated"] += st.delegated
+        r = nat.rows_at(s.q, s.dt)
+        same_k = np.array_equal(r["P"], pos) and np.array_equal(r["J"], jac)
+        c["kinematics_equal"] += same_k
+        if r["dt_ok"]:
+            same_r = (np.array_equal(r["G"], qp.rows.G) and np.array_equal(r["D"], qp.D)
+                      and np.array_equal(r["h"], qp._h) and np.array_equal(r["hm"], qp._hm)
+                      and r["static_ok"] == qp._static_ok and r["deep"] == qp._deep
+                      and r["safe"] == bool(qp._hm.min() >= 0.0))
+            c["rows_equal"] += same_r
+            if not same_r:
+                bad(i, "rows differ")
+            cl = nat.clearances(s.q)
+            same_c = np.array_equal(cl, qp.clearances(qp.positions(s.q)))
+            c["clearances_equal"] += same_c
+            if not same_c:
+                bad(i, "clearances differ")
+            for x in (ref.qdot, rng.normal(size=qp.n) * rng.choice([1e-3, 0.1, 1.0, 3.0])):
+                c["verdicts"] += 1
+                ok = (np.array_equal(nat.holds(x), qp.check.holds(qp.rows.G, x, qp._dtr, qp._hm))
+                      and nat.accepts(x) == qp._accepts(x, qp._dtr, qp._hm)
+                      and nat.first_failing(x) == first_failing_row(qp._trows(), x.tolist()))
+                c["verdicts_equal"] += ok
+                if not ok:
+                    bad(i, "monitor verdicts differ")
+            if r["safe"] and r["static_ok"]:
+                # the fallback (path check and largest safe scale) on a command the QP would not give:
+                # the user's direction at up to twice the velocity limit
+                x = rng.normal(size=qp.n) * qp.vmax * rng.uniform(0.2, 2.0)
+                c["fallbacks"] += 1
+                same = (nat.clear(s.q, x, qp._dtr) == qp._clear(s.q, x, qp._dtr, None)
+                        and nat.largest_scale(s.q, x) == qp._largest_scale(s.q, x, qp._h, qp._hm, qp._dtr, None))
+                c["fallbacks_equal"] += same
+                if not same:
+                    bad(i, "path check or fallback scale differs")
+        else:
+            c["rows_equal"] += 1           # no rows (dt above the monitor's range): both stop
+            c["clearances_equal"] += 1
+        if not same_k:
+            bad(i, "kinematics differ")
+        o = st.outcome
+        c["paths"][ref.path] = c["paths"].get(ref.path, 0) + 1
+        if _solved(o.status) != _solved(ref.status):
+            # the two ProxSuite objects (warm-started from different histories: the native one never
+            # sees a delegated tick) disagree: one ran out of iterations. Counted apart, not compared.
+            c["solver_disagreements"] += 1
+            if len(c["disagreements"]) < 20:
+                c["disagreements"].append(f"tick {i} ({s.source}): Python {ref.status} → {ref.path}, "
+                                          f"native {o.status} → {o.path}")
+            continue
+        c["compared"] += 1
+        c["paths_equal"] += o.path == ref.path
+        c["why_equal"] += o.why == ref.why
+        dq = float(np.max(np.abs(o.qdot - ref.qdot))) if o.qdot.shape == ref.qdot.shape else np.inf
+        ds = max(abs(o.scale - ref.scale), 0.0 if np.isnan(o.min_slack) and np.isnan(ref.min_slack)
+                 else abs(o.min_slack - ref.min_slack))
+        within = bool(dq <= CMD_TOL and ds <= CMD_TOL)
+        loose = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
+        c["commands_within"] += within
+        c["commands_within_loose"] += loose
+        c["max_command_diff"] = max(c["max_command_diff"], dq)
+        if o.path != ref.path or o.why != ref.why or not loose:
+            bad(i, f"{ref.path}/{o.path} why {ref.why!r}/{o.why!r} |dq| {dq:.3g} s {ref.scale}/{o.scale}")
+    return c
+
+
+def _solved(status: str) -> bool:
+    """Whether a tick's solver status is a solved QP (ProxSuite's, or the eq. 9 shortcut's)."""
+    from .qpmode import UNCONSTRAINED
+
+    return status in ("PROXQP_SOLVED", UNCONSTRAINED)
+
+
+def timing(setup: str = "seated", ticks: int = 2000, seed: int = 0) -> dict:
+    """Median and p99 (µs) of the native and the Python tick (kinematics included, as the controller
+    calls them) on one closed-loop trajectory's inputs, interleaved tick by tick."""
+    import time
+
+    from .config import load_config
+    from .controller import SafetyController
+
+    cfg = load_config(setup)
+    py = SafetyController(cfg, mode="qp")
+    qp = py.qp
+    nat = NativeQP(SafetyController(cfg, mode="qp").qp)
+    src = drive_inputs(cfg, ticks, seed)
+    tn, tp = [], []
+    clock = time.perf_counter
+    for s in src:
+        t0 = clock()
+        nat.step(s.q, s.v, s.dt)
+        t1 = clock()
+        pos, jac = py.arm.kinematics(s.q, qp.frames)
+        qp.tick(s.q, s.v, s.dt, pos, jac)
+        t2 = clock()
+        tn.append(t1 - t0)
+        tp.append(t2 - t1)
+    f = lambda a, p: float(np.percentile(np.asarray(a) * 1e6, p))  # noqa: E731
+    return dict(setup=setup, ticks=len(src), native_median_us=f(tn, 50), native_p99_us=f(tn, 99),
+                python_median_us=f(tp, 50), python_p99_us=f(tp, 99), delegated=nat.delegated)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m qpsafe.native", description="qpsafe's native QP tick: "
+                                 "the differential test against the Python tick, and the timing (docs/native.md)")
+    ap.add_argument("--diff", type=int, metavar="TICKS", help="differential test over TICKS ticks per set-up")
+    ap.add_argument("--time", type=int, metavar="TICKS", help="median/p99 of both ticks over TICKS ticks")
+    ap.add_argument("--setup", action="append", help="set-up(s) (default: seated and lying)")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    if not available():
+        print(f"qpsafe.native: the extension is not available: {why_unavailable()}", file=sys.stderr)
+        return 2
+    if a.diff is None and a.time is None:
+        ap.error("give --diff TICKS and/or --time TICKS")
+    setups = a.setup or ["seated", "lying"]
+    status = 0
+    for s in setups:
+        if a.diff:
+            c = diff(s, a.diff, a.seed)
+            t = c["ticks"]
+            print(f"{s}: {t} ticks ({c['delegated']} delegated to the Python tick); paths {c['paths']}")
+            print(f"  rows bit for bit {c['rows_equal']}/{t}, kinematics {c['kinematics_equal']}/{t}, "
+                  f"clearances {c['clearances_equal']}/{t}, monitor verdicts {c['verdicts_equal']}/{c['verdicts']}, "
+                  f"path check + fallback scale bit for bit {c['fallbacks_equal']}/{c['fallbacks']}")
+            k = c["compared"]
+            print(f"  outcomes compared {k} (solver disagreements, not compared: {c['solver_disagreements']}): "
+                  f"paths {c['paths_equal']}/{k}, why {c['why_equal']}/{k}, commands within {CMD_TOL:g} "
+                  f"{c['commands_within']}/{k}, within {CMD_LOOSE:g} {c['commands_within_loose']}/{k} "
+                  f"(max |Δq̇| {c['max_command_diff']:.3g} rad/s)")
+            for b in c["disagreements"]:
+                print("  solver disagreement:", b)
+            for b in c["bad"]:
+                print("  mismatch:", b)
+            if c["bad"]:
+                status = 1
+        if a.time:
+            r = timing(s, a.time, a.seed)
+            print(f"{s}: {r['ticks']} ticks, native tick median {r['native_median_us']:.1f} µs p99 "
+                  f"{r['native_p99_us']:.1f} µs; Python tick median {r['python_median_us']:.1f} µs p99 "
+                  f"{r['python_p99_us']:.1f} µs ({r['delegated']} delegated)")
+    return status
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

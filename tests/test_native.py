@@ -1,0 +1,230 @@
+"""The compiled QP tick (qpsafe._native, docs/native.md) against the Python tick, its reference.
+
+Rows, kinematics and clearances bit for bit, the monitor's verdicts identical, paths and whys
+identical and commands within 1e-12 on random, fuzz-corpus and closed-loop states of both shipped
+set-ups; the C++ row check is row_holds (the proven order, the same constants); the engine choice
+([qp] engine, QPSAFE_NATIVE=0) and the optional build (QPSAFE_NATIVE_BUILD=0).
+
+The extension must be built here (make test builds it): these tests fail when it is missing,
+unless QPSAFE_NATIVE=0 says this run is the Python-only one (CI's second pass).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qpsafe import native
+from qpsafe.config import load_config, parse_config
+from qpsafe.controller import SafetyController
+from qpsafe.errors import ConfigError
+from qpsafe.monitor import CONSTANTS as C
+from qpsafe.monitor import row_holds
+
+ROOT = Path(__file__).resolve().parent.parent
+PYTHON_ONLY = os.environ.get("QPSAFE_NATIVE", "") == "0"
+needs_native = pytest.mark.skipif(PYTHON_ONLY, reason="QPSAFE_NATIVE=0: the Python-only pass")
+
+
+@needs_native
+def test_the_extension_is_built():
+    assert native.available(), native.why_unavailable()
+
+
+@needs_native
+@pytest.mark.parametrize("setup", ["seated", "lying"])
+def test_native_tick_matches_the_python_tick(setup):
+    c = native.diff(setup, ticks=900, seed=3)
+    t = c["ticks"]
+    assert t == 900
+    assert c["bad"] == []
+    assert c["rows_equal"] == c["kinematics_equal"] == c["clearances_equal"] == t
+    assert c["verdicts_equal"] == c["verdicts"] > t
+    k = c["compared"]
+    assert c["paths_equal"] == c["why_equal"] == c["commands_within_loose"] == k >= t - 5
+    assert c["commands_within"] >= 0.95 * k and c["max_command_diff"] <= native.CMD_LOOSE
+    assert c["solver_disagreements"] == t - k
+    # the comparison covers what matters: both paths of a safe state natively, constrained ticks
+    assert c["fallbacks_equal"] == c["fallbacks"] > t // 3          # the fallback, on injected commands
+    assert c["paths"].get("qp", 0) > t // 3
+    assert c["delegated"] < t
+
+
+@needs_native
+def test_controller_runs_the_native_tick_by_default_and_records_the_same():
+    cfg = load_config("seated")
+    nat, py = SafetyController(cfg, mode="qp"), SafetyController(cfg, mode="qp")
+    assert isinstance(nat.native, native.NativeQP)
+    py.native = None
+    q = np.array(nat.arm.home if cfg.start_q is None else cfg.start_q, float)
+    target = np.array([0.05, -0.05, -0.30])          # toward the torso and head: constrained ticks
+    paths = set()
+    for _ in range(150):
+        p = nat.arm.endpoint(q)
+        v = np.clip(2.0 * (target - p), -0.4, 0.4)
+        a, b = nat.step(q, v, 0.02), py.step(q, v, 0.02)
+        ra, rb = nat.last, py.last
+        assert ra.path == rb.path and ra.why == rb.why
+        assert np.max(np.abs(a - b)) <= 1e-12
+        assert np.max(np.abs(ra.v_cmd - rb.v_cmd)) <= 1e-12
+        assert np.array_equal(ra.p, rb.p) and np.array_equal(ra.distance, rb.distance)
+        paths.add(ra.path)
+        q = q + 0.02 * b
+    assert nat.native.ticks == 150
+    assert "qp" in paths
+
+
+@needs_native
+def test_an_unsafe_state_is_handed_to_the_python_tick():
+    """Recovery is not ported: the Python tick answers it, counted, with the reference's outcome."""
+    cfg = load_config("seated")
+    ctl = SafetyController(cfg, mode="qp")
+    q = np.array(ctl.arm.home, float)
+    q[-1] = ctl.arm.q_max[-1] - 1e-4              # inside the joint margin: a row rejects q̇ = 0
+    st = ctl.native.step(q, np.zeros(3), 0.02)
+    assert st.delegated and ctl.native.delegated == 1
+    ref = SafetyController(cfg, mode="qp").qp
+    pos, jac = ref.arm.kinematics(q, ref.frames)
+    out = ref.tick(q, np.zeros(3), 0.02, pos, jac)
+    assert st.outcome.path == out.path and st.outcome.why == out.why
+    assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
+    assert np.array_equal(st.jac_end, jac[ref.end_index])
+
+
+@needs_native
+def test_a_joint_space_intent_runs_natively():
+    cfg = load_config("lying")
+    nat, py = SafetyController(cfg, mode="qp"), SafetyController(cfg, mode="qp")
+    py.native = None
+    q = np.array(nat.arm.home if cfg.start_q is None else cfg.start_q, float)
+    qd = np.linspace(-0.5, 0.5, nat.arm.nq)
+    for _ in range(40):
+        a, b = nat.step_joint(q, qd, 0.02), py.step_joint(q, qd, 0.02)
+        assert nat.last.path == py.last.path and np.max(np.abs(a - b)) <= 1e-12
+        q = q + 0.02 * b
+    assert nat.native.ticks == 40 and nat.native.delegated < 40
+
+
+# -- the row check is row_holds --------------------------------------------------------------------
+
+@needs_native
+def test_native_row_holds_is_row_holds_bit_for_bit():
+    rnd = random.Random(11)
+    from qpsafe import _native  # type: ignore[attr-defined]
+
+    cases = 0
+    for k in range(20000):
+        n = rnd.randint(1, C.max_terms)
+        g = [rnd.uniform(-C.g_abs_max, C.g_abs_max) for _ in range(n)]
+        q = [rnd.uniform(-C.qdot_abs_max, C.qdot_abs_max) for _ in range(n)]
+        dt = rnd.choice([C.dt_min, C.dt_max, rnd.uniform(C.dt_min, C.dt_max)])
+        gamma, m = rnd.uniform(C.gamma_min, C.gamma_max), rnd.uniform(C.m_min, C.m_max)
+        s = 0.0
+        for a, b in zip(g, q):
+            s = s + a * b
+        d = m + s * dt / gamma + rnd.choice([-1, 0, 1]) * rnd.uniform(0, 4) * C.eps
+        for _ in range(rnd.randint(0, 3)):
+            d = math.nextafter(d, rnd.choice([-math.inf, math.inf]))
+        d = max(-C.d_abs_max, min(C.d_abs_max, d))
+        want = row_holds(g, q, dt, d, m, gamma)
+        assert _native.row_holds(g, q, dt, d, m, gamma, C.eps) is want
+        cases += want
+    assert 2000 < cases < 18000           # both verdicts near the boundary
+
+
+def test_native_row_check_keeps_the_proven_order_and_build_flags():
+    """The C++ row_holds is the proven body (s from 0.0, s = s + g_i q̇_i, lhs = s·dt, rhs = γ(d − m),
+    lhs ≤ rhs − eps), its per-row twin Tick::lhs the same operations, eps read from the constants
+    (no literal in C++), and the build keeps every operation rounded: -ffp-contract=off, no fast-math."""
+    src = (ROOT / "native" / "tick.cpp").read_text()
+    body = re.search(r"static bool row_holds\(.*?\) \{(.*?)\n\}", src, re.S).group(1)
+    lines = [ln.strip() for ln in body.strip().splitlines()]
+    assert lines == ["double s = 0.0;", "for (int i = 0; i < n; ++i) s = s + g[i] * qdot[i];",
+                     "double lhs = s * dt;", "double rhs = gamma * (d - m);", "return lhs <= rhs - eps;"]
+    twin = re.search(r"void lhs\(.*?\) \{(.*?)\n  \}", src, re.S).group(1)
+    assert "s = s + G_(r, i) * x[i];" in twin and "L_[r] = s * dt;" in twin and "double s = 0.0;" in twin
+    assert "(x[i] + 0.0) * dt" in twin and "(0.0 - x[i]) * dt" in twin
+    assert "hm_[r] = h_[r] - c_.eps;" in src and "h_[r] = (D_[r] - M_[r]) * gamma_;" in src
+    assert not re.search(r"\b(1e-12|2\.0?\*\*-40|9\.094947017729282e-13)\b.*eps", src)
+    cm = (ROOT / "native" / "CMakeLists.txt").read_text()
+    assert "-ffp-contract=off" in cm and "-fno-fast-math" in cm
+    flags = re.search(r"target_compile_options\(_native PRIVATE (.*?)\)", cm).group(1).split()
+    assert flags == ["-O3", "-ffp-contract=off", "-fno-fast-math"] and "-Ofast" not in cm and "-ffast-math" not in cm
+
+
+# -- the engine choice -------------------------------------------------------------------------------
+
+def test_qpsafe_native_0_forces_the_python_tick(monkeypatch):
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    ctl = SafetyController(load_config("seated"), mode="qp")
+    assert ctl.native is None
+    ctl.step(np.array(ctl.arm.home, float), np.array([0.1, 0.0, 0.0]), 0.02)
+    assert ctl.last.path in ("qp", "fallback", "recovery", "stop")
+
+
+def _with_qp_line(line: str):
+    p = ROOT / "configs" / "seated.toml"
+    text = re.sub(r"^solver = .*$", "", p.read_text(), count=1, flags=re.M)     # the line may set it
+    return parse_config(text.replace("[qp]", "[qp]\n" + line, 1), p)
+
+
+def test_engine_key_is_read_and_checked():
+    assert load_config("seated").qp_engine == "auto"
+    assert _with_qp_line('engine = "python"').qp_engine == "python"
+    cfg = _with_qp_line('engine = "python"')
+    assert SafetyController(cfg, mode="qp").native is None
+    with pytest.raises(ConfigError, match="engine"):
+        _with_qp_line('engine = "fast"')
+
+
+def test_engine_native_refuses_what_it_cannot_run():
+    cfg = _with_qp_line('engine = "native"\nsolver = "daqp"')
+    with pytest.raises(ConfigError, match="qp.engine"):
+        SafetyController(cfg, mode="qp")
+    auto = _with_qp_line('solver = "daqp"')           # auto: the Python tick, no error
+    assert SafetyController(auto, mode="qp").native is None
+
+
+@needs_native
+def test_engine_native_is_the_native_tick():
+    ctl = SafetyController(_with_qp_line('engine = "native"'), mode="qp")
+    assert isinstance(ctl.native, native.NativeQP)
+
+
+def test_the_build_without_the_extension_configures_python_only(tmp_path):
+    """QPSAFE_NATIVE_BUILD=0: the top-level CMake project installs the package data and no module."""
+    env = dict(os.environ, QPSAFE_NATIVE_BUILD="0")
+    r = subprocess.run(["cmake", "-S", str(ROOT), "-B", str(tmp_path / "b")], env=env, capture_output=True,
+                       text=True, check=True)
+    assert "QPSAFE_NATIVE_BUILD=0: the native tick is not built" in r.stdout
+    subprocess.run(["cmake", "--install", str(tmp_path / "b"), "--prefix", str(tmp_path / "i")], check=True,
+                   capture_output=True)
+    got = sorted(p.relative_to(tmp_path / "i").as_posix() for p in (tmp_path / "i").rglob("*") if p.is_file())
+    assert "qpsafe/data/constants.toml" in got and "qpsafe/data/configs/seated.toml" in got
+    assert not [g for g in got if "_native" in g]
+
+
+@needs_native
+def test_a_changed_qpmode_is_run_by_the_python_tick():
+    """Tests inject solvers and faults into ctl.qp: the native tick, built from the original, then
+    hands the tick to the Python tick rather than ignore the change."""
+    from qpsafe.laws.qp import SolveResult
+
+    ctl = SafetyController(load_config("seated"), mode="qp")
+    q = np.array(ctl.arm.home, float)
+    ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 0
+    ctl.qp._solve = lambda *a: SolveResult(np.full(ctl.arm.nq, 2.0), True, "PROXQP_SOLVED", 1, 0.0)
+    ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 1 and ctl.last.path == "fallback"   # the injected answer, refused
+    del ctl.qp._solve
+    ctl.qp.damping = 0.01
+    ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 2
