@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from qpsafe.bench import (captured_problems, mink_scene, mink_tick, print_bench, run_bench, solver_study,
-                          trajectory, workspace_slabs)
+from qpsafe.bench import (captured_problems, mink_scene, mink_tick, native_tick, print_bench, python_qp, run_bench,
+                          solver_study, trajectory, workspace_slabs)
 from qpsafe.cli import main
 from qpsafe.controller import SafetyController
 
@@ -39,6 +39,18 @@ def test_bench_command_prints_every_table_and_every_peer(capsys):
     else:
         assert "native tick: not built" in out and "qp mode, native tick" not in out
     assert "not installed" not in out      # the bench extra is installed by make test and make bench
+
+
+def test_the_python_rows_run_the_python_tick_and_the_native_row_the_native_one(seated):
+    ctl = python_qp(seated)
+    assert ctl.native is None
+    tick, why = native_tick(seated, 0.02)
+    if native_built():
+        assert tick is not None and tick.controller.native is not None
+        q, v = seated.start_q, np.array([0.1, 0.0, 0.0])
+        np.testing.assert_allclose(tick(q, v), ctl.step(q, v, 0.02), atol=1e-12)   # the same answer
+    else:
+        assert tick is None and why.startswith("native tick: not")
 
 
 def test_a_peer_that_is_not_installed_is_reported(seated, monkeypatch, capsys):
