@@ -9,6 +9,26 @@ import numpy as np
 from qpsafe.fixtures import box_signed_distance
 
 SAMPLES = 2001
+COARSE = 40                   # every COARSE-th of the SAMPLES first (50 pieces); see _dense_min
+T = np.linspace(0.0, 1.0, SAMPLES)[:, None]
+
+
+def _dense_min(a, b, box) -> float:
+    """min over the SAMPLES points a + T (b − a) of the box's signed distance: exactly the minimum
+    of evaluating all of them (the same points, the same function, so the same float), found faster.
+    Every COARSE-th sample is evaluated first; the signed distance is 1-Lipschitz, so on a piece of
+    length h between two of them every point is ≥ (f_i + f_i+1 − h)/2; only the pieces where that
+    bound is not above the least sample so far (with 1e-9 m to spare for rounding) can hold a lower
+    sample, and only their samples are evaluated."""
+    u = b - a
+    coarse = box_signed_distance(a + T[::COARSE] * u, box.lo, box.hi)
+    best = float(coarse.min())
+    h = COARSE * float(np.linalg.norm(b - a)) / (SAMPLES - 1)
+    pieces = np.flatnonzero(0.5 * (coarse[:-1] + coarse[1:] - h) <= best + 1e-9)
+    if len(pieces):
+        idx = (pieces[:, None] * COARSE + np.arange(1, COARSE)).ravel()
+        best = min(best, float(box_signed_distance(a + T[idx] * u, box.lo, box.hi).min()))
+    return best
 
 
 def capsule_pairs(cfg, arm):
@@ -34,14 +54,17 @@ def capsule_clearances(cfg, arm, q):
     samples of the box's signed distance minus r (upper bound), less the sampling step (lower:
     the signed distance is 1-Lipschitz); workspace: both ends' balls inside (exact)."""
     out = []
-    T = np.linspace(0.0, 1.0, SAMPLES)[:, None]
+    at: dict[str, np.ndarray] = {}          # each end's position, once per q
     for name, (fa, fb), r, box in capsule_pairs(cfg, arm):
-        a, b = arm.position(q, fa), arm.position(q, fb)
+        for f in (fa, fb):
+            if f not in at:
+                at[f] = arm.position(q, f)
+        a, b = at[fa], at[fb]
         if box is None:
             ws = cfg.workspace
             c = float(min(np.min(ws.hi - a), np.min(a - ws.lo), np.min(ws.hi - b), np.min(b - ws.lo))) - r
             out.append((c, c))
             continue
-        up = float(box_signed_distance(a + T * (b - a), box.lo, box.hi).min()) - r
+        up = _dense_min(a, b, box) - r
         out.append((up - 0.5 * float(np.linalg.norm(b - a)) / (SAMPLES - 1), up))
     return np.array(out).reshape(-1, 2)
