@@ -363,6 +363,29 @@ def test_barrier_rows_reach_stacks_pairs(arm):
     assert point_reach(arm, []).shape == (0, arm.nq)
 
 
+def test_a_barrier_that_sets_nothing_is_empty():
+    """The base class's defaults are an empty barrier: no rows, no margins, no pairs, no frames, not
+    box constraints; stacked with another it adds nothing."""
+    from qpsafe.barriers import Barrier
+
+    class Nothing(Barrier):
+        def rows(self, kin, out):
+            pass
+
+        def clearance(self, kin):
+            return np.zeros(0)
+
+        def reach(self, arm):
+            return np.zeros((0, N))
+
+    e = Nothing()
+    assert e.count == 0 and e.margins.shape == (0,) and e.pairs == () and e.frame_ids == () and not e.box
+    jl = JointLimits(-np.ones(N), np.ones(N), 0.05)
+    stack = BarrierRows([e, jl, e], N)
+    assert stack.count == 2 * N and np.array_equal(stack.m, jl.margins) and stack.labels == list(jl.labels)
+    assert [(s.start, s.stop) for s in stack.slices] == [(0, 0), (0, 2 * N), (2 * N, 2 * N)]
+
+
 def test_frame_list_and_evaluate(arm):
     """frame_list: `first` first in order, then every barrier's frames as met, each once; evaluate:
     one kinematics pass whose index maps each frame id to its row."""
