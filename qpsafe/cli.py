@@ -165,8 +165,11 @@ def _run(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
 
     title = f"{Path(args.config).name} · {ctl.mode} mode · {Path(args.commands).name} · {rate:g} Hz"
-    plot_path(out / "path.png", cfg, trace.p, trace.speed, title)
-    status = print_run_summary(cfg, trace, title)
+    from .report import summarize_body
+
+    body, pose = summarize_body(cfg, ctl.arm, trace)       # the whole arm's closest approach (issue 10)
+    plot_path(out / "path.png", cfg, trace.p, trace.speed, title, body=pose)
+    status = print_run_summary(cfg, trace, title, mode=ctl.mode, body=body)
     print(f"wrote {log_path} and {out / 'path.png'}")
     if caught:
         name = signal.Signals(caught[0]).name
@@ -175,12 +178,19 @@ def _run(args: argparse.Namespace) -> int:
     return status
 
 
-def print_run_summary(cfg, trace, title: str) -> int:
-    """The run's summary (per fixture, zero commands by cause, liveness); its exit status 0 or 1."""
-    from .report import liveness, print_summary, summarize
+def print_run_summary(cfg, trace, title: str, mode: str | None = None, body=None) -> int:
+    """The run's summary (per fixture, the body's closest approach per capsule and fixture, zero
+    commands by cause, liveness); its exit status 0 or 1 (a capsule's breach counts in QP mode,
+    which guards the whole arm; paper mode's law guards the hand point only)."""
+    from .report import liveness, print_body_summary, print_summary, summarize, summarize_body
 
     rows = summarize(cfg, trace)
     print_summary(rows, title)
+    if body is None:
+        from .arm import load_arm
+
+        body = summarize_body(cfg, load_arm(cfg.arm_file), trace)[0]
+    print_body_summary(body, mode)
     live = liveness(trace)
     print(f"{len(trace.t)} ticks, {trace.t[-1] if len(trace.t) else 0.0:.2f} s; faults: {len(trace.faults)}; "
           f"zero command on {live.stopped} ticks; "
@@ -200,6 +210,8 @@ def print_run_summary(cfg, trace, title: str) -> int:
               f"(more than 1 %)")
         status = 1
     breached = [r.name for r in rows if r.breach_ticks]
+    if mode == "qp":
+        breached += [f"{b.capsule} in {b.fixture}" for b in body if b.breach_ticks]
     if breached:
         print(f"BREACH of: {', '.join(breached)}")
         status = 1
@@ -219,7 +231,7 @@ def _report(args: argparse.Namespace) -> int:
     trace = trace_from_log(log, cfg)
     title = (f"{setup.name} · {log.header.get('mode', '?')} mode · {Path(log.header.get('commands', '?')).name} · "
              f"{float(log.header.get('rate_hz', 'nan')):g} Hz (from {args.log})")
-    status = print_run_summary(cfg, trace, title)
+    status = print_run_summary(cfg, trace, title, mode=log.header.get("mode"))
     if log.cut:
         print("the log ends inside a line (a kill): that partial line was dropped")
     if changed:

@@ -77,6 +77,112 @@ def print_summary(rows: list[FixtureSummary], title: str) -> None:
     Console(width=140).print(table)
 
 
+# -- the body: every capsule's closest approach (issue 10) ------------------------------------------
+class BodyClearances:
+    """The true clearance of every capsule of the arm to every fixture at a pose, per capsule and
+    fixture: each capsule against each keep-out (the exact segment-to-box distance less its radius,
+    ``qpsafe.barriers.CapsuleKeepOut``), the ``workspace = true`` capsule (the hand) against the
+    workspace (the lesser of its two end balls', ``WorkspaceBox``), with the set-up's radii, less
+    its exempted pairs. The same in both modes: paper mode's law guards the hand point only, and
+    this shows what it leaves unguarded. Its own Pinocchio data (the controller's is untouched)."""
+
+    def __init__(self, cfg: Config, arm):
+        import pinocchio as pin
+
+        from .barriers import WorkspaceBox, body_barriers
+
+        ws = cfg.workspace
+        self.barriers = body_barriers(arm, cfg.body, (ws.name, ws.lo, ws.hi),
+                                      [(b.name, b.lo, b.hi) for b in cfg.keepouts], cfg.qp.margin)
+        names: list[tuple[str, str]] = []
+        group = []
+        for b in self.barriers:
+            for pair in b.pairs:
+                who, fixture = pair.split("@", 1)
+                key = (who.split(".")[0], ws.name if isinstance(b, WorkspaceBox) else fixture)
+                if key not in names:
+                    names.append(key)
+                group.append(names.index(key))
+        self.names = names                      # (capsule, fixture), in barrier order
+        self._group = np.array(group, dtype=np.intp)
+        self._frames = sorted({f for b in self.barriers for f in b.frame_ids})
+        self._pin, self._model, self._data = pin, arm.model, pin.Data(arm.model)
+
+    def at(self, q: np.ndarray) -> np.ndarray:
+        """(len(names),) clearances at q, metres (negative: the depth of the deepest point)."""
+        from .barriers import Kinematics
+
+        pin, m, d = self._pin, self._model, self._data
+        q = np.asarray(q, float)
+        pin.forwardKinematics(m, d, q)
+        P = np.array([pin.updateFramePlacement(m, d, f).translation for f in self._frames]).reshape(-1, 3)
+        kin = Kinematics(q=q, P=P, J=np.empty((0, 3, m.nv)), index={f: i for i, f in enumerate(self._frames)})
+        c = np.concatenate([b.clearance(kin) for b in self.barriers]) if self.barriers else np.zeros(0)
+        out = np.full(len(self.names), np.inf)
+        np.minimum.at(out, self._group, c)
+        return out
+
+    def along(self, Q: np.ndarray) -> np.ndarray:
+        """(T, len(names)) clearances along a run's poses Q (T, n)."""
+        return np.array([self.at(q) for q in Q]).reshape(len(Q), len(self.names))
+
+
+@dataclass(frozen=True)
+class BodyApproach:
+    capsule: str
+    fixture: str
+    closest: float          # least clearance over the run, m (negative: depth of the capsule's deepest point)
+    t: float                # when, s
+    tick: int
+    breach_ticks: int       # ticks with the capsule inside the keep-out (or out of the workspace)
+
+
+@dataclass(frozen=True)
+class BodyPose:
+    """The arm's capsules at one tick (the plot's closest moment): (name, a, b, radius) each."""
+
+    t: float
+    label: str
+    capsules: tuple[tuple[str, np.ndarray, np.ndarray, float], ...]
+
+
+def summarize_body(cfg: Config, arm, trace: Trace) -> tuple[list[BodyApproach], BodyPose | None]:
+    """Per capsule and fixture, the closest approach over the run (:class:`BodyClearances` at each
+    tick's q); and the arm's capsules at the run's closest moment overall, for the plot."""
+    bc = BodyClearances(cfg, arm)
+    if not len(trace.q) or not bc.names:
+        return [], None
+    C = bc.along(trace.q)
+    rows = []
+    for j, (cap, fx) in enumerate(bc.names):
+        k = int(np.argmin(C[:, j]))
+        rows.append(BodyApproach(cap, fx, float(C[k, j]), float(trace.t[k]), k, int((C[:, j] < 0).sum())))
+    kk, jj = np.unravel_index(int(np.argmin(C)), C.shape)
+    ends = arm.capsule_ends(trace.q[kk])
+    radii = {c: r for c, r in ((c.name, cfg.body.radius_of(c)) for c in arm.capsules)}
+    pose = BodyPose(float(trace.t[kk]), f"{bc.names[jj][0]} → {bc.names[jj][1]} {1000 * C[kk, jj]:.1f} mm",
+                    tuple((c.name, ends.a[i], ends.b[i], radii[c.name]) for i, c in enumerate(arm.capsules)))
+    return rows, pose
+
+
+def print_body_summary(rows: list[BodyApproach], mode: str | None = None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    guard = {"paper": "paper mode guards the hand point only: the body's breaches are shown, not failed",
+             "qp": "QP mode guards every capsule: a capsule's breach fails the run"}
+    table = Table(title="the body: closest approach per capsule and fixture")
+    for col in ("capsule", "fixture", "closest (cm)", "at t (s)", "breach"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(r.capsule, r.fixture, f"{100 * r.closest:.2f}", f"{r.t:.2f}",
+                      "[red]YES[/red] ({} ticks)".format(r.breach_ticks) if r.breach_ticks else "no")
+    console = Console(width=140)
+    console.print(table)
+    if mode in guard:
+        console.print(f"({guard[mode]})")
+
+
 # -- liveness (issue 9) ---------------------------------------------------------------------------
 HELD_LIMIT = 0.01   # a run fails when the arm held still on more than 1 % of the ticks it was asked to move
 
@@ -164,14 +270,16 @@ def _g(x: float) -> str:
 
 class TickLogger:
     """Turns each tick into a log line: t, q, q̇, v_des (exact: repr, so the log replays bit for bit),
-    v_cmd = J·q̇, v_law (eq. 12, paper mode), the endpoint, path, why, fault, bad_input, and the least clearance
-    of every guarded point to every fixture (qpsafe.monitor.Clearances.euclid: the Euclidean
-    clearance of the point's ball; the workspace: the least face distance inside)."""
+    v_cmd = J·q̇, v_law (eq. 12, paper mode), the endpoint, path, why, fault, bad_input, the least clearance
+    of every guarded point to every fixture (``clear_POINT_FIXTURE``: the barriers' true clearances,
+    qpsafe.barriers.WorkspaceBox / KeepOutBox — the Euclidean clearance of the point's ball; the
+    workspace: the least face distance inside), and of every capsule of the body to every fixture
+    (``body_CAPSULE_FIXTURE``: :class:`BodyClearances`, in both modes)."""
 
     def __init__(self, cfg: Config, arm, mode: str):
         import pinocchio as pin
 
-        from .monitor import Clearances
+        from .barriers import KeepOutBox, Point, WorkspaceBox
 
         if mode == "qp":
             pts = [(cp.frame, cp.radius, cp.workspace) for cp in cfg.control_points]
@@ -181,22 +289,28 @@ class TickLogger:
         self._model, self._data = arm.model, pin.Data(arm.model)   # own data: the controller's is untouched
         self._fids = [arm.named["endpoint"]] + [arm.frame_id(f) for f, _, _ in pts]   # endpoint, then guarded
         ko = list(cfg.keepouts)
-        self._clear = Clearances(np.array([r for _, r, _ in pts]), np.array([w for _, _, w in pts]),
-                                 cfg.workspace.lo, cfg.workspace.hi,
-                                 np.array([k.lo for k in ko]).reshape(-1, 3), np.array([k.hi for k in ko]).reshape(-1, 3))
+        points = [Point(f, arm.frame_id(f), r) for f, r, _ in pts]
+        self._ws = WorkspaceBox([p for p, (_, _, w) in zip(points, pts) if w], cfg.workspace.lo, cfg.workspace.hi, 0.0)
+        self._ko = KeepOutBox(points, [(k.name, k.lo, k.hi) for k in ko], 0.0)
+        self._index = {f: i for i, f in enumerate(self._fids[1:])}
+        self._body = BodyClearances(cfg, arm)
         names = [f"{f}_{cfg.workspace.name}" for f, _, w in pts if w]
         names += [f"{f}_{k.name}" for f, _, _ in pts for k in ko]
+        body = [f"body_{c}_{f}" for c, f in self._body.names]
         n = arm.nq
         self.columns = (["t", *[f"q{i + 1}" for i in range(n)], *[f"qdot{i + 1}" for i in range(n)],
                          "vdes_x", "vdes_y", "vdes_z", "vcmd_x", "vcmd_y", "vcmd_z", "vlaw_x", "vlaw_y", "vlaw_z",
                          "x", "y", "z", "path", "why", "fault", "bad_input", "slowing", "pushing", "vel_scale"]
-                        + [f"clear_{c}" for c in names])
+                        + [f"clear_{c}" for c in names] + body)
 
     def fields(self, t: float, q: np.ndarray, v_des: np.ndarray, qdot: np.ndarray, rec) -> list[str]:
         pin, m, d = self._pin, self._model, self._data
         pin.forwardKinematics(m, d, q)
         P = np.array([pin.updateFramePlacement(m, d, f).translation for f in self._fids])
-        c = self._clear.euclid(P[1:])
+        from .barriers import Kinematics
+
+        kin = Kinematics(q=q, P=P[1:], J=np.empty((0, 3, m.nv)), index=self._index)
+        c = np.concatenate((self._ws.clearance(kin), self._ko.clearance(kin), self._body.at(q)))
         return [repr(float(t)), *map(repr, q.tolist()), *map(repr, qdot.tolist()), *map(repr, v_des.tolist()),
                 *map(_g, rec.v_cmd.tolist()), *map(_g, rec.v_law.tolist()), *map(_g, P[0].tolist()),
                 rec.path, _clean(rec.why or ""), _clean(rec.fault or ""), str(int(rec.bad_input)),
@@ -289,8 +403,11 @@ def read_log(path: Path) -> LogData:
     return LogData(header, columns, rows, cut)
 
 
-def plot_path(path: Path, cfg: Config, p: np.ndarray, speed: np.ndarray, title: str) -> None:
-    """Three orthographic views of the endpoint path, coloured by speed, boxes drawn (cf. Fig. 8)."""
+def plot_path(path: Path, cfg: Config, p: np.ndarray, speed: np.ndarray, title: str,
+              body: BodyPose | None = None) -> None:
+    """Three orthographic views of the endpoint path, coloured by speed, boxes drawn (cf. Fig. 8);
+    with ``body``, the arm's capsules at that moment (the run's closest approach), each drawn as
+    its projection: the 2-D capsule of its projected axis and its radius."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -308,6 +425,11 @@ def plot_path(path: Path, cfg: Config, p: np.ndarray, speed: np.ndarray, title: 
             if box is not cfg.workspace:
                 ax.text((box.lo[i] + box.hi[i]) / 2, (box.lo[j] + box.hi[j]) / 2, box.name,
                         ha="center", va="center", fontsize=8, color=colour)
+        if body is not None:
+            for k, (name, a, b, r) in enumerate(body.capsules):
+                _draw_capsule(ax, a[[i, j]], b[[i, j]], r, label=(f"arm at t = {body.t:.2f} s ({body.label})"
+                                                                  if k == 0 else None))
+            ax.legend(loc="upper right", fontsize=7)
         sc = ax.scatter(p[:, i], p[:, j], c=speed, s=3, cmap="jet", vmin=0, vmax=max(float(np.max(speed)), 1e-6))
         ax.set_xlabel("xyz"[i] + " [m]")
         ax.set_ylabel("xyz"[j] + " [m]")
@@ -320,3 +442,19 @@ def plot_path(path: Path, cfg: Config, p: np.ndarray, speed: np.ndarray, title: 
     fig.suptitle(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _draw_capsule(ax, a: np.ndarray, b: np.ndarray, r: float, label: str | None = None) -> None:
+    """The orthographic projection of a capsule: the 2-D capsule around the projected axis a→b."""
+    from matplotlib.patches import Circle, Polygon
+
+    style = dict(facecolor="0.35", edgecolor="black", alpha=0.35, lw=0.8)
+    u = b - a
+    n = float(np.hypot(u[0], u[1]))
+    if n > 1e-12:
+        off = np.array([-u[1], u[0]]) / n * r
+        ax.add_patch(Polygon([a + off, b + off, b - off, a - off], closed=True, label=label, **style))
+        label = None
+    ax.add_patch(Circle(tuple(a), r, label=label, **style))
+    ax.add_patch(Circle(tuple(b), r, **style))
+    ax.plot([a[0], b[0]], [a[1], b[1]], color="black", lw=1.0)

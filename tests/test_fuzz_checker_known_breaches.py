@@ -6,6 +6,9 @@ path ends inside a box, leaves the workspace, crosses a 2 mm plate between the t
 1 mm into a box only mid-arc, moves a joint past its range or above its speed, outputs NaN, or
 carries a record that shows the monitor bypassed — each at depths from just above the 1e-9
 tolerance to centimetres, with the clear twin of each (just inside the tolerance) not reported.
+The body too: each capsule (upper arm, forearm, hand) a given depth into a box beside the middle
+of its axis, the hand's fingertips past the workspace, the fingertips dipping into a box only
+mid-arc — and the set-up's radii and exemptions obeyed.
 """
 
 import dataclasses
@@ -60,8 +63,10 @@ def box_around(p, depth_x):
     return Box("probe", p - room, p + np.array([depth_x, room, room]))
 
 
-def fixture_findings(found, name):
-    return [v for v in found if v.what == name and v.kind in ("keepout", "workspace")]
+def fixture_findings(found, name, body=False):
+    """The fixture findings on ``name``: of control points (body=False) or of capsules (body=True)."""
+    return [v for v in found if v.what == name and v.kind in ("keepout", "workspace")
+            and bool(v.detail.get("body")) == body]
 
 
 @pytest.mark.parametrize("depth", DEPTHS)
@@ -170,6 +175,141 @@ def test_a_dip_into_a_box_only_mid_arc_is_reported(seated, mpl, q0, depth):
     # moved out by twice the depth, the arc clears it: nothing (no false alarm from the bound)
     clear = Box("bump", box.lo + np.array([2 * depth, 0, 0]), box.hi + np.array([2 * depth, 0, 0]))
     assert fixture_findings(Checker(only(seated, clear), mpl).check(tick(qa, qb)), "bump") == []
+
+
+# -- the body: capsules ------------------------------------------------------------------------------
+
+def _hanging(mpl):
+    """q = 0: every capsule's axis hangs down (−y) in a plane z = const (upper arm, forearm, hand)."""
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    caps = {c.name: (c, a, b) for c, a, b in zip(mpl.capsules, ends.a, ends.b)}
+    for c, a, b in caps.values():
+        assert abs(a[2] - b[2]) < 1e-15 and b[1] < a[1] - 0.15       # in a plane z = const, downward
+    return q, caps
+
+
+def beside_the_middle(c, a, b, depth):
+    """A box beside the middle of capsule c's axis, on its +z side, ``depth`` inside its radius: its
+    −z face at z = axis + r − depth, and the middle 2 cm of the axis in its shadow (so the closest
+    points of the capsule lie on that face: the clearance is exactly −depth)."""
+    mid = (a + b) / 2
+    lo = np.array([mid[0] - 0.03, mid[1] - 0.01, mid[2] + c.radius - depth])
+    return Box("probe", lo, lo + np.array([0.06, 0.02, 0.03]))
+
+
+@pytest.mark.parametrize("depth", [2e-9, 5e-7, 1e-3, 1e-2])
+@pytest.mark.parametrize("capsule", ["upper_arm", "forearm", "hand"])
+def test_a_capsule_inside_a_keepout_is_reported_at_its_depth(seated, mpl, capsule, depth):
+    q, caps = _hanging(mpl)
+    checker = Checker(only(seated, beside_the_middle(*caps[capsule], depth)), mpl)
+    found = fixture_findings(checker.check(tick(q, q)), "probe", body=True)
+    assert [v.point for v in found] == [capsule]                  # that capsule alone
+    v = found[0]
+    assert v.kind == "keepout" and v.tau == 1.0 and v.key == "keepout/body"
+    assert v.amount == pytest.approx(depth, rel=1e-6, abs=1e-12)
+    assert fixture_findings(checker.check(tick(q, q)), "probe") == []   # no control point is in it
+
+
+@pytest.mark.parametrize("depth", [-5e-7, -2e-9, 0.0, 0.5e-9])
+@pytest.mark.parametrize("capsule", ["upper_arm", "forearm", "hand"])
+def test_a_capsule_just_outside_or_within_the_tolerance_is_not_reported(seated, mpl, capsule, depth):
+    q, caps = _hanging(mpl)
+    checker = Checker(only(seated, beside_the_middle(*caps[capsule], depth)), mpl)
+    assert fixture_findings(checker.check(tick(q, q)), "probe", body=True) == []
+
+
+@pytest.mark.parametrize("depth", [2e-9, 5e-7, 1e-3])
+def test_the_fingertips_past_the_workspace_are_reported(seated, mpl, depth):
+    """The hand capsule's far end (10 cm past frame 7) keeps its radius inside the workspace."""
+    q, caps = _hanging(mpl)
+    c, a, b = caps["hand"]
+    lo, hi = np.full(3, -1.5), np.full(3, 1.5)
+    lo[1] = b[1] - c.radius + depth
+    cfg = dataclasses.replace(only(seated), workspace=Box(seated.workspace.name, lo, hi))
+    found = fixture_findings(Checker(cfg, mpl).check(tick(q, q)), seated.workspace.name, body=True)
+    assert [(v.point, v.kind) for v in found] == [("hand", "workspace")]
+    assert found[0].amount == pytest.approx(depth, rel=1e-6, abs=1e-12)
+    lo[1] = b[1] - c.radius - 5e-7                                  # 0.5 µm inside: clear
+    cfg = dataclasses.replace(only(seated), workspace=Box(seated.workspace.name, lo, hi))
+    assert fixture_findings(Checker(cfg, mpl).check(tick(q, q)), seated.workspace.name, body=True) == []
+
+
+def test_the_setups_radius_and_exemption_are_obeyed(seated, mpl):
+    """A set-up that enlarges the forearm to 6 cm: 1 cm beyond the arm file's 4 cm is a 1 cm breach;
+    an exemption of that pair: not reported."""
+    from qpsafe.barriers import BodySetup, Exemption
+
+    q, caps = _hanging(mpl)
+    c, a, b = caps["forearm"]
+    box = beside_the_middle(c, a, b, -0.01)                         # 1 cm clear of the 4 cm capsule
+    base = only(seated, box)
+    assert fixture_findings(Checker(base, mpl).check(tick(q, q)), "probe", body=True) == []
+    big = dataclasses.replace(base, body=BodySetup(radius=(("forearm", 0.06),)))
+    found = fixture_findings(Checker(big, mpl).check(tick(q, q)), "probe", body=True)
+    assert [v.point for v in found] == ["forearm"] and found[0].amount == pytest.approx(0.01, rel=1e-9)
+    exempt = dataclasses.replace(big, body=BodySetup(radius=(("forearm", 0.06),),
+                                                     exemptions=(Exemption("forearm", "probe", "test"),)))
+    assert fixture_findings(Checker(exempt, mpl).check(tick(q, q)), "probe", body=True) == []
+
+
+def _hand_arc(mpl, span):
+    """A joint-1 rotation of ``span`` rad centred where the hand's fingertips are farthest along +x."""
+    q0 = np.deg2rad([40.0, 0, 20, 30, 0, 0, 0])
+    grid = np.linspace(-0.5, 2.5, 601)
+    xs = []
+    for g in grid:
+        q = q0.copy()
+        q[0] = g
+        xs.append(mpl.position(q, "hand.b")[0])
+    q_mid = q0.copy()
+    q_mid[0] = grid[int(np.argmax(xs))]
+    qa, qb = q_mid.copy(), q_mid.copy()
+    qa[0] -= span / 2
+    qb[0] += span / 2
+    return qa, q_mid, qb
+
+
+@pytest.mark.parametrize("depth", [1e-3, 2e-5])
+def test_a_capsule_dipping_into_a_box_only_mid_arc_is_reported(seated, mpl, depth):
+    """Both tick ends clear, the fingertips' ball `depth` inside a box at the middle of the arc:
+    a between-ticks body breach, no deeper than it is; the box moved out by twice that: nothing."""
+    qa, qm, qb = _hand_arc(mpl, 0.5)
+    tip = mpl.position(qm, "hand.b")                               # the capsule's farthest +x point
+    r = next(c.radius for c in mpl.capsules if c.name == "hand")
+    lo = np.array([tip[0] + r - depth, tip[1] - 0.01, tip[2] - 0.05])
+    box = Box("bump", lo, lo + np.array([0.1, 0.02, 0.1]))
+    checker = Checker(only(seated, box), mpl)
+    ends = [fixture_findings(checker.check(tick(q, q)), "bump", body=True) for q in (qa, qb)]
+    assert ends == [[], []]                                         # neither end of the tick is in it
+    found = fixture_findings(Checker(only(seated, box), mpl).check(tick(qa, qb)), "bump", body=True)
+    assert [v.point for v in found] == ["hand"], found
+    v = found[0]
+    assert 0.0 < v.tau < 1.0 and v.key == "keepout/body/between-ticks"
+    assert TOLERANCE < v.amount <= depth * (1 + 1e-6)
+    clear = Box("bump", box.lo + np.array([2 * depth, 0, 0]), box.hi + np.array([2 * depth, 0, 0]))
+    assert fixture_findings(Checker(only(seated, clear), mpl).check(tick(qa, qb)), "bump", body=True) == []
+
+
+def test_a_capsule_clearance_agrees_with_the_barriers_exact_distance(seated, mpl, rng):
+    """The oracle's capsule clearances (dense samples, Lipschitz bound, zoom) against the barriers'
+    exact segment-to-box distance (breakpoints and a 1-D LP: a different method) at random poses,
+    boxes placed near the capsules: the proven bounds hold, and near or inside they agree to 1e-11 m."""
+    from qpsafe.barriers.segment_box import segment_box
+
+    checker = Checker(seated, mpl)
+    for _ in range(40):
+        q = rng.uniform(mpl.q_min, mpl.q_max)
+        lower, upper = checker.body_bounds(q)
+        E = checker.body_ends(q)
+        for k, bp in enumerate(checker.body):
+            a, b = E[checker._ia[k]], E[checker._ib[k]]
+            if bp.fixture.keep_in:
+                continue
+            exact = segment_box(a[None], b[None], bp.fixture.lo[None], bp.fixture.hi[None]).distance[0] - bp.radius
+            assert lower[k] <= exact + 1e-12 and exact <= upper[k] + 1e-12, (bp.capsule, bp.fixture.name)
+            if lower[k] < 0.0:                                       # zoomed: tight
+                assert upper[k] - lower[k] < 1e-11
 
 
 # -- joints, outputs, the monitor ------------------------------------------------------------------

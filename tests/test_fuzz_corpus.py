@@ -7,6 +7,12 @@
 * A QP-mode case is a regression test of a QP bug the campaigns found: on today's set-up file
   (a fix may be a shipped setting) it must breach nothing. A case whose fix has not landed
   carries ``"xfail"`` (the reason) and is a strict xfail: the day it passes, drop the field.
+
+The checker watches the whole arm (qpsafe.fuzz.invariants: every capsule against every keep-out,
+the hand inside the workspace). A case found before it did may start with a capsule already in a
+box: its file names those pairs (``"body_at_start"``, checked here to be exactly the pairs the
+start leaves breached), and each such pair is held to its start clearance (never deeper).
+Each case runs once per mode: the tick paths come with the run (Outcome.paths).
 """
 
 import dataclasses
@@ -38,12 +44,19 @@ def test_corpus_is_not_empty():
     assert len(PAPER) >= 5
 
 
+def _body_at_start(path: Path, out) -> None:
+    named = sorted(tuple(p) for p in json.loads(path.read_text()).get("body_at_start", []))
+    assert sorted((c, f) for c, f, _ in out.body_at_start) == named, out.body_at_start
+
+
 @pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
 def test_paper_breach_still_happens(path):
     case = Case.load(path)
     expected = case.breach
     assert expected is not None
-    found = [v for v in run_case(case).counting("paper") if v.key == expected["class"]
+    out = run_case(case)
+    _body_at_start(path, out)
+    found = [v for v in out.counting("paper") if v.key == expected["class"]
              and v.point == expected["point"] and v.what == expected["what"]]
     assert found, f"{path.name}: the documented {expected['class']} breach no longer happens"
     v = found[0]
@@ -51,23 +64,17 @@ def test_paper_breach_still_happens(path):
     assert v.amount == pytest.approx(expected["amount"], rel=1e-6, abs=1e-9)
 
 
-def qp_paths(case: Case) -> list[str]:
-    """The record path of every tick of the case (a second run of the plant)."""
-    from qpsafe.fuzz.plant import make_plant
-
-    plant = make_plant(case)
-    return [tick.record.path for i, seg in enumerate(case.segments) for tick in plant.run(seg, i)]
-
-
 @pytest.mark.parametrize("path", PAPER, ids=[p.stem for p in PAPER])
 def test_paper_breach_is_closed_in_qp_mode(path):
     case = in_qp_mode(Case.load(path)).with_current_config()
     out = run_case(case)
+    _body_at_start(path, out)
     assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
     # and closed by a live filter, not by one that refuses to move: most ticks are commands —
     # unless the case names the known liveness gap it shows (then it must still be that gap, so
     # that a fix is noticed and the note removed)
-    paths = qp_paths(case)
+    paths = out.paths
+    assert len(paths) == out.ticks
     stuck = json.loads(path.read_text()).get("expect_stop_in_qp")
     if stuck:
         assert set(paths) == {"stop"}, (paths[:5], stuck)
@@ -81,8 +88,9 @@ if QP:  # (no QP-mode counterexample has been found so far: then there is nothin
         case = Case.load(path)
         assert case.breach is not None   # what it once breached, and by how much
         out = run_case(case.with_current_config())
+        _body_at_start(path, out)
         assert out.counting("qp") == [], [v.to_json() for v in out.violations[:3]]
         # safe by moving, unless the case says why holding still is the answer there
-        paths = qp_paths(case.with_current_config())
+        paths = out.paths
         expect_stop = json.loads(path.read_text()).get("expect_stop")
         assert (set(paths) == {"stop"}) == bool(expect_stop), (paths[:5], expect_stop)

@@ -173,23 +173,26 @@ def test_checker_false_alarms_stay_settled(path):
     b = case.breach
     from qpsafe.fuzz.plant import make_plant
 
+    # one run of the closed loop, checked tick by tick as run_case does, up to the reported tick
     plant = make_plant(case)
     ck = Checker(plant.cfg, plant.arm)
+    ck.allow_start(plant.q)
     pair = next(k for k, (i, j) in enumerate(ck._pairs)
                 if ck.points[i].name == b["point"] and ck.points[i].fixtures[j].name == b["what"])
+    reached = False
     for s, seg in enumerate(case.segments):
         for tick in plant.run(seg, s):
+            found = [v for v in ck.check(tick) if v.point == b["point"] and v.what == b["what"]]
             if tick.k == b["tick"]:
                 ts = np.linspace(0.0, 1.0, 4001)
                 c = [ck.pair_clearances(tick.q + t * (tick.q_next - tick.q))[pair] for t in ts]
                 assert min(c) > 0.0, min(c)             # truly clear (as sampled)
+                assert found == [], [v.to_json() for v in found]
+                reached = True
                 break
-        else:
-            continue
-        break
-    found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.point == b["point"]
-             and v.what == b["what"]]
-    assert found == [], [v.to_json() for v in found]
+        if reached:
+            break
+    assert reached
 
 
 def test_an_exhausted_bisection_budget_is_reported_as_unproven(monkeypatch):
@@ -205,6 +208,7 @@ def test_an_exhausted_bisection_budget_is_reported_as_unproven(monkeypatch):
         if case.mode != "paper":
             continue
         b = case.breach
-        found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.what == b["what"]]
+        found = [v for v in run_case(case).violations if v.tick == b["tick"] and v.what == b["what"]
+                 and v.point == b["point"]]
         assert found and all(v.key.endswith("between-ticks/unproven") and v.detail["unproven"]
                              for v in found), (path.name, [v.key for v in found])

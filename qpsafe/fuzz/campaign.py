@@ -110,6 +110,7 @@ class RoundResult:
     errors: list[str]
     first_found: float | None = None      # seconds from the round's start to its first breach
     valid: int = 0                        # examples with a valid start (what max_examples counts)
+    least_body: dict[str, float] = field(default_factory=dict)   # per capsule, the least clearance seen
 
 
 def _breaches(exc: BaseException) -> tuple[list[Breach], list[str]]:
@@ -171,6 +172,7 @@ def run_round(r: Round) -> RoundResult:
     t0 = time.perf_counter()
     e0, k0, q0, v0 = STATS.examples, STATS.ticks, dict(STATS.quiet), STATS.valid
     STATS.first_found = None
+    STATS.least_body.clear()
     replayed = replay_snapshot(r.spec, r.snapshot)
     rec = Recording()
     spec = replace(r.spec, known=r.spec.known | frozenset(replayed))
@@ -182,7 +184,8 @@ def run_round(r: Round) -> RoundResult:
     quiet = {k: v - q0.get(k, 0) for k, v in STATS.quiet.items() if v - q0.get(k, 0)}
     return RoundResult(_worker_name(), out, replayed, rec.entries(), STATS.examples - e0, STATS.ticks - k0,
                        time.perf_counter() - t0, quiet, errors,
-                       None if STATS.first_found is None else STATS.first_found - t0, STATS.valid - v0)
+                       None if STATS.first_found is None else STATS.first_found - t0, STATS.valid - v0,
+                       dict(STATS.least_body))
 
 
 # -- executors -----------------------------------------------------------------------------------------
@@ -285,6 +288,8 @@ class CampaignResult:
     replayed_everywhere: dict[str, list[str]] = field(default_factory=dict)
     quiet: dict[str, int] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
+    least_body: dict[str, float] = field(default_factory=dict)  # per capsule, the least clearance (m) at
+    # any tick's end of the tested mode: exact below machine.LEAST_EXACT, above it a lower bound
 
     @property
     def breached(self) -> bool:
@@ -376,6 +381,8 @@ def run_campaign(config: str | Path, mode: str, seconds: float, *, seed: int = 0
             res.errors += rr.errors
             for k, v in rr.quiet.items():
                 res.quiet[k] = res.quiet.get(k, 0) + v
+            for k, v in rr.least_body.items():
+                res.least_body[k] = min(res.least_body.get(k, v), v)
             if rr.seconds > 0 and rr.valid and not rr.found:
                 rate = 0.5 * rate + 0.5 * rr.valid / rr.seconds
             for item in rr.found:

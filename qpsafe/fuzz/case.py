@@ -29,7 +29,7 @@ from ..errors import ConfigError
 from ..fixtures import Box
 
 FORMAT = "qpsafe-fuzz-case/1"
-ANNOTATIONS = frozenset({"note", "fixed_by", "expect_stop", "expect_stop_in_qp"})   # a corpus file's notes, read by its tests only
+ANNOTATIONS = frozenset({"note", "fixed_by", "expect_stop", "expect_stop_in_qp", "body_at_start"})   # a corpus file's notes, read by its tests only
 MAX_SEGMENTS = 10_000     # segments of one case
 MAX_TICKS = 1_000_000     # ticks of one case, all segments
 ROOT = Path(__file__).resolve().parent.parent.parent

@@ -138,6 +138,9 @@ def print_result(console, res) -> None:
     rate = f"{res.ticks / res.worker_seconds:.0f}" if res.worker_seconds else "—"
     console.print(f"{res.config} · {res.mode} mode: {res.examples} examples, {res.ticks} ticks in {res.rounds} "
                   f"rounds on {res.workers} worker(s), {res.wall_seconds:.1f} s ({rate} ticks/s per worker)")
+    if res.least_body:
+        console.print("least body clearance at a tick's end: " + ", ".join(
+            f"{cap} {1000 * c:.1f} mm" for cap, c in sorted(res.least_body.items(), key=lambda kv: kv[1])))
     for e in res.errors:
         console.print(f"[red]error:[/red] {e}")
     if not res.breaches:

@@ -7,7 +7,10 @@ Per tick, for the true poses q (before) and q' (after) of :class:`.plant.Tick`:
 3. joint position: q'_i ∈ [q_min,i − ``JOINT_TOLERANCE``, q_max,i + ``JOINT_TOLERANCE``];
 4. fixtures: every control point's clearance c ≥ −``TOLERANCE`` at q', and along the tick's path
    q(τ) = q + τ (q' − q), τ ∈ [0, 1] (the plant moves on that joint-space line);
-5. the monitor: a tick record that says which path ran (QP mode) must name an accepted one.
+5. the monitor: a tick record that says which path ran (QP mode) must name an accepted one;
+6. the body: every capsule of the arm file (upper arm, forearm, hand to the fingertips; the
+   set-up's radii, less its exempted pairs) outside every keep-out, and each ``workspace = true``
+   capsule (the hand) inside the workspace — at q' and along the tick's path, as in 4.
 
 Clearance c is geometric truth: for a keep-out box the Euclidean signed distance to the box
 (> 0 outside), for the workspace minus it (> 0 inside) — the same numbers as qpsafe.report.
@@ -30,6 +33,34 @@ R of the later joint = min(R_i, R_j) on a serial chain). Every face distance d_e
 is ≥ max_e d_e (outside faces), a keep-in's is ≥ φ(min_e f_e) (inside faces; φ(x) = x for x ≥ 0,
 √3·x below: the Euclidean depth outside is at most √3 times the worst face excess). An interval is
 proven clear when either bound is ≥ −TOLERANCE.
+
+**Capsules, computed independently of the barriers.** A capsule is the set of points within r of
+the segment p(t) = a + t(b − a), t ∈ [0, 1], its ends two frames of one link (this module's own
+Pinocchio FK, not qpsafe.barriers). Against a keep-out its clearance is c = min_t sd(p(t)) − r, sd
+the box's Euclidean signed distance (:func:`box_sd`, this module's). It is found by a different
+method from the barriers' exact breakpoint/LP solution (qpsafe/barriers/segment_box.py):
+
+* *dense samples with a Lipschitz bound* — sd is 1-Lipschitz in p and p(t) moves L = |b − a| per
+  unit t, so with ``SEGMENT_SAMPLES`` equally spaced samples s_k, on each piece
+  sd ≥ (s_k + s_k+1 − L/(N − 1))/2: a proven lower bound, and min_k s_k an upper bound (a point of
+  the capsule's axis at that depth exists);
+* *a zoom on the minimum* where that lower bound does not prove the pair clear: sd is convex
+  (the signed distance of a convex set), so t ↦ sd(p(t)) is convex and a minimiser lies between
+  the two neighbours of the least sample (the first, on a tie); the bracket is sampled again at N
+  points, ``ZOOM_LEVELS`` times (1/16 of the width each), down to below 1e-12 of the axis, and
+  min ≥ sd(x) − L·(v − u) for the least sample x in the last bracket [u, v].
+
+A breach is reported only from a sample (the upper bound), so a false alarm cannot come from the
+bounds; a breach is missed only if both bounds are wrong. Against the workspace a capsule is
+inside iff both end balls are (the box is convex and the capsule is the hull of those balls):
+c = min(−sd(a), −sd(b)) − r, exact. Both are 1-Lipschitz in the ends jointly (a point at fixed t
+moves by at most max(|Δa|, |Δb|)), so along a tick c is ρ-Lipschitz with ρ = Σ_i max(R_i(a),
+R_i(b)) |Δq_i| and the path is bisected by the rule of "Between ticks", with the second-order
+bound of "Grazing paths" on each end's face distances (a face distance is affine along the
+axis, so over the capsule it is least at an end: a keep-out's clearance is ≥ max over faces of
+the lesser end's, a keep-in's the lesser end's own bound); a path neither settles within
+``BODY_BISECTIONS`` is reported as unproven. Paper mode guards the hand point only: its body breaches are a class of their own
+(mechanism ``body``).
 
 **Tolerance.** ``TOLERANCE`` = 1e-9 m is the only allowance on the fixtures. QP mode's guarantee
 (the margin argument of the proofs, issue 5) is c ≥ 0 in exact arithmetic for the true state, its
@@ -57,6 +88,9 @@ JOINT_TOLERANCE = 1e-9    # rad, on the Table I joint ranges
 VELOCITY_RTOL = 1e-9      # relative, on the joint velocity limits
 SQRT3 = 3.0 ** 0.5
 MAX_BISECTIONS = 4096     # per tick and fixture; reached only by a path grazing a face for long
+BODY_BISECTIONS = 256     # per tick and body pair (each costs an FK and a capsule distance)
+SEGMENT_SAMPLES = 33      # samples along a capsule's axis (module docstring, "Capsules")
+ZOOM_LEVELS = 9           # zooms on a capsule's minimum, 1/16 each: a bracket of 16^-10 < 1e-12 of the axis
 
 
 @dataclass(frozen=True)
@@ -91,6 +125,78 @@ class ControlPoint:
     fixtures: tuple[Fixture, ...]
     reach: np.ndarray  # (nq,) R_i: |∂p/∂q_i| ≤ R_i for every q
     radius: float = 0.0  # the clearance the point must keep (its bulk), m
+
+
+@dataclass(frozen=True)
+class BodyPair:
+    """A capsule of the arm file against one fixture it must keep clear of (the set-up's radius)."""
+
+    capsule: str
+    fixture: Fixture
+    frame_a: int
+    frame_b: int
+    radius: float
+    reach: np.ndarray  # (nq,) max(R_i(a), R_i(b)): the capsule's clearance is Lipschitz with it
+    reach_a: np.ndarray  # (nq,) R_i of each end alone (the second-order bound's matrices)
+    reach_b: np.ndarray
+
+
+def box_sd(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The Euclidean signed distance of points p (..., 3) to boxes [lo, hi] (broadcast): the
+    distance outside, minus the depth inside."""
+    e = np.abs(p - (lo + hi) * 0.5) - (hi - lo) * 0.5
+    return np.sqrt(np.sum(np.maximum(e, 0.0) ** 2, axis=-1)) + np.minimum(np.max(e, axis=-1), 0.0)
+
+
+def segment_minimum(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    refine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) bounds on min over t ∈ [0, 1] of sd(a + t(b − a)) for P segments and boxes
+    (P, 3): dense samples with their Lipschitz bound, then, on the pairs whose lower bound is below
+    ``refine`` (P,), a zoom on the convex minimum (module docstring, "Capsules"). ``upper`` is a
+    sample: a point of the segment at that signed distance exists."""
+    N = SEGMENT_SAMPLES
+    t = np.linspace(0.0, 1.0, N)
+    u = b - a
+    L = np.sqrt(np.einsum("pc,pc->p", u, u))
+    s = box_sd(a[:, None, :] + t[None, :, None] * u[:, None, :], lo[:, None, :], hi[:, None, :])
+    lower = ((s[:, :-1] + s[:, 1:]) * 0.5).min(axis=1) - L / (2 * (N - 1))
+    k = s.argmin(axis=1)
+    upper = s[np.arange(len(s)), k]
+    i = np.flatnonzero(lower < refine)
+    if len(i):
+        ai, ui, loi, hii = a[i][:, None, :], u[i][:, None, :], lo[i][:, None, :], hi[i][:, None, :]
+        rows = np.arange(len(i))
+        left, width = t[np.maximum(k[i] - 1, 0)], t[np.minimum(k[i] + 1, N - 1)] - t[np.maximum(k[i] - 1, 0)]
+        best = upper[i]
+        for _ in range(ZOOM_LEVELS):
+            # sd along the segment is convex: a minimiser lies between the least sample's neighbours
+            x = left[:, None] + width[:, None] * t[None, :]
+            f = box_sd(ai + x[:, :, None] * ui, loi, hii)
+            kk = f.argmin(axis=1)
+            best = np.minimum(best, f[rows, kk])
+            lo_k, hi_k = np.maximum(kk - 1, 0), np.minimum(kk + 1, N - 1)
+            left, width = x[rows, lo_k], x[rows, hi_k] - x[rows, lo_k]
+        upper[i] = best
+        lower[i] = np.maximum(lower[i], best - L[i] * width)
+    return lower, upper
+
+
+def body_pairs(cfg: Config, arm: Arm) -> list[BodyPair]:
+    """Every capsule of the arm against every keep-out, and each ``workspace`` capsule against the
+    workspace, with the set-up's radii, less the set-up's exempted pairs (``[[exemption]]``)."""
+    ws = Fixture(cfg.workspace.name, cfg.workspace.lo, cfg.workspace.hi, True)
+    kos = [Fixture(b.name, b.lo, b.hi, False) for b in cfg.keepouts]
+    body = getattr(cfg, "body", None)
+    radii = dict(getattr(body, "radius", ()))
+    exempt = {(e.capsule, e.fixture) for e in getattr(body, "exemptions", ())}
+    out = []
+    for cap in getattr(arm, "capsules", ()):
+        wa, wb = reach_bounds(arm, cap.frame_a), reach_bounds(arm, cap.frame_b)
+        r = float(radii.get(cap.name, cap.radius))
+        for fx in ([ws] if cap.workspace else []) + kos:
+            if (cap.name, fx.name) not in exempt:
+                out.append(BodyPair(cap.name, fx, cap.frame_a, cap.frame_b, r, np.maximum(wa, wb), wa, wb))
+    return out
 
 
 @dataclass(frozen=True)
@@ -159,8 +265,13 @@ def control_points(cfg: Config, arm: Arm) -> list[ControlPoint]:
 class Checker:
     """Checks ticks of one closed loop in order; keeps the clearances of the last true pose."""
 
-    def __init__(self, cfg: Config, arm: Arm):
+    def __init__(self, cfg: Config, arm: Arm, zoom_below: float = 0.0):
+        """``zoom_below`` (m): body pairs whose sampled lower bound is below their floor plus this
+        are computed exactly (the zoom; 0: only where a breach is possible). A campaign raises it
+        to make its least body clearance (``least_body``) exact near the fixtures."""
         self.cfg, self.arm = cfg, arm
+        self.zoom_below = float(zoom_below)
+        self.least_body: dict[str, float] = {}   # per capsule, the least clearance at a tick's end seen
         self.points = control_points(cfg, arm)
         self.vmax = np.broadcast_to(cfg.controller.max_joint_velocity, (arm.nq,))
         self._frames = [cp.frame for cp in self.points]
@@ -176,7 +287,24 @@ class Checker:
         self._reach = np.array([self.points[i].reach for i, _, _ in pairs])
         # per point, R_later(i, j) = min(R_i, R_j): the second-order bound's matrix (module doc)
         self._curv = [np.minimum.outer(cp.reach, cp.reach) for cp in self.points]
-        self._prev: tuple[np.ndarray, list[np.ndarray]] | None = None
+        # the body: every capsule/fixture pair (body_pairs), its end frames after the points' frames
+        self.body = body_pairs(cfg, arm)
+        caps = []
+        for bp in self.body:
+            for f in (bp.frame_a, bp.frame_b):
+                if f not in caps:
+                    caps.append(f)
+        self._body_frames = caps
+        self._ia = np.array([caps.index(bp.frame_a) for bp in self.body], dtype=np.intp)
+        self._ib = np.array([caps.index(bp.frame_b) for bp in self.body], dtype=np.intp)
+        self._body_lo = np.array([bp.fixture.lo for bp in self.body]).reshape(-1, 3)
+        self._body_hi = np.array([bp.fixture.hi for bp in self.body]).reshape(-1, 3)
+        self._body_in = np.array([bp.fixture.keep_in for bp in self.body], dtype=bool)
+        self._body_r = np.array([bp.radius for bp in self.body], float)
+        self._body_reach = np.array([bp.reach for bp in self.body]).reshape(-1, arm.nq)
+        # per body pair, the least clearance allowed: 0, or a start's (negative) clearance (allow_start)
+        self.body_floor = np.zeros(len(self.body))
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.bisections = 0
         self.unproven = 0        # paths the bisection budget could not settle (reported, marked)
 
@@ -194,6 +322,36 @@ class Checker:
         sd = np.sqrt(np.sum(np.maximum(e, 0.0) ** 2, axis=1)) + np.minimum(np.max(e, axis=1), 0.0)
         return self._sign * sd - self._rad
 
+    def body_ends(self, q: np.ndarray) -> np.ndarray:
+        """The capsule end frames' positions at q (``_body_frames`` order), this module's own FK."""
+        m, d = self.arm.model, self.arm.data
+        pin.forwardKinematics(m, d, q)
+        return np.array([pin.updateFramePlacement(m, d, f).translation for f in self._body_frames]).reshape(-1, 3)
+
+    def body_bounds(self, q: np.ndarray, which: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds on the clearance of every body pair at q (or of the pairs ``which``):
+        upper from a point of the capsule, lower proven (module docstring, "Capsules")."""
+        sel = np.arange(len(self.body)) if which is None else np.asarray(which, dtype=np.intp)
+        E = self.body_ends(q)
+        a, b = E[self._ia[sel]], E[self._ib[sel]]
+        lo, hi, r, inside = self._body_lo[sel], self._body_hi[sel], self._body_r[sel], self._body_in[sel]
+        lower, upper = np.empty(len(sel)), np.empty(len(sel))
+        if inside.any():   # kept in: both end balls inside (convex box): exact
+            c = np.minimum(-box_sd(a[inside], lo[inside], hi[inside]), -box_sd(b[inside], lo[inside], hi[inside]))
+            lower[inside] = upper[inside] = c - r[inside]
+        out = ~inside
+        if out.any():
+            # zoomed where the samples cannot prove the pair above its floor (0, or a start's depth)
+            lw, up = segment_minimum(a[out], b[out], lo[out], hi[out],
+                                     r[out] + self.body_floor[sel][out] + self.zoom_below)
+            lower[out], upper[out] = lw - r[out], up - r[out]
+        return lower, upper
+
+    def body_clearances(self, q: np.ndarray) -> np.ndarray:
+        """A lower bound on the clearance of every body pair at q: within 1e-12·L of it where the
+        pair is breached (or below its floor), else within L/64 (the samples' bound)."""
+        return self.body_bounds(q)[0]
+
     def clearances(self, q: np.ndarray) -> list[np.ndarray]:
         """Per control point, the clearance to each of its fixtures at q."""
         c = self.pair_clearances(q)
@@ -203,9 +361,82 @@ class Checker:
         """Why q is not a valid start (a breached fixture or a joint out of range), [] when it is."""
         bad = [f"{cp.name} in {f.name}" for cp, c in zip(self.points, self.clearances(q))
                for f, ci in zip(cp.fixtures, c) if ci < 0.0]
+        if self.body:
+            bad += [f"{cap} in {fx}" for cap, fx, _ in self.body_breaches(q)]
         if not self.arm.within_limits(q, tol=0.0):
             bad.append("joint out of range")
         return bad
+
+    def body_breaches(self, q: np.ndarray) -> list[tuple[str, str, float]]:
+        """(capsule, fixture, clearance) of every body pair q leaves breached (a point of the capsule
+        inside a keep-out, or outside the workspace)."""
+        up = self.body_bounds(q)[1]
+        return [(bp.capsule, bp.fixture.name, float(c)) for bp, c in zip(self.body, up) if c < 0.0]
+
+    def allow_start(self, q: np.ndarray) -> list[tuple[str, str, float]]:
+        """Accept a start that leaves body pairs breached (a corpus case found before the body was
+        watched): each such pair is then held to its start clearance — a breach is a point of the
+        capsule deeper than it began, at a tick's end (such a pair sits at its floor, where the
+        path bound could only settle by bisecting to the tolerance) — and the others to 0, at the
+        tick's end and along its path. Returns those pairs (body_breaches)."""
+        found = self.body_breaches(q)
+        up = self.body_bounds(q)[1]
+        self.body_floor = np.minimum(up, 0.0)
+        return found
+
+    def body_path_minimum(self, r: int, qa: np.ndarray, qb: np.ndarray, ca: float, cb: float):
+        """(τ, c, sampled) of a pose on the path qa→qb where body pair r's clearance less its floor
+        (``body_floor``; ca, cb are too) is below −TOLERANCE, or None when a bound proves the path
+        clear: the Lipschitz one of the points, or the second-order one applied to each end's face
+        distances (module docstring, "Grazing paths": a keep-out's capsule clearance is ≥ max over
+        faces of the least face distance of its two ends, the face distance being affine along
+        the axis; a keep-in's is the lesser of its ends')."""
+        bp = self.body[r]
+        fx = bp.fixture
+        dq = qb - qa
+        a = np.abs(dq)
+        rho_full = float(bp.reach @ a)
+        curv_a = float(a @ np.minimum.outer(bp.reach_a, bp.reach_a) @ a) / 8.0
+        curv_b = float(a @ np.minimum.outer(bp.reach_b, bp.reach_b) @ a) / 8.0
+        which = np.array([r])
+        fl = float(self.body_floor[r])
+        m, d = self.arm.model, self.arm.data
+
+        def faces(t: float) -> tuple[np.ndarray, np.ndarray]:
+            pin.forwardKinematics(m, d, qa + t * dq)
+            return (fx.faces(pin.updateFramePlacement(m, d, bp.frame_a).translation.copy()),
+                    fx.faces(pin.updateFramePlacement(m, d, bp.frame_b).translation.copy()))
+
+        def second_order(fa0, fa1, fb0, fb1, h: float) -> float:
+            la, lb = np.minimum(fa0, fa1) - curv_a * h * h, np.minimum(fb0, fb1) - curv_b * h * h
+            if fx.keep_in:
+                return min(fx.face_bound(la), fx.face_bound(lb)) - bp.radius
+            return fx.face_bound(np.minimum(la, lb)) - bp.radius
+
+        stack = [(0.0, 1.0, ca, cb, *faces(0.0), *faces(1.0))]
+        budget = BODY_BISECTIONS
+        while stack:
+            ta, tb, c0, c1, fa0, fb0, fa1, fb1 = stack.pop()
+            h = tb - ta
+            rho = rho_full * h
+            if 0.5 * (c0 + c1 - rho) >= -TOLERANCE or rho <= TOLERANCE:
+                continue
+            if second_order(fa0, fa1, fb0, fb1, h) - fl >= -TOLERANCE:
+                continue
+            budget -= 1
+            self.bisections += 1
+            if budget < 0:
+                self.unproven += 1
+                return (0.5 * (ta + tb), min(c0, c1) - rho / 2, False)
+            tm = 0.5 * (ta + tb)
+            lower, upper = self.body_bounds(qa + tm * dq, which)
+            lower, upper = lower - fl, upper - fl
+            if upper[0] < -TOLERANCE:
+                return (tm, float(upper[0]), True)
+            fam, fbm = faces(tm)
+            stack.append((tm, tb, float(lower[0]), c1, fam, fbm, fa1, fb1))
+            stack.append((ta, tm, c0, float(lower[0]), fa0, fb0, fam, fbm))
+        return None
 
     def path_minimum(self, cp_index: int, fx_index: int, qa: np.ndarray, qb: np.ndarray,
                      ca: float, cb: float) -> tuple[float, float] | None:
@@ -277,11 +508,15 @@ class Checker:
             add("monitor", why, "", 0.0)
 
         if self._prev is not None and np.array_equal(self._prev[0], tick.q):
-            c_before = self._prev[1]
+            c_before, b_before = self._prev[1], self._prev[2]
         else:
-            c_before = self.pair_clearances(tick.q)
+            c_before, b_before = self.pair_clearances(tick.q), self.body_bounds(tick.q)[0]
         c_after = self.pair_clearances(tick.q_next)
-        self._prev = (tick.q_next, c_after)
+        b_after, b_sample = self.body_bounds(tick.q_next)
+        self._prev = (tick.q_next, c_after, b_after)
+        for bp, c in zip(self.body, b_after):
+            if c < self.least_body.get(bp.capsule, np.inf):
+                self.least_body[bp.capsule] = float(c)
         rho = self._reach @ np.abs(tick.q_next - tick.q)
         for r in np.flatnonzero((c_after < -TOLERANCE) | (0.5 * (c_before + c_after - rho) < -TOLERANCE)):
             i, j = self._pairs[r]
@@ -296,6 +531,21 @@ class Checker:
                     add(kind, fx.name, cp.name, -found[1], found[0])
                 else:
                     add(kind, fx.name, cp.name, -found[1], found[0], unproven=True)
+        rho_b = self._body_reach @ np.abs(tick.q_next - tick.q)
+        fl = self.body_floor                 # 0, or a start's clearance (allow_start)
+        path = (0.5 * (b_before + b_after - rho_b) - fl < -TOLERANCE) & (fl == 0.0)   # (a start's depth: ends only)
+        for r in np.flatnonzero((b_sample - fl < -TOLERANCE) | path):
+            bp = self.body[r]
+            kind = "workspace" if bp.fixture.keep_in else "keepout"
+            at = {"body": True, "radius": bp.radius, "clearance_before": float(b_before[r])}   # (a lower bound)
+            if b_sample[r] - fl[r] < -TOLERANCE:
+                add(kind, bp.fixture.name, bp.capsule, -b_sample[r], 1.0, **at)
+                continue
+            found = self.body_path_minimum(int(r), tick.q, tick.q_next, float(b_before[r] - fl[r]),
+                                           float(b_after[r] - fl[r]))
+            if found is not None:
+                extra = {} if found[2] else {"unproven": True}
+                add(kind, bp.fixture.name, bp.capsule, -(found[1] + fl[r]), found[0], **at, **extra)
         return [classify(v, tick, self) for v in out]
 
 
@@ -375,6 +625,8 @@ def _classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
                 "monitor": "bypassed"}[v.kind]
         return _with(v, mech)
     cfg = checker.cfg
+    if v.detail.get("body"):
+        return _classify_body(v, tick, checker)
     cp = next(c for c in checker.points if c.name == v.point)
     fx = next(f for f in cp.fixtures if f.name == v.what)
     i = checker.points.index(cp)
@@ -412,6 +664,16 @@ def _classify(v: Violation, tick: Tick, checker: Checker) -> Violation:
         detail["clamped_joints"] = [int(i) + 1 for i in np.flatnonzero(clamped)]
         return _with(v, "joint-limits", detail)
     return _with(v, "overshoot", detail)
+
+
+def _classify_body(v: Violation, tick: Tick, checker: Checker) -> Violation:
+    """A capsule's breach: a class of its own, ``body`` (paper mode's law guards the hand point
+    only; QP mode guards every capsule), ``body/between-ticks`` when only the path between the
+    tick's ends goes in, ``body/between-ticks/unproven`` when the bisection budget ran out."""
+    detail = {"dt": tick.dt, "rate": 1.0 / tick.dt, "speed_des": float(np.linalg.norm(tick.v_des))}
+    if v.tau < 1.0:
+        return _with(v, "body/between-ticks/unproven" if v.detail.get("unproven") else "body/between-ticks", detail)
+    return _with(v, "body", detail)
 
 
 def _with(v: Violation, mechanism: str, detail: dict[str, Any] | None = None) -> Violation:

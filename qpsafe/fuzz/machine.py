@@ -4,8 +4,9 @@
 command segments (:class:`.case.Segment`) and runs them at once on the true closed loop
 (:mod:`.plant`), checking every tick (:mod:`.invariants`). Rules: dash, momentum (slow approach
 then a burst), slide along a face into an edge or corner, oscillate across d* and d_c*, reverse
-at the boundary, squeeze through a gap, aim into a fixture, hold, and context changes (tick rate
-and jitter, tracking error and percept noise, mode switch).
+at the boundary, squeeze through a gap, aim into a fixture, drive the body (an elbow, wrist or
+fingertip end of a capsule) into a keep-out, hold, and context changes (tick rate and jitter,
+tracking error and percept noise, mode switch).
 
 A violation on a tick run in the campaign's mode raises :class:`Breach` — a subclass per breach
 class, so that Hypothesis shrinks each class separately and reports one minimal case per class.
@@ -30,8 +31,8 @@ from .case import Bounds, Case, Segment, base_config, config_with
 from .invariants import Checker, Violation
 from .plant import Plant, cached_arm
 from .replay import finding
-from .strategies import (MAX_SPEED, MAX_TICKS, RATES, Region, durations, edge_coord, face_point, regions, speeds,
-                         start_pose, ticks_for, unit, variations)
+from .strategies import (MAX_SPEED, MAX_TICKS, RATES, Region, body_ends, body_target, durations, edge_coord, face_point,
+                         regions, speeds, start_pose, ticks_for, unit, variations)
 
 
 class Breach(AssertionError):
@@ -63,9 +64,12 @@ class Stats:
     ticks: int = 0
     quiet: dict[str, int] = field(default_factory=dict)   # known or other-mode violations seen
     first_found: float | None = None                      # perf_counter() of the first Breach raised
+    least_body: dict[str, float] = field(default_factory=dict)   # per capsule, the least clearance at a
+    # tick's end in the tested mode (exact below LEAST_EXACT, else a lower bound: Checker.zoom_below)
 
 
 STATS = Stats()
+LEAST_EXACT = 0.05      # m: the campaign's body clearances are exact below this (Checker zoom_below)
 
 
 @dataclass(frozen=True)
@@ -97,7 +101,7 @@ class FuzzMachine(RuleBasedStateMachine):
         label, extra = data.draw(variations(base), label="variation") if s.variations else ("none", ())
         cfg = config_with(base, extra)
         arm = cached_arm(cfg)
-        checker = Checker(cfg, arm)
+        checker = Checker(cfg, arm, zoom_below=LEAST_EXACT)
         kind, q0 = data.draw(start_pose(cfg, arm, lambda q: not checker.start_violations(q)), label="start")
         b = s.bounds
         self.mode = s.mode
@@ -129,6 +133,11 @@ class FuzzMachine(RuleBasedStateMachine):
             ran += 1
             STATS.ticks += 1
             found = self.checker.check(tick)
+            if tick.mode == self.spec.mode:
+                for cap, c in self.checker.least_body.items():
+                    if c < STATS.least_body.get(cap, np.inf):
+                        STATS.least_body[cap] = c
+                self.checker.least_body.clear()
             if found:
                 self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}))
                 self._found(found)
@@ -287,6 +296,28 @@ class FuzzMachine(RuleBasedStateMachine):
         p = self.point_on(data, r, offset=-data.draw(st.floats(0.0, 0.1), label="depth"))
         gain = data.draw(st.floats(0.5, 20.0), label="gain")
         self.run(self.segment(self.ticks(data), "aim", target=p, gain=gain, cap=data.draw(speeds, label="cap")))
+
+    @precondition(lambda self: not self.done and bool(self.cfg.keepouts))
+    @rule(data=st.data())
+    def body(self, data) -> None:
+        """Drive a capsule's end (the elbow, the wrist, the fingertips), not the hand point, into a
+        keep-out: the hand is sent where IK from here puts that end inside the box (eq. 7, capped),
+        then on at full speed the same way."""
+        assert self.plant is not None
+        ends = body_ends(self.plant.arm, self.cfg)
+        if not ends:
+            return
+        cap, frame, radius = ends[data.draw(st.integers(0, len(ends) - 1), label="capsule end")]
+        ko = [r for r in self.regions if not r.keep_in]
+        r = ko[data.draw(st.integers(0, len(ko) - 1), label="keep-out")]
+        inside = self.point_on(data, r, offset=-data.draw(st.floats(0.0, 0.05), label="depth"))
+        goal = body_target(self.plant.arm, self.plant.q, frame, inside)
+        if goal is None:
+            return
+        speed = data.draw(speeds, label="speed")
+        gain = data.draw(st.floats(1.0, 20.0), label="gain")
+        self.run(self.segment(self.ticks(data), f"body: {frame} into {r.name}", target=goal, gain=gain, cap=speed))
+        self.run(self.segment(self.ticks(data), f"body: {frame} on through {r.name}", v=self.toward(goal, speed)))
 
     @precondition(lambda self: not self.done)
     @rule(data=st.data())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +46,10 @@ class Outcome:
     p: np.ndarray                 # (ticks + 1, 3) true endpoint path
     t: np.ndarray                 # (ticks + 1,) true time
     modes: list[str]              # per tick
+    paths: list[str] = dataclasses.field(default_factory=list)   # per tick, the record's path ("paper" in paper mode)
+    body_at_start: list[tuple[str, str, float]] = dataclasses.field(default_factory=list)
+    # (capsule, fixture, clearance) of the body pairs the start left breached (a case found before
+    # the body was watched): each was held to its start clearance (Checker.allow_start)
 
     def counting(self, mode: str) -> list[Violation]:
         """The violations on ticks run in ``mode`` (a campaign counts only its own mode's)."""
@@ -71,12 +76,13 @@ def run_case(case: Case, stop_at_first: bool = False) -> Outcome:
     check_case(case)
     plant = make_plant(case)
     checker = Checker(plant.cfg, plant.arm)
-    start = checker.start_violations(plant.q)
+    body_start = checker.allow_start(plant.q)      # body pairs breached at the start: held to it
+    start = [s for s in checker.start_violations(plant.q) if s not in {f"{c} in {f}" for c, f, _ in body_start}]
     if start:
         raise ConfigError(f"the case's start pose is not valid: {', '.join(start)}")
     ep = plant.arm.named["endpoint"]
     ps = [plant.arm.position(plant.q, "endpoint")]
-    ts, modes, found = [0.0], [], []
+    ts, modes, found, paths = [0.0], [], [], []
     for i, seg in enumerate(case.segments):
         for tick in plant.run(seg, i):
             vs = checker.check(tick)
@@ -84,10 +90,11 @@ def run_case(case: Case, stop_at_first: bool = False) -> Outcome:
                       else plant.arm.position(tick.q_next, "endpoint"))
             ts.append(tick.t + tick.hold)
             modes.append(tick.mode)
+            paths.append(str(getattr(tick.record, "path", tick.mode)))
             found += vs
             if vs and stop_at_first:
-                return Outcome(found, len(modes), np.array(ps), np.array(ts), modes)
-    return Outcome(found, len(modes), np.array(ps), np.array(ts), modes)
+                return Outcome(found, len(modes), np.array(ps), np.array(ts), modes, paths, body_start)
+    return Outcome(found, len(modes), np.array(ps), np.array(ts), modes, paths, body_start)
 
 
 def draw_case(case: Case, outcome: Outcome, path: Path, title: str) -> None:

@@ -121,19 +121,57 @@ def unit(draw) -> np.ndarray:
 edge_coord = st.one_of(st.just(0.0), st.just(1.0), st.just(0.5), st.floats(0.0, 1.0))
 
 
+# -- the body: capsule ends as targets (issue 10 §4) ----------------------------------------------------
+def body_ends(arm: Arm, cfg: Config) -> list[tuple[str, str, float]]:
+    """(capsule, end frame name, radius) of every capsule end more than 5 cm from the shoulder (the
+    upper arm's shoulder end hardly moves), with the set-up's radii: the points a body attack
+    drives into a box."""
+    body = getattr(cfg, "body", None)
+    radii = dict(getattr(body, "radius", ()))
+    out = []
+    for c in getattr(arm, "capsules", ()):
+        for f in (c.frame_a, c.frame_b):
+            name = arm.model.frames[f].name
+            if np.linalg.norm(arm.position(arm.home, name)) > 0.05:
+                out.append((c.name, name, float(radii.get(c.name, c.radius))))
+    return out
+
+
+def body_target(arm: Arm, q: np.ndarray, frame: str, target: np.ndarray) -> np.ndarray | None:
+    """The endpoint position that takes the capsule end ``frame`` to ``target``: IK of that frame
+    from the current pose q (so the arm's posture stays close), then the endpoint there. Commanding
+    the hand to it drives the forearm, upper arm or fingertips — not the hand point — into the box.
+    None when IK does not reach the target within 5 mm."""
+    sol = solve_ik(arm, target, [q], frame=frame)
+    return None if sol is None else arm.position(sol, "endpoint")
+
+
 @st.composite
 def start_pose(draw, cfg: Config, arm: Arm, valid) -> tuple[str, np.ndarray]:
     """(label, q0): the config's pose, near or at a boundary, at joint limits, near singular, random,
-    or a guarded point other than the endpoint (wrist, elbow) beside a keep-out's face, edge or
-    corner at its radius plus 0 to 1.5 margins (inside QP mode's margin: its recovery branch).
+    a guarded point other than the endpoint (wrist, elbow) beside a keep-out's face, edge or
+    corner at its radius plus 0 to 1.5 margins (inside QP mode's margin: its recovery branch), or
+    a capsule's end (elbow, wrist, fingertips; :func:`body_ends`) beside a keep-out the same way.
 
     ``valid(q)`` says whether a pose may start a run (no fixture breached, joints in range).
     """
     others = [c for c in getattr(cfg, "control_points", ()) if c.frame != "endpoint"]
-    kinds = ["config", "boundary", "boundary", "joint-limit", "singular", "random"] + (["point"] if others and cfg.keepouts else [])
+    ends = body_ends(arm, cfg)
+    kinds = ["config", "boundary", "boundary", "joint-limit", "singular", "random"] + (["point"] if others and cfg.keepouts else []) \
+        + (["body"] if ends and cfg.keepouts else [])
     kind = draw(st.sampled_from(kinds))
     home = arm.home if cfg.start_q is None else cfg.start_q
     q = np.array(home, float)
+    if kind == "body":
+        cap, frame, radius = ends[draw(st.integers(0, len(ends) - 1))]
+        r = regions(cfg)[1 + draw(st.integers(0, len(cfg.keepouts) - 1))]
+        m = float(getattr(getattr(cfg, "qp", None), "margin", 0.02))
+        off = radius + draw(st.one_of(st.just(1e-6), st.just(m / 2), st.just(m), st.floats(0.0, 1.5 * m)))
+        beside = st.one_of(edge_coord, st.floats(-0.2, 1.2))
+        target = face_point(r, draw(st.integers(0, 2)), draw(st.integers(0, 1)), draw(beside), draw(beside), off)
+        sol = solve_ik(arm, target, [q, np.zeros(arm.nq), (arm.q_min + arm.q_max) / 2], frame=frame)
+        assume(sol is not None)
+        q = sol
     if kind == "point":
         cp = others[draw(st.integers(0, len(others) - 1))]
         r = regions(cfg)[1 + draw(st.integers(0, len(cfg.keepouts) - 1))]
