@@ -218,3 +218,76 @@ Proof.
 Qed.
 
 End DecisionTree.
+
+(** ** Face switching on perceived distances (a keep-out box re-choosing its face every tick)
+
+    The code (qpsafe/barriers/keepout.py, capsule.py) picks, each tick, the face of largest
+    *perceived* distance and writes the row for it; the element is outside the box while the true
+    max-face distance X k = max_f dist f k is positive.  With perceived distances within Z of the
+    true ones, the chosen face's true distance is within 2Z of X ([perceived_argmax]); every tick
+    keeping the chosen face's proven row then keeps X k - r >= min(X 0 - r, margin - Es/gamma),
+    Es = Ee + (2 - gamma) Z: the price of switching on percepts is 2(1 - gamma) Z more budget than a
+    fixed face (Loop.v's [decision_tree_never_crosses] has Ee + gamma Z). *)
+Section Switching.
+
+Variable Face : Type.
+Variables (faces : list Face) (dist dhat : Face -> nat -> R) (c : nat -> Face).
+Variables (gamma margin r Z Ee : R) (X a e : nat -> R).
+Hypothesis gamma_pos : 0 < gamma <= 1.
+(** X k is the true max-face distance: attained by a face, at least every face's. *)
+Hypothesis max_attained : forall k, exists f, In f faces /\ X k = dist f k.
+Hypothesis max_bound : forall k f, In f faces -> dist f k <= X k.
+(** The code's choice: a face of largest perceived distance. *)
+Hypothesis chosen_in : forall k, In (c k) faces.
+Hypothesis chosen_max : forall k f, In f faces -> dhat f k <= dhat (c k) k.
+Hypothesis percept : forall k f, In f faces -> Rabs (dhat f k - dist f k) <= Z.
+(** The chosen face's row, its dynamics and error (as in the decision tree's proven branches). *)
+Hypothesis dynamics : forall k, dist (c k) (S k) = dist (c k) k - a k + e k.
+Hypothesis error : forall k, Rabs (e k) <= Ee.
+Hypothesis row : forall k, a k <= gamma * (dhat (c k) k - (margin + r)).
+Hypothesis budget : Ee + (2 - gamma) * Z <= gamma * margin.
+
+Definition switch_floor : R := margin - (Ee + (2 - gamma) * Z) / gamma.
+
+Lemma chosen_near_max (k : nat) : X k <= dist (c k) k + 2 * Z.
+Proof.
+  destruct (max_attained k) as (f & Hf & HX). rewrite HX.
+  apply (perceived_argmax (dist (c k) k) (dhat (c k) k) (dist f k) (dhat f k) Z).
+  - apply percept, chosen_in.
+  - apply percept, Hf.
+  - apply chosen_max, Hf.
+Qed.
+
+Theorem switching_closed_loop : r <= X O -> forall k,
+  0 <= Rmin (X O - r) switch_floor /\ Rmin (X O - r) switch_floor <= X k - r.
+Proof.
+  intros H0.
+  assert (HZ : 0 <= Z).
+  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  assert (HL : 0 <= switch_floor).
+  { unfold switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
+    { apply Rmult_le_reg_l with gamma; [lra|].
+      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
+    lra. }
+  assert (HLg : gamma * switch_floor = gamma * margin - (Ee + (2 - gamma) * Z))
+    by (unfold switch_floor; field; lra).
+  intros k. split; [apply Rmin_glb; lra|].
+  induction k as [|k IH]; [apply Rmin_l|].
+  set (B := Rmin (X O - r) switch_floor) in *.
+  assert (HB : B <= switch_floor) by apply Rmin_r.
+  pose proof (max_bound (S k) (c k) (chosen_in k)) as Hnext.
+  pose proof (chosen_near_max k) as Hnear.
+  pose proof (dynamics k) as Hd. pose proof (row k) as Hr.
+  pose proof (error k) as He. apply abs_le_inv in He.
+  pose proof (percept k (c k) (chosen_in k)) as Hp. apply abs_le_inv in Hp.
+  (* X' - r - L >= (1 - gamma)(X - r - L) >= (1 - gamma)(B - L) >= B - L *)
+  assert (Step : X (S k) - r - switch_floor >= (1 - gamma) * (X k - r - switch_floor)).
+  { assert (gamma * (dhat (c k) k - dist (c k) k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+    assert ((1 - gamma) * (X k) <= (1 - gamma) * (dist (c k) k + 2 * Z)) by (apply Rmult_le_compat_l; lra).
+    nra. }
+  assert ((1 - gamma) * (X k - r - switch_floor) >= (1 - gamma) * (B - switch_floor)) by nra.
+  assert ((1 - gamma) * (B - switch_floor) >= B - switch_floor) by nra.
+  lra.
+Qed.
+
+End Switching.

@@ -120,6 +120,10 @@ THEOREMS: tuple[Theorem, ...] = (
             "clearance_k >= min(c_0, margin - Et/gamma) - W_k (E_lin + E_grad + E_track), W_k = weak or stop ticks"),
     Theorem("Loop", "decision_tree_never_crosses",
             "no weak or stop tick for the row => clearance_k >= min(c_0, margin - Et/gamma) >= 0 for all k"),
+    Theorem("Loop", "chosen_near_max", "the face of largest perceived distance is within 2Z of the true max-face distance"),
+    Theorem("Loop", "switching_closed_loop",
+            "keep-out face re-chosen on perceived distances, proven row each tick, Ee + (2 - gamma) Z <= gamma margin "
+            "=> max-face clearance >= min(c_0, margin - (Ee + (2 - gamma) Z)/gamma) >= 0"),
     Theorem("PaperLaw", "slowdown_approach_speed", "slow-down zone: approach speed alpha sqrt(d/d*), within [0, alpha]"),
     Theorem("PaperLaw", "paper_step_safe",
             "(alpha dt)^2 <= d* s dt and 2 (alpha dt)^2 <= d* d_c* => one tick does not cross the plane"),

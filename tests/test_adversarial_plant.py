@@ -143,8 +143,12 @@ def loop_branch(ctl, qdot: np.ndarray) -> str:
 
 def run(scn: Scenario, rate: float, seconds: float, E: float, branches: dict | None = None) -> Outcome:
     """Closed loop with the adversarial plant; ``branches`` (if given) counts each tick's
-    proofs/Loop.v branch, its hypothesis checked (:func:`loop_branch`)."""
+    proofs/Loop.v branch, its hypothesis checked (:func:`loop_branch`) — on the Python tick, whose
+    internals it reads (``ctl.native = None``; the compiled tick, when built, is the default
+    otherwise and hands recovery to the Python tick: docs/native.md)."""
     ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / scn.setup), mode="qp")
+    if branches is not None:
+        ctl.native = None
     arm, cfg = ctl.arm, ctl.cfg
     keep_in = scn.fixture == "workspace"
     box = cfg.workspace if keep_in else next(k for k in cfg.keepouts if k.name == scn.fixture)
@@ -266,8 +270,9 @@ def _report(name: str, rate: float, E: float, out: Outcome) -> str:
             f"largest linearisation error toward the face {out.e_lin * 1e6:.1f} um")
 
 
+@pytest.mark.parametrize("engine", ["python", "default"])
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
-def test_adversarial_plant_at_50_hz_never_crosses(name):
+def test_adversarial_plant_at_50_hz_never_crosses(name, engine):
     """50 Hz, 1.5 s pushing, a per-tick error of 0.99·γ·margin = 1.98 mm toward the face (the
     commanded step's own linearisation error included; dt·v_r ≥ 12 mm does not bind): every
     element's clearance stays ≥ 0 — the floor of proofs/Budget.v, margin − E/γ = 0.2 mm — and every
@@ -278,14 +283,15 @@ def test_adversarial_plant_at_50_hz_never_crosses(name):
     weaker rows before issue 15)."""
     scn = SCENARIOS[name]
     gamma, margin, E = budget(scn.setup)
-    branches: dict[str, int] = {}
+    branches: dict[str, int] | None = {} if engine == "python" else None   # default: as shipped
     out = run(scn, 50.0, 1.5, E, branches)
     print(_report(name, 50.0, E, out), f"proven-row retreats {out.retreats}, Loop.v branches {branches}")
     assert out.realised
     assert out.least >= 0.0, _report(name, 50.0, E, out)
     assert out.least <= margin - 0.9 * E / gamma   # driven down near the floor margin − E/γ
     assert set(out.paths) == {"qp"}, out.paths     # the proven row on every tick, no weaker row
-    assert set(branches) <= {"BQP", "BProven"}, branches   # Loop.v decision_tree_never_crosses applies
+    if branches is not None:
+        assert set(branches) <= {"BQP", "BProven"}, branches   # Loop.v decision_tree_never_crosses applies
     if name == "workspace+x":
         assert out.retreats > 0                    # the retreat is what holds this face
 

@@ -204,6 +204,7 @@ def test_every_tick_out_of_the_torso_keeps_its_loop_v_branch(rate, seconds):
     from .test_adversarial_plant import loop_branch
 
     ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl.native = None            # loop_branch reads the Python tick's rows after each step (docs/native.md)
     q, dt, seen, after = Q_IN_TORSO.copy(), 1.0 / rate, {}, 0
     for _ in range(int(seconds * rate)):
         qd = ctl.step(q, np.array([0.0, 0.0, 0.1]), dt)
