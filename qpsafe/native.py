@@ -462,20 +462,25 @@ def timing(setup: str = "seated", ticks: int = 2000, seed: int = 0) -> dict:
     qp = py.qp
     nat = NativeQP(SafetyController(cfg, mode="qp").qp)
     src = drive_inputs(cfg, ticks, seed)
-    tn, tp = [], []
+    tn, tp, own = [], [], []
     clock = time.perf_counter
     for s in src:
         t0 = clock()
-        nat.step(s.q, s.v, s.dt)
+        st = nat.step(s.q, s.v, s.dt)
         t1 = clock()
+        own.append(not st.delegated)
         pos, jac = py.arm.kinematics(s.q, qp.frames)
         qp.tick(s.q, s.v, s.dt, pos, jac)
         t2 = clock()
         tn.append(t1 - t0)
         tp.append(t2 - t1)
     f = lambda a, p: float(np.percentile(np.asarray(a) * 1e6, p))  # noqa: E731
+    mine = np.asarray(own)
+    tn_a, tp_a = np.asarray(tn), np.asarray(tp)
     return dict(setup=setup, ticks=len(src), native_median_us=f(tn, 50), native_p99_us=f(tn, 99),
-                python_median_us=f(tp, 50), python_p99_us=f(tp, 99), delegated=nat.delegated)
+                python_median_us=f(tp, 50), python_p99_us=f(tp, 99), delegated=nat.delegated,
+                native_own_median_us=f(tn_a[mine], 50) if mine.any() else np.nan,
+                python_same_median_us=f(tp_a[mine], 50) if mine.any() else np.nan)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -519,7 +524,9 @@ def main(argv: list[str] | None = None) -> int:
             r = timing(s, a.time, a.seed)
             print(f"{s}: {r['ticks']} ticks, native tick median {r['native_median_us']:.1f} µs p99 "
                   f"{r['native_p99_us']:.1f} µs; Python tick median {r['python_median_us']:.1f} µs p99 "
-                  f"{r['python_p99_us']:.1f} µs ({r['delegated']} delegated)")
+                  f"{r['python_p99_us']:.1f} µs ({r['delegated']} delegated); on the {r['ticks'] - r['delegated']} "
+                  f"ticks the native tick answers itself: native median {r['native_own_median_us']:.1f} µs, "
+                  f"Python {r['python_same_median_us']:.1f} µs")
     return status
 
 
