@@ -2,7 +2,7 @@
 up here (positions and Jacobians chosen, not computed by Pinocchio), so that every row, label,
 margin, clearance and reach weight is checked entry by entry, on every point, face, box and joint.
 
-tests/test_barriers.py checks the same barriers on the arm (the migration gate against RowSet, the
+tests/test_barriers.py checks the same barriers on the arm (tests/test_rowset_golden.py: the migration gate against RowSet, the
 capsule rows as gradients, Lipschitz bounds, coal); these are the kinds' definitions one by one.
 """
 
@@ -15,12 +15,13 @@ import qpsafe
 from qpsafe.barriers import (BarrierRows, CapsuleKeepOut, CapsuleSpec, JointLimits, KeepOutBox, Kinematics, Point,
                              RowBlock, WorkspaceBox, evaluate, frame_list, segment_box)
 from qpsafe.barriers.base import point_reach
-from qpsafe.barriers.capsule import END_T, FREE
+from qpsafe.barriers.capsule import FREE
 from qpsafe.barriers.segment_box import ROUNDING
 from qpsafe.fixtures import box_signed_distance
 from qpsafe.qpmode import reach_weights
 
 N = 5                                    # joints of the made-up kinematics
+END_T = 1e-9        # capsule.py's docstring: a witness within 1e-9 of an end (in t) is that end
 FACES = [(0, +1), (0, -1), (1, +1), (1, -1), (2, +1), (2, -1)]     # +x, −x, +y, −y, +z, −z
 
 
