@@ -101,7 +101,7 @@ class QPMode:
         self.damping = damping if damping > 0 else 1e-4   # eq. 5 (λ = 0) is not a strictly convex QP
         self.vmax = np.minimum(np.asarray(vmax, float), CONSTANTS.qdot_abs_max)
         # the barriers (qpsafe/barriers, docs/barriers.md): the control points' workspace and keep-out
-        # rows (RowSet's, bit for bit), every capsule of the arm (the set-up's body keys), the joint
+        # rows (the old RowSet's, bit for bit: tests/test_rowset_golden.py), every capsule of the arm (the set-up's body keys), the joint
         # limits (the QP's box constraints). Face rows: every barrier but the joint limits.
         self.body = BodySetup() if body is None else body
         ws = (workspace_name, np.asarray(ws_lo, float), np.asarray(ws_hi, float))
@@ -183,11 +183,11 @@ class QPMode:
         f(a) − D(τ − a) and f(τ) ≥ f(b) − D(b − τ); add them). N = 1, 2, 4, ..., PATH_PIECES is
         tried; far from every fixture N = 1 (one FK) settles it. A pair already breached now
         (c0 < 0, recovery only) must instead not be worse at τ = 1. Recovery passes c0 =
-        Clearances.euclid (the true ball-to-box clearance) and samples with it too.
+        KeepOutBox.clearance (the true ball-to-box clearance) and samples with it too.
         c0 = None stands for a safe state: every clearance is then ≥ qp.margin (each is a row's
         d minus the radius, and the state is safe iff every row's d ≥ m = margin + radius), and the
         tick's least clearance is ``_low_now`` (min over the face rows of d − radius, the same floats
-        as Clearances.of(P).min(); a clamped d only lowers it), a lower bound of every pair's f(0).
+        as the least face distance less the radius; a clamped d only lowers it), a lower bound of every pair's f(0).
         If it is ≥ D the whole path is clear with no FK at all: a point of the path is within
         τ·D ≤ D of its start, so each clearance stays ≥ low − D ≥ 0 (proofs/Sampling.v).
         """

@@ -1,5 +1,6 @@
-"""qpsafe.barriers: segment-to-box distance, capsule rows, the migration gate against RowSet, the
-arm file's [[capsule]] tables and the set-up's [[capsule]] / [[exemption]] keys."""
+"""qpsafe.barriers: segment-to-box distance, capsule rows, the arm file's [[capsule]] tables and the
+set-up's [[capsule]] / [[exemption]] keys. (The migration gate against the old RowSet: its rows are
+frozen in tests/data/rowset_golden.npz, tests/test_rowset_golden.py.)"""
 
 from __future__ import annotations
 
@@ -7,13 +8,13 @@ import numpy as np
 import pytest
 
 import qpsafe
-from qpsafe.barriers import (BarrierRows, BodySetup, CapsuleKeepOut, CapsuleSpec, KeepOutBox, Point, WorkspaceBox,
-                             evaluate, parse_body, qp_barriers, resolve_body, segment_box, start_breaches)
+from qpsafe.barriers import (BarrierRows, BodySetup, CapsuleKeepOut, CapsuleSpec, evaluate, parse_body, qp_barriers,
+                             resolve_body, segment_box, start_breaches)
 from qpsafe.barriers.capsule import FREE
 from qpsafe.barriers.segment_box import ROUNDING
 from qpsafe.errors import ConfigError
 from qpsafe.fixtures import box_signed_distance
-from qpsafe.laws.qp import ControlPoint, RowSet
+from qpsafe.laws.qp import ControlPoint
 
 from .conftest import CONFIGS
 
@@ -137,30 +138,6 @@ SETUPS = ["seated", "lying"]
 
 def _points(arm, cfg):
     return [ControlPoint(c.frame, arm.frame_id(c.frame), c.radius, c.workspace) for c in cfg.control_points]
-
-
-@pytest.mark.parametrize("setup", SETUPS)
-def test_box_barriers_reproduce_rowset_bit_for_bit(setup):
-    """The migration gate: WorkspaceBox + KeepOutBox give exactly RowSet's G, d, m, labels, order."""
-    cfg = qpsafe.load_config(CONFIGS / f"{setup}.toml")
-    arm = qpsafe.mpl_arm()
-    pts = _points(arm, cfg)
-    ko = [(b.name, b.lo, b.hi) for b in cfg.keepouts]
-    rs = RowSet(pts, cfg.workspace.lo, cfg.workspace.hi, np.array([k[1] for k in ko]), np.array([k[2] for k in ko]),
-                [k[0] for k in ko], cfg.qp.margin, arm.nq)
-    rows = BarrierRows([WorkspaceBox([Point(p.name, p.frame_id, p.radius) for p in pts if p.workspace],
-                                     cfg.workspace.lo, cfg.workspace.hi, cfg.qp.margin),
-                        KeepOutBox([Point(p.name, p.frame_id, p.radius) for p in pts], ko, cfg.qp.margin)], arm.nq)
-    assert rows.labels == rs.labels and rows.m.tobytes() == rs.m.tobytes()
-    rng = np.random.default_rng(5)
-    ids = [p.frame_id for p in pts]
-    for k in range(300):
-        q = rng.uniform(arm.q_min, arm.q_max) if k else cfg.start_q
-        P, J = arm.kinematics(q, ids)
-        rs.build(P, J)
-        rows.build(evaluate(arm, rows.frame_ids, q))
-        assert rows.G.tobytes() == rs.G.tobytes()
-        assert rows.d.tobytes() == rs.d.tobytes()
 
 
 def _capsule_barrier(arm, cfg):

@@ -364,6 +364,8 @@ def test_a_non_finite_v_cmd_without_a_fault_is_reported(seated, mpl, q0):
     ("qp", None, -1e-6, True),                 # a broken row
     ("qp", None, float("nan"), True),          # no slack is no proof
     ("qp", "linear check: face row 3", 0.0, True),
+    ("qp", "inside a margin: hand.a@workspace:-x; proven-row retreat (t = 0 of the barrier QP's answer)", 0.0, False),
+    ("qp", "inside a margin: hand.a@workspace:-x; proven-row retreat (t = 0 of the barrier QP's answer)", -1e-6, True),
     ("fallback", "solver: failed", 1e-3, False),
     ("fallback", None, 1e-3, True),            # a fallback must say why
     ("fallback", "solver: failed", -1e-3, True),

@@ -162,9 +162,15 @@ def test_second_order_bound_is_sound(checker, rng):
 
 
 FALSE_ALARMS = sorted((Path(__file__).parent / "corpus" / "false-alarms").glob("*.json"))
+# The paper-mode ones: their paths depend on the published law alone, so each still grazes its face.
+# (qp-seated-keepout-grazing's graze belonged to an earlier QP recovery; with the whole-arm layout
+# that case takes another path — no graze left at its tick — and its 460 ticks from a start inside
+# several margins cost about a second each in recovery on a loaded 2-core machine, 540 s for a test
+# that no longer tests its graze. The file stays as the record of what the checker once reported.)
+PAPER_FALSE_ALARMS = [p for p in FALSE_ALARMS if Case.load(p).mode == "paper"]
 
 
-@pytest.mark.parametrize("path", FALSE_ALARMS, ids=[p.stem for p in FALSE_ALARMS])
+@pytest.mark.parametrize("path", PAPER_FALSE_ALARMS, ids=[p.stem for p in PAPER_FALSE_ALARMS])
 def test_checker_false_alarms_stay_settled(path):
     """Cases that an earlier checker reported as between-ticks breaches after running out of
     bisections on a path grazing a face: dense sampling of the true path at the reported tick shows

@@ -1,4 +1,6 @@
-"""The monitor around row_holds: range check, the q̇ = 0 rule, the row order, the clearances."""
+"""The monitor around row_holds: range check, the q̇ = 0 rule, the row order. (The clearances the
+monitor judges by are the barriers' own, tested in tests/test_barrier_kinds.py and
+tests/test_barriers.py; the old Clearances map and barriers() function were removed with RowSet.)"""
 
 import dataclasses
 
@@ -7,9 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qpsafe.monitor import (CONSTANTS, Clearances, RowCheck, TickRows, barriers, clamp_distance, first_failing_row, in_range,
+from qpsafe.monitor import (CONSTANTS, RowCheck, TickRows, clamp_distance, first_failing_row, in_range,
                             row_dt, row_holds, rows_in_range, static_in_range, zero_accepted)
-from qpsafe.fixtures import box_signed_distance
 
 C = CONSTANTS
 
@@ -169,51 +170,3 @@ def test_clamp_only_makes_accepting_stricter(rng):
     assert np.all(np.abs(dc) <= C.d_abs_max)
     assert np.all(dc[d > 0] <= d[d > 0])      # a positive distance is never raised
     assert np.all((dc < 0) == (d < 0))        # violated rows stay violated
-
-
-def test_barriers_match_box_distance(rng):
-    lo, hi = np.array([0.1, -0.2, -0.3]), np.array([0.3, 0.1, 0.0])
-    ws_lo, ws_hi = np.array([-1.0, -1, -1]), np.array([1.0, 1, 1])
-    P = rng.uniform(-0.8, 0.8, (200, 3))
-    B = barriers(P, np.zeros(200), np.ones(200, bool), ws_lo, ws_hi, lo[None], hi[None])
-    sd = box_signed_distance(P, lo, hi)
-    assert np.all((B[:, 1] >= 0) == (sd >= 0))
-    assert np.all(B[:, 1] <= sd + 1e-15)                     # max-face distance ≤ Euclidean
-    np.testing.assert_allclose(B[:, 0], -box_signed_distance(P, ws_lo, ws_hi))
-    B2 = barriers(P, np.full(200, 0.05), np.zeros(200, bool), ws_lo, ws_hi, lo[None], hi[None])
-    assert np.all(np.isinf(B2[:, 0])) and np.allclose(B2[:, 1], B[:, 1] - 0.05)
-
-
-def test_clearances_map_equals_barriers(rng):
-    radius = np.array([0.0, 0.03, 0.05])
-    in_ws = np.array([True, False, True])
-    ws_lo, ws_hi = np.array([0.0, -0.4, -0.5]), np.array([0.6, 0.3, 0.25])
-    ko_lo = np.array([[-0.15, -0.02, -0.46], [-0.2, -0.6, -0.58]])
-    ko_hi = np.array([[0.12, 0.28, -0.26], [0.1, -0.02, -0.14]])
-    cm = Clearances(radius, in_ws, ws_lo, ws_hi, ko_lo, ko_hi)
-    for _ in range(200):
-        P = rng.uniform(-0.7, 0.7, (3, 3)) * rng.choice([0.3, 1.0])
-        ref = barriers(P, radius, in_ws, ws_lo, ws_hi, ko_lo, ko_hi)
-        want = np.concatenate((ref[in_ws, 0], ref[:, 1:].ravel()))
-        np.testing.assert_allclose(cm.of(P), want, atol=1e-15)
-        assert cm.all_clear(P) == bool(np.all(want >= 0))
-
-
-def test_clearances_euclid_is_the_true_ball_clearance(rng):
-    """Recovery's measure: Euclidean box distance minus the radius (fixtures.box_signed_distance)."""
-    from qpsafe.fixtures import box_signed_distance
-
-    ws_lo, ws_hi = np.array([-1.0, -1, -1]), np.array([1.0, 1, 1])
-    ko_lo, ko_hi = np.array([[0.0, 0, 0], [-0.5, -0.6, 0.2]]), np.array([[0.3, 0.2, 0.4], [-0.2, -0.1, 0.5]])
-    radius, in_ws = np.array([0.0, 0.04, 0.05]), np.array([True, False, True])
-    cm = Clearances(radius, in_ws, ws_lo, ws_hi, ko_lo, ko_hi)
-    for _ in range(300):
-        P = rng.uniform(-0.8, 0.8, (3, 3))
-        e = cm.euclid(P)
-        ws = [-box_signed_distance(P[i], ws_lo, ws_hi) - radius[i] for i in range(3) if in_ws[i]]
-        ko = [box_signed_distance(P[i], ko_lo[j], ko_hi[j]) - radius[i] for i in range(3) for j in range(2)]
-        np.testing.assert_allclose(e, ws + ko, atol=1e-12)
-        assert np.all(e >= cm.of(P) - 1e-15)   # never below the face measure
-    # beside an edge the face measure is strictly below the true clearance (the recovery bug)
-    P = np.array([[0.33, 0.23, 0.1], [0.9, 0.9, 0.9], [0.9, 0.9, 0.9]])
-    assert cm.euclid(P)[2] > cm.of(P)[2] + 0.01

@@ -6,7 +6,7 @@ import qpsolvers
 
 import qpsafe
 from qpsafe.fixtures import Box, compile_planes
-from qpsafe.laws.qp import ControlPoint, ProxQP, QPParams, QpSolversQP, RowSet, eq9_hessian
+from qpsafe.laws.qp import ControlPoint, ProxQP, QPParams, QpSolversQP, eq9_hessian
 from qpsafe.laws.resolved_rate import joint_velocity
 
 from .conftest import unhurried
@@ -172,14 +172,18 @@ def test_rows_are_vhat_J_and_keepout_face_is_the_farthest(arm, rng):
     ko = [Box("a", np.array([0.1, -0.1, -0.3]), np.array([0.3, 0.1, -0.1])),
           Box("b", np.array([-0.3, -1.0, -0.1]), np.array([-0.1, -0.1, 0.1]))]
     planes = compile_planes(ws, ko)
+    from qpsafe.barriers import BarrierRows, KeepOutBox, Point, WorkspaceBox, evaluate
+
     pts = [ControlPoint("endpoint", arm.named["endpoint"], 0.0, True),
            ControlPoint("elbow", arm.named["elbow"], 0.05, False)]
-    rows = RowSet(pts, ws.lo, ws.hi, np.array([b.lo for b in ko]), np.array([b.hi for b in ko]), ["a", "b"], 0.02, arm.nq)
+    points = [Point(c.name, c.frame_id, c.radius) for c in pts]
+    rows = BarrierRows([WorkspaceBox(points[:1], ws.lo, ws.hi, 0.02),
+                        KeepOutBox(points, [(b.name, b.lo, b.hi) for b in ko], 0.02)], arm.nq)
     assert rows.count == 6 + 2 * 2
     for _ in range(100):
         q = rng.uniform(arm.q_min, arm.q_max)
         P, Jc = arm.kinematics(q, [c.frame_id for c in pts])
-        rows.build(P, Jc)
+        rows.build(evaluate(arm, rows.frame_ids, q))
         # workspace rows of the endpoint = the workspace planar elements: g = v̂ᵀJ, d = b − v̂·p
         np.testing.assert_allclose(rows.G[:6], planes.vhat[:6] @ Jc[0], atol=1e-15)
         np.testing.assert_allclose(rows.d[:6], planes.distance(P[0])[:6], atol=1e-15)

@@ -154,7 +154,8 @@ def qp_barriers(arm: Arm, points: Sequence[Any], body: BodySetup, workspace: tup
                 keepouts: Sequence[tuple[str, np.ndarray, np.ndarray]], margin: float, joint_margin: float,
                 where: object = "") -> list[Barrier]:
     """QP mode's barriers in row order: the control points in the workspace (their ``workspace``
-    flag) and out of every keep-out — the same rows as ``qpsafe.laws.qp.RowSet`` —, the capsules
+    flag) and out of every keep-out — the rows of the old ``RowSet``, bit for bit
+    (tests/test_rowset_golden.py) —, the capsules
     (:func:`body_barriers`), then the joint limits. ``points`` have name, frame_id, radius, workspace."""
     pts = [Point(p.name, p.frame_id, p.radius) for p in points]
     ws_pts = [Point(p.name, p.frame_id, p.radius) for p in points if p.workspace]

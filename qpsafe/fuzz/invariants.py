@@ -550,15 +550,18 @@ class Checker:
 
 
 MONITORED_PATHS = ("qp", "fallback", "recovery", "stop")
+PROVEN_RETREAT = "proven-row retreat"     # the why of a "qp" tick inside a margin (qpsafe.qpmode recovery)
 
 
 def monitor_bypassed(record: Any, mode: str) -> str | None:
     """Why the tick record shows the monitor was bypassed, or None.
 
     QP mode's record names the branch that produced q̇ (``path``, docs/qp.md): it must be one of
-    the monitored branches; "qp" means the monitor accepted the solver's answer as is (no ``why``),
-    "fallback"/"recovery"/"stop" must say why; on "qp" and "fallback" every linear row must hold
-    (``min_slack`` ≥ −TOLERANCE). Paper mode has no monitor: its record must say "paper".
+    the monitored branches; "qp" means the monitor accepted the solver's answer as is (no ``why``)
+    or, inside a margin, recovery's proven-row retreat (the same rows with the true d, proofs/Loop.v
+    branch BProven; its ``why`` says "proven-row retreat"); "fallback"/"recovery"/"stop" must say
+    why; on "qp" and "fallback" every linear row must hold (``min_slack`` ≥ −TOLERANCE). Paper
+    mode has no monitor: its record must say "paper".
     """
     path = getattr(record, "path", None)
     if path is None:
@@ -568,7 +571,7 @@ def monitor_bypassed(record: Any, mode: str) -> str | None:
     if path not in MONITORED_PATHS:
         return f"path {path!r} is not a monitored branch"
     why = getattr(record, "why", None)
-    if path == "qp" and why:
+    if path == "qp" and why and PROVEN_RETREAT not in why:
         return f"path 'qp' with a rejection reason: {why}"
     if path != "qp" and not why:
         return f"path {path!r} with no reason"

@@ -27,7 +27,9 @@ d_{k+1} ≈ d_k − v̂ᵀJ q̇ dt, so the row is v̂ᵀJ_c q̇ · dt ≤ γ (d 
 δ (``TIGHTEN``, 1 nm) tightens every row by more than the solver's primal tolerance, so that an
 answer that ProxSuite calls solved also passes the monitor's exact row check.
 
-:meth:`RowSet.build` builds the rows into preallocated arrays; :class:`ProxQP` holds the one dense ProxSuite
+The rows themselves are built by the barriers (``qpsafe.barriers``, docs/barriers.md: one module
+per kind; the workspace and keep-out rows above are ``WorkspaceBox`` and ``KeepOutBox``, bit for
+bit the rows of the ``RowSet`` they replaced, tests/test_rowset_golden.py); :class:`ProxQP` holds the one dense ProxSuite
 problem made at start-up (``update`` + warm start per tick); :class:`QpSolversQP` sends the same
 problem through qpsolvers for cross-checks.
 """
@@ -77,87 +79,6 @@ class SolveResult:
     status: str
     iterations: int
     seconds: float
-
-
-class RowSet:
-    """The linear rows of one tick, preallocated: G (R, n), d (R,), m (R,), labels.
-
-    Row r reads g_r q̇ dt ≤ γ (d_r − m_r). Rows 0..R-1 are the face rows: first six per control
-    point kept in the workspace (+x, −x, +y, −y, +z, −z), then one per control point and keep-out
-    (point-major). The joint rows are kept apart as the boxes of the QP.
-    Every distance is affine in the stacked positions vec(P): e = A·vec(P) + c, one matrix-vector
-    product per tick; g_r = ±(row a of J_c), a gather of the stacked Jacobians.
-    """
-
-    def __init__(self, points: list[ControlPoint], ws_lo: np.ndarray, ws_hi: np.ndarray,
-                 ko_lo: np.ndarray, ko_hi: np.ndarray, ko_names: list[str], margin: float, n: int):
-        self.points = points
-        ws_lo, ws_hi = np.asarray(ws_lo, float), np.asarray(ws_hi, float)
-        ko_lo = np.asarray(ko_lo, float).reshape(-1, 3)
-        ko_hi = np.asarray(ko_hi, float).reshape(-1, 3)
-        k, K = len(points), len(ko_lo)
-        self.ws_points = [i for i, c in enumerate(points) if c.workspace]
-        R_ws = 6 * len(self.ws_points)
-        R = R_ws + K * k
-        self.count, self.n_ws = R, R_ws
-        self.G = np.zeros((R, n))
-        self.d = np.zeros(R)
-        self.m = np.array([margin + points[i].radius for i in self.ws_points for _ in range(6)]
-                          + [margin + c.radius for c in points for _ in range(K)])
-        self.labels: list[str] = []
-        for i in self.ws_points:
-            self.labels += [f"{points[i].name}@workspace:{s}{a}" for a in "xyz" for s in "+-"]
-        self.labels += [f"{c.name}@{ko_names[j]}" for c in points for j in range(K)]
-        # workspace rows: +a face d = hi_a − p_a, g = +J_a;  −a face d = p_a − lo_a, g = −J_a.
-        # Every distance is one affine map of vec(P): rows of W are 0 but one ±1, so W·vec(P) is
-        # exactly ∓p_a and adding the offset rounds once: the same floats as hi_a − p_a, p_a − lo_a
-        # (and as qpsafe.monitor.Clearances). G is a gather of the stacked rows [J_s; −J_s].
-        W, off, gi = [], [], []
-        for i in self.ws_points:
-            for a in range(3):
-                for sgn, o in ((1.0, ws_hi[a]), (-1.0, -ws_lo[a])):
-                    r = np.zeros(3 * k)
-                    r[3 * i + a] = -sgn
-                    W.append(r)
-                    off.append(o)
-                    gi.append(3 * i + a + (0 if sgn > 0 else 3 * k))
-        # keep-out faces, per point and box, six each: (p_a − hi_a, lo_a − p_a) for a = x, y, z
-        for i in range(k):
-            for j in range(K):
-                for a in range(3):
-                    for sgn, o in ((1.0, -ko_hi[j, a]), (-1.0, ko_lo[j, a])):
-                        r = np.zeros(3 * k)
-                        r[3 * i + a] = sgn
-                        W.append(r)
-                        off.append(o)
-        self._W = np.array(W).reshape(-1, 3 * k)
-        self._off = np.array(off, float)
-        # + face (even, v̂ = −e_a): g = −J_a, row 3k + 3i + a of [J_s; −J_s]; − face (odd): g = +J_a
-        self._lut = np.array([[3 * i + (f >> 1) + (0 if f & 1 else 3 * k) for f in range(6)]
-                              for i in range(k) for _ in range(K)], dtype=np.intp).reshape(-1, 6)
-        self._gi = np.array(gi + [0] * (K * k), dtype=np.intp)
-        self._Jpm = np.zeros((6 * k, n))
-        self._ar = np.arange(K * k)
-        self.face = np.zeros(K * k, dtype=np.intp)        # chosen face 0..5: +x, −x, +y, −y, +z, −z
-        self._K = K
-
-    def build(self, P: np.ndarray, Jc: np.ndarray) -> None:
-        """Fill G and d from the control points' positions P (k, 3) and Jacobians Jc (k, 3, n)."""
-        Js = Jc.reshape(-1, Jc.shape[-1])
-        R_ws = self.n_ws
-        E = self._W @ P.reshape(-1)
-        E += self._off
-        self.d[:R_ws] = E[:R_ws]
-        if self._K:
-            Ek = E[R_ws:].reshape(-1, 6)
-            face = Ek.argmax(axis=1)
-            self.face = face
-            self.d[R_ws:] = Ek[self._ar, face]
-            self._gi[R_ws:] = self._lut[self._ar, face]
-        Jpm, h = self._Jpm, len(Js)
-        Jpm[:h] = Js
-        np.negative(Js, out=Jpm[h:])
-        np.take(Jpm, self._gi, axis=0, out=self.G)
 
 
 _DAMPING_I: dict[tuple[int, float], np.ndarray] = {}
