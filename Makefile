@@ -71,6 +71,7 @@ bench-node: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -f qpsafe/_native*.so
 	if [ -f proofs/Makefile.coq ]; then $(MAKE) -C proofs -f Makefile.coq clean; fi
 	rm -f proofs/Makefile.coq proofs/Makefile.coq.conf
 
