@@ -32,9 +32,12 @@ run: $(STAMP)
 	    --commands configs/commands/$$s.csv || status=1; \
 	done; exit $$status
 
-# Every test (the Coq proofs are built first: tests/test_proofs.py checks their assumptions).
+# Every test (the Coq proofs are built first: tests/test_proofs.py checks their assumptions), in
+# TEST_JOBS processes at once (pytest-xdist; default one per core; `make test TEST_JOBS=0`: one
+# process). Files that build into the checkout stay on one worker (tests/conftest.py, ONE_WORKER).
+TEST_JOBS ?= auto
 test: $(STAMP) proofs
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_JOBS) --dist loadgroup
 
 # The machine-checked proofs of proofs/ (docs/safety-case.md). Installs Coq 8.16 with Flocq,
 # Interval, Coquelicot and Gappa from Debian's packages when coqc or a library is missing.
