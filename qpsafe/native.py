@@ -338,14 +338,16 @@ def corpus_inputs(setup: str, ticks: int) -> list[Inputs]:
     return out
 
 
-def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool = True) -> dict:
+def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool = True, deep_every: int = 1) -> dict:
     """The differential test on one shipped set-up: the native tick against the Python tick on
     ``ticks`` inputs (a third random states, the rest closed-loop drives and the fuzz corpus).
 
     Per tick: rows (G, D, h, hm), kinematics (P, J) and every pair's clearance bit for bit; the
     monitor's verdicts (RowCheck per row, _accepts, first_failing_row) on the Python answer and on a
     random command, identical; path and why identical; command, fallback scale and min_slack
-    within CMD_TOL. Returns the counts (mismatches listed in ``bad``, at most 20).
+    within CMD_TOL. ``deep_every`` = k > 1 checks the clearances, the verdicts and the fallback on
+    every k-th tick only (rows, kinematics and the outcome on every tick): a long run's cost.
+    Returns the counts (mismatches listed in ``bad``, at most 20).
     """
     from .config import load_config
     from .controller import SafetyController
@@ -363,7 +365,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     if corpus:
         src += corpus_inputs(setup, (ticks - n_rand) // 3)
     src += drive_inputs(cfg, ticks - len(src), seed)
-    c = dict(setup=setup, ticks=0, delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0,
+    c = dict(setup=setup, ticks=0, delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
              verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
              max_command_diff=0.0, solver_disagreements=0, paths={}, bad=[], disagreements=[])
 
@@ -380,6 +382,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
         r = nat.rows_at(s.q, s.dt)
         same_k = np.array_equal(r["P"], pos) and np.array_equal(r["J"], jac)
         c["kinematics_equal"] += same_k
+        deep = i % deep_every == 0
         if r["dt_ok"]:
             same_r = (np.array_equal(r["G"], qp.rows.G) and np.array_equal(r["D"], qp.D)
                       and np.array_equal(r["h"], qp._h) and np.array_equal(r["hm"], qp._hm)
@@ -388,12 +391,12 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
             c["rows_equal"] += same_r
             if not same_r:
                 bad(i, "rows differ")
-            cl = nat.clearances(s.q)
-            same_c = np.array_equal(cl, qp.clearances(qp.positions(s.q)))
+            same_c = not deep or np.array_equal(nat.clearances(s.q), qp.clearances(qp.positions(s.q)))
             c["clearances_equal"] += same_c
+            c["clearances_checked"] += deep
             if not same_c:
                 bad(i, "clearances differ")
-            for x in (ref.qdot, rng.normal(size=qp.n) * rng.choice([1e-3, 0.1, 1.0, 3.0])):
+            for x in () if not deep else (ref.qdot, rng.normal(size=qp.n) * rng.choice([1e-3, 0.1, 1.0, 3.0])):
                 c["verdicts"] += 1
                 ok = (np.array_equal(nat.holds(x), qp.check.holds(qp.rows.G, x, qp._dtr, qp._hm))
                       and nat.accepts(x) == qp._accepts(x, qp._dtr, qp._hm)
@@ -401,7 +404,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
                 c["verdicts_equal"] += ok
                 if not ok:
                     bad(i, "monitor verdicts differ")
-            if r["safe"] and r["static_ok"]:
+            if deep and r["safe"] and r["static_ok"]:
                 # the fallback (path check and largest safe scale) on a command the QP would not give:
                 # the user's direction at up to twice the velocity limit
                 x = rng.normal(size=qp.n) * qp.vmax * rng.uniform(0.2, 2.0)
@@ -493,6 +496,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time", type=int, metavar="TICKS", help="median/p99 of both ticks over TICKS ticks")
     ap.add_argument("--setup", action="append", help="set-up(s) (default: seated and lying)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--deep-every", type=int, default=1, metavar="K",
+                    help="--diff: clearances, verdicts and fallback on every K-th tick only (default 1: every tick)")
     a = ap.parse_args(argv)
     if not available():
         print(f"qpsafe.native: the extension is not available: {why_unavailable()}", file=sys.stderr)
@@ -503,11 +508,11 @@ def main(argv: list[str] | None = None) -> int:
     status = 0
     for s in setups:
         if a.diff:
-            c = diff(s, a.diff, a.seed)
+            c = diff(s, a.diff, a.seed, deep_every=max(1, a.deep_every))
             t = c["ticks"]
             print(f"{s}: {t} ticks ({c['delegated']} delegated to the Python tick); paths {c['paths']}")
             print(f"  rows bit for bit {c['rows_equal']}/{t}, kinematics {c['kinematics_equal']}/{t}, "
-                  f"clearances {c['clearances_equal']}/{t}, monitor verdicts {c['verdicts_equal']}/{c['verdicts']}, "
+                  f"clearances {c['clearances_equal']}/{t} ({c['clearances_checked']} checked), monitor verdicts {c['verdicts_equal']}/{c['verdicts']}, "
                   f"path check + fallback scale bit for bit {c['fallbacks_equal']}/{c['fallbacks']}")
             k = c["compared"]
             print(f"  outcomes compared {k} (solver disagreements, not compared: {c['solver_disagreements']}): "

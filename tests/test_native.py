@@ -184,7 +184,8 @@ def test_engine_key_is_read_and_checked():
         _with_qp_line('engine = "fast"')
 
 
-def test_engine_native_refuses_what_it_cannot_run():
+def test_engine_native_refuses_what_it_cannot_run(monkeypatch):
+    monkeypatch.delenv("QPSAFE_NATIVE", raising=False)      # (QPSAFE_NATIVE=0 would override the key)
     cfg = _with_qp_line('engine = "native"\nsolver = "daqp"')
     with pytest.raises(ConfigError, match="qp.engine"):
         SafetyController(cfg, mode="qp")
@@ -228,3 +229,17 @@ def test_a_changed_qpmode_is_run_by_the_python_tick():
     ctl.qp.damping = 0.01
     ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
     assert ctl.native.delegated == 2
+
+
+def test_without_the_extension_auto_is_python_and_native_is_refused(monkeypatch):
+    """The extension absent (not built, or failed to build): auto runs the Python tick, engine =
+    "native" is a ConfigError naming why."""
+    monkeypatch.delenv("QPSAFE_NATIVE", raising=False)
+    monkeypatch.setattr(native, "_native", None)
+    assert not native.available() and native.why_unavailable()
+    ctl = SafetyController(load_config("seated"), mode="qp")
+    assert ctl.native is None
+    ctl.step(np.array(ctl.arm.home, float), np.array([0.1, 0.0, 0.0]), 0.02)
+    assert ctl.last.path == "qp"
+    with pytest.raises(ConfigError, match="not available"):
+        SafetyController(_with_qp_line('engine = "native"'), mode="qp")
