@@ -2,6 +2,7 @@
 are never asserted), and each peer solves the problem it is said to solve."""
 
 import importlib.util
+import os
 import sys
 
 import mujoco
@@ -18,7 +19,8 @@ from .conftest import CONFIGS
 
 
 def native_built() -> bool:
-    if importlib.util.find_spec("qpsafe.native") is None:
+    """Whether the controller runs the compiled QP tick here (built, and not QPSAFE_NATIVE=0)."""
+    if importlib.util.find_spec("qpsafe.native") is None or os.environ.get("QPSAFE_NATIVE", "") == "0":
         return False
     from qpsafe import native
 
@@ -37,7 +39,7 @@ def test_bench_command_prints_every_table_and_every_peer(capsys):
     if native_built():
         assert "qp mode, native tick" in out and "ticks handed to the Python tick" in out
     else:
-        assert "native tick: not built" in out and "qp mode, native tick" not in out
+        assert "native tick: not " in out and "qp mode, native tick" not in out
     assert "not installed" not in out      # the bench extra is installed by make test and make bench
 
 
