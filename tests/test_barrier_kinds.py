@@ -16,7 +16,6 @@ from qpsafe.barriers import (BarrierRows, CapsuleKeepOut, CapsuleSpec, JointLimi
                              RowBlock, WorkspaceBox, evaluate, frame_list, segment_box)
 from qpsafe.barriers.base import point_reach
 from qpsafe.barriers.capsule import FREE
-from qpsafe.barriers.segment_box import ROUNDING
 from qpsafe.fixtures import box_signed_distance
 from qpsafe.qpmode import reach_weights
 
@@ -280,7 +279,7 @@ def test_every_kind_has_one_margin_and_one_label_per_row():
 
 
 def test_capsule_clearance_and_reach():
-    """Clearance D − r − ROUNDING per pair (capsule-major); reach max of the ends' weights."""
+    """Clearance D − r − 1e-12 (segment_box's documented rounding allowance) per pair, capsule-major."""
     rng = np.random.default_rng(7)
     boxes, caps, pos = _capsule_case(rng)
     kin = _kin(pos, rng)
@@ -289,7 +288,7 @@ def test_capsule_clearance_and_reach():
     for c in caps:
         for _, lo, hi in boxes:
             a, b = np.array(pos[c.frame_a], float), np.array(pos[c.frame_b], float)
-            want.append(segment_box(a[None], b[None], lo[None], hi[None]).distance[0] - c.radius - ROUNDING)
+            want.append(segment_box(a[None], b[None], lo[None], hi[None]).distance[0] - c.radius - 1e-12)
     assert np.array_equal(cap.clearance(kin), np.array(want))
     none = CapsuleKeepOut(caps, boxes, 0.02, exempt=frozenset((c.name, b[0]) for c in caps for b in boxes))
     assert none.count == 0 and none.clearance(kin).shape == (0,)
@@ -314,6 +313,20 @@ def test_capsule_reach_on_the_arm(arm):
     assert np.array_equal(R[-1], R[-3])          # the reversed capsule: the same weights, whichever end is a
     none = CapsuleKeepOut(caps, boxes, 0.0, exempt=frozenset((c.name, b[0]) for c in caps for b in boxes))
     assert none.reach(arm).shape == (0, arm.nq)
+
+
+def test_segment_box_within_a_nanometre_of_a_box_takes_the_never_optimistic_gap():
+    """A pair whose outside distance comes out ≤ 1 nm (segment_box's TOUCH) gets the linear
+    programme's min over t of the largest face gap, which beside a corner is the Euclidean distance
+    over √3; farther out the Euclidean distance itself. A segment crossing the corner's diagonal
+    at e from the corner, perpendicular to it: its nearest point is where it crosses."""
+    lo, hi = np.array([-0.3, -0.2, -0.1]), np.array([0.4, 0.5, 0.6])
+    u = 0.1 * np.array([1.0, -1.0, 0.0]) / np.sqrt(2.0)
+    for e, want in [(0.7e-9, 0.7e-9 / np.sqrt(3.0)), (2e-9, 2e-9), (1e-6, 1e-6)]:
+        p0 = hi + e * np.ones(3) / np.sqrt(3.0)
+        r = segment_box((p0 - u)[None], (p0 + u)[None], lo[None], hi[None])
+        assert r.distance[0] == pytest.approx(want, rel=0, abs=1e-15), e
+        assert r.t[0] == pytest.approx(0.5, abs=1e-9)
 
 
 # -- base ---------------------------------------------------------------------------------------
