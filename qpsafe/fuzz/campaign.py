@@ -289,7 +289,8 @@ class CampaignResult:
     quiet: dict[str, int] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
     least_body: dict[str, float] = field(default_factory=dict)  # per capsule, the least clearance (m) at
-    # any tick's end of the tested mode: exact below machine.LEAST_EXACT, above it a lower bound
+    # any tick's end of the tested mode: a proven lower bound (exact below machine.LEAST_EXACT, and
+    # wherever a capsule comes within its radius of a fixture; else within L/64 of the truth)
 
     @property
     def breached(self) -> bool:

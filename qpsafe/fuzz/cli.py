@@ -139,7 +139,7 @@ def print_result(console, res) -> None:
     console.print(f"{res.config} · {res.mode} mode: {res.examples} examples, {res.ticks} ticks in {res.rounds} "
                   f"rounds on {res.workers} worker(s), {res.wall_seconds:.1f} s ({rate} ticks/s per worker)")
     if res.least_body:
-        console.print("least body clearance at a tick's end: " + ", ".join(
+        console.print("least body clearance at a tick's end (a proven lower bound): " + ", ".join(
             f"{cap} {1000 * c:.1f} mm" for cap, c in sorted(res.least_body.items(), key=lambda kv: kv[1])))
     for e in res.errors:
         console.print(f"[red]error:[/red] {e}")

@@ -65,11 +65,14 @@ class Stats:
     quiet: dict[str, int] = field(default_factory=dict)   # known or other-mode violations seen
     first_found: float | None = None                      # perf_counter() of the first Breach raised
     least_body: dict[str, float] = field(default_factory=dict)   # per capsule, the least clearance at a
-    # tick's end in the tested mode (exact below LEAST_EXACT, else a lower bound: Checker.zoom_below)
+    # tick's end in the tested mode: a proven lower bound, exact below LEAST_EXACT (Checker.zoom_below)
 
 
 STATS = Stats()
-LEAST_EXACT = 0.05      # m: the campaign's body clearances are exact below this (Checker zoom_below)
+LEAST_EXACT = 0.0       # m: the campaign's body clearances are exact below this (Checker zoom_below);
+# above it least_body is the samples' proven lower bound (within L/64 of the truth). 0: zoom only where a
+# breach is possible — a zoom on every pair near a fixture doubled a QP round's time (the oracle's
+# distance is half of a QP campaign's work); 0.05 gives exact figures near the fixtures at that cost
 
 
 @dataclass(frozen=True)
