@@ -329,6 +329,25 @@ def test_segment_box_within_a_nanometre_of_a_box_takes_the_never_optimistic_gap(
         assert r.t[0] == pytest.approx(0.5, abs=1e-9)
 
 
+def test_segment_box_inside_the_normal_is_the_nearest_faces_outward_normal():
+    """A segment inside the box (or on its surface): D is minus the depth of its deepest point and
+    n̂ the outward normal of the face whose gap is largest there, for each of the six faces."""
+    lo, hi = np.array([-0.3, -0.2, -0.1]), np.array([0.4, 0.5, 0.6])
+    centre = (lo + hi) / 2
+    for (axis, sign), depth in zip(FACES, (0.01, 0.02, 0.03, 0.04, 0.05, 0.06)):
+        p = centre.copy()
+        p[axis] = (hi[axis] - depth) if sign > 0 else (lo[axis] + depth)
+        r = segment_box(p[None], p[None], lo[None], hi[None])            # a point: a segment of length 0
+        want_n = np.zeros(3)
+        want_n[axis] = sign
+        assert np.array_equal(r.normal[0], want_n), (axis, sign)
+        assert r.distance[0] == pytest.approx(-depth, abs=1e-15)
+        on = p.copy()
+        on[axis] = hi[axis] if sign > 0 else lo[axis]                    # on that face: D = 0, the same normal
+        r = segment_box(on[None], on[None], lo[None], hi[None])
+        assert np.array_equal(r.normal[0], want_n) and r.distance[0] == 0.0
+
+
 # -- base ---------------------------------------------------------------------------------------
 
 def test_barrier_rows_stack_every_barrier_in_order(arm):
