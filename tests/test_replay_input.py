@@ -48,7 +48,7 @@ def test_the_fuzz_table_and_replay_print_the_same_description(tmp_path, capsys):
     entry = {"class": first.key, "violation": first.to_json(), "case": case.to_json(), "found_at_seconds": 1.0,
              "replays": True}
     res = types.SimpleNamespace(config="seated", mode="paper", examples=1, ticks=36, rounds=1, workers=1,
-                                wall_seconds=1.0, worker_seconds=1.0, errors=[], breaches=[entry])
+                                wall_seconds=1.0, worker_seconds=1.0, errors=[], breaches=[entry], least_body={})
     console = Console(width=200, record=True, file=io.StringIO())
     print_result(console, res)
     table = console.export_text()
