@@ -109,9 +109,12 @@ def test_a_changed_command_in_the_log_is_caught(paper_run, tmp_path, capsys):
 def test_a_missing_input_frame_is_caught(paper_run, tmp_path):
     d, _ = paper_run
     proto = Protocol()
-    rx = [i for i, m in enumerate(can.LogReader(str(d / "frames.blf")))
+    rx = [(i, proto.check(m.arbitration_id, bytes(m.data))) for i, m in enumerate(can.LogReader(str(d / "frames.blf")))
           if m.is_rx and m.arbitration_id == proto.id["ArmPercepts"]]
-    gone = rx[len(rx) // 3]                      # while the arm moves: the next tick uses an older q
+    pos = [tuple(v for k, v in sorted(dec.signals.items()) if k.startswith("Position")) for _, dec in rx]
+    # a percept from a third of the way on whose joint angles differ from the one before (the arm moved
+    # between them: without it the next tick uses an older q), whatever the machine's load did to the run
+    gone = next(rx[j][0] for j in range(max(1, len(rx) // 3), len(rx)) if pos[j] != pos[j - 1])
     _rewrite(d / "frames.blf", tmp_path / "cut.blf", lambda i, m: None if i == gone else m)
     assert not replay(tmp_path / "cut.blf", qpsafe.load_config(CONFIG)).ok
 
