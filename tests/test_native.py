@@ -30,7 +30,12 @@ from qpsafe.monitor import row_holds
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON_ONLY = os.environ.get("QPSAFE_NATIVE", "") == "0"
-needs_native = pytest.mark.skipif(PYTHON_ONLY, reason="QPSAFE_NATIVE=0: the Python-only pass")
+
+
+def needs_native(fn):
+    """A test of the compiled tick itself: marked ``native`` (CI's Python-only pass deselects them with
+    ``-m "not native"``: they ran in the first pass) and, in a manual QPSAFE_NATIVE=0 run, skipped."""
+    return pytest.mark.native(pytest.mark.skipif(PYTHON_ONLY, reason="QPSAFE_NATIVE=0: the Python-only pass")(fn))
 
 
 @needs_native
