@@ -140,7 +140,8 @@ def _run(args: argparse.Namespace) -> int:
               ("commands", Path(commands.source).resolve()),
               ("commands_sha256", sha256_of(commands.source)), ("mode", ctl.mode), ("rate_hz", repr(float(rate))),
               ("dt", repr(1.0 / rate)), ("duration_s", repr(float(duration))),
-              ("start_q", " ".join(map(repr, np.asarray(q0, float).tolist()))), ("qpsafe", _version())]
+              ("start_q", " ".join(map(repr, np.asarray(q0, float).tolist()))), ("qpsafe", _version()),
+              ("qp_engine", "native" if ctl.native is not None else "python")]   # replay re-runs the same tick
     try:
         log = RunLog(log_path, header, logger.columns)
     except OSError as exc:

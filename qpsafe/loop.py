@@ -239,6 +239,19 @@ def replay_log(log, path: str | Path) -> LogReplay:
     except ValueError:
         raise ConfigError(f"{path}: dt: not a number: {h['dt']!r}") from None
     ctl = SafetyController(load_config(setup), mode=h["mode"])
+    engine = h.get("qp_engine")              # the QP tick the run used: the same one again (docs/native.md)
+    if engine == "python":
+        ctl.native = None
+    elif engine == "native" and ctl.native is None:
+        from .native import engine_for
+        try:
+            nat, why = engine_for("native", ctl.qp), "QPSAFE_NATIVE=0 is set"
+        except RuntimeError as exc:
+            nat, why = None, str(exc)
+        if nat is None:
+            raise ConfigError(f"{path}: the run used the native QP tick, which cannot run here ({why}); "
+                              "the Python tick's commands differ from it in the last bits")
+        ctl.native = nat
     n = ctl.arm.nq
     try:
         Q, QD = log.matrix("q", n), log.matrix("qdot", n)

@@ -305,3 +305,25 @@ def test_a_log_of_a_relative_setup_path_replays_from_elsewhere(tmp_path, capsys,
     assert read_log(tmp_path / "o" / "log.csv").header["setup"] == str((tmp_path / "a" / "setup.toml").resolve())
     assert main(["replay", "o/log.csv"]) == 0
     assert main(["report", "o/log.csv"]) == 0
+
+
+def test_replay_re_runs_the_qp_engine_the_run_used(tmp_path, capsys, monkeypatch):
+    """The header names the QP tick (native or python); replay uses that one, and refuses (exit 2, one
+    line) a native run where the native tick cannot run, rather than compare two engines' last bits."""
+    from qpsafe import native
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    assert run(tmp_path, "--mode", "qp", "--duration", "1", out="py") == 0
+    head = (tmp_path / "py" / "log.csv").read_text()
+    assert "qp_engine" in head and "python" in head.split("qp_engine", 1)[1].splitlines()[0]
+    monkeypatch.delenv("QPSAFE_NATIVE")
+    assert main(["replay", str(tmp_path / "py" / "log.csv")]) == 0      # a Python run replays on Python
+    assert native.available(), native.why_unavailable()               # make test builds it (docs/native.md)
+    assert run(tmp_path, "--mode", "qp", "--duration", "1", out="nat") == 0
+    nat = tmp_path / "nat" / "log.csv"
+    assert "native" in nat.read_text().split("qp_engine", 1)[1].splitlines()[0]
+    assert main(["replay", str(nat)]) == 0
+    capsys.readouterr()
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    assert main(["replay", str(nat)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "native QP tick" in err[0]
