@@ -94,3 +94,14 @@ if QP:  # (no QP-mode counterexample has been found so far: then there is nothin
         paths = out.paths
         expect_stop = json.loads(path.read_text()).get("expect_stop")
         assert (set(paths) == {"stop"}) == bool(expect_stop), (paths[:5], expect_stop)
+
+
+def test_a_case_finds_its_shipped_set_up_without_a_checkout(tmp_path, monkeypatch):
+    """A corpus case names its set-up relative to the checkout (configs/seated.toml); where there is no
+    checkout (an installed wheel), the shipped set-up of that name is the one used."""
+    from qpsafe.data import CONFIGS
+    from qpsafe.fuzz import case as case_mod
+    monkeypatch.setattr(case_mod, "ROOT", tmp_path)          # no configs/ under this "checkout"
+    where = case_mod.located("configs/seated.toml")
+    assert where.is_file() and where.resolve() == (CONFIGS / "seated.toml").resolve()
+    assert case_mod.located("configs/none.toml") == tmp_path / "configs" / "none.toml"   # unknown: as named

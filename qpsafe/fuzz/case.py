@@ -125,7 +125,7 @@ class Case:
         A case keeps the set-up text it was found with (a documented paper-mode breach keeps its
         meaning); a regression test of a fix asks about today's set-up, shipped fix included.
         """
-        path = Path(self.config_path) if Path(self.config_path).is_absolute() else ROOT / self.config_path
+        path = located(self.config_path)
         if not path.is_file():
             return self
         return dataclasses.replace(self, config_toml=path.read_text())
@@ -277,6 +277,21 @@ _SEG_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Segment)
 _BASE_CACHE: dict[str, Config] = {}
 
 
+def located(config_path: str) -> Path:
+    """Where a case's set-up lies: an absolute path as is; a relative one under the checkout (ROOT)
+    when it is there, else the shipped set-up it names (package data: an installed wheel has no
+    checkout, ``configs/seated.toml`` is then the wheel's copy)."""
+    p = Path(config_path)
+    if p.is_absolute():
+        return p
+    if (ROOT / p).is_file():
+        return ROOT / p
+    from ..data import resolve_setup
+
+    shipped = resolve_setup(p)
+    return shipped if shipped.is_file() else ROOT / p
+
+
 def relative_config_path(path: str | Path) -> str:
     p = Path(path).resolve()
     try:
@@ -290,7 +305,7 @@ def base_config(config_path: str, text: str) -> Config:
     key = hashlib.sha256((config_path + "\0" + text).encode()).hexdigest()
     if key in _BASE_CACHE:
         return _BASE_CACHE[key]
-    where = Path(config_path) if Path(config_path).is_absolute() else ROOT / config_path
+    where = located(config_path)
     cfg = parse_config(text, where)            # an [arm] file is relative to where the set-up lay
     cfg = dataclasses.replace(cfg, path=Path(config_path))
     _BASE_CACHE[key] = cfg
