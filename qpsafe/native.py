@@ -314,7 +314,8 @@ def random_inputs(cfg, arm, ticks: int, seed: int) -> list[Inputs]:
 
 def corpus_inputs(setup: str, ticks: int) -> list[Inputs]:
     """The fuzz corpus's cases on this set-up (tests/corpus/*.json, run in QP mode by the Python
-    tick): each tick's measured q, v_des and dt."""
+    tick): each tick's measured q, v_des and dt. The corpus is the checkout's test data: an installed
+    wheel has none, and then there are no corpus inputs (``diff`` counts them: ``corpus_ticks``)."""
     import dataclasses
     import pathlib
 
@@ -323,6 +324,8 @@ def corpus_inputs(setup: str, ticks: int) -> list[Inputs]:
 
     root = pathlib.Path(__file__).resolve().parent.parent / "tests" / "corpus"
     out: list[Inputs] = []
+    if not root.is_dir():
+        return out
     for f in sorted(root.glob(f"*-{setup}-*.json")):
         case = Case.load(f)
         try:
@@ -362,10 +365,10 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     rng = np.random.default_rng(seed + 1)
     n_rand = ticks // 3
     src = random_inputs(cfg, arm, n_rand, seed)
-    if corpus:
-        src += corpus_inputs(setup, (ticks - n_rand) // 3)
+    from_corpus = corpus_inputs(setup, (ticks - n_rand) // 3) if corpus else []
+    src += from_corpus
     src += drive_inputs(cfg, ticks - len(src), seed)
-    c = dict(setup=setup, ticks=0, delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
+    c = dict(setup=setup, ticks=0, corpus_ticks=len(from_corpus), delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
              verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
              max_command_diff=0.0, solver_disagreements=0, paths={}, bad=[], disagreements=[])
 

@@ -43,12 +43,19 @@ def test_the_extension_is_built():
     assert native.available(), native.why_unavailable()
 
 
+def test_corpus_inputs_are_empty_without_a_checkout(monkeypatch, tmp_path):
+    """An installed wheel has no tests/corpus: the differential test then runs without corpus inputs
+    (counted as corpus_ticks = 0) instead of reaching for a checkout that is not there."""
+    monkeypatch.setattr(native, "__file__", str(tmp_path / "qpsafe" / "native.py"))
+    assert native.corpus_inputs("seated", 10) == []
+
+
 @needs_native
 @pytest.mark.parametrize("setup", ["seated", "lying"])
 def test_native_tick_matches_the_python_tick(setup):
     c = native.diff(setup, ticks=900, seed=3)
     t = c["ticks"]
-    assert t == 900
+    assert t == 900 and c["corpus_ticks"] > 0         # the checkout's fuzz corpus is among the inputs
     assert c["bad"] == []
     assert c["rows_equal"] == c["kinematics_equal"] == c["clearances_equal"] == t
     assert c["verdicts_equal"] == c["verdicts"] > t
