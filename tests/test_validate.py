@@ -57,6 +57,23 @@ def test_validate_writes_the_summary_and_a_self_contained_report(tmp_path, capsy
     assert "series3_circumvent" in capsys.readouterr().out
 
 
+def test_a_qp_summary_names_its_engine_and_is_reproduced_byte_for_byte(tmp_path, monkeypatch):
+    """Two runs of the same code on the same engine write the same summary.json; the engine is named
+    (the compiled and the Python tick differ in the last bits, docs/native.md)."""
+    from qpsafe import native
+    args = ["validate", "--config", "seated", "--mode", "qp", "--series", "series1_boundary",
+            "--duration", "1", "--quiet"]
+    texts = []
+    for k in range(2):
+        main(args + ["--out", str(tmp_path / f"n{k}")])
+        texts.append((tmp_path / f"n{k}" / "summary.json").read_text())
+    assert texts[0] == texts[1]
+    assert json.loads(texts[0])["qp_engine"] == ("native" if native.available() else "python")
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    main(args + ["--out", str(tmp_path / "p")])
+    assert json.loads((tmp_path / "p" / "summary.json").read_text())["qp_engine"] == "python"
+
+
 def test_truth_breach_exits_1_while_the_percepts_stay_clear(tmp_path, push_down):
     out = tmp_path / "v"
     rc = main(["validate", "--config", str(miscalibrated(tmp_path)), "--mode", "paper", "--series", str(push_down),

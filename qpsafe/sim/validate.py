@@ -61,6 +61,7 @@ class RunResult:
     body_truth: dict = field(default_factory=dict)     # fixture → (M,) capsules by truth (500 Hz)
     body_percept: dict = field(default_factory=dict)   # fixture → (T,) capsules by percepts
     body_guarded: bool = False                         # QP mode guards the capsules; paper mode does not
+    qp_engine: str = ""                                # QP mode: "native" | "python" (docs/native.md)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -230,6 +231,8 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         res.body_truth = body_clearances(cfg, true_arm, np.concatenate(q_tr))
         res.body_percept = body_clearances(cfg, arm, q_hats)
         res.body_guarded = mode == "qp"
+    if mode == "qp":
+        res.qp_engine = "native" if ctl.native is not None else "python"
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -290,5 +293,12 @@ def run_details(r: RunResult) -> dict:
 
 
 def summary_document(cfg: Config, mode: str, runs: list[RunResult]) -> dict:
-    """summary.json: ``{"config", "mode", "runs": [...]}``."""
-    return {"config": str(cfg.path), "mode": mode, "runs": [r.summary for r in runs]}
+    """summary.json: ``{"config", "mode", ["qp_engine",] "runs": [...]}``. QP mode names the tick that
+    ran: the compiled and the Python tick agree to about 1e-12 (docs/native.md), so two summaries
+    compare bit for bit only on the same engine."""
+    doc: dict = {"config": str(cfg.path), "mode": mode}
+    engines = sorted({r.qp_engine for r in runs if r.qp_engine})
+    if engines:
+        doc["qp_engine"] = engines[0] if len(engines) == 1 else engines
+    doc["runs"] = [r.summary for r in runs]
+    return doc
