@@ -139,3 +139,59 @@ def test_float32_rounding_never_grows_a_velocity(xs):
 def test_encode_rejects_out_of_range_values():
     with pytest.raises(Exception):
         P.encode("Status", {"State": 9}, 0)       # the DBC's range [0|5]
+
+
+def _cantools_frame(name: str, values: dict) -> bytes:
+    """The reference: cantools' generic encoding of the DBC, counter and CRC as specified."""
+    m = P.msg[name]
+    data = bytearray(m.encode({**values, "CRC": 0}, scaling=True, strict=False, padding=False))
+    data[0] = crc8_bitwise(bytes([m.frame_id & 0xFF, m.frame_id >> 8]) + b"\x00" + bytes(data[1:]))
+    return bytes(data)
+
+
+def _signal_value(sig):
+    if sig.is_float:
+        return st.floats(width=32, allow_nan=False, allow_infinity=False)
+    return st.integers(0, (1 << sig.length) - 1)
+
+
+def test_the_struct_layouts_cover_every_message_but_the_one_bit_estop():
+    """Whole-byte signals get a struct layout; EStop's 1-bit Engaged stays on cantools."""
+    assert {n for n, lay in P.layout.items() if lay is None} == {"EStop"}
+    for name, lay in P.layout.items():
+        if lay is not None:
+            assert lay.codec.size == P.msg[name].length
+            assert set(lay.names) == {s.name for s in P.msg[name].signals}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_struct_layout_encodes_and_decodes_as_cantools_does(data):
+    """The node's fast encoding (strict=False) is byte for byte cantools' encoding of the DBC, and
+    check() decodes any well-formed payload to cantools' values, on every message with a layout."""
+    name = data.draw(st.sampled_from(sorted(n for n, lay in P.layout.items() if lay is not None)))
+    m = P.msg[name]
+    values = {s.name: data.draw(_signal_value(s)) for s in m.signals if s.name not in ("CRC", "Counter")}
+    counter = data.draw(st.integers(0, 255))
+    frame = P.encode(name, values, counter, strict=False)
+    assert frame == _cantools_frame(name, {**values, "Counter": counter})
+    dec = P.check(m.frame_id, frame)
+    assert isinstance(dec, Decoded) and dec.counter == counter
+    ref = m.decode(frame, decode_choices=False, scaling=True)
+    assert dec.signals == {k: float(v) for k, v in ref.items()}
+    # any payload whose padding is zero decodes to cantools' values (NaN where cantools has NaN)
+    raw = bytearray(data.draw(st.binary(min_size=m.length, max_size=m.length)))
+    raw = bytes(b & k for b, k in zip(raw, P._used_mask[m.frame_id]))
+    raw = bytes([frame_crc(m.frame_id, raw)]) + raw[1:]
+    got = P.check(m.frame_id, raw)
+    ref = {k: float(v) for k, v in m.decode(raw, decode_choices=False, scaling=True).items()}
+    if all(math.isfinite(v) for v in ref.values()):
+        assert isinstance(got, Decoded) and got.signals == ref
+    else:
+        assert got is Drop.NONFINITE
+
+
+def test_a_missing_signal_encodes_as_zero_on_both_paths():
+    assert P.encode("ArmCommand", {"Velocity3": 0.5}, 7, strict=False) == \
+        _cantools_frame("ArmCommand", {**{f"Velocity{i}": 0 for i in range(1, 8)}, "Velocity3": 0.5, "Counter": 7})
+    assert P.encode("ArmCommand", {"Velocity3": 0.5}, 7, strict=False) == P.encode("ArmCommand", {"Velocity3": 0.5}, 7)

@@ -11,6 +11,7 @@ it cannot decode (non-zero padding), non-finite signals. docs/deploy.md has the 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import IntEnum
 from importlib import resources
@@ -48,7 +49,11 @@ def crc8_sae_j1850(data: bytes, init: int = 0xFF, xor_out: int = 0xFF) -> int:
 
 def frame_crc(arbitration_id: int, data: bytes) -> int:
     """The E2E CRC of a frame: over ID (two bytes, little-endian) + payload with the CRC byte 0 zeroed."""
-    return crc8_sae_j1850(bytes((arbitration_id & 0xFF, (arbitration_id >> 8) & 0xFF)) + b"\x00" + bytes(data[1:]))
+    c = _TABLE[_TABLE[0xFF ^ (arbitration_id & 0xFF)] ^ ((arbitration_id >> 8) & 0xFF)]
+    c = _TABLE[c]                      # byte 0, the CRC's own, zeroed
+    for b in memoryview(data)[1:]:
+        c = _TABLE[c ^ b]
+    return c ^ 0xFF
 
 
 # -- enumerations carried in Status and Heartbeat ----------------------------------------------
@@ -94,6 +99,37 @@ class Decoded:
     signals: Mapping[str, float]
 
 
+@dataclass(frozen=True)
+class Layout:
+    """A message whose signals are all whole little-endian bytes (8/16/32-bit unsigned integers at
+    scale 1, offset 0, or IEEE float32) packed by one ``struct.Struct``, read off the DBC at load: the
+    same bytes as cantools' generic bit packing, at a fraction of its cost (tests/test_deploy_protocol.py
+    compares the two on every message). Integers are given as numbers, not value-table names.
+    Messages with another signal shape (EStop's 1-bit ``Engaged``) have no layout and go through
+    cantools."""
+    codec: struct.Struct
+    names: tuple[str, ...]             # the signals in byte order (the struct's fields)
+
+    @classmethod
+    def of(cls, m) -> "Layout | None":
+        fmt, names, at = "<", [], 0
+        for sig in sorted(m.signals, key=lambda g: g.start):
+            if sig.byte_order != "little_endian" or sig.start % 8 or sig.start < at:
+                return None
+            if sig.is_float and sig.length == 32:
+                code = "f"
+            elif (not sig.is_float and not sig.is_signed and sig.length in (8, 16, 32)
+                  and sig.scale == 1 and sig.offset == 0):      # value tables name integers: the same bytes
+                code = {8: "B", 16: "H", 32: "I"}[sig.length]
+            else:
+                return None
+            fmt += "x" * (sig.start // 8 - at) + code
+            names.append(sig.name)
+            at = sig.start // 8 + sig.length // 8
+        fmt += "x" * (m.length - at)
+        return cls(struct.Struct(fmt), tuple(names))
+
+
 class Protocol:
     """The DBC's messages: encode with counter and CRC, check and decode received frames."""
 
@@ -107,6 +143,9 @@ class Protocol:
         self.id = {m.name: m.frame_id for m in self.db.messages}
         # bytes past the last signal bit are padding and must be zero
         self._used_mask = {m.frame_id: self._mask(m) for m in self.db.messages}
+        self._padding = {i: int.from_bytes(k, "little") ^ ((1 << 8 * len(k)) - 1) for i, k in self._used_mask.items()}
+        self.layout = {m.name: Layout.of(m) for m in self.db.messages}
+        self._layout_by_id = {m.frame_id: self.layout[m.name] for m in self.db.messages}
 
     @staticmethod
     def _mask(m) -> bytes:
@@ -122,12 +161,18 @@ class Protocol:
         range and skip the check: it is most of cantools' encoding time).
         """
         m = self.msg[name]
-        values = {s.name: 0 for s in m.signals}
-        values.update(signals)
-        values["Counter"] = counter & 0xFF
-        values["CRC"] = 0
-        data = bytearray(m.encode(values, scaling=True, strict=strict, padding=False))
-        data[0] = frame_crc(m.frame_id, bytes(data))
+        lay = None if strict else self.layout[name]
+        if lay is not None:          # the DBC's layout packed by struct (Layout), the node's own frames
+            get = signals.get
+            data = bytearray(lay.codec.pack(*[0 if n == "CRC" else counter & 0xFF if n == "Counter" else get(n, 0)
+                                              for n in lay.names]))
+        else:
+            values = {s.name: 0 for s in m.signals}
+            values.update(signals)
+            values["Counter"] = counter & 0xFF
+            values["CRC"] = 0
+            data = bytearray(m.encode(values, scaling=True, strict=strict, padding=False))
+        data[0] = frame_crc(m.frame_id, data)
         return bytes(data)
 
     def check(self, arbitration_id: int, data: bytes) -> Decoded | Drop | None:
@@ -139,14 +184,17 @@ class Protocol:
             return Drop.LENGTH
         if data[0] != frame_crc(arbitration_id, data):
             return Drop.CRC
-        mask = self._used_mask[arbitration_id]
-        if any(b & ~k & 0xFF for b, k in zip(data, mask)):
+        if int.from_bytes(data, "little") & self._padding[arbitration_id]:
             return Drop.UNDECODABLE
-        try:
-            sig = m.decode(bytes(data), decode_choices=False, scaling=True)
-        except Exception:   # noqa: BLE001 - any decoding failure drops the frame
-            return Drop.UNDECODABLE
-        vals = {k: float(v) for k, v in sig.items()}
+        lay = self._layout_by_id[arbitration_id]
+        if lay is not None:          # the same values as cantools' decode (Layout)
+            vals = {k: float(v) for k, v in zip(lay.names, lay.codec.unpack(data))}
+        else:
+            try:
+                sig = m.decode(bytes(data), decode_choices=False, scaling=True)
+            except Exception:   # noqa: BLE001 - any decoding failure drops the frame
+                return Drop.UNDECODABLE
+            vals = {k: float(v) for k, v in sig.items()}
         if not all(math.isfinite(v) for v in vals.values()):
             return Drop.NONFINITE
         return Decoded(m.name, int(vals["Counter"]), vals)
