@@ -276,3 +276,20 @@ def test_a_bus_off_error_frame_reopens_the_bus(cfg, tmp_path):
     assert st.reopens == 1 and st.bus_errors == 1 and st.dropped == {"error_frame": 1}
     assert moving(r.outs[-1])
     assert "bus error on bus-off" in (tmp_path / "log" / "node.log").read_text()
+
+
+def test_the_gil_is_handed_over_within_a_tenth_of_a_period_while_the_node_runs(cfg, tmp_path):
+    """CPython's default switch interval (5 ms) would let another thread of the process keep the GIL
+    for a quarter of a 50 Hz period after the tick thread wakes: the node shortens it to dt/10 while
+    it runs and gives the process its own back when it stops."""
+    import sys
+    before = sys.getswitchinterval()
+    seen = []
+    with Rig(cfg, tmp_path) as r:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:
+            seen.append(sys.getswitchinterval())
+            time.sleep(0.01)
+    assert r.node.stats.ticks > 0
+    assert min(seen) <= 0.1 / cfg.controller.rate + 1e-12
+    assert sys.getswitchinterval() == before

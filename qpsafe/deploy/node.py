@@ -17,6 +17,7 @@ import csv
 import logging
 import math
 import queue
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ HEARTBEAT_RATE = 10.0       # Hz
 STATS_WINDOW = 1000         # ticks of lateness behind Status's p50 and p99
 CAN_ERR_BUSOFF = 0x40       # linux/can/error.h: the error class bit of a bus-off error frame
 LATE_FRACTION = 0.5         # a tick that starts more than half a period after its deadline is late
+SWITCH_FRACTION = 0.1       # while the node runs, a thread holding the GIL yields it within 1/10 of a period
 
 log = logging.getLogger("qpsafe.deploy")
 
@@ -373,6 +375,11 @@ class Node:
         log.info("node started: %s mode, %g Hz, percept_timeout %d ticks, intent_timeout %d ticks",
                  p.mode, 1 / p.dt, p.percept_timeout, p.intent_timeout)
         timing = Timing()
+        # CPython hands the GIL to a waiting thread only every sys.getswitchinterval() (5 ms by
+        # default): the tick thread, woken at its deadline, could wait that long for another thread
+        # (reception, a simulated arm in the same process) to let go. Shorter while the node runs.
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, SWITCH_FRACTION * p.dt))
         t0 = self._clock()
         end = math.inf if duration is None else t0 + duration
         last_late_log = -math.inf
@@ -428,6 +435,7 @@ class Node:
                 self.stats.cpu.append(time.thread_time() - woke_cpu)
                 k += 1
         finally:
+            sys.setswitchinterval(switch)
             rx_stop.set()
             rx.join(timeout=1.0)
             p50, p99, mx = self.stats.lateness_us()
