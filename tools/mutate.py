@@ -365,6 +365,12 @@ def mutants_of(root: Path, target: dict) -> list[Mutant]:
 # snapshots and runs
 # ---------------------------------------------------------------------------------------------
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout
 
@@ -465,6 +471,7 @@ class _LineCoverage:
         self.where = "*"
         self.lines: dict[str, set[int]] = {"*": set()}
         self.order: list[str] = []
+        self.seconds: dict[str, float] = {}     # each test's setup + call + teardown time in this run
         self.cov = None
         try:
             import coverage
@@ -508,6 +515,9 @@ class _LineCoverage:
     def pytest_runtest_logfinish(self, nodeid, location):
         self._at("*")
 
+    def pytest_runtest_logreport(self, report):
+        self.seconds[report.nodeid] = self.seconds.get(report.nodeid, 0.0) + report.duration
+
     def pytest_sessionfinish(self, session, exitstatus):
         if self.cov is not None:
             self.cov.stop()
@@ -521,20 +531,28 @@ class _LineCoverage:
         else:
             sys.settrace(None)
         (Path(session.config.rootpath) / ".mutation-coverage.json").write_text(json.dumps(
-            {"order": self.order, "lines": {k: sorted(v) for k, v in self.lines.items()}}))
+            {"order": self.order, "seconds": self.seconds, "lines": {k: sorted(v) for k, v in self.lines.items()}}))
 
 
-def select_tests(cov: dict, lines: list[int], all_tests: list[str]) -> list[str] | None:
-    """The tests (in the clean run's order) that run any of these lines; all of them for a line run at
-    import; [] when none does; None when the coverage is unknown."""
+def select_tests(cov: dict, lines: list[int], all_tests: list[str], fastest_first: bool = False) -> list[str] | None:
+    """The tests that run any of these lines (in the clean run's order, or with fastest_first the
+    quickest of the clean run first); all of them for a line run at import; [] when none does; None
+    when the coverage is unknown."""
     if not cov:
         return None
     want = set(lines)
     if want & set(cov["lines"].get("*", ())):
-        return list(all_tests)
-    files = {k[:-3] for k, v in cov["lines"].items() if k.endswith("::*") and want & set(v)}
-    hit = {k for k, v in cov["lines"].items() if not k.endswith("*") and want & set(v)}
-    return [t for t in cov["order"] if t in hit or t.split("::")[0] in files]
+        if not fastest_first:
+            return list(all_tests)
+        chosen = list(cov["order"])
+    else:
+        files = {k[:-3] for k, v in cov["lines"].items() if k.endswith("::*") and want & set(v)}
+        hit = {k for k, v in cov["lines"].items() if not k.endswith("*") and want & set(v)}
+        chosen = [t for t in cov["order"] if t in hit or t.split("::")[0] in files]
+    if fastest_first:
+        secs = cov.get("seconds", {})
+        chosen.sort(key=lambda t: secs.get(t, 0.0))      # stable: ties keep the clean run's order
+    return chosen
 
 
 class Run:
@@ -660,6 +678,8 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--worktree", action="store_true", help="snapshot the working tree's files as they are now")
     ap.add_argument("--jobs", "-j", type=int, default=1, help="mutants run at once (default 1)")
     ap.add_argument("--list", action="store_true", help="list the mutants, run nothing")
+    ap.add_argument("--file-order", action="store_true", help="run each mutant's tests in the clean run's "
+                    "order (default: the quickest of the clean run first, once the clean tree passes in that order)")
     ap.add_argument("--fail-under", type=float, default=0.0, help="exit 1 if the score (%%) is below this")
     ap.add_argument("--json", type=Path, help="write every mutant's outcome to this file")
     ap.add_argument("--config", type=Path, default=CONFIG)
@@ -691,8 +711,8 @@ def main(argv: list[str] | None = None) -> int:
         all_mutants: list[Mutant] = []
         per_target: list[tuple[dict, list[Mutant]]] = []
         prior = json.loads(args.resume.read_text()) if args.resume else {}
-        if "+" in prior.get("commit", "+"):
-            prior = {}                    # a working-tree snapshot cannot be compared byte for byte
+        if "+" in prior.get("commit", "+") and "sources" not in prior:
+            prior = {}                    # a working-tree snapshot without its modules' hashes: not comparable
         prior_killed: dict[str, dict] = {}
         for pm in prior.get("mutants", []):
             if pm["status"] in ("killed", "timeout"):
@@ -709,9 +729,13 @@ def main(argv: list[str] | None = None) -> int:
                     m.status, m.reason = "equivalent", equivalent[k]
                     used.add(k)
             if prior.get("commit") and t["module"] in prior_killed:
-                old = subprocess.run(["git", "show", f"{prior['commit']}:{t['module']}"], cwd=ROOT,
-                                     capture_output=True).stdout
-                if old == (base / t["module"]).read_bytes():
+                if t["module"] in prior.get("sources", {}):     # the module's bytes as that run mutated them
+                    same = prior["sources"][t["module"]] == _sha256(base / t["module"])
+                else:
+                    old = subprocess.run(["git", "show", f"{prior['commit']}:{t['module']}"], cwd=ROOT,
+                                         capture_output=True).stdout
+                    same = old == (base / t["module"]).read_bytes()
+                if same:
                     for m in ms:
                         why = prior_killed[t["module"]].get((m.function, m.text, m.change))
                         if m.status == "pending" and why is not None:
@@ -747,9 +771,19 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             timeout = 3.0 * secs + 30.0
             todo = [m for m in ms if m.status == "pending"]
+            fastest = not args.file_order and bool(cov) and bool(todo)
+            if fastest:                  # the quick tests first (-x stops at the first failure); the
+                ordered = select_tests({**cov, "lines": {"*": [0]}}, [0], tests, fastest_first=True)
+                if ordered != cov["order"]:  # order must not matter: the clean tree passes in it too
+                    st2, secs2, why2 = run_tests(workers[0], ordered, 3600, extra)
+                    if st2 != "survived":
+                        print(f"{t['name']}: the unmutated tree fails its tests run quickest first ({st2}: {why2}): "
+                              "an order-dependent test; the mutants run in file order", flush=True)
+                        fastest = False
             n_eq = sum(m.status == "equivalent" for m in ms)
             print(f"== {t['name']} ({t['module']}): {len(ms)} mutants, {n_eq} marked equivalent, "
-                  f"{len(ms) - len(todo) - n_eq} killed in the resumed run; tests {' '.join(tests)} (clean run {secs:.1f} s, timeout {timeout:.0f} s)",
+                  f"{len(ms) - len(todo) - n_eq} killed in the resumed run; tests {' '.join(tests)} (clean run {secs:.1f} s, timeout {timeout:.0f} s"
+                  f"{', quickest first' if fastest else ''})",
                   flush=True)
             free = list(workers)
             done = 0
@@ -759,7 +793,7 @@ def main(argv: list[str] | None = None) -> int:
                 while queue or running:
                     while queue and free:
                         m = queue.pop(0)
-                        chosen = select_tests(cov, m.lines, tests)
+                        chosen = select_tests(cov, m.lines, tests, fastest_first=fastest)
                         if chosen == []:
                             m.status, m.reason = "survived", "no test runs this line"
                             done += 1
@@ -812,7 +846,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mutation score: {killed_all}/{total_all} ({score:.1f} %)", flush=True)
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps({"commit": commit, "mutants": [
+            args.json.write_text(json.dumps({"commit": commit, "sources": {
+                t["module"]: _sha256(base / t["module"]) for t, _ in per_target}, "mutants": [
                 {k: v for k, v in asdict(m).items() if k not in ("start", "end")} for m in all_mutants]}, indent=1))
         return 1 if score < args.fail_under else 0
     finally:
