@@ -53,6 +53,28 @@ def python_qp(cfg: Config) -> SafetyController:
     return ctl
 
 
+def three_ball(cfg: Config) -> Config:
+    """The set-up as QP mode guarded it before the whole arm (issue 10): the endpoint kept in the
+    workspace, a wrist ball (4 cm) and an elbow ball (5 cm) kept out of the keep-outs, and no capsule
+    — every capsule/fixture pair exempted, through the set-up's own ``[[exemption]]`` mechanism."""
+    from .arm import load_arm
+    from .barriers.setup import BodySetup, Exemption
+    from .config import ControlPointConfig
+
+    arm = load_arm(cfg.arm_file)
+    why = "the bench's three-ball tick (the layout before the whole arm)"
+    ex = [Exemption(c.name, k.name, why) for c in arm.capsules for k in cfg.keepouts]
+    ex += [Exemption(c.name, cfg.workspace.name, why) for c in arm.capsules if c.workspace]
+    points = (ControlPointConfig("endpoint"), ControlPointConfig("wrist", 0.04, False),
+              ControlPointConfig("elbow", 0.05, False))
+    return dataclasses.replace(cfg, control_points=points, body=BodySetup(cfg.body.radius, tuple(ex)))
+
+
+def rows_per_tick(ctl: SafetyController) -> int:
+    """The QP's barrier rows on the controller's set-up (QPMode.R: the g·q̇·dt ≤ γ(d − m) rows)."""
+    return int(ctl.qp.R)
+
+
 def sample_states(ctl: SafetyController, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Independent random joint poses whose endpoint lies in the workspace, random V_des ≤ 0.5 m/s."""
     rng = np.random.default_rng(seed)
@@ -294,6 +316,11 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
 
     same = python_qp(dataclasses.replace(cfg, keepouts=(), control_points=(ControlPointConfig("endpoint"),)))
     fns["qp mode, ProxSuite, pink's problem (endpoint, workspace only)"] = lambda q, v: same.step(q, v, dt)
+    three = python_qp(three_ball(cfg))
+    fns["qp mode, Python tick, three balls (endpoint, wrist 4 cm, elbow 5 cm; no capsules)"] = \
+        lambda q, v: three.step(q, v, dt)
+    rows = {"whole arm (capsules + endpoint)": rows_per_tick(qp), "three balls": rows_per_tick(three),
+            "pink's problem": rows_per_tick(same)}
     # osqp is left out: on the whole-arm problems it ends at its iteration limit after seconds per solve
     for name in QPSOLVERS_BACKENDS:
         if name in qpsolvers.available_solvers:
@@ -303,6 +330,9 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     nat, why = native_tick(cfg, dt)
     if nat is not None:
         fns["qp mode, native tick (qpsafe._native; same checks and record)"] = nat
+        nat3, _ = native_tick(three_ball(cfg), dt)
+        if nat3 is not None:
+            fns["qp mode, native tick, three balls"] = nat3
     else:
         missing.append(why)
     for s in PINK_SOLVERS:
@@ -328,6 +358,7 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
         c = nat.controller.native  # type: ignore[attr-defined]
         missing.append(f"native tick: {c.delegated} of {c.ticks} ticks handed to the Python tick (delegated)")
     out["__missing__"] = missing  # type: ignore[assignment]
+    out["__rows__"] = rows  # type: ignore[assignment]
     out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
     out["__stages__"] = breakdown(cfg, qs, vs)  # type: ignore[assignment]
     out["__solvers__"] = solver_study(cfg, qs, vs)  # type: ignore[assignment]
@@ -466,6 +497,7 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     solvers = results.pop("__solvers__", None)  # type: ignore[arg-type]
     stages = results.pop("__stages__", None) or stages  # type: ignore[arg-type]
     missing = results.pop("__missing__", None) or []  # type: ignore[arg-type]
+    rows = results.pop("__rows__", None) or {}  # type: ignore[arg-type]
     n = len(next(iter(results.values())))
     ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
     ref = float(np.median(results[ref_name])) if ref_name else None
@@ -483,6 +515,9 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     console.print(table)
     for line in missing:
         console.print(line, markup=False)
+    if rows:
+        console.print("QP barrier rows per tick: " + ", ".join(f"{k} {v}" for k, v in rows.items()),
+                      markup=False)
     if paths:
         console.print("QP mode paths on this trajectory: " + ", ".join(f"{k} {v}" for k, v in sorted(paths.items())))
     if stages:

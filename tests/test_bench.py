@@ -164,3 +164,22 @@ def test_solver_study_sees_the_ticks_that_called_the_solver(seated):
     err = study["__error__"]                       # ProxSuite vs daqp, the exact active-set answer
     assert err.size and np.isfinite(err).all() and err.max() < 1e-2
     print_bench({"x": np.ones(3), "__solvers__": study})
+
+
+def test_the_three_ball_row_guards_three_points_and_no_capsule(seated):
+    """The bench's three-ball set-up: endpoint in the workspace, wrist 4 cm and elbow 5 cm out of the
+    keep-outs, every capsule pair exempted; fewer rows than the whole arm, and its ticks are safe."""
+    from qpsafe.bench import rows_per_tick, three_ball
+    cfg3 = three_ball(seated)
+    assert [(c.frame, c.radius, c.workspace) for c in cfg3.control_points] == \
+        [("endpoint", 0.0, True), ("wrist", 0.04, False), ("elbow", 0.05, False)]
+    whole, three = python_qp(seated), python_qp(cfg3)
+    def capsule_rows(ctl):
+        return sum(b.count for b in ctl.qp.barriers if type(b).__name__ == "CapsuleKeepOut")
+    assert capsule_rows(three) == 0 < capsule_rows(whole)
+    # 6 workspace faces for the endpoint + one max-face row per ball and keep-out
+    assert rows_per_tick(three) == 6 + 3 * len(seated.keepouts)
+    assert rows_per_tick(three) < rows_per_tick(whole)
+    res = run_bench(seated, ticks=5)
+    assert res["__rows__"]["three balls"] == rows_per_tick(three)
+    assert any("three balls" in k for k in res if not k.startswith("__"))
