@@ -220,6 +220,25 @@ def _joint_script(header, path) -> Commands | None:
     return load_commands(src)
 
 
+def use_engine(ctl: SafetyController, engine: str | None, where: object) -> None:
+    """Put ``ctl`` on the QP tick a logged run used (``"native"`` | ``"python"``; None: as configured),
+    so that a replay compares the same tick's bits; ConfigError when the run's native tick cannot run
+    here (the Python tick's commands differ from it in the last bits)."""
+    if engine == "python":
+        ctl.native = None
+    elif engine == "native" and ctl.native is None:
+        from .native import engine_for
+        try:
+            nat, why = engine_for("native", ctl.qp), "QPSAFE_NATIVE=0 is set"
+        except RuntimeError as exc:
+            nat, why = None, str(exc)
+        if nat is None:
+            raise ConfigError(f"{where}: the run used the native QP tick, which cannot run here ({why}); "
+                              "the Python tick's commands differ from it in the last bits")
+        ctl.native = nat
+    elif engine not in (None, "native"):
+        raise ConfigError(f"{where}: qp_engine {engine!r}: expected native or python")
+
 def replay_log(log, path: str | Path) -> LogReplay:
     """Re-run a run log (qpsafe.report.read_log) tick by tick: the set-up its header names (refused
     when its sha256 changed), its mode and dt, each row's q and v_des; the joint command must equal
@@ -239,19 +258,7 @@ def replay_log(log, path: str | Path) -> LogReplay:
     except ValueError:
         raise ConfigError(f"{path}: dt: not a number: {h['dt']!r}") from None
     ctl = SafetyController(load_config(setup), mode=h["mode"])
-    engine = h.get("qp_engine")              # the QP tick the run used: the same one again (docs/native.md)
-    if engine == "python":
-        ctl.native = None
-    elif engine == "native" and ctl.native is None:
-        from .native import engine_for
-        try:
-            nat, why = engine_for("native", ctl.qp), "QPSAFE_NATIVE=0 is set"
-        except RuntimeError as exc:
-            nat, why = None, str(exc)
-        if nat is None:
-            raise ConfigError(f"{path}: the run used the native QP tick, which cannot run here ({why}); "
-                              "the Python tick's commands differ from it in the last bits")
-        ctl.native = nat
+    use_engine(ctl, h.get("qp_engine"), path)   # the QP tick the run used: the same one again (docs/native.md)
     n = ctl.arm.nq
     try:
         Q, QD = log.matrix("q", n), log.matrix("qdot", n)

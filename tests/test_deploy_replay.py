@@ -119,11 +119,32 @@ def test_a_missing_input_frame_is_caught(paper_run, tmp_path):
     assert not replay(tmp_path / "cut.blf", qpsafe.load_config(CONFIG)).ok
 
 
-def test_replay_in_qp_mode(tmp_path):
+def test_replay_in_qp_mode_re_runs_the_qp_tick_the_node_ran(tmp_path, monkeypatch):
+    """run.json beside the log names the node's QP tick; replay-can re-runs that one (the compiled and
+    the Python tick differ in the last bits), and refuses on one line when it cannot run it here."""
+    import json
+
+    from qpsafe import native
+    from qpsafe.errors import ConfigError
     node = _run(tmp_path, "qp", 0.8)
+    run = json.loads((tmp_path / "run.json").read_text())
+    ran = "native" if node.ctx.controller.native is not None else "python"
+    assert run == {"mode": "qp", "rate_hz": 50.0, "qp_engine": ran}
     r = replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
     assert r.mode == "qp" and r.ok, r.mismatches[:3]
-    assert r.ticks == node.stats.ticks and "qp" in r.path
+    assert r.ticks == node.stats.ticks and "qp" in r.path and r.qp_engine == ran
+    if ran == "native":
+        monkeypatch.setenv("QPSAFE_NATIVE", "0")      # a machine without the compiled tick
+        with pytest.raises(ConfigError, match="native QP tick, which cannot run here"):
+            replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
+        monkeypatch.delenv("QPSAFE_NATIVE")
+    # a run made on the Python tick is re-run on it, whatever the set-up's engine picks
+    (tmp_path / "run.json").write_text(json.dumps({**run, "qp_engine": "python"}))
+    r = replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
+    assert r.qp_engine == "python"
+    (tmp_path / "run.json").write_text("{not json")
+    with pytest.raises(ConfigError, match="run.json: not the node's run record"):
+        replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
 
 
 def test_read_log_groups_ticks(paper_run):

@@ -14,6 +14,7 @@ Heartbeat (every ``heartbeat_every`` ticks, 10 Hz) and Status.
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import queue
@@ -38,6 +39,7 @@ HEARTBEAT_RATE = 10.0       # Hz
 STATS_WINDOW = 1000         # ticks of lateness behind Status's p50 and p99
 CAN_ERR_BUSOFF = 0x40       # linux/can/error.h: the error class bit of a bus-off error frame
 LATE_FRACTION = 0.5         # a tick that starts more than half a period after its deadline is late
+RUN_FILE = "run.json"       # beside the logs: mode, rate and the QP tick that ran (replay-can re-runs the same)
 SWITCH_FRACTION = 0.1       # while the node runs, a thread holding the GIL yields it within 1/10 of a period
 
 log = logging.getLogger("qpsafe.deploy")
@@ -465,6 +467,11 @@ class _Logs:
                            "vx", "vy", "vz"] + [f"q{i + 1}" for i in range(N_JOINTS)]
                           + [f"qdot{i + 1}" for i in range(N_JOINTS)] + ["wx", "wy", "wz"]
                           + [f"qdot_des{i + 1}" for i in range(N_JOINTS)])
+        ctl = node.ctx.controller
+        (folder / RUN_FILE).write_text(json.dumps({
+            "mode": node.params.mode, "rate_hz": 1.0 / node.params.dt,
+            "qp_engine": ("native" if ctl.native is not None else "python") if node.params.mode == "qp" else None},
+            indent=1) + "\n")
         self.handler = logging.FileHandler(folder / "node.log")
         self.handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         self.handler.setLevel(logging.INFO)

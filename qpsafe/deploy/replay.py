@@ -9,6 +9,7 @@ not decided), and compares every frame sent with the logged one, byte for byte.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +18,8 @@ import numpy as np
 
 from ..config import Config
 from ..errors import ConfigError
-from .node import Frame, NodeContext, State, TickInputs, Timing, node_tick
+from ..loop import use_engine
+from .node import RUN_FILE, Frame, NodeContext, State, TickInputs, Timing, node_tick
 from .protocol import MODES, N_JOINTS, Decoded, Protocol, joint_vector
 
 
@@ -37,6 +39,7 @@ class ReplayResult:
     qdot: np.ndarray                       # (T, 7) the command
     state: np.ndarray                      # (T,) NodeState values
     path: list[str]
+    qp_engine: str = ""                    # QP mode: the tick re-run, "native" | "python"
 
     @property
     def ok(self) -> bool:
@@ -78,6 +81,13 @@ def replay(path: str | Path, cfg: Config, mode: str | None = None) -> ReplayResu
         first = next((d for t in ticks for n, d in t.sent if n == "Status"), None)
         mode = MODES[int(status.decode(first, decode_choices=False)["Mode"])] if first else cfg.controller.mode
     ctx = NodeContext.build(cfg, mode)
+    run = Path(path).parent / RUN_FILE     # the node's run.json beside its CAN log: the same QP tick again
+    if run.is_file():
+        try:
+            doc = json.loads(run.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{run}: not the node's run record: {exc}") from None
+        use_engine(ctx.controller, doc.get("qp_engine") if isinstance(doc, dict) else None, run)
     s = State()
     mismatches: list[str] = []
     T = len(ticks)
@@ -97,7 +107,8 @@ def replay(path: str | Path, cfg: Config, mode: str | None = None) -> ReplayResu
             q[k] = s.q
         v[k], qd[k], st[k] = out.v_des, out.qdot, int(s.node_state)
         paths.append(out.path)
-    return ReplayResult(T, mismatches, mode, q, v, qd, st, paths)
+    engine = ("native" if ctx.controller.native is not None else "python") if mode == "qp" else ""
+    return ReplayResult(T, mismatches, mode, q, v, qd, st, paths, engine)
 
 
 def _diff(k: int, protocol: Protocol, got, logged) -> str:
