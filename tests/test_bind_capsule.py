@@ -198,17 +198,19 @@ def _drive_ticks(setup, box, speed=0.3, rate=50.0, seconds=2.0):
         q = q1
 
 
-@pytest.mark.parametrize("setup, box", [("seated.toml", "torso"), ("lying.toml", "head")])
-def test_capsule_tick_holds_on_the_codes_closed_loop(setup, box):
+@pytest.mark.parametrize("setup, box, rate, seconds", [("seated.toml", "torso", 50.0, 2.0), ("lying.toml", "head", 50.0, 2.0),
+                                                  ("lying.toml", "head", 1000.0, 1.0)])
+def test_capsule_tick_holds_on_the_codes_closed_loop(setup, box, rate, seconds):
     """``capsule_plane_bound`` and ``capsule_tick`` on QP mode's own ticks (exact plant): the next
     distance σ' ≥ min(n·a' − h, n·b' − h) ≥ σ − a − E_e − S, with a the carrying row's exact
     approach −n·J_w q̇·dt (``capsule_g_approach``), E_e = |n·(w'_t − w − dt J_w q̇)| (the
     hypothesis ``motion_error``, here linearisation only) and S = max(t, 1 − t)|n·(u' − u)| + ρ
     (``turn``). Prints the largest S, the plane bound's loss below the witness point and the
-    true shortfall σ − a − σ' seen (docs/safety-case.md quotes them)."""
+    true shortfall σ − a − σ' seen (docs/safety-case.md quotes them). At 1 kHz the turn is 1/20 of the 50 Hz one per tick and the
+    theorem's budget E_e + S <= gamma*margin holds on the drive (at 50 Hz it does not: S up to 6.9 mm)."""
     worst = {"S": 0.0, "loss": 0.0, "shortfall": 0.0, "Ee": 0.0}
     checked = 0
-    for cap, kin, kin1, qd, dt in _drive_ticks(setup, box):
+    for cap, kin, kin1, qd, dt in _drive_ticks(setup, box, rate=rate, seconds=seconds):
         a, b, Ja, Jb = _ends(cap, kin)
         a1, b1, _, _ = _ends(cap, kin1)
         r, r1 = cap.distance(kin), cap.distance(kin1)
@@ -235,8 +237,11 @@ def test_capsule_tick_holds_on_the_codes_closed_loop(setup, box):
             worst["shortfall"] = max(worst["shortfall"], float(r.distance[p] - approach - s1))
             checked += 1
     assert checked > 20
-    print(f"\n{setup} {box} @ 50 Hz, 0.3 m/s ({checked} pair-ticks within 3 cm of the margin): "
+    print(f"\n{setup} {box} @ {rate:g} Hz, 0.3 m/s ({checked} pair-ticks within 3 cm of the margin): "
           + ", ".join(f"max {k} {v * 1000:.3f} mm" for k, v in worst.items()))
+    if rate >= 1000.0:
+        cfg = qpsafe.load_config(CONFIGS / setup)
+        assert worst["Ee"] + worst["S"] <= cfg.qp.gamma * cfg.qp.margin, worst
 
 
 LOOP_HYPOTHESES = ["gamma_pos", "dt_rule", "recovery_dt", "clamp", "tick", "jac_len", "box_valid", "sig_min",
