@@ -1,0 +1,296 @@
+(** * Recovery's weak ticks: their own progress bound; face switching over the decision tree.
+
+    Loop.v's [decision_tree_closed_loop] charges every weak or stop tick the whole error Ee: a weak
+    row (recovery's d := m, g.qdot.dt <= -eps) only promises no approach.  The code's recovery
+    takes, of its candidates, the one whose slowest violated row moves away the most
+    (qpsafe.qpmode.QPMode._recovery, step 3): that move away, away k = -(sum g_i qdot_i) dt >= 0,
+    is progress the theorem can count.
+
+    - [weak_tick_progress]: a weak or stop tick moves the clearance by at least away k - Ee.
+    - [decision_tree_progress]: clearance_k >= min(c_0, margin - Et/gamma) - L_k with
+      L_k = sum over the weak ticks j < k of max(0, Ee - away j) ([weak_loss]); [weak_loss_le_count]:
+      L_k <= W_k Ee, so this refines Loop.v's bound, and a weak tick moving away by at least Ee
+      costs nothing.
+    - [recovery_climbs]: over weak ticks that each move away by at least A, the clearance rises by
+      at least A - Ee per tick: out of a region in ceil(depth / (A - Ee)) ticks when A > Ee.
+    - [switching_decision_tree], [switching_never_crosses]: a keep-out face re-chosen every tick on
+      perceived distances (Loop.v [switching_closed_loop]) over the whole decision tree, weak ticks
+      included: X_k - r >= min(X_0 - r, margin - (Ee + (2 - gamma) Z)/gamma) - sum over weak ticks of
+      max(0, Ee + 2Z - away j), X the true max-face distance. *)
+
+From Coq Require Import ZArith Reals Lra Psatz List.
+From QPSafe Require Import Constants Monitor Invariance Errors Fallback Safety Loop.
+Import ListNotations.
+Open Scope R_scope.
+
+Lemma Rmax_0_ge (x : R) : x <= Rmax 0 x.
+Proof. apply Rmax_r. Qed.
+
+Lemma Rmax_0_nonneg (x : R) : 0 <= Rmax 0 x.
+Proof. apply Rmax_l. Qed.
+
+(** ** One face row: the weak ticks' progress *)
+Section WeakProgress.
+
+Variable choice : Z -> bool.
+Variables gamma margin r : R.
+Local Notation m := (margin + r).
+Variables (g qd : nat -> list R) (dhat dc dt dtr : nat -> R).
+Variables (D Dpred a_true : nat -> R) (E_lin E_grad E_track Z : R).
+Variable br : nat -> Branch.
+Variables (rows : nat -> list FRow) (xq : nat -> list R) (cands : nat -> list R).
+
+(** Loop.v's hypotheses, unchanged. *)
+Hypothesis gamma_pos : 0 < gamma <= 1.
+Hypothesis linearisation : forall k, Rabs (Dpred k - (D k - a_true k)) <= E_lin.
+Hypothesis gradient_error :
+  forall k, Rabs (a_true k - dot_ex 0 (combine (g k) (qd k)) * dt k) <= E_grad.
+Hypothesis tracking : forall k, Rabs (D (S k) - Dpred k) <= E_track.
+Hypothesis percept : forall k, Rabs (dhat k - D k) <= Z.
+Hypothesis budget : E_lin + E_grad + E_track + gamma * Z <= gamma * margin.
+Hypothesis dt_rule : forall k, 0 <= dt k <= dtr k.
+Hypothesis recovery_dt : forall k, br k = BProven \/ br k = BWeak -> dtr k = dt k.
+Hypothesis clamp : forall k, proven_b (br k) = true -> dc k <= dhat k.
+Hypothesis tick : forall k,
+  match br k with
+  | BQP => zero_ok choice gamma eps (mkFRow (g k) (dc k) m)
+           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
+           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
+  | BFallback => In (mkFRow (g k) (dc k) m) (rows k)
+           /\ (forall f, In f (rows k) -> zero_ok choice gamma eps f)
+           /\ qd k = fallback choice (rows k) (xq k) (dtr k) gamma eps (cands k)
+           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
+  | BProven => in_range (g k) (qd k) (dtr k) (dc k) m gamma
+           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
+  | BWeak => in_range (g k) (qd k) (dtr k) m m gamma
+           /\ row_accepts choice (g k) (qd k) (dtr k) m m gamma eps
+  | BStop => qd k = zeros (length (g k))
+  end.
+
+Local Notation Ee := (E_lin + E_grad + E_track).
+Local Notation Et := (E_lin + E_grad + E_track + gamma * Z).
+
+(** The tick's move away from the element, to first order (the negated exact row sum). *)
+Definition away (k : nat) : R := - approach g qd dt k.
+
+Lemma tick_error (k : nat) : Rabs ((D (S k) - r) - ((D k - r) - approach g qd dt k)) <= Ee.
+Proof.
+  pose proof (linearisation k) as H1. pose proof (gradient_error k) as H2. pose proof (tracking k) as H3.
+  unfold approach. apply abs_le_inv in H1, H2, H3. apply abs_le. split; lra.
+Qed.
+
+Theorem weak_tick_progress (k : nat) :
+  proven_b (br k) = false -> 0 <= away k /\ (D k - r) + away k - Ee <= D (S k) - r.
+Proof.
+  intros Hb. pose proof (weak_branch_row choice gamma margin r g qd dc dt dtr br rows xq cands
+                           recovery_dt tick k Hb) as W.
+  pose proof (tick_error k) as T. apply abs_le_inv in T. unfold away. split; lra.
+Qed.
+
+(** L k: what the weak ticks before k may have cost, each max(0, Ee - its move away). *)
+Fixpoint weak_loss (k : nat) : R :=
+  match k with
+  | O => 0
+  | S j => weak_loss j + (if proven_b (br j) then 0 else Rmax 0 (Ee - away j))
+  end.
+
+Lemma weak_loss_nonneg (k : nat) : 0 <= weak_loss k.
+Proof.
+  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
+  pose proof (Rmax_0_nonneg (Ee - away k)). lra.
+Qed.
+
+Definition progress_floor : R := margin - Et / gamma.
+
+Lemma progress_floor_nonneg : 0 <= progress_floor.
+Proof.
+  unfold progress_floor. assert (Et / gamma <= margin).
+  { apply Rmult_le_reg_l with gamma; [lra|]. replace (gamma * (Et / gamma)) with Et by (field; lra). lra. }
+  lra.
+Qed.
+
+Theorem decision_tree_progress : r <= D O -> forall k,
+  Rmin (D O - r) progress_floor - weak_loss k <= D k - r.
+Proof.
+  intros H0 k. pose proof progress_floor_nonneg as HL.
+  induction k as [|k IH].
+  - simpl. pose proof (Rmin_l (D O - r) progress_floor). lra.
+  - simpl. set (B := Rmin (D O - r) progress_floor - weak_loss k) in *.
+    assert (HBdef : B = Rmin (D O - r) progress_floor - weak_loss k) by reflexivity.
+    assert (HB : B <= progress_floor).
+    { pose proof (Rmin_r (D O - r) progress_floor). pose proof (weak_loss_nonneg k). lra. }
+    pose proof (tick_error k) as T. apply abs_le_inv in T.
+    destruct (proven_b (br k)) eqn:Hb.
+    + pose proof (proven_branch_row choice gamma margin r g qd dhat dc dt dtr br rows xq cands
+                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow.
+      pose proof (percept k) as Hp. apply abs_le_inv in Hp.
+      assert (Hg : gamma * (dhat k - D k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+      assert (HLg : gamma * progress_floor = gamma * margin - Et) by (unfold progress_floor; field; lra).
+      assert (Step : D (S k) - r - progress_floor >= (1 - gamma) * (D k - r - progress_floor)) by nra.
+      assert ((1 - gamma) * (D k - r - progress_floor) >= (1 - gamma) * (B - progress_floor)) by nra.
+      assert (0 <= gamma * (progress_floor - B)) by (apply Rmult_le_pos; lra).
+      assert ((1 - gamma) * (B - progress_floor) >= B - progress_floor) by nra.
+      lra.
+    + destruct (weak_tick_progress k Hb) as [_ P].
+      pose proof (Rmax_0_ge (Ee - away k)). lra.
+Qed.
+
+Lemma weak_loss_le_count (k : nat) : weak_loss k <= weak_count br k * Ee.
+Proof.
+  induction k as [|k IH]; simpl; [lra|].
+  destruct (proven_b (br k)) eqn:Hb; [lra|].
+  destruct (weak_tick_progress k Hb) as [Ha _].
+  assert (HEe : 0 <= Ee).
+  { pose proof (tick_error k). pose proof (Rabs_pos ((D (S k) - r) - ((D k - r) - approach g qd dt k))). lra. }
+  assert (Rmax 0 (Ee - away k) <= Ee) by (apply Rmax_lub; lra).
+  lra.
+Qed.
+
+(** A run of weak ticks j, ..., j + l - 1, each moving away by at least A: the clearance climbs by
+    at least A - Ee per tick. *)
+Theorem recovery_climbs (j l : nat) (A : R) :
+  (forall i, (i < l)%nat -> proven_b (br (j + i)) = false /\ A <= away (j + i)) ->
+  (D j - r) + INR l * (A - Ee) <= D (j + l)%nat - r.
+Proof.
+  induction l as [|l IH]; intros Hrun.
+  - rewrite Nat.add_0_r. simpl. lra.
+  - rewrite S_INR. replace (j + S l)%nat with (S (j + l)) by lia.
+    destruct (Hrun l ltac:(lia)) as [Hb HA].
+    destruct (weak_tick_progress (j + l) Hb) as [_ P].
+    assert (IH' : (D j - r) + INR l * (A - Ee) <= D (j + l)%nat - r) by (apply IH; intros i Hi; apply Hrun; lia).
+    lra.
+Qed.
+
+End WeakProgress.
+
+(** ** A keep-out face re-chosen on perceived distances, over the decision tree, weak ticks included
+
+    Loop.v [switching_closed_loop] assumes the chosen face's proven row on every tick.  Here each
+    tick takes the decision tree's branches for the chosen face's row (gf k: its coefficients; the
+    row's perceived distance is the chosen face's, dhat (c k) k); a weak tick's loss is
+    max(0, Ee + 2Z - away k): the chosen face is within 2Z of the true max-face distance X. *)
+Section SwitchingTree.
+
+Variable choice : Z -> bool.
+Variables gamma margin r : R.
+Local Notation m := (margin + r).
+Variable Face : Type.
+Variables (faces : list Face) (dist dhat : Face -> nat -> R) (c : nat -> Face) (X : nat -> R).
+Variables (gf qd : nat -> list R) (dc dt dtr : nat -> R).
+Variable br : nat -> Branch.
+Variables (rows : nat -> list FRow) (xq : nat -> list R) (cands : nat -> list R).
+Variables (Ee Z : R).
+
+Hypothesis gamma_pos : 0 < gamma <= 1.
+(** The true max-face distance and the code's choice (Loop.v's Switching). *)
+Hypothesis max_attained : forall k, exists f, In f faces /\ X k = dist f k.
+Hypothesis max_bound : forall k f, In f faces -> dist f k <= X k.
+Hypothesis chosen_in : forall k, In (c k) faces.
+Hypothesis chosen_max : forall k f, In f faces -> dhat f k <= dhat (c k) k.
+Hypothesis percept : forall k f, In f faces -> Rabs (dhat f k - dist f k) <= Z.
+(** The chosen face's one-tick error against its row's exact linear part (Loop.v's Ee). *)
+Hypothesis error : forall k, Rabs (dist (c k) (S k) - (dist (c k) k - approach gf qd dt k)) <= Ee.
+Hypothesis budget : Ee + (2 - gamma) * Z <= gamma * margin.
+(** The code, on the chosen face's row (as Loop.v's DecisionTree, the row's d the chosen face's). *)
+Hypothesis dt_rule : forall k, 0 <= dt k <= dtr k.
+Hypothesis recovery_dt : forall k, br k = BProven \/ br k = BWeak -> dtr k = dt k.
+Hypothesis clamp : forall k, proven_b (br k) = true -> dc k <= dhat (c k) k.
+Hypothesis tick : forall k,
+  match br k with
+  | BQP => zero_ok choice gamma eps (mkFRow (gf k) (dc k) m)
+           /\ in_range (gf k) (qd k) (dtr k) (dc k) m gamma
+           /\ row_accepts choice (gf k) (qd k) (dtr k) (dc k) m gamma eps
+  | BFallback => In (mkFRow (gf k) (dc k) m) (rows k)
+           /\ (forall f, In f (rows k) -> zero_ok choice gamma eps f)
+           /\ qd k = fallback choice (rows k) (xq k) (dtr k) gamma eps (cands k)
+           /\ in_range (gf k) (qd k) (dtr k) (dc k) m gamma
+  | BProven => in_range (gf k) (qd k) (dtr k) (dc k) m gamma
+           /\ row_accepts choice (gf k) (qd k) (dtr k) (dc k) m gamma eps
+  | BWeak => in_range (gf k) (qd k) (dtr k) m m gamma
+           /\ row_accepts choice (gf k) (qd k) (dtr k) m m gamma eps
+  | BStop => qd k = zeros (length (gf k))
+  end.
+
+Definition sw_away (k : nat) : R := - approach gf qd dt k.
+
+Fixpoint switch_loss (k : nat) : R :=
+  match k with
+  | O => 0
+  | S j => switch_loss j + (if proven_b (br j) then 0 else Rmax 0 (Ee + 2 * Z - sw_away j))
+  end.
+
+Lemma switch_loss_nonneg (k : nat) : 0 <= switch_loss k.
+Proof.
+  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
+  pose proof (Rmax_0_nonneg (Ee + 2 * Z - sw_away k)). lra.
+Qed.
+
+Lemma chosen_within (k : nat) : X k <= dist (c k) k + 2 * Z.
+Proof.
+  destruct (max_attained k) as (f & Hf & HX). rewrite HX.
+  apply (perceived_argmax (dist (c k) k) (dhat (c k) k) (dist f k) (dhat f k) Z).
+  - apply percept, chosen_in.
+  - apply percept, Hf.
+  - apply chosen_max, Hf.
+Qed.
+
+Theorem switching_decision_tree : r <= X O -> forall k,
+  Rmin (X O - r) (switch_floor gamma margin Z Ee) - switch_loss k <= X k - r.
+Proof.
+  intros H0.
+  assert (HZ : 0 <= Z).
+  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  set (L := switch_floor gamma margin Z Ee).
+  assert (HL : 0 <= L).
+  { unfold L, switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
+    { apply Rmult_le_reg_l with gamma; [lra|].
+      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
+    lra. }
+  assert (HLg : gamma * L = gamma * margin - (Ee + (2 - gamma) * Z)) by (unfold L, switch_floor; field; lra).
+  intros k. induction k as [|k IH].
+  - simpl. pose proof (Rmin_l (X O - r) L). lra.
+  - simpl. set (B := Rmin (X O - r) L - switch_loss k) in *.
+    assert (HBdef : B = Rmin (X O - r) L - switch_loss k) by reflexivity.
+    assert (HB : B <= L) by (pose proof (Rmin_r (X O - r) L); pose proof (switch_loss_nonneg k); lra).
+    pose proof (max_bound (S k) (c k) (chosen_in k)) as Hnext.
+    pose proof (chosen_within k) as Hnear.
+    pose proof (error k) as He. apply abs_le_inv in He.
+    destruct (proven_b (br k)) eqn:Hb.
+    + pose proof (proven_branch_row choice gamma margin r gf qd (fun k => dhat (c k) k) dc dt dtr br rows xq cands
+                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow. simpl in Hrow.
+      pose proof (percept k (c k) (chosen_in k)) as Hp. apply abs_le_inv in Hp.
+      assert (gamma * (dhat (c k) k - dist (c k) k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+      assert ((1 - gamma) * (X k) <= (1 - gamma) * (dist (c k) k + 2 * Z)) by (apply Rmult_le_compat_l; lra).
+      assert (Step : X (S k) - r - L >= (1 - gamma) * (X k - r - L)) by nra.
+      assert ((1 - gamma) * (X k - r - L) >= (1 - gamma) * (B - L)) by nra.
+      assert (0 <= gamma * (L - B)) by (apply Rmult_le_pos; lra).
+      assert ((1 - gamma) * (B - L) >= B - L) by nra.
+      lra.
+    + pose proof (weak_branch_row choice gamma margin r gf qd dc dt dtr br rows xq cands
+                    recovery_dt tick k Hb) as W.
+      pose proof (Rmax_0_ge (Ee + 2 * Z - sw_away k)). unfold sw_away in *. lra.
+Qed.
+
+(** No weak or stop tick: the true max-face clearance never falls below
+    min(X_0 - r, margin - (Ee + (2 - gamma) Z)/gamma) >= 0. *)
+Corollary switching_never_crosses :
+  r <= X O -> (forall k, proven_b (br k) = true) -> forall k,
+  0 <= Rmin (X O - r) (switch_floor gamma margin Z Ee) /\
+  Rmin (X O - r) (switch_floor gamma margin Z Ee) <= X k - r.
+Proof.
+  intros H0 Hall k.
+  assert (HZ : 0 <= Z).
+  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  assert (HL : 0 <= switch_floor gamma margin Z Ee).
+  { unfold switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
+    { apply Rmult_le_reg_l with gamma; [lra|].
+      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
+    lra. }
+  split; [apply Rmin_glb; lra|].
+  pose proof (switching_decision_tree H0 k) as Hk.
+  assert (Hw : switch_loss k = 0).
+  { clear Hk. induction k as [|k IH]; simpl; [reflexivity|]. rewrite (Hall k). lra. }
+  rewrite Hw in Hk. lra.
+Qed.
+
+End SwitchingTree.
