@@ -27,6 +27,7 @@
 #include <algorithm>
 #include <array>
 #include <chrono>
+#include <cstdint>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -63,7 +64,20 @@ static constexpr double ROUNDING = 1e-12; // qpsafe.barriers.segment_box.ROUNDIN
 static constexpr double TOUCH = 1e-9;     // qpsafe.barriers.segment_box.TOUCH
 static constexpr double END_T = 1e-9;     // qpsafe.barriers.capsule.END_T
 
-static const char* UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
+static const std::string UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
+
+// The stage profile (docs/bench.md "where the microseconds go"): wall ns per stage summed over the
+// ticks since it was turned on. A measurement only, off unless Tick.profile(True): no decision of
+// the tick reads a clock. Nested stages ("of which") are also inside their parent's time.
+enum Stage : int {
+  ST_TICK, ST_KIN, ST_ROWS, ST_EVAL, ST_COST, ST_SHORTCUT, ST_PROX, ST_PROX_UPDATE, ST_PROX_SOLVE, ST_POLISH,
+  ST_ACCEPT, ST_CLEAR, ST_FALLBACK, ST_N
+};
+static const char* STAGE_NAMES[ST_N] = {
+  "tick (C++, all)", "kinematics (FK, J of every frame)", "barrier rows", "distances, h, range check",
+  "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "ProxSuite (prox.cpp)", "of which update",
+  "of which solve", "polish", "monitor: row check", "monitor: path check", "fallback: largest safe scale"};
+using Clock = std::chrono::steady_clock;
 
 struct Constants {  // qpsafe.monitor.MonitorConstants (proofs/constants.toml)
   double eps, g_abs_max, qdot_abs_max, dt_min, dt_max, d_abs_max, m_min, m_max, gamma_min, gamma_max;
@@ -218,6 +232,19 @@ class Tick {
  public:
   Tick(int n, Constants c) : n_(n), c_(c) {}
 
+  // the stage profile (a measurement only): on/off, and per stage (name, calls, total ns)
+  void set_profile(bool on) {
+    prof_ = on;
+    if (solver_) solver_->profile = on;
+    prof_ns_.fill(0);
+    prof_calls_.fill(0);
+  }
+  std::vector<std::tuple<std::string, long long, long long>> profile() const {
+    std::vector<std::tuple<std::string, long long, long long>> out;
+    for (int i = 0; i < ST_N; ++i) out.emplace_back(STAGE_NAMES[i], (long long)prof_calls_[i], (long long)prof_ns_[i]);
+    return out;
+  }
+
   // -- the model: Pinocchio joints and frames as the Python model has them ---------------------------
   int add_joint(int parent, const std::string& kind, Arr1 axis, Arr2 R, Arr1 t) {
     return kin_.add_joint(parent, kind, axis.data(), R.data(), t.data());
@@ -306,18 +333,35 @@ class Tick {
     ub_ = Vec::Zero(n);
     lb_ = Vec::Zero(n);
     l_ = Vec::Constant(R_, -QP_INF);
+    samples_ = Vec::Zero(Eigen::Index(PATH_PIECES + 1) * P_sum_);
+    have_.assign(PATH_PIECES + 1, 0);
+    qs_ = x_ = xs_ = xp_ = Vec::Zero(n);
+    Cx_ = Vec::Zero(R_);
+    Gc_ = Mat::Zero(R_, n);
+    act_.reserve(R_);
+    up_.reserve(n);
+    lo_.reserve(n);
+    llt_ = Eigen::LLT<Mat>(n);
     solver_ = std::make_unique<ProxSolver>(n, R_, eps_abs_, max_iter_, INNER_ITERATIONS);
+    solver_->profile = prof_;
     ready_ = true;
   }
 
   int rows() const { return R_; }
   int pairs() const { return P_sum_; }
 
+  // one of ProxSuite's settings by name (qpsafe.laws.qp.PROX_SETTINGS: ProxSolver::set), after finish
+  void solver_setting(const std::string& name, const std::string& value) {
+    if (!solver_) throw std::logic_error("qpsafe._native: solver_setting before finish");
+    solver_->set(name, value);
+  }
+
   // -- one tick --------------------------------------------------------------------------------------
   // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment).
   std::tuple<int, double, std::string, int, double, std::string, double> tick(
       Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in, bool six, Arr1 qdot_out,
       Arr1 p_out, Arr2 J_out) {
+    Span all(*this, ST_TICK);
     int n = n_;
     Eigen::Map<const Vec> q(q_in.data(), n);
     evaluate(q, dt);
@@ -329,40 +373,42 @@ class Tick {
       qd_out.setZero();
       return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
     }
-    // the cost: eq. 9 (qpsafe.laws.qp.eq9_hessian) or the joint-space cost (joint_cost)
-    if (joint) {
-      H_.setIdentity();
-      g_ = -Eigen::Map<const Vec>(qdot_des.data(), n);
-    } else {
-      const Mat& J = J_[end_];
-      Eigen::Map<const Vec> v(v_in.data(), 3);
-      H_.noalias() = J.transpose() * J;
-      H_.diagonal().array() += damping_ * damping_;
-      g_.noalias() = -(J.transpose() * v);
-      if (six) {  // a 6-DoF intent's angular part (qpsafe.laws.qp.orientation_cost): cost only
-        Eigen::Map<const RMat> Jw(Jw_in.data(), 3, n);
-        Eigen::Map<const Vec> w(omega_in.data(), 3);
-        double w2 = orientation_weight_ * orientation_weight_;
-        H_ += w2 * (Jw.transpose() * Jw);
-        g_ -= w2 * (Jw.transpose() * w);
+    {
+      Span sp(*this, ST_COST);
+      // the cost: eq. 9 (qpsafe.laws.qp.eq9_hessian) or the joint-space cost (joint_cost)
+      if (joint) {
+        H_.setIdentity();
+        g_ = -Eigen::Map<const Vec>(qdot_des.data(), n);
+      } else {
+        const Mat& J = J_[end_];
+        Eigen::Map<const Vec> v(v_in.data(), 3);
+        H_.noalias() = J.transpose() * J;
+        H_.diagonal().array() += damping_ * damping_;
+        g_.noalias() = -(J.transpose() * v);
+        if (six) {  // a 6-DoF intent's angular part (qpsafe.laws.qp.orientation_cost): cost only
+          Eigen::Map<const RMat> Jw(Jw_in.data(), 3, n);
+          Eigen::Map<const Vec> w(omega_in.data(), 3);
+          double w2 = orientation_weight_ * orientation_weight_;
+          H_ += w2 * (Jw.transpose() * Jw);
+          g_ -= w2 * (Jw.transpose() * w);
+        }
+      }
+      // bounds (QPMode.tick): B = (γ (d − m) − δ)/dt
+      for (int r = 0; r < R_; ++r) u_[r] = (h_[r] - TIGHTEN) / dtr_;
+      for (int i = 0; i < n; ++i) {
+        double Bu = (h_[R_ + i] - TIGHTEN) / dtr_, Bd = (h_[R_ + n + i] - TIGHTEN) / dtr_;
+        double ub = npmin(vbox_[i], Bu);
+        double lb = npmax(-vbox_[i], -Bd);
+        ub_[i] = npmax(ub, lb);
+        lb_[i] = lb;
       }
     }
-    // bounds (QPMode.tick): B = (γ (d − m) − δ)/dt
-    for (int r = 0; r < R_; ++r) u_[r] = (h_[r] - TIGHTEN) / dtr_;
-    for (int i = 0; i < n; ++i) {
-      double Bu = (h_[R_ + i] - TIGHTEN) / dtr_, Bd = (h_[R_ + n + i] - TIGHTEN) / dtr_;
-      double ub = npmin(vbox_[i], Bu);
-      double lb = npmax(-vbox_[i], -Bd);
-      ub_[i] = npmax(ub, lb);
-      lb_[i] = lb;
-    }
-    auto t0 = std::chrono::steady_clock::now();
-    Solve res = solve();
-    double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    Vec x = res.x;
-    bool finite = x.allFinite();
+    auto t0 = Clock::now();
+    Solve res = solve();  // the answer in x_
+    double seconds = std::chrono::duration<double>(Clock::now() - t0).count();  // a measurement (the record)
+    bool finite = x_.allFinite();
     low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
-    return safe_path(q, x, finite, res, seconds, qd_out);
+    return safe_path(q, finite, res, seconds, qd_out);
   }
 
   // -- the pieces, exposed for the differential tests ------------------------------------------------
@@ -401,7 +447,8 @@ class Tick {
   // QPMode._largest_scale(q, x, h, hm, dt, None) on this tick (after rows_at, a safe state)
   double largest_scale_py(Arr1 q_in, Arr1 x_in) {
     low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
-    return largest_scale(Eigen::Map<const Vec>(q_in.data(), n_), Vec(Eigen::Map<const Vec>(x_in.data(), n_)));
+    x_ = Eigen::Map<const Vec>(x_in.data(), n_);
+    return largest_scale(Eigen::Map<const Vec>(q_in.data(), n_), x_);
   }
   // QPMode._clear(q, x, dt, None) on this tick (after rows_at; low_now from its rows)
   bool clear_py(Arr1 q_in, Arr1 x_in, double dt) {
@@ -410,10 +457,9 @@ class Tick {
   }
 
  private:
-  struct Solve {
-    Vec x;
+  struct Solve {  // the answer itself is in x_
     bool ok;
-    std::string status;
+    const std::string* status;
     int iterations;
   };
 
@@ -550,8 +596,15 @@ class Tick {
   // QPMode.tick up to the solve: kinematics, rows, D (clamped), h, hm, safe, static_ok
   void evaluate(const Eigen::Ref<const Vec>& q, double dt) {
     int n = n_, R = R_;
-    kinematics(q);
-    build_rows();
+    {
+      Span sp(*this, ST_KIN);
+      kinematics(q);
+    }
+    {
+      Span sp(*this, ST_ROWS);
+      build_rows();
+    }
+    Span sp(*this, ST_EVAL);
     for (int i = 0; i < n; ++i) {
       D_[R + i] = qmax_[i] - q[i];
       D_[R + n + i] = q[i] - qmin_[i];
@@ -605,6 +658,7 @@ class Tick {
 
   // QPMode._accepts: the range check, the velocity limits, every row (RowCheck)
   bool accepts(const Eigen::Ref<const Vec>& x) {
+    Span sp(*this, ST_ACCEPT);
     if (!static_ok_) return false;
     for (int i = 0; i < n_; ++i)
       if (!(std::fabs(x[i]) <= vlim_[i])) return false;
@@ -641,59 +695,59 @@ class Tick {
 
   // QPMode._clear(q, x, dt, c0=None): the safe state's path check (paired samples, PATH_PIECES)
   bool clear(const Eigen::Ref<const Vec>& q, const Eigen::Ref<const Vec>& x, double dt) {
+    Span sp(*this, ST_CLEAR);
     double w = 0.0;
     for (int i = 0; i < n_; ++i) w = w + reach_w_[i] * std::fabs(x[i]);  // reach_w @ |x| (ddot's order)
     double D = dt * w;
     if (low_now_ >= D) return true;
     if (!(D < Inf)) return false;
     int Pn = P_sum_;
-    samples_.assign(PATH_PIECES + 1, {});
-    Vec qs(n_);
+    std::fill(have_.begin(), have_.end(), 0);   // samples_: row `key` is the sample at τ = key/PATH_PIECES
     for (int N = 1; N <= PATH_PIECES; N *= 2) {
       double piece = D / N;
       bool good = true;
-      const std::vector<double>* prev = nullptr;
+      const double* prev = nullptr;
       for (int j = N; j > 0; --j) {
         int key = j * (PATH_PIECES / N);
-        std::vector<double>& c = samples_[key];
-        if (c.empty()) {
+        double* c = samples_.data() + size_t(key) * Pn;
+        if (!have_[key]) {
           double tau = dt * j / N;
-          for (int i = 0; i < n_; ++i) qs[i] = q[i] + x[i] * tau;
-          positions(qs);
-          c.resize(Pn);
-          clearances(Pm_, c.data());
+          for (int i = 0; i < n_; ++i) qs_[i] = q[i] + x[i] * tau;
+          positions(qs_);
+          clearances(Pm_, c);
+          have_[key] = 1;
         }
         if (prev) {
           for (int p = 0; p < Pn; ++p)
-            if (!(c[p] + (*prev)[p] >= piece)) { good = false; break; }
+            if (!(c[p] + prev[p] >= piece)) { good = false; break; }
           if (!good) break;
         }
-        prev = &c;
+        prev = c;
       }
       if (good) {
         bool ok = true;
         for (int p = 0; p < Pn; ++p)
-          if (!(low_now_ + (*prev)[p] >= piece)) { ok = false; break; }
+          if (!(low_now_ + prev[p] >= piece)) { ok = false; break; }
         if (ok) return true;
       }
     }
     return false;
   }
 
-  // QPMode._safe_path
+  // QPMode._safe_path, on the answer in x_
   std::tuple<int, double, std::string, int, double, std::string, double> safe_path(
-      const Eigen::Ref<const Vec>& q, Vec x, bool finite, const Solve& res, double seconds, Eigen::Map<Vec>& out) {
+      const Eigen::Ref<const Vec>& q, bool finite, const Solve& res, double seconds, Eigen::Map<Vec>& out) {
     std::string why;
     bool has_why = false;
-    if (!res.ok) { why = "solver: " + res.status; has_why = true; }
+    if (!res.ok) { why = "solver: " + *res.status; has_why = true; }
     if (!finite) {
-      x = H_.partialPivLu().solve(-g_);
+      x_ = H_.partialPivLu().solve(-g_);
       why = (has_why ? why : std::string("solver")) + "; non-finite answer, eq. 9 command scaled instead";
       has_why = true;
     }
     if (!has_why) {
-      if (accepts(x)) {
-        if (clear(q, x, dtr_)) {
+      if (accepts(x_)) {
+        if (clear(q, x_, dtr_)) {
           double slack = Inf;
           bool nan = false;
           for (int r = 0; r < R_ + 2 * n_; ++r) {
@@ -701,21 +755,25 @@ class Tick {
             if (std::isnan(v)) nan = true;
             slack = std::min(slack, v);
           }
-          out = x;
-          return {QP, 1.0, res.status, res.iterations, nan ? NaN : slack, "", seconds};
+          out = x_;
+          return {QP, 1.0, *res.status, res.iterations, nan ? NaN : slack, "", seconds};
         }
         why = "nonlinear check: a fixture breached on the way to q + q̇·dt";
       } else {
-        why = "linear check: " + first_failing(x);
+        why = "linear check: " + first_failing(x_);
       }
     }
-    double s = largest_scale(q, x);
-    Vec qdot = s > 0 ? Vec(x * s) : Vec::Zero(n_);
-    out = qdot;
-    return {FALLBACK, s, res.status, res.iterations, slack(qdot), why, seconds};
+    double s;
+    {
+      Span sp(*this, ST_FALLBACK);
+      s = largest_scale(q, x_);
+    }
+    if (s > 0) out = x_ * s;
+    else out.setZero();
+    return {FALLBACK, s, *res.status, res.iterations, slack(out), why, seconds};
   }
 
-  double slack(const Vec& x) {  // QPMode._slack
+  double slack(const Eigen::Ref<const Vec>& x) {  // QPMode._slack
     lhs(x, dtr_);
     double s = Inf;
     for (int r = 0; r < R_ + 2 * n_; ++r) {
@@ -726,8 +784,8 @@ class Tick {
     return s;
   }
 
-  // QPMode._largest_scale (c0 = None)
-  double largest_scale(const Eigen::Ref<const Vec>& q, const Vec& x) {
+  // QPMode._largest_scale (c0 = None); the scaled commands in xs_
+  double largest_scale(const Eigen::Ref<const Vec>& q, const Eigen::Ref<const Vec>& x) {
     lhs(x, dtr_);
     double two_eps = 2 * c_.eps;
     double rows_min = Inf, vel_min = Inf;
@@ -750,107 +808,156 @@ class Tick {
     if (!(s > 0)) return 0.0;
     s *= 1.0 - 1e-12;
     for (int it = 0; it < HALVINGS; ++it) {
-      if (!clear(q, x * s, dtr_)) {
+      xs_ = x * s;
+      if (!clear(q, xs_, dtr_)) {
         double lo = 0.0, hi = s;
         for (int b = 0; b < BISECTIONS; ++b) {
           double mid = 0.5 * (lo + hi);
-          if (clear(q, x * mid, dtr_)) lo = mid;
+          xs_ = x * mid;
+          if (clear(q, xs_, dtr_)) lo = mid;
           else hi = mid;
         }
         s = lo;
         if (s <= 0.0) return 0.0;
+        xs_ = x * s;
       }
-      if (accepts(x * s)) return s;
+      if (accepts(xs_)) return s;
       s *= 0.5;
     }
     return 0.0;
   }
 
-  // QPMode._solve: the eq. 9 shortcut, else ProxSuite (ProxQP.solve)
+  // QPMode._solve: the eq. 9 shortcut, else ProxSuite (ProxQP.solve); the answer into x_
   Solve solve() {
     int n = n_, R = R_;
-    Eigen::LLT<Mat> llt(H_);  // LAPACK dposv's Cholesky
-    if (llt.info() == Eigen::Success) {
-      Vec xf = -llt.solve(g_);
-      double vmx = -Inf;
-      bool nan = false;
-      for (int r = 0; r < R; ++r) {
-        double s = 0.0;
-        for (int i = 0; i < n; ++i) s = s + G_(r, i) * xf[i];
-        double v = s - u_[r];
-        if (std::isnan(v)) nan = true;
-        vmx = std::max(vmx, v);
+    bool fast;
+    {
+      Span sp(*this, ST_SHORTCUT);
+      llt_.compute(H_);  // LAPACK dposv's Cholesky
+      fast = llt_.info() == Eigen::Success;
+      if (fast) {
+        x_ = llt_.solve(g_);
+        x_ = -x_;
+        double vmx = -Inf;
+        bool nan = false;
+        for (int r = 0; r < R; ++r) {
+          double s = 0.0;
+          for (int i = 0; i < n; ++i) s = s + G_(r, i) * x_[i];
+          double v = s - u_[r];
+          if (std::isnan(v)) nan = true;
+          vmx = std::max(vmx, v);
+        }
+        for (int i = 0; i < n; ++i) {
+          double a = x_[i] - ub_[i], b = -x_[i] + lb_[i];
+          if (std::isnan(a) || std::isnan(b)) nan = true;
+          vmx = std::max(vmx, std::max(a, b));
+        }
+        fast = !nan && vmx <= 0.0;
       }
-      for (int i = 0; i < n; ++i) {
-        double a = xf[i] - ub_[i], b = -xf[i] + lb_[i];
-        if (std::isnan(a) || std::isnan(b)) nan = true;
-        vmx = std::max(vmx, std::max(a, b));
-      }
-      if (!nan && vmx <= 0.0) return {xf, true, UNCONSTRAINED, 0};
     }
+    if (fast) return {true, &UNCONSTRAINED, 0};
     return prox();
   }
 
   // ProxQP.solve: ProxSuite (prox.cpp), then the polish
   Solve prox() {
-    Mat Gc = G_;  // column-major, as ProxSuite's dense model stores C
-    ProxSolver::Result r = solver_->solve(H_, g_, Gc, l_, u_, lb_, ub_);
-    Vec x = r.x;
-    if (r.ok && polish_) x = polish(x, r.z);
-    return {x, r.ok, r.status, r.iterations};
+    bool ok;
+    {
+      Span sp(*this, ST_PROX);
+      Gc_ = G_;  // column-major, as ProxSuite's dense model stores C (no allocation: the same size)
+      ok = solver_->solve(H_, g_, Gc_, l_, u_, lb_, ub_);
+      x_ = solver_->x();
+    }
+    if (prof_) {
+      prof_ns_[ST_PROX_UPDATE] += solver_->update_ns;
+      prof_ns_[ST_PROX_SOLVE] += solver_->solve_ns;
+      ++prof_calls_[ST_PROX_UPDATE];
+      ++prof_calls_[ST_PROX_SOLVE];
+    }
+    if (ok && polish_) {
+      Span sp(*this, ST_POLISH);
+      polish(solver_->z());
+    }
+    return {ok, &solver_->status(), solver_->iterations()};
   }
 
-  // qpsafe.laws.qp.polish: the KKT system of the active set read off ProxSuite's answer
-  Vec polish(const Vec& x, const Vec& z, double tol = 1e-4) const {
+  // qpsafe.laws.qp.polish on x_: the KKT system of the active set read off ProxSuite's answer; x_
+  // becomes its exact optimum when that passes, else stays the solver's answer
+  void polish(const Vec& z, double tol = 1e-4) {
     int n = n_, m = R_;
-    Vec Cx = m ? Vec(G_ * x) : Vec(0);
-    std::vector<int> act, up, lo;
+    const Vec& x = x_;
+    if (m) Cx_.noalias() = G_ * x;
+    act_.clear();
+    up_.clear();
+    lo_.clear();
     for (int r = 0; r < m; ++r)
-      if (z[r] > 1e-9 && u_[r] - Cx[r] < tol) act.push_back(r);
+      if (z[r] > 1e-9 && u_[r] - Cx_[r] < tol) act_.push_back(r);
     for (int i = 0; i < n; ++i) {
       double zb = z[m + i];
-      if (zb > 1e-9 && ub_[i] - x[i] < tol) up.push_back(i);
-      if (zb < -1e-9 && x[i] - lb_[i] < tol) lo.push_back(i);
+      if (zb > 1e-9 && ub_[i] - x[i] < tol) up_.push_back(i);
+      if (zb < -1e-9 && x[i] - lb_[i] < tol) lo_.push_back(i);
     }
-    int k = int(act.size() + up.size() + lo.size());
-    Vec xp;
+    int k = int(act_.size() + up_.size() + lo_.size());
     if (k == 0) {
       Eigen::FullPivLU<Mat> chk(H_);
-      if (!chk.isInvertible()) return x;
-      xp = H_.partialPivLu().solve(-g_);
+      if (!chk.isInvertible()) return;
+      xp_ = H_.partialPivLu().solve(-g_);
     } else if (k > n) {
-      return x;
+      return;
     } else {
-      Mat A = Mat::Zero(k, n);
-      Vec b = Vec::Zero(k);
-      int row = 0;
-      for (int r : act) { A.row(row) = G_.row(r); b[row++] = u_[r]; }
-      for (int i : up) { A(row, i) = 1.0; b[row++] = ub_[i]; }
-      for (int i : lo) { A(row, i) = -1.0; b[row++] = -lb_[i]; }
-      Mat K = Mat::Zero(n + k, n + k);
-      K.topLeftCorner(n, n) = H_;
-      K.topRightCorner(n, k) = A.transpose();
-      K.bottomLeftCorner(k, n) = A;
-      Vec rhs(n + k);
-      rhs << -g_, b;
-      Eigen::PartialPivLU<Mat> lu(K);
+      // K = [[H, Aᵀ], [A, 0]] and rhs = [−g; b], A's rows: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i
+      // (the buffers are resized only when k changes)
+      K_.setZero(n + k, n + k);
+      rhs_.resize(n + k);
+      K_.topLeftCorner(n, n) = H_;
+      for (int i = 0; i < n; ++i) rhs_[i] = -g_[i];
+      int row = n;
+      for (int r : act_) {
+        for (int j = 0; j < n; ++j) K_(row, j) = K_(j, row) = G_(r, j);
+        rhs_[row++] = u_[r];
+      }
+      for (int i : up_) {
+        K_(row, i) = K_(i, row) = 1.0;
+        rhs_[row++] = ub_[i];
+      }
+      for (int i : lo_) {
+        K_(row, i) = K_(i, row) = -1.0;
+        rhs_[row++] = -lb_[i];
+      }
+      lu_.compute(K_);
       // numpy.linalg.solve raises on an exactly singular system: then the solver's answer stays
       for (int i = 0; i < n + k; ++i)
-        if (lu.matrixLU()(i, i) == 0.0) return x;
-      Vec sol = lu.solve(rhs);
-      xp = sol.head(n);
+        if (lu_.matrixLU()(i, i) == 0.0) return;
+      sol_ = lu_.solve(rhs_);
       for (int i = 0; i < k; ++i)
-        if (!(sol[n + i] >= -1e-10)) return x;
+        if (!(sol_[n + i] >= -1e-10)) return;
+      xp_ = sol_.head(n);
     }
     for (int i = 0; i < n; ++i)
-      if (!(xp[i] <= ub_[i] + 1e-13) || !(xp[i] >= lb_[i] - 1e-13)) return x;
+      if (!(xp_[i] <= ub_[i] + 1e-13) || !(xp_[i] >= lb_[i] - 1e-13)) return;
     if (m) {
-      Vec Cxp = G_ * xp;
+      Cx_.noalias() = G_ * xp_;
       for (int r = 0; r < m; ++r)
-        if (!(Cxp[r] <= u_[r] + 1e-13)) return x;
+        if (!(Cx_[r] <= u_[r] + 1e-13)) return;
     }
-    return xp;
+    x_ = xp_;
   }
+
+  // the stage profile's scope: a stage's wall time, only while profiling
+  struct Span {
+    Tick& t;
+    int s;
+    Clock::time_point t0;
+    Span(Tick& tick, int stage) : t(tick), s(stage) {
+      if (t.prof_) t0 = Clock::now();
+    }
+    ~Span() {
+      if (t.prof_) {
+        t.prof_ns_[s] += std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
+        ++t.prof_calls_[s];
+      }
+    }
+  };
 
   int n_;
   Constants c_;
@@ -870,8 +977,16 @@ class Tick {
   Vec g_, u_, ub_, lb_, l_;
   double dtr_ = 0, low_now_ = Inf;
   bool dtr_ok_ = false, safe_ = false, static_ok_ = false, deep_ = false;
-  std::vector<std::vector<double>> samples_;
+  Vec samples_;                 // the path check's samples, (PATH_PIECES + 1) × pairs
+  std::vector<char> have_;      // which of them this path check has computed
+  Vec qs_, x_, xs_, xp_, Cx_, rhs_, sol_;  // a path sample's q, the answer, a scaled answer, polish's
+  Mat Gc_, K_;
+  std::vector<int> act_, up_, lo_;
+  Eigen::LLT<Mat> llt_;
+  Eigen::PartialPivLU<Mat> lu_;
   std::unique_ptr<ProxSolver> solver_;
+  bool prof_ = false;
+  std::array<std::int64_t, ST_N> prof_ns_{}, prof_calls_{};
 };
 
 static bool row_holds_py(std::vector<double> g, std::vector<double> qdot, double dt, double d, double m, double gamma,
@@ -910,6 +1025,9 @@ NB_MODULE(_native, m) {
       .def_prop_ro("rows", &Tick::rows)
       .def_prop_ro("pairs", &Tick::pairs)
       .def("tick", &Tick::tick)
+      .def("solver_setting", &Tick::solver_setting)
+      .def("set_profile", &Tick::set_profile)
+      .def("profile", &Tick::profile)
       .def("rows_at", &Tick::rows_at)
       .def("holds", &Tick::holds)
       .def("accepts", &Tick::accepts_py)

@@ -135,6 +135,10 @@ class NativeQP:
                  a(qp.reach_w, float), a(qp.vmax, float), a(qp.vbox, float), a(qp._vlim, float), float(p.gamma),
                  float(qp.damping), float(p.joint_margin), bool(qp._m_ok), int(qp.end_index), float(p.eps_abs),
                  int(p.max_iterations), bool(p.polish), float(p.orientation_weight))
+        from .laws.qp import PROX_SETTINGS
+
+        for k, v in PROX_SETTINGS.items():              # the same ProxSuite as the Python tick's ProxQP
+            t.solver_setting(k, str(v))
         if t.rows != qp.R or t.pairs != len(qp.pair_labels):
             raise RuntimeError(f"qpsafe._native: {t.rows} rows / {t.pairs} pairs, QPMode has {qp.R} / "
                                f"{len(qp.pair_labels)}")
@@ -370,7 +374,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     src += drive_inputs(cfg, ticks - len(src), seed)
     c = dict(setup=setup, ticks=0, corpus_ticks=len(from_corpus), delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
              verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
-             max_command_diff=0.0, solver_disagreements=0, paths={}, bad=[], disagreements=[])
+             max_command_diff=0.0, solver_disagreements=0, both_unsolved=0, max_unsolved_diff=0.0, paths={}, bad=[], disagreements=[])
 
     def bad(i, what):
         if len(c["bad"]) < 20:
@@ -438,6 +442,16 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
         dq = float(np.max(np.abs(o.qdot - ref.qdot))) if o.qdot.shape == ref.qdot.shape else np.inf
         ds = max(abs(o.scale - ref.scale), 0.0 if np.isnan(o.min_slack) and np.isnan(ref.min_slack)
                  else abs(o.min_slack - ref.min_slack))
+        if not st.delegated and not _solved(ref.status):
+            # a safe state where neither solver solved (both ran out of iterations or found the rows
+            # infeasible): both fall back from an unconverged answer, which the wheel and the header
+            # build round differently: path and why compared, the command counted apart (each the
+            # same monitor's largest safe scale of its own answer)
+            c["both_unsolved"] += 1
+            c["max_unsolved_diff"] = max(c["max_unsolved_diff"], dq)
+            if o.path != ref.path or o.why != ref.why:
+                bad(i, f"{ref.path}/{o.path} why {ref.why!r}/{o.why!r} (neither solver solved)")
+            continue
         within = bool(dq <= CMD_TOL and ds <= CMD_TOL)
         loose = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
         c["commands_within"] += within
@@ -520,8 +534,9 @@ def main(argv: list[str] | None = None) -> int:
             k = c["compared"]
             print(f"  outcomes compared {k} (solver disagreements, not compared: {c['solver_disagreements']}): "
                   f"paths {c['paths_equal']}/{k}, why {c['why_equal']}/{k}, commands within {CMD_TOL:g} "
-                  f"{c['commands_within']}/{k}, within {CMD_LOOSE:g} {c['commands_within_loose']}/{k} "
-                  f"(max |Δq̇| {c['max_command_diff']:.3g} rad/s)")
+                  f"{c['commands_within']}/{k - c['both_unsolved']}, within {CMD_LOOSE:g} {c['commands_within_loose']}/"
+                  f"{k - c['both_unsolved']} (max |Δq̇| {c['max_command_diff']:.3g} rad/s); neither solver solved "
+                  f"{c['both_unsolved']} (commands not compared: max |Δq̇| {c['max_unsolved_diff']:.3g} rad/s)")
             for b in c["disagreements"]:
                 print("  solver disagreement:", b)
             for b in c["bad"]:

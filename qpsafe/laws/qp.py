@@ -44,6 +44,15 @@ import numpy as np
 TIGHTEN = 1e-9        # δ: metres (rad for joint rows) taken off every row's right-hand side
 INF = 1e20            # "no lower bound" for ProxSuite rows
 INNER_ITERATIONS = 10  # ProxSuite's inner iterations per outer one (max_iter_in; it defaults to 1500)
+#: ProxSuite's settings beyond eps_abs, eps_rel, max_iter and max_iter_in, by name: ProxQP applies
+#: them, and the native tick the same (qpsafe.native passes them to native/prox.cpp), so that both
+#: ticks run one solver. initial_guess is every solve's after the first: the previous tick's answer
+#: (x, y, z) with ProxSuite's proximal parameters reset — on the bench trajectory's 2626 constrained
+#: problems 5.0 iterations a solve (at most 25) and none unsolved, against 5.4 (at most 50) and 10
+#: out of iterations for WARM_START_WITH_PREVIOUS_RESULT (docs/bench.md).
+PROX_SETTINGS: dict[str, object] = {
+    "initial_guess": "COLD_START_WITH_PREVIOUS_RESULT",
+}
 
 
 @dataclass(frozen=True)
@@ -127,7 +136,7 @@ class ProxQP:
         self.n, self.n_in, self.p = n, n_in, p
         self.timings = False                         # ProxSuite's own clock (the bench turns it on)
         self._solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
-        self._warm = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._warm = getattr(proxsuite.proxqp.InitialGuess, str(PROX_SETTINGS["initial_guess"]))
         self._cold = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
         self.l = np.full(n_in, -INF)
         self.polish = p.polish
@@ -154,6 +163,9 @@ class ProxQP:
         s.max_iter_in = INNER_ITERATIONS
         s.verbose = False
         s.compute_timings = self.timings
+        for k, v in PROX_SETTINGS.items():
+            if k != "initial_guess":
+                setattr(s, k, v)
         s.initial_guess = self._warm
         return qp
 
