@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import weakref
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields
 
 import numpy as np
 
@@ -93,6 +93,23 @@ def _shared(a: np.ndarray) -> np.ndarray:
 
 
 _NAN3 = _shared(np.full(3, np.nan))
+_RECORD_DEFAULTS = {f.name: f.default for f in fields(TickRecord) if f.default is not MISSING}
+_RECORD_FIELDS = len(fields(TickRecord))
+
+
+def _own_record(**kw) -> TickRecord:
+    """The paper path's record: its arrays are the tick's own (made this tick, held nowhere else), so
+    each is made read-only in place where ``__post_init__`` would copy it — the same record, without
+    the copies (tests/test_paper_speed.py). Every field of TickRecord without a default must be given."""
+    rec = object.__new__(TickRecord)
+    d = rec.__dict__
+    d.update(_RECORD_DEFAULTS)
+    d.update(kw)
+    if len(d) != _RECORD_FIELDS:
+        raise TypeError(f"_own_record: fields {sorted(set(d) ^ {f.name for f in fields(TickRecord)})} missing or unknown")
+    for f in _ARRAY_FIELDS:
+        d[f].setflags(write=False)
+    return rec
 
 
 class SafetyController:
@@ -232,12 +249,13 @@ class SafetyController:
         except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
             log.exception("qpsafe: paper mode failed")
             return self._stop(q, v_des, f"paper mode internal error: {type(exc).__name__}: {exc}")
-        if not np.all(np.isfinite(qdot)):
+        if not np.logical_and.reduce(np.isfinite(qdot)):
             return self._stop(q, v_des, "non-finite joint command")
-        self.last = TickRecord(mode=self._mode, path="paper", p=p, v_des=v_des, v_cmd=J @ qdot,
-                               v_law=res.v_cmd, qdot=qdot, distance=res.distance, slowing=res.slowing,
-                               pushing=res.pushing, velocity_scale=scale, position_clamped=clamped,
-                               fault=fault)
+        # every array but v_des (the caller's) is this tick's own: the record takes them read-only
+        self.last = _own_record(mode=self._mode, path="paper", p=p, v_des=v_des.copy(), v_cmd=J @ qdot,
+                                v_law=res.v_cmd, qdot=qdot, distance=res.distance, slowing=res.slowing,
+                                pushing=res.pushing, velocity_scale=scale, position_clamped=clamped,
+                                fault=fault)
         return qdot.copy()
 
     def _step_qp(self, q: np.ndarray, v_des: np.ndarray, dt: float, fault: str | None,

@@ -81,7 +81,7 @@ class Planes:
 
     def in_footprint(self, p: np.ndarray) -> np.ndarray:
         """Whether p projects inside each element's face rectangle, (F,) bool."""
-        return np.all((p >= self.lo) & (p <= self.hi), axis=1)
+        return ((p >= self.lo) & (p <= self.hi)).all(axis=1)
 
 
 def box_faces(box: Box, keep_in: bool) -> list[tuple[np.ndarray, float, np.ndarray, np.ndarray, str]]:

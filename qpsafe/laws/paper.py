@@ -50,13 +50,22 @@ def pushback_gain(d: np.ndarray, d_c: float, speed: float) -> np.ndarray:
 
 
 def paper_velocity(p: np.ndarray, v_des: np.ndarray, planes: Planes, k: PaperParams) -> PaperResult:
-    """Eq. 12 over every planar element, reductions summed: the V_cmd that feeds eq. 8."""
+    """Eq. 12 over every planar element, reductions summed: the V_cmd that feeds eq. 8.
+
+    Eq. 10 and eq. 11 are evaluated on the elements that apply them only (usually none or a few):
+    each element's sum ``where(slowing, eq. 10, 0) + where(pushing, eq. 11, 0)`` is the same
+    elementwise arithmetic as over all of them, and every other element's is 0.0 + 0.0.
+    """
     d = planes.distance(p)
     alpha = planes.vhat @ v_des
     near = planes.in_footprint(p) & (d >= 0.0)
     slowing = near & (d < k.slowdown_distance) & (alpha >= 0.0)
     pushing = near & (d < k.pushback_distance)
-    gain = np.where(slowing, slowdown_gain(alpha, d, k.slowdown_distance), 0.0)
-    gain += np.where(pushing, pushback_gain(d, k.pushback_distance, k.pushback_speed), 0.0)
+    gain = np.zeros(len(d))
+    act = np.flatnonzero(slowing | pushing)
+    if act.size:
+        a, da = alpha[act], d[act]
+        gain[act] = (np.where(slowing[act], slowdown_gain(a, da, k.slowdown_distance), 0.0)
+                     + np.where(pushing[act], pushback_gain(da, k.pushback_distance, k.pushback_speed), 0.0))
     v_cmd = v_des + gain @ planes.vhat
     return PaperResult(v_cmd, d, alpha, slowing, pushing)
