@@ -98,9 +98,10 @@ _RECORD_FIELDS = len(fields(TickRecord))
 
 
 def _own_record(**kw) -> TickRecord:
-    """The paper path's record: its arrays are the tick's own (made this tick, held nowhere else), so
-    each is made read-only in place where ``__post_init__`` would copy it — the same record, without
-    the copies (tests/test_paper_speed.py). Every field of TickRecord without a default must be given."""
+    """The paper path's record, and the native QP tick's: its arrays are the tick's own (made this
+    tick, held nowhere else), so each is made read-only in place where ``__post_init__`` would copy
+    it — the same record, without the copies (tests/test_paper_speed.py). Every field of TickRecord
+    without a default must be given."""
     rec = object.__new__(TickRecord)
     d = rec.__dict__
     d.update(_RECORD_DEFAULTS)
@@ -276,18 +277,21 @@ class SafetyController:
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")
         qdot = out.qdot
-        if not np.isfinite(qdot).all():     # cannot happen (the monitor rejects NaN); kept as a guard
+        if not np.logical_and.reduce(np.isfinite(qdot)):   # cannot happen (the monitor rejects NaN); a guard
             return self._stop(q, v_des, "non-finite joint command")
         p = out.p_end
         if out.path == "stop" and fault is None:
             fault = out.why
         no_f, no_n = self._qp_no
-        self.last = TickRecord(mode=self._mode, path=out.path, p=p, v_des=v_des, v_cmd=J_end @ qdot,
-                               v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f,
-                               pushing=no_f, velocity_scale=1.0, position_clamped=no_n, fault=fault,
-                               why=out.why, fallback_scale=out.scale, solver_status=out.status,
-                               iterations=out.iterations, min_slack=out.min_slack,
-                               solve_seconds=out.solve_seconds)
+        # the native tick's own answer: q̇ and p are arrays it made this tick (qpsafe.native.NativeQP.step),
+        # so the record takes them read-only as the paper path's does; v_des, the caller's, is copied
+        own = self.native is not None and not st.delegated
+        self.last = (_own_record if own else TickRecord)(
+            mode=self._mode, path=out.path, p=p, v_des=v_des.copy() if own else v_des, v_cmd=J_end @ qdot,
+            v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f, pushing=no_f,
+            velocity_scale=1.0, position_clamped=no_n, fault=fault, why=out.why, fallback_scale=out.scale,
+            solver_status=out.status, iterations=out.iterations, min_slack=out.min_slack,
+            solve_seconds=out.solve_seconds)
         return qdot.copy()        # the caller's copy; the record keeps its own
 
     def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str, bad_input: bool = False) -> np.ndarray:

@@ -14,11 +14,13 @@ supports the set-up) unless the environment variable ``QPSAFE_NATIVE=0`` forces 
 
 ``python -m qpsafe.native --diff N`` runs the differential test over N ticks and prints its counts;
 ``python -m qpsafe.native --time N`` prints the native and Python ticks' median and p99 on one
-trajectory (docs/native.md). :func:`bench_tick` gives ``qpsafe bench`` a callable.
+trajectory, ``--profile N`` where the native tick's time goes stage by stage (docs/native.md). :func:`bench_tick` gives ``qpsafe bench`` a callable.
 """
 
 from __future__ import annotations
 
+import logging
+import operator
 import os
 from typing import Callable, NamedTuple
 
@@ -145,7 +147,8 @@ class NativeQP:
         self._t = t
         # what the C++ tick was built from: a QPMode changed after (a solver or a method replaced, a
         # parameter re-set: tests inject them) is no longer what it runs, so its ticks are delegated
-        self._watch = [(k, getattr(qp, k)) for k in _WATCHED]
+        self._watched = tuple(vars(qp)[k] for k in _WATCHED)
+        self._watch_get = operator.itemgetter(*_WATCHED)
         self.n = n
         self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
         self.ticks = 0
@@ -157,23 +160,27 @@ class NativeQP:
         """QPMode.tick's answer at (q, v_des, dt) (kinematics included), with J(q) of the endpoint."""
         self.ticks += 1
         q = np.ascontiguousarray(q, dtype=float)
-        n = self.n
         if self._intact():
+            n = self.n
             qdot, p, J = np.empty(n), np.empty(3), np.empty((3, n))
-            joint = qdot_des is not None
-            qd = np.ascontiguousarray(qdot_des, dtype=float) if joint else self._zero
-            six = omega is not None and not joint
-            w = np.ascontiguousarray(omega, dtype=float) if six else self._zero3
-            Jw = np.ascontiguousarray(J_w, dtype=float) if six else self._zero3n
-            code, s, status, iters, slack, why, secs = self._t.tick(
-                q, np.ascontiguousarray(v_des, dtype=float), float(dt), qd, joint, w, Jw, six, qdot, p, J)
+            v = np.ascontiguousarray(v_des, dtype=float)
+            if qdot_des is None and omega is None:          # a hand velocity (the common tick)
+                code, s, status, iters, slack, why, secs = self._t.tick(
+                    q, v, float(dt), self._zero, False, self._zero3, self._zero3n, False, qdot, p, J)
+            else:
+                joint = qdot_des is not None
+                qd = np.ascontiguousarray(qdot_des, dtype=float) if joint else self._zero
+                six = omega is not None and not joint
+                w = np.ascontiguousarray(omega, dtype=float) if six else self._zero3
+                Jw = np.ascontiguousarray(J_w, dtype=float) if six else self._zero3n
+                code, s, status, iters, slack, why, secs = self._t.tick(
+                    q, v, float(dt), qd, joint, w, Jw, six, qdot, p, J)
+            if code == _native.QP:
+                return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), J, False)
             if code != _native.DELEGATE:
-                path = _PATHS[code]
-                if path == "fallback":
-                    import logging
-
-                    logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
-                return NativeStep(QPOutcome(qdot, path, why or None, s, status, iters, slack, p, secs), J, False)
+                logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
+                return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), J,
+                                  False)
         # handed to the Python tick, the reference (docs/native.md)
         self.delegated += 1
         qp = self.qp
@@ -185,9 +192,13 @@ class NativeQP:
         """Whether ``qp`` is still what the C++ tick was made from (no attribute re-set, no method or
         row builder replaced on the instance)."""
         qp = self.qp
-        d = vars(qp)
-        return (all(d.get(k) is v for k, v in self._watch) and not (_METHODS & d.keys())
-                and "build" not in vars(qp.rows))
+        d = qp.__dict__
+        try:
+            now = self._watch_get(d)
+        except KeyError:                 # a watched attribute deleted
+            return False
+        return (all(map(operator.is_, now, self._watched)) and d.keys().isdisjoint(_METHODS)
+                and "build" not in qp.rows.__dict__)
 
     def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray | None = None,
              jac: np.ndarray | None = None, omega: np.ndarray | None = None, J_w: np.ndarray | None = None,
@@ -503,6 +514,66 @@ def timing(setup: str = "seated", ticks: int = 2000, seed: int = 0) -> dict:
                 python_same_median_us=f(tp_a[mine], 50) if mine.any() else np.nan)
 
 
+class Stage(NamedTuple):
+    """One row of :func:`stage_profile`: a stage, how many ticks ran it, its mean µs per tick."""
+
+    name: str
+    calls: int
+    us_per_tick: float
+
+
+def stage_profile(cfg, qs: np.ndarray, vs: np.ndarray, dt: float) -> list[Stage]:
+    """Where the native tick's time goes as the controller calls it (``SafetyController.step``) on the
+    states (qs, vs): the whole step, the controller around ``NativeQP.step`` (input checks, the
+    record), this module's wrapper around the C++ call, and the C++ tick's own stage profile
+    (``Tick.set_profile``: wall time per stage, a measurement only). Means per tick, one pass (the
+    stages add up; an "of which" row is inside the one above it)."""
+    import time
+
+    from .controller import SafetyController
+
+    ctl = SafetyController(cfg, mode="qp")
+    nat = ctl.native
+    if nat is None:
+        raise RuntimeError("the controller does not run the native tick (QPSAFE_NATIVE=0, [qp] engine or the set-up)")
+    clock = time.perf_counter_ns
+    inner = [0]
+    step = nat.step
+
+    def timed(*a, **k):
+        t0 = clock()
+        r = step(*a, **k)
+        inner[0] += clock() - t0
+        return r
+
+    nat.step = timed                      # an instance attribute of the NativeQP, not of the QPMode
+    whole = 0
+    t = nat._t
+    t.set_profile(True)
+    try:
+        for q, v in zip(qs, vs):
+            t0 = clock()
+            ctl.step(q, v, dt)
+            whole += clock() - t0
+        cpp = t.profile()
+    finally:
+        t.set_profile(False)
+        del nat.step
+    N = max(len(qs), 1)
+    us = lambda ns: ns / N / 1000.0  # noqa: E731
+    rows = [Stage("controller step (SafetyController.step, native engine)", len(qs), us(whole)),
+            Stage("  controller around the tick (input checks, TickRecord)", len(qs), us(whole - inner[0])),
+            Stage("  qpsafe.native wrapper (NativeQP.step: arrays, call, QPOutcome)", len(qs), us(inner[0] - cpp[0][2])),
+            Stage("  C++ tick", int(cpp[0][1]), us(cpp[0][2]))]
+    depth = {"of which update": "      ", "of which solve": "      "}
+    for name, calls, ns in cpp[1:]:
+        rows.append(Stage(depth.get(name, "    ") + name, int(calls), us(ns)))
+    if nat.delegated:
+        rows.append(Stage(f"  (ticks delegated to the Python tick: {nat.delegated}, inside the wrapper's time)",
+                          nat.delegated, float("nan")))
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
     import sys
@@ -511,6 +582,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "the differential test against the Python tick, and the timing (docs/native.md)")
     ap.add_argument("--diff", type=int, metavar="TICKS", help="differential test over TICKS ticks per set-up")
     ap.add_argument("--time", type=int, metavar="TICKS", help="median/p99 of both ticks over TICKS ticks")
+    ap.add_argument("--profile", type=int, metavar="TICKS",
+                    help="where the native tick's time goes, stage by stage, on TICKS ticks of qpsafe bench's trajectory")
     ap.add_argument("--setup", action="append", help="set-up(s) (default: seated and lying)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--deep-every", type=int, default=1, metavar="K",
@@ -519,8 +592,8 @@ def main(argv: list[str] | None = None) -> int:
     if not available():
         print(f"qpsafe.native: the extension is not available: {why_unavailable()}", file=sys.stderr)
         return 2
-    if a.diff is None and a.time is None:
-        ap.error("give --diff TICKS and/or --time TICKS")
+    if a.diff is None and a.time is None and a.profile is None:
+        ap.error("give --diff TICKS, --time TICKS and/or --profile TICKS")
     setups = a.setup or ["seated", "lying"]
     status = 0
     for s in setups:
@@ -550,6 +623,18 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['python_p99_us']:.1f} µs ({r['delegated']} delegated); on the {r['ticks'] - r['delegated']} "
                   f"ticks the native tick answers itself: native median {r['native_own_median_us']:.1f} µs, "
                   f"Python {r['python_same_median_us']:.1f} µs")
+        if a.profile:
+            from .bench import trajectory
+            from .config import load_config
+
+            cfg = load_config(s)
+            dt = 1.0 / cfg.controller.rate
+            qs, vs = trajectory(cfg, a.profile, a.seed, dt)
+            print(f"{s}: where the native tick's time goes, mean µs per tick over {len(qs)} ticks of qpsafe bench's "
+                  f"trajectory ({dt * 1e3:g} ms ticks)")
+            for row in stage_profile(cfg, qs, vs, dt):
+                us = "" if row.us_per_tick != row.us_per_tick else f"{row.us_per_tick:8.2f}"
+                print(f"  {row.name:70s} {us:>8s}  ({row.calls} ticks)")
     return status
 
 

@@ -98,6 +98,25 @@ def test_controller_runs_the_native_tick_by_default_and_records_the_same():
 
 
 @needs_native
+def test_the_native_record_owns_its_arrays():
+    """The record of a native tick takes the tick's fresh arrays read-only (no copies) and copies the
+    caller's v_des: neither the caller nor a later tick changes it."""
+    ctl = SafetyController(load_config("seated"), mode="qp")
+    q = np.array(ctl.arm.home, float)
+    v = np.array([0.05, 0.0, 0.0])
+    out = ctl.step(q, v, 0.02)
+    rec = ctl.last
+    assert ctl.native.ticks == 1 and ctl.native.delegated == 0
+    keep = {f: getattr(rec, f).copy() for f in ("p", "v_des", "v_cmd", "qdot", "distance")}
+    assert not any(getattr(rec, f).flags.writeable for f in keep)
+    out[:] = 99.0
+    v[:] = 7.0
+    ctl.step(q + 0.01, np.array([0.0, 0.1, 0.0]), 0.02)
+    for f, a in keep.items():
+        assert np.array_equal(getattr(rec, f), a), f
+
+
+@needs_native
 def test_an_unsafe_state_is_handed_to_the_python_tick():
     """Recovery is not ported: the Python tick answers it, counted, with the reference's outcome."""
     cfg = load_config("seated")
