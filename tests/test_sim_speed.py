@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from qpsafe.arm import load_arm
 from qpsafe.config import load_config
@@ -73,5 +75,103 @@ def test_the_no_slip_shortcut_gives_the_general_paths_percepts(monkeypatch):
 
     monkeypatch.setattr(Sensors, "_slips", counted)
     fast = _drive(False, monkeypatch)
-    assert calls["shortcut"] > 20 and calls["slips"] > 20     # both paths ran
+    assert calls["shortcut"] > 20 and calls["slips"] > 10     # both paths ran (increments: ticks with a reversal)
     assert np.array_equal(fast, _drive(True, monkeypatch))
+
+
+# -- the plant's and the loop's further fast paths (issue 11: paper mode at ≥ 20× real time) ------------
+
+def _samples(plant: Plant, ticks: int = 120) -> list[np.ndarray]:
+    plant.reset(CFG.start_q)
+    out = []
+    for k in range(ticks):
+        speed = 1.5 if 40 <= k < 80 else 0.05
+        s = plant.step(np.full(7, speed * (1 if (k // 10) % 2 else -1)), 0.02 if k % 9 else 0.004)
+        out += [s.t, s.q, s.q_motor, s.sites, s.percepts]
+    return out
+
+
+def _plain_selections(plant: Plant) -> Plant:
+    """The plant with its motor/lash/velocity selections as index arrays (the general path)."""
+    plant._qm_s, plant._ql_s, plant._vm_s, plant._all_lashed = plant._qm, plant._ql, plant._vm, False
+    return plant
+
+
+def test_as_slice_selects_the_same_elements():
+    from qpsafe.sim.plant import _as_slice
+
+    x = np.arange(40) * 1.5
+    for idx in ([0, 2, 4, 6], [1, 3, 5], [7], [0, 1, 2], [0, 1, 3], [5, 4], [2, 2], []):
+        a = np.array(idx, int)
+        s = _as_slice(a)
+        assert np.array_equal(x[s], x[a])
+        assert isinstance(s, slice) == (idx in ([0, 2, 4, 6], [1, 3, 5], [7], [0, 1, 2]))
+
+
+@pytest.mark.parametrize("lash", ["all", "some"])
+def test_the_plants_slices_are_its_index_arrays_bit_for_bit(lash):
+    from qpsafe.sim.params import load_sim_sections
+
+    sim, sens = load_sim_sections(CFG.path, 7)
+    if lash == "some":                                 # joints without a lash hinge: the masked path
+        sim = replace(sim, backlash=np.where(np.arange(7) % 3 == 0, 0.0, sim.backlash))
+    fast = Plant(CFG, sim=sim, sensors=sens)
+    assert fast._all_lashed == (lash == "all") and (lash == "some" or isinstance(fast._qm_s, slice))
+    a, b = _samples(fast), _samples(_plain_selections(Plant(CFG, sim=sim, sensors=sens)))
+    assert all(x.shape == y.shape and np.array_equal(x.view(np.uint64), y.view(np.uint64)) for x, y in zip(a, b))
+
+
+def test_the_encoders_segment_table_is_the_plain_interpolation_bit_for_bit():
+    e = Plant(CFG).sensors.encoder
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-3, 3, (500, 7))
+    got = e.read(q, np.random.default_rng(1))
+    # the plain lookup: table[k] + (x − k)(table[k+1] − table[k]), from the same raw codes
+    L = e.table.shape[1] - 1
+
+    def plain_read(q_out, rng_):
+        u = q_out + e.zero
+        phi = u + e.amp * np.sin(u + e.psi)
+        full = 2 ** e.bits - 1
+        mid = full / 2
+        ch = np.sin(phi[None] + np.array([0.0, np.pi / 2]).reshape(2, 1, 1)) * mid + mid
+        ch += rng_.uniform(-e.noise, e.noise, ch.shape)
+        ch = np.clip(np.round(ch), 0, full) - mid
+        code = np.floor(np.arctan2(ch[0], ch[1]) * (2 ** e.bits / (2 * np.pi))) % 2 ** e.bits
+        x = (code + 0.5) * (L / 2 ** e.bits)
+        k = np.minimum(x.astype(np.intp), L - 1)
+        rows = np.arange(q_out.shape[-1])
+        return e.table[rows, k] + (x - k) * (e.table[rows, k + 1] - e.table[rows, k])
+
+    want = plain_read(q, np.random.default_rng(1))
+    assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    assert not e.segments.flags.writeable
+
+
+def test_paper_mode_validate_takes_the_percept_endpoint_from_the_tick_bit_for_bit(monkeypatch):
+    """Paper mode on a velocity script: the loop's only kinematics are the tick's, and the recorded
+    endpoint by percepts is the FK of the percepts, bit for bit."""
+    from qpsafe.loop import load_commands
+    from qpsafe.sim import validate
+
+    seen, calls = [], {"fk": 0}
+    percepts = Plant.percepts
+    monkeypatch.setattr(Plant, "percepts", lambda self: seen.append(percepts(self)) or seen[-1].copy())
+    real_fp = validate.frame_positions
+
+    def counted(arm, ids, data=None):
+        f = real_fp(arm, ids, data)
+
+        def g(q, out=None):
+            calls["fk"] += 1
+            return f(q, out)
+        return g
+
+    monkeypatch.setattr(validate, "frame_positions", counted)
+    monkeypatch.setattr(validate, "body_clearances", lambda *a, **k: {})
+    r = validate.run_series(CFG, "paper", load_commands("series3_circumvent"), duration=1.0)
+    assert calls["fk"] == 0 and len(seen) == len(r.t)
+    arm = load_arm(CFG.arm_file)
+    fk = frame_positions(arm, [arm.named["endpoint"]])
+    want = np.array([fk(q)[0] for q in seen])
+    assert np.array_equal(r.p_percept[:, 0].view(np.uint64), want.view(np.uint64))

@@ -50,6 +50,17 @@ class Samples:
     percepts: np.ndarray   # (K, n)
 
 
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as the basic slice that selects the same elements in order, where it is evenly spaced
+    (increasing); else ``idx`` itself."""
+    if len(idx) == 0:
+        return idx
+    step = int(idx[1] - idx[0]) if len(idx) > 1 else 1
+    if step > 0 and np.array_equal(idx, np.arange(idx[0], idx[0] + step * len(idx), step)):
+        return slice(int(idx[0]), int(idx[0]) + step * len(idx), step)
+    return idx
+
+
 class Plant:
     """The simulated MPL. ``sim``/``sensors`` default to the set-up file's ``[sim]``/``[sensors]``."""
 
@@ -76,6 +87,10 @@ class Plant:
         self._lashed = np.flatnonzero(self._has_lash)          # the same selection, as indices
         self._ql = np.array([a for a in lash if a >= 0], int)
         self._act = np.array([m.actuator_actadr[i] for i in range(m.nu)])
+        # the same selections as basic slices where the addresses are evenly spaced (the MJCF's motor and
+        # lash hinges alternate): views, not copies, of each step's samples
+        self._qm_s, self._ql_s, self._vm_s = _as_slice(self._qm), _as_slice(self._ql), _as_slice(self._vm)
+        self._all_lashed = len(self._lashed) == n
         # The motor controllers keep their own (perceived) angle inside Table I: in true angles the
         # set-point's range is Table I shifted by the calibration offset, within the mechanical range.
         cal = np.asarray(sensors.calibration, float)
@@ -90,10 +105,12 @@ class Plant:
         self.sensors = Sensors(self.arm.q_min, self.arm.q_max, sensors)
         # live views of MjData's buffers, copied into one row per fusion sample by one call
         self._views = (self.data.qpos, self.data.qvel, self.data.site_xpos.reshape(-1))
+        self._ctrl = self.data.ctrl
         if not np.shares_memory(self._views[2], self.data.site_xpos):
             raise RuntimeError("MjData.site_xpos is not contiguous: no live flat view of it")
         self.t = 0.0
         self._steps = 0
+        self._mark_cache: dict[tuple[int, int], np.ndarray] = {}
 
     # -- state ------------------------------------------------------------------------------------
     def _q_out(self) -> np.ndarray:
@@ -129,7 +146,7 @@ class Plant:
         cmd = np.asarray(qdot_cmd, float)
         cmd = np.where(np.isfinite(cmd), cmd, 0.0)
         vmax = self.sim.max_velocity
-        np.minimum(np.maximum(cmd, -vmax), vmax, out=d.ctrl)   # np.clip's values, without its wrapper
+        np.minimum(np.maximum(cmd, -vmax), vmax, out=self._ctrl)   # np.clip's values, without its wrapper
         # fusion instants inside this step: every fuse_every-th timestep counted since reset
         first = (-self._steps) % self.fuse_every or self.fuse_every
         marks = range(first, n_steps + 1, self.fuse_every)
@@ -146,17 +163,30 @@ class Plant:
             cat(views, out=rows[k])
         qpos, qvel = rows[:, :nq], rows[:, nq:nq + nv]
         sites = rows[:, nq + nv:].reshape(K, S, 3)
-        ts = (self._steps + np.array(marks, float)) * self.sim.timestep
-        qm = qpos[:, self._qm]
-        qo = qm.copy()
-        qo[:, self._lashed] += qpos[:, self._ql]
-        vm = qvel[:, self._vm]
+        ts = (self._steps + self._marks(first, n_steps)) * self.sim.timestep
+        qm = qpos[:, self._qm_s]
+        if self._all_lashed:
+            qo = qm + qpos[:, self._ql_s]
+        else:
+            qo = qm.copy()
+            qo[:, self._lashed] += qpos[:, self._ql_s]
+        vm = qvel[:, self._vm_s]
         if done < n_steps:
             mujoco.mj_step(m, d, nstep=n_steps - done)
         self._steps += n_steps
         self.t = float(d.time)
         perc = self.sensors.update(qm, qo, vm) if K else np.empty((0, n))
         return Samples(ts, qo, qm, sites, perc)
+
+    def _marks(self, first: int, n_steps: int) -> np.ndarray:
+        """The fusion instants of a step, as timesteps into it (float, read-only; cached per pattern)."""
+        key = (first, n_steps)
+        out = self._mark_cache.get(key)
+        if out is None:
+            out = np.array(range(first, n_steps + 1, self.fuse_every), float)
+            out.setflags(write=False)
+            self._mark_cache[key] = out
+        return out
 
     # -- what is seen, what is true --------------------------------------------------------------------
     def percepts(self) -> np.ndarray:

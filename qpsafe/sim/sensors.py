@@ -64,19 +64,32 @@ class Encoder:
         full = 2 ** self.bits - 1
         mid = full / 2
         # both channels at once: sin φ and cos φ = sin(φ + π/2), digitised with ±noise counts
-        ch = np.sin(phi[None] + _QUARTER.reshape((2,) + (1,) * phi.ndim)) * mid + mid
+        ch = np.add(phi[None], _quarter(phi.ndim))
+        np.sin(ch, out=ch)
+        ch *= mid
+        ch += mid
         if self.noise:
             ch += rng.uniform(-self.noise, self.noise, ch.shape)
-        ch = np.round(ch, out=ch)
-        ch = np.minimum(np.maximum(ch, 0, out=ch), full, out=ch) - mid     # np.clip's values, without its wrapper
-        code = np.floor(np.arctan2(ch[0], ch[1]) * (2 ** self.bits / (2 * np.pi))) % 2 ** self.bits
-        L = self.table.shape[1] - 1
+        np.rint(ch, out=ch)                                                  # np.round's values (decimals 0)
+        np.minimum(np.maximum(ch, 0, out=ch), full, out=ch)                 # np.clip's values, without its wrapper
+        ch -= mid
+        code = np.arctan2(ch[0], ch[1])
+        code *= 2 ** self.bits / (2 * np.pi)
+        np.floor(code, out=code)
+        np.remainder(code, 2 ** self.bits, out=code)
+        n, L = self.segments.shape[:2]
         x = (code + 0.5) * (L / 2 ** self.bits)       # the middle of the code's interval, in table steps
         k = np.minimum(x.astype(np.intp), L - 1)
-        flat = self.table.ravel()
-        idx = k + _row_offsets(self.table.shape[0], L + 1)
-        lo = flat[idx]
-        return lo + (x - k) * (flat[idx + 1] - lo)
+        seg = self.segments.reshape(n * L, 2)[k + _row_offsets(n, L)]   # (…, n, 2): table[k], table[k+1] − table[k]
+        return seg[..., 0] + (x - k) * seg[..., 1]
+
+    @functools.cached_property
+    def segments(self) -> np.ndarray:
+        """(n, L, 2): per joint and table interval its start value and its rise, ``table[k]`` and
+        ``table[k+1] − table[k]`` (the interpolation's two operands, computed once; read-only)."""
+        out = np.stack([self.table[:, :-1], self.table[:, 1:] - self.table[:, :-1]], axis=-1)
+        out.setflags(write=False)
+        return out
 
 
 @functools.lru_cache(maxsize=8)
@@ -88,6 +101,22 @@ def _row_offsets(n: int, stride: int) -> np.ndarray:
 
 
 _QUARTER = np.array([0.0, np.pi / 2])
+
+
+@functools.lru_cache(maxsize=4)
+def _arange(n: int) -> np.ndarray:
+    """0 … n−1 (read-only, cached)."""
+    out = np.arange(n)
+    out.setflags(write=False)
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _quarter(ndim: int) -> np.ndarray:
+    """[0, π/2] shaped to broadcast over an (…) array of ``ndim`` dimensions (read-only, cached)."""
+    out = _QUARTER.reshape((2,) + (1,) * ndim)
+    out.setflags(write=False)
+    return out
 
 
 @dataclass
@@ -127,37 +156,40 @@ class Sensors:
 
     def _slips(self, v: np.ndarray) -> np.ndarray | None:
         """(K, n) slip increments: on a reversal from a peak speed ≥ slip_speed, up to ``slip`` (seeded
-        uniform in [slip/2, slip]) in the old direction of motion. None: no reversal can slip (every
-        increment is zero)."""
+        uniform in [slip/2, slip]) in the old direction of motion. None: every increment is zero (no
+        reversal can slip, or none happened in these samples)."""
         st, p = self.state, self.p
         K, n = v.shape
         absv = np.abs(v)
-        if absv.max() < p.slip_speed and st.peak.max() < p.slip_speed:
+        peak = np.maximum(st.peak, np.maximum.reduce(absv, axis=0))    # (ufunc reductions: no method wrappers)
+        if np.maximum.reduce(peak) < p.slip_speed:                      # max |v| and the old peaks, NaN: not
             # no reversal can slip: only the direction of the last motion above the dead band is kept
             moving = absv > self.DEAD_BAND
             last = K - 1 - np.argmax(moving[::-1], axis=0)
-            st.direction = np.where(moving.any(axis=0), np.sign(v[last, np.arange(n)]), st.direction)
-            st.peak = np.maximum(st.peak, absv.max(axis=0))
-            return None
-        s = np.where(absv > self.DEAD_BAND, np.sign(v), 0.0)
-        idx = np.where(s != 0, np.arange(K)[:, None], -1)
-        np.maximum.accumulate(idx, axis=0, out=idx)
-        filled = np.where(idx >= 0, s[np.maximum(idx, 0), np.arange(n)], st.direction)
-        prev = np.vstack([st.direction[None], filled[:-1]])
-        rev = (filled != prev) & (prev != 0)
-        inc = np.zeros((K, n))
-        if rev.any():
-            u = self.rng.uniform(0.5, 1.0, (K, n))
-            peak = st.peak
-            for k in range(K):
-                if rev[k].any():
-                    inc[k] = np.where(rev[k] & (peak >= p.slip_speed), p.slip * prev[k] * u[k], 0.0)
-                    peak = np.where(rev[k], 0.0, peak)
-                peak = np.maximum(peak, absv[k])
+            st.direction = np.where(np.logical_or.reduce(moving, axis=0), np.sign(v[last, _arange(n)]), st.direction)
             st.peak = peak
-        else:
-            st.peak = np.maximum(st.peak, absv.max(0))
+            return None
+        moving = absv > self.DEAD_BAND
+        s = np.where(moving, np.sign(v), 0.0)
+        idx = np.where(moving, _arange(K)[:, None], -1)                 # (moving: s != 0)
+        np.maximum.accumulate(idx, axis=0, out=idx)
+        filled = np.where(idx >= 0, s[np.maximum(idx, 0), _arange(n)], st.direction)
+        prev = np.empty_like(filled)
+        prev[0], prev[1:] = st.direction, filled[:-1]
+        rev = (filled != prev) & (prev != 0)
         st.direction = filled[-1]
+        if not np.logical_or.reduce(rev, axis=None):
+            st.peak = peak
+            return None                              # no reversal in this step: no increment
+        inc = np.zeros((K, n))
+        u = self.rng.uniform(0.5, 1.0, (K, n))
+        peak = st.peak
+        for k in range(K):
+            if np.logical_or.reduce(rev[k]):
+                inc[k] = np.where(rev[k] & (peak >= p.slip_speed), p.slip * prev[k] * u[k], 0.0)
+                peak = np.where(rev[k], 0.0, peak)
+            peak = np.maximum(peak, absv[k])
+        st.peak = peak
         return inc
 
     def update(self, q_motor: np.ndarray, q_out: np.ndarray, v_motor: np.ndarray) -> np.ndarray:
@@ -179,10 +211,11 @@ class Sensors:
         hall = counts * hq
         target = enc - hall                      # where the correction would have to be
         lim = self.step_limit
+        nlim = -lim
         corr = st.corr.tolist()
         rows = []
         for row in target.tolist():              # move toward the encoder by at most lim per sample
-            corr = [c + (lim if t - c > lim else -lim if t - c < -lim else t - c) for c, t in zip(corr, row)]
+            corr = [c + (lim if (e := t - c) > lim else nlim if e < nlim else e) for c, t in zip(corr, row)]
             rows.append(corr)
         out = np.array(rows)
         st.corr, st.counts = out[-1].copy(), counts[-1]

@@ -32,6 +32,7 @@ from ..loop import Commands, load_commands, tick_count
 from ..report import clearances
 from .plant import Plant
 
+PROGRESS_EVERY = 10     # host ticks between progress calls (0.2 s of simulated time at 50 Hz)
 SERIES = ("series1_boundary", "series2_along", "series3_circumvent", "series4_teleop")   # 4: joint-angle teleoperation (ours)
 
 
@@ -162,7 +163,8 @@ def _merge(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.n
 def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | None = None,
                duration: float | None = None, progress=None, series: str = "",
                controller_arm: Path | None = None) -> RunResult:
-    """The controller on percepts at the host rate, the plant in between; ``progress(k, steps)``.
+    """The controller on percepts at the host rate, the plant in between; ``progress(k, steps)`` every
+    ``PROGRESS_EVERY`` ticks and after the last (a display's update costs as much as a tick's sensors).
     ``controller_arm``: the arm file the controller believes (a calibrated one, from ``qpsafe
     calibrate``); the plant keeps the set-up's, the true arm."""
     plant = plant or Plant(cfg)
@@ -194,12 +196,18 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     t_tr.append(np.array([0.0]))
     p_tr.append(last[None])
     believed = frame_positions(arm, fids)          # the guarded points by percepts; fids[0] is the endpoint
+    # Paper mode guards the endpoint alone, and its tick evaluates h(q̂) itself (the same FK, bit for
+    # bit: tests/test_sim_speed.py): unless eq. 7 needs h(q̂) before the tick (a target script), the
+    # record's endpoint is the percept, and the tick's kinematics are the only ones.
+    from_record = mode == "paper" and fids == [arm.named["endpoint"]] and commands.kind != "target"
+    all_sites = min(sites) >= 0
     wall, cpu = time.perf_counter(), time.process_time()
     for k in range(steps):
         t = k * dt
         q_hat = plant.percepts()
         cmd = commands.at(t)
-        believed(q_hat, p_perc[k])                 # one FK per tick, for the record and for eq. 7's h(q̂)
+        if not from_record:
+            believed(q_hat, p_perc[k])             # one FK per tick, for the record and for eq. 7's h(q̂)
         if commands.kind == "joint":               # teleoperation: eq. 7 in joint space toward the row's q*
             qdot = ctl.step_joint(q_hat, velocity_toward(cmd, q_hat, cfg.controller.position_gain), dt)
         else:
@@ -209,20 +217,25 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
                 v_des = cmd
             qdot = ctl.step(q_hat, v_des, dt)
         rec = ctl.last
-        stopped[k] = not np.any(qdot)
+        if from_record:
+            if rec is not None and rec.path == "paper":
+                p_perc[k, 0] = rec.p
+            else:                                  # a stop records no position: the FK
+                believed(q_hat, p_perc[k])
+        stopped[k] = not any(qdot.tolist())        # (np.any's values: NaN counts as moving)
         if rec is not None and rec.fault:
             faults.append(f"t={t:.3f}: {rec.fault}")
         q_hats[k] = q_hat
         p_tick[k] = last
         s = plant.step(qdot, dt)
         if len(s.t):
-            pts = (s.sites[:, sites] if min(sites) >= 0
+            pts = (s.sites[:, sites] if all_sites
                    else np.array([true_arm.kinematics(q, true_fids)[0] for q in s.q]))
             t_tr.append(s.t)
             p_tr.append(pts)
             q_tr.append(s.q)
             last = pts[-1]
-        if progress is not None:
+        if progress is not None and ((k + 1) % PROGRESS_EVERY == 0 or k + 1 == steps):
             progress(k + 1, steps)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     res = RunResult(series or Path(commands.source).stem, dt, np.arange(steps) * dt, p_perc, p_tick,
