@@ -114,3 +114,33 @@ def test_progress_theorems_have_exactly_loops_hypotheses():
     part = case[case.index("### Weak ticks and face switching"):]
     for name in set(PROGRESS_HYPOTHESES + SWITCHING_HYPOTHESES):
         assert f"`{name}`" in part, name
+
+
+@pytest.mark.xfail(strict=True, reason="recovery's weak ticks ask only delta = 1e-9 m of away per violated row "
+                   "(QPMode._recovery step 3): on the torso witness at 1 kHz the hand capsule's rows against the "
+                   "torso (hand@torso, hand.b@torso) move away by less than the tick's proven E_lin on 24 of 300 "
+                   "weak ticks, so decision_tree_progress charges those ticks; a proven progress rate needs "
+                   "recovery to ask away >= E_e of every violated row (a change to the safety code, not made here)")
+def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisation_error():
+    """``decision_tree_progress`` charges a weak tick nothing when away >= E_e; with the exact plant
+    E_e is Curvature.v's E_lin = K·H²/2. Would every weak tick of the torso witness at 1 kHz meet it?"""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl.native = None
+    qp = ctl.qp
+    labels = list(qp.rows.labels)
+    K = float(reach_weights(ctl.arm, [f for b in qp.barriers if not b.box for f in b.frame_ids]).sum())
+    q, dt = Q_IN_TORSO.copy(), 1e-3
+    short = {}
+    for _ in range(300):
+        qd = ctl.step(q, np.array([0.0, 0.0, 0.1]), dt)
+        rows = qp._trows()
+        if loop_branch(ctl, qd) == "BWeak":
+            H = float(np.linalg.norm(qd)) * rows.dt
+            for i, (g, d, m) in enumerate(zip(rows.G, rows.d, rows.m)):
+                if row_holds(g, [0.0] * len(qd), rows.dt, d, m, rows.gamma, C.eps):
+                    continue
+                away = -sum(gi * float(xi) for gi, xi in zip(g, qd)) * rows.dt
+                if away < K * H * H / 2:
+                    short[labels[i]] = short.get(labels[i], 0) + 1
+        q = q + qd * dt
+    assert not short, short
