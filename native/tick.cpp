@@ -1,13 +1,15 @@
-// qpsafe._native: QP mode's safe-state tick in C++ (docs/native.md).
+// qpsafe._native: QP mode's tick in C++ (docs/native.md).
 //
-// A port of qpsafe.qpmode.QPMode.tick for a safe state — kinematics (Pinocchio, header-only), the
+// A port of qpsafe.qpmode.QPMode.tick — kinematics (Pinocchio, header-only), the
 // barriers' rows (qpsafe/barriers), the eq. 9 shortcut, ProxSuite's dense QP with qpsafe.laws.qp's
 // settings and polish, the monitor's row check in row_holds' operation order, the path check
-// (QPMode._clear, proofs/Sampling.v paired_samples_clear) and the fallback (QPMode._largest_scale).
-// Every ported function names its Python home; the Python tick is the reference: the differential
-// tests (tests/test_native.py, tools/native_diff.py) compare rows and verdicts bit for bit.
-// An unsafe state (recovery), a dt above the monitor's range and a 6-DoF intent are handed back to
-// the Python tick by qpsafe/native.py (DELEGATE below), never answered differently here.
+// (QPMode._clear, proofs/Sampling.v paired_samples_clear), the fallback (QPMode._largest_scale) and
+// recovery's first step (QPMode._recovery 1.: inside a margin, the barrier QP's answer under the
+// proven rows, the path check from the true clearances). Every ported function names its Python
+// home; the Python tick is the reference: the differential test (qpsafe.native.diff,
+// tests/test_native.py) compares rows and verdicts bit for bit. The rest of recovery and a dt above
+// the monitor's range are handed back to the Python tick by qpsafe/native.py (DELEGATE below),
+// never answered differently here.
 //
 // Built with -O3 -ffp-contract=off and no fast-math: every product and sum is one correctly rounded
 // binary64 operation in the order written (the row check's order is what proofs/ bind).
@@ -71,12 +73,13 @@ static const std::string UNCONSTRAINED = "unconstrained optimum (eq. 9), solver 
 // the tick reads a clock. Nested stages ("of which") are also inside their parent's time.
 enum Stage : int {
   ST_TICK, ST_KIN, ST_ROWS, ST_EVAL, ST_COST, ST_SHORTCUT, ST_PROX, ST_PROX_UPDATE, ST_PROX_SOLVE, ST_POLISH,
-  ST_ACCEPT, ST_CLEAR, ST_FALLBACK, ST_N
+  ST_ACCEPT, ST_CLEAR, ST_FALLBACK, ST_RECOVERY, ST_N
 };
 static const char* STAGE_NAMES[ST_N] = {
   "tick (C++, all)", "kinematics (FK, J of every frame)", "barrier rows", "distances, h, range check",
   "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "ProxSuite (prox.cpp)", "of which update",
-  "of which solve", "polish", "monitor: row check", "monitor: path check", "fallback: largest safe scale"};
+  "of which solve", "polish", "monitor: row check", "monitor: path check", "fallback: largest safe scale",
+  "recovery, step 1 (true clearances, checks)"};
 using Clock = std::chrono::steady_clock;
 
 struct Constants {  // qpsafe.monitor.MonitorConstants (proofs/constants.toml)
@@ -335,6 +338,8 @@ class Tick {
     l_ = Vec::Constant(R_, -QP_INF);
     samples_ = Vec::Zero(Eigen::Index(PATH_PIECES + 1) * P_sum_);
     have_.assign(PATH_PIECES + 1, 0);
+    c0_ = Vec::Zero(P_sum_);
+    ok0_.assign(P_sum_, 0);
     qs_ = x_ = xs_ = xp_ = Vec::Zero(n);
     Cx_ = Vec::Zero(R_);
     Gc_ = Mat::Zero(R_, n);
@@ -369,7 +374,9 @@ class Tick {
     for (int c = 0; c < 3; ++c) p_out.data()[c] = P_(end_, c);
     for (int r = 0; r < 3; ++r)
       for (int j = 0; j < n; ++j) J_out.data()[r * n + j] = J_[end_](r, j);
-    if (!dtr_ok_ || !safe_) {
+    // an unsafe state: recovery's first step is answered here (below); its refusals (dt below the
+    // monitor's dt_min, a distance clamped up) and every later step are the Python tick's
+    if (!dtr_ok_ || (!safe_ && (dt < c_.dt_min || deep_))) {
       qd_out.setZero();
       return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
     }
@@ -407,8 +414,36 @@ class Tick {
     Solve res = solve();  // the answer in x_
     double seconds = std::chrono::duration<double>(Clock::now() - t0).count();  // a measurement (the record)
     bool finite = x_.allFinite();
-    low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
-    return safe_path(q, finite, res, seconds, qd_out);
+    if (safe_) {
+      low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
+      return safe_path(q, finite, res, seconds, qd_out);
+    }
+    // QPMode._recovery, step 1: inside a margin (no guarded point inside a region, no joint outside
+    // its range), the barrier QP's answer under the proven rows with the true d and the path check
+    // from the true clearances c0 → path "qp". Anything else (inside a region: "recovery" with the
+    // rows' labels; the proven-row retreat; the recovery rows) is handed to the Python tick.
+    if (finite && res.ok) {
+      Span sp(*this, ST_RECOVERY);
+      clearances(P_, c0_.data());
+      bool inside = false;
+      for (int p = 0; p < P_sum_; ++p)
+        if (c0_[p] < 0.0) inside = true;
+      for (int r = R_; r < R_ + 2 * n; ++r)
+        if (D_[r] < 0.0) inside = true;
+      if (!inside && accepts(x_) && clear(q, x_, dtr_, c0_.data())) {
+        double slack = Inf;
+        bool nan = false;
+        for (int r = 0; r < R_ + 2 * n; ++r) {
+          double v = h_[r] - L_[r];
+          if (std::isnan(v)) nan = true;
+          slack = std::min(slack, v);
+        }
+        qd_out = x_;
+        return {QP, 1.0, *res.status, res.iterations, nan ? NaN : slack, "", seconds};
+      }
+    }
+    qd_out.setZero();
+    return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
   }
 
   // -- the pieces, exposed for the differential tests ------------------------------------------------
@@ -449,6 +484,11 @@ class Tick {
     low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
     x_ = Eigen::Map<const Vec>(x_in.data(), n_);
     return largest_scale(Eigen::Map<const Vec>(q_in.data(), n_), x_);
+  }
+  // QPMode._clear(q, x, dt, c0) with c0 = QPMode.clearances(P) of this tick's kinematics (after rows_at)
+  bool clear_c0_py(Arr1 q_in, Arr1 x_in, double dt) {
+    clearances(P_, c0_.data());
+    return clear(Eigen::Map<const Vec>(q_in.data(), n_), Eigen::Map<const Vec>(x_in.data(), n_), dt, c0_.data());
   }
   // QPMode._clear(q, x, dt, None) on this tick (after rows_at; low_now from its rows)
   bool clear_py(Arr1 q_in, Arr1 x_in, double dt) {
@@ -694,14 +734,22 @@ class Tick {
   }
 
   // QPMode._clear(q, x, dt, c0=None): the safe state's path check (paired samples, PATH_PIECES)
-  bool clear(const Eigen::Ref<const Vec>& q, const Eigen::Ref<const Vec>& x, double dt) {
+  // c0 = nullptr: a safe state (every clearance ≥ the margin, the least of them low_now_); else the
+  // true clearances now (recovery): a breached pair (c0 < 0) must not be worse at τ = 1
+  bool clear(const Eigen::Ref<const Vec>& q, const Eigen::Ref<const Vec>& x, double dt, const double* c0 = nullptr) {
     Span sp(*this, ST_CLEAR);
     double w = 0.0;
     for (int i = 0; i < n_; ++i) w = w + reach_w_[i] * std::fabs(x[i]);  // reach_w @ |x| (ddot's order)
     double D = dt * w;
-    if (low_now_ >= D) return true;
+    if (!c0 && low_now_ >= D) return true;
     if (!(D < Inf)) return false;
     int Pn = P_sum_;
+    bool healthy = true;
+    if (c0)
+      for (int p = 0; p < Pn; ++p) {
+        ok0_[p] = c0[p] >= 0.0;
+        if (!ok0_[p]) healthy = false;
+      }
     std::fill(have_.begin(), have_.end(), 0);   // samples_: row `key` is the sample at τ = key/PATH_PIECES
     for (int N = 1; N <= PATH_PIECES; N *= 2) {
       double piece = D / N;
@@ -719,7 +767,7 @@ class Tick {
         }
         if (prev) {
           for (int p = 0; p < Pn; ++p)
-            if (!(c[p] + prev[p] >= piece)) { good = false; break; }
+            if ((healthy || ok0_[p]) && !(c[p] + prev[p] >= piece)) { good = false; break; }
           if (!good) break;
         }
         prev = c;
@@ -727,8 +775,14 @@ class Tick {
       if (good) {
         bool ok = true;
         for (int p = 0; p < Pn; ++p)
-          if (!(low_now_ + prev[p] >= piece)) { ok = false; break; }
-        if (ok) return true;
+          if ((healthy || ok0_[p]) && !((c0 ? c0[p] : low_now_) + prev[p] >= piece)) { ok = false; break; }
+        if (ok) {
+          if (healthy) return true;
+          const double* end = samples_.data() + size_t(PATH_PIECES) * Pn;  // τ = 1
+          for (int p = 0; p < Pn; ++p)
+            if (!ok0_[p] && !(end[p] >= c0[p])) return false;
+          return true;
+        }
       }
     }
     return false;
@@ -979,6 +1033,8 @@ class Tick {
   bool dtr_ok_ = false, safe_ = false, static_ok_ = false, deep_ = false;
   Vec samples_;                 // the path check's samples, (PATH_PIECES + 1) × pairs
   std::vector<char> have_;      // which of them this path check has computed
+  Vec c0_;                      // recovery: the true clearances now
+  std::vector<char> ok0_;       // recovery: which of them are ≥ 0
   Vec qs_, x_, xs_, xp_, Cx_, rhs_, sol_;  // a path sample's q, the answer, a scaled answer, polish's
   Mat Gc_, K_;
   std::vector<int> act_, up_, lo_;
@@ -1034,5 +1090,6 @@ NB_MODULE(_native, m) {
       .def("first_failing", &Tick::first_failing_py)
       .def("clearances_at", &Tick::clearances_at)
       .def("clear", &Tick::clear_py)
+      .def("clear_c0", &Tick::clear_c0_py)
       .def("largest_scale", &Tick::largest_scale_py);
 }

@@ -361,6 +361,10 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     out["__rows__"] = rows  # type: ignore[assignment]
     out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
     out["__stages__"] = breakdown(cfg, qs, vs)  # type: ignore[assignment]
+    if nat is not None:                 # the native row's stages (qpsafe.native.stage_profile, separate pass)
+        from .native import stage_profile
+
+        out["__native_stages__"] = stage_profile(cfg, qs, vs, dt)  # type: ignore[assignment]
     out["__solvers__"] = solver_study(cfg, qs, vs)  # type: ignore[assignment]
     return out
 
@@ -498,6 +502,7 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     stages = results.pop("__stages__", None) or stages  # type: ignore[arg-type]
     missing = results.pop("__missing__", None) or []  # type: ignore[arg-type]
     rows = results.pop("__rows__", None) or {}  # type: ignore[arg-type]
+    native_stages = results.pop("__native_stages__", None) or []  # type: ignore[arg-type]
     n = len(next(iter(results.values())))
     ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
     ref = float(np.median(results[ref_name])) if ref_name else None
@@ -526,6 +531,13 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
         st.add_column("µs", justify="right")
         for k, v in stages.items():
             st.add_row(k, "" if v != v else f"{v:.1f}")
+        console.print(st)
+    if native_stages:
+        st = Table(title="where the native tick's time goes (mean µs per tick, separate pass; C++ stage profile)")
+        for col in ("stage", "ticks", "µs"):
+            st.add_column(col, justify="left" if col == "stage" else "right")
+        for row in native_stages:
+            st.add_row(row.name, str(row.calls), "" if row.us_per_tick != row.us_per_tick else f"{row.us_per_tick:.1f}")
         console.print(st)
     if solvers and solvers.get("problems"):
         sv = Table(title=f"the solver alone, on the {solvers['problems']} problems QP mode sent it above (µs per solve)")

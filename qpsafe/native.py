@@ -5,9 +5,10 @@ C++ tick from a ready :class:`~qpsafe.qpmode.QPMode` (its arm model, barriers an
 same arrays) and answers :meth:`NativeQP.tick` with the same :class:`~qpsafe.qpmode.QPOutcome`.
 The Python tick stays the reference: the native one ports a safe state's tick (kinematics, rows,
 eq. 9 shortcut, ProxSuite with polish, the monitor's rows in row_holds' order, the path check and
-the fallback; 3-D, 6-DoF and joint-space intents) and hands every other tick — an unsafe state
-(recovery), a dt above the monitor's range, a QPMode changed after start-up — back to the Python
-tick, counted in ``delegated`` (docs/native.md).
+the fallback; 3-D, 6-DoF and joint-space intents) and recovery's first step (inside a margin: the
+barrier QP's answer under the proven rows, the path check from the true clearances), and hands every
+other tick — the rest of recovery, a dt above the monitor's range, a QPMode changed after start-up —
+back to the Python tick, counted in ``delegated`` (docs/native.md).
 
 :func:`engine_for` is the controller's choice: ``[qp] engine`` (``auto``: native when it imports and
 supports the set-up) unless the environment variable ``QPSAFE_NATIVE=0`` forces the Python tick.
@@ -241,6 +242,11 @@ class NativeQP:
         """QPMode._largest_scale(q, x, h, hm, dt, None) on the rows of the last :meth:`rows_at`."""
         return float(self._t.largest_scale(np.ascontiguousarray(q, float), np.ascontiguousarray(x, float)))
 
+    def clear_recovery(self, q: np.ndarray, x: np.ndarray, dt: float) -> bool:
+        """QPMode._clear(q, x, dt, c0), c0 the true clearances at the last :meth:`rows_at`'s q
+        (recovery's path check: a breached pair must not be worse at the end of the tick)."""
+        return bool(self._t.clear_c0(np.ascontiguousarray(q, float), np.ascontiguousarray(x, float), float(dt)))
+
     def clear(self, q: np.ndarray, x: np.ndarray, dt: float) -> bool:
         """QPMode._clear(q, x, dt, None) on the rows of the last :meth:`rows_at` (a safe state)."""
         return bool(self._t.clear(np.ascontiguousarray(q, float), np.ascontiguousarray(x, float), float(dt)))
@@ -385,7 +391,8 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     src += drive_inputs(cfg, ticks - len(src), seed)
     c = dict(setup=setup, ticks=0, corpus_ticks=len(from_corpus), delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
              verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
-             max_command_diff=0.0, solver_disagreements=0, both_unsolved=0, max_unsolved_diff=0.0, paths={}, bad=[], disagreements=[])
+             max_command_diff=0.0, solver_disagreements=0, both_unsolved=0, max_unsolved_diff=0.0,
+             recovery_native=0, recovery_checks=0, recovery_checks_equal=0, paths={}, bad=[], disagreements=[])
 
     def bad(i, what):
         if len(c["bad"]) < 20:
@@ -398,6 +405,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
         st = nat.step(s.q, s.v, s.dt)
         c["delegated"] += st.delegated
         r = nat.rows_at(s.q, s.dt)
+        c["recovery_native"] += bool(r["dt_ok"] and not r["safe"] and not st.delegated)
         same_k = np.array_equal(r["P"], pos) and np.array_equal(r["J"], jac)
         c["kinematics_equal"] += same_k
         deep = i % deep_every == 0
@@ -432,6 +440,14 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
                 c["fallbacks_equal"] += same
                 if not same:
                     bad(i, "path check or fallback scale differs")
+            if deep and not r["safe"] and r["static_ok"]:
+                # recovery's path check from the true clearances (a breached pair must not get worse)
+                x = rng.normal(size=qp.n) * qp.vmax * rng.uniform(0.05, 1.0)
+                c["recovery_checks"] += 1
+                same = nat.clear_recovery(s.q, x, qp._dtr) == qp._clear(s.q, x, qp._dtr, qp.clearances(pos))
+                c["recovery_checks_equal"] += same
+                if not same:
+                    bad(i, "recovery's path check differs")
         else:
             c["rows_equal"] += 1           # no rows (dt above the monitor's range): both stop
             c["clearances_equal"] += 1
@@ -600,10 +616,12 @@ def main(argv: list[str] | None = None) -> int:
         if a.diff:
             c = diff(s, a.diff, a.seed, deep_every=max(1, a.deep_every))
             t = c["ticks"]
-            print(f"{s}: {t} ticks ({c['delegated']} delegated to the Python tick); paths {c['paths']}")
+            print(f"{s}: {t} ticks ({c['delegated']} delegated to the Python tick; {c['recovery_native']} unsafe states "
+                  f"answered natively by recovery's first step); paths {c['paths']}")
             print(f"  rows bit for bit {c['rows_equal']}/{t}, kinematics {c['kinematics_equal']}/{t}, "
                   f"clearances {c['clearances_equal']}/{t} ({c['clearances_checked']} checked), monitor verdicts {c['verdicts_equal']}/{c['verdicts']}, "
-                  f"path check + fallback scale bit for bit {c['fallbacks_equal']}/{c['fallbacks']}")
+                  f"path check + fallback scale bit for bit {c['fallbacks_equal']}/{c['fallbacks']}, recovery's path check "
+                  f"(true clearances) {c['recovery_checks_equal']}/{c['recovery_checks']}")
             k = c["compared"]
             print(f"  outcomes compared {k} (solver disagreements, not compared: {c['solver_disagreements']}): "
                   f"paths {c['paths_equal']}/{k}, why {c['why_equal']}/{k}, commands within {CMD_TOL:g} "

@@ -71,6 +71,9 @@ def test_native_tick_matches_the_python_tick(setup):
     assert c["fallbacks_equal"] == c["fallbacks"] > t // 3          # the fallback, on injected commands
     assert c["paths"].get("qp", 0) > t // 3
     assert c["delegated"] < t
+    # unsafe states: recovery's first step natively, its path check from the true clearances bit for bit
+    assert c["recovery_native"] > 0
+    assert c["recovery_checks_equal"] == c["recovery_checks"] > 0
 
 
 @needs_native
@@ -116,21 +119,45 @@ def test_the_native_record_owns_its_arrays():
         assert np.array_equal(getattr(rec, f), a), f
 
 
+def _reference_outcome(cfg, q, v):
+    ref = SafetyController(cfg, mode="qp").qp
+    pos, jac = ref.arm.kinematics(q, ref.frames)
+    return ref.tick(q, v, 0.02, pos, jac), jac[ref.end_index]
+
+
 @needs_native
-def test_an_unsafe_state_is_handed_to_the_python_tick():
-    """Recovery is not ported: the Python tick answers it, counted, with the reference's outcome."""
+def test_recovery_first_step_runs_natively():
+    """Inside a margin (here a joint's: a row rejects q̇ = 0, no joint outside its range) the native
+    tick answers recovery's first step itself — the barrier QP under the proven rows and the path
+    check from the true clearances — with the reference's outcome."""
     cfg = load_config("seated")
     ctl = SafetyController(cfg, mode="qp")
     q = np.array(ctl.arm.home, float)
-    q[-1] = ctl.arm.q_max[-1] - 1e-4              # inside the joint margin: a row rejects q̇ = 0
+    q[-1] = ctl.arm.q_max[-1] - 1e-4              # inside the joint margin, inside the range
+    v = np.array([0.02, 0.0, 0.0])
+    st = ctl.native.step(q, v, 0.02)
+    assert not st.delegated and ctl.native.delegated == 0
+    assert not ctl.native.rows_at(q, 0.02)["safe"]
+    out, J = _reference_outcome(cfg, q, v)
+    assert st.outcome.path == out.path == "qp" and st.outcome.why == out.why is None
+    assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
+    assert np.array_equal(st.jac_end, J)
+
+
+@needs_native
+def test_inside_a_region_is_handed_to_the_python_tick():
+    """Recovery beyond its first step is not ported: a joint outside its range (inside a region) is
+    answered by the Python tick, counted, with the reference's outcome."""
+    cfg = load_config("seated")
+    ctl = SafetyController(cfg, mode="qp")
+    q = np.array(ctl.arm.home, float)
+    q[-1] = ctl.arm.q_max[-1] + 1e-3              # outside the range: inside a region
     st = ctl.native.step(q, np.zeros(3), 0.02)
     assert st.delegated and ctl.native.delegated == 1
-    ref = SafetyController(cfg, mode="qp").qp
-    pos, jac = ref.arm.kinematics(q, ref.frames)
-    out = ref.tick(q, np.zeros(3), 0.02, pos, jac)
-    assert st.outcome.path == out.path and st.outcome.why == out.why
+    out, J = _reference_outcome(cfg, q, np.zeros(3))
+    assert st.outcome.path == out.path == "recovery" and st.outcome.why == out.why
     assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
-    assert np.array_equal(st.jac_end, jac[ref.end_index])
+    assert np.array_equal(st.jac_end, J)
 
 
 @needs_native
@@ -278,3 +305,53 @@ def test_without_the_extension_auto_is_python_and_native_is_refused(monkeypatch)
     assert ctl.last.path == "qp"
     with pytest.raises(ConfigError, match="not available"):
         SafetyController(_with_qp_line('engine = "native"'), mode="qp")
+
+
+# -- the stage profile and the solver settings ------------------------------------------------------
+
+@needs_native
+def test_the_stage_profile_counts_stages_and_changes_no_answer():
+    """Tick.set_profile is a measurement only: the same outcomes with it on; each stage counted on the
+    ticks that ran it (ProxSuite on the ticks whose status is ProxSuite's); nothing counted when off."""
+    from qpsafe.bench import trajectory
+
+    cfg = load_config("seated")
+    qs, vs = trajectory(cfg, 120, 0, 0.02)
+    on, off = SafetyController(cfg, mode="qp"), SafetyController(cfg, mode="qp")
+    on.native._t.set_profile(True)
+    prox = 0
+    for q, v in zip(qs, vs):
+        a, b = on.step(q, v, 0.02), off.step(q, v, 0.02)
+        assert np.array_equal(a, b) and on.last.path == off.last.path and on.last.why == off.last.why
+        prox += on.last.solver_status.startswith("PROXQP")
+    assert on.native.delegated == 0 and prox > 0
+    got = {name: calls for name, calls, _ in on.native._t.profile()}
+    assert got["tick (C++, all)"] == got["kinematics (FK, J of every frame)"] == len(qs)
+    assert got["ProxSuite (prox.cpp)"] == got["of which solve"] == prox
+    assert all(ns == 0 for _, _, ns in off.native._t.profile())
+    rows = native.stage_profile(cfg, qs[:30], vs[:30], 0.02)
+    assert rows[0].calls == 30 and rows[3].name.strip() == "C++ tick" and rows[3].calls == 30
+    assert rows[0].us_per_tick >= rows[3].us_per_tick > 0
+
+
+@needs_native
+def test_the_python_ticks_prox_settings_reach_the_native_solver():
+    """qpsafe.laws.qp.PROX_SETTINGS is the one home of ProxSuite's settings: the native tick applies
+    each (a different initial guess changes its iteration count), and refuses a name it does not know."""
+    from qpsafe.bench import trajectory
+    from qpsafe.laws.qp import PROX_SETTINGS
+
+    assert PROX_SETTINGS["initial_guess"] == "COLD_START_WITH_PREVIOUS_RESULT"
+    cfg = load_config("seated")
+    qs, vs = trajectory(cfg, 200, 0, 0.02)
+    iters = {}
+    for guess in ("COLD_START_WITH_PREVIOUS_RESULT", "NO_INITIAL_GUESS"):
+        ctl = SafetyController(cfg, mode="qp")
+        ctl.native._t.solver_setting("initial_guess", guess)
+        iters[guess] = sum(ctl.native.step(q, v, 0.02).outcome.iterations for q, v in zip(qs, vs))
+    assert iters["COLD_START_WITH_PREVIOUS_RESULT"] < iters["NO_INITIAL_GUESS"]
+    t = SafetyController(cfg, mode="qp").native._t
+    with pytest.raises(ValueError, match="not supported"):
+        t.solver_setting("eps_refact", "1e-6")
+    with pytest.raises(ValueError):
+        t.solver_setting("nb_iterative_refinement", "0")
