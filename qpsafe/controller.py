@@ -215,7 +215,8 @@ class SafetyController:
         dtf = _finite_positive(dt)
         if dtf is None:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        in_limits = bool((q >= self._q_lo).all() and (q <= self._q_hi).all())   # Arm.within_limits
+        in_limits = bool(np.logical_and.reduce(q >= self._q_lo)            # Arm.within_limits (ufunc
+                         and np.logical_and.reduce(q <= self._q_hi))        # reductions: no .all() wrapper)
         if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
             return self._stop(q, v_des, "non-finite q or v_des", bad_input=True)
         if omega is not None:
