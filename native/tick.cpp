@@ -104,6 +104,18 @@ static int argmin(const double* v, int n) { return arg_first(v, n, [](double a, 
 // np.maximum / np.minimum propagate NaN
 static double npmax(double a, double b) { return (a >= b || std::isnan(a)) ? a : b; }
 static double npmin(double a, double b) { return (a <= b || std::isnan(a)) ? a : b; }
+// np.sort of 8 values: ascending, NaN last (insertion sort: 8 values, no call into std::sort)
+static void sort8(double* v) {
+  for (int i = 1; i < 8; ++i) {
+    double x = v[i];
+    int j = i - 1;
+    while (j >= 0 && (x < v[j] || (std::isnan(v[j]) && !std::isnan(x)))) {
+      v[j + 1] = v[j];
+      --j;
+    }
+    v[j + 1] = x;
+  }
+}
 // np.min / np.max of an array: NaN if any
 static double vmin(const double* v, int n) {
   double m = Inf;
@@ -158,7 +170,7 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
     }
   }
   for (double& v : ts) v = npmin(npmax(v, 0.0), 1.0);
-  std::sort(ts, ts + 8);
+  sort8(ts);
   double s[8];
   for (int k = 0; k < 8; ++k) {
     double off[3];
