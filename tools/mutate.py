@@ -326,10 +326,15 @@ def mutants_of(root: Path, target: dict) -> list[Mutant]:
     text_lines = source.splitlines()
     functions = target.get("functions")
     skip = set(target.get("skip_functions", []))
+    also = tuple(target.get("lines", []))             # source lines (stripped, by prefix) mutated as well
+    skip_lines = tuple(target.get("skip_lines", []))  # source lines (stripped, by prefix) not mutated
 
     def want(qual: str, line: int) -> bool:
-        if "pragma: no mutate" in text_lines[line - 1]:
+        text = text_lines[line - 1]
+        if "pragma: no mutate" in text or (skip_lines and text.strip().startswith(skip_lines)):
             return False
+        if also and text.strip().startswith(also):
+            return True
         if any(qual == s or qual.startswith(s + ".") for s in skip):
             return False
         return functions is None or any(qual == f or qual.startswith(f + ".") for f in functions)
@@ -678,6 +683,8 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--worktree", action="store_true", help="snapshot the working tree's files as they are now")
     ap.add_argument("--jobs", "-j", type=int, default=1, help="mutants run at once (default 1)")
     ap.add_argument("--list", action="store_true", help="list the mutants, run nothing")
+    ap.add_argument("--function", action="append", help="only the mutants of this qualified name (repeatable; "
+                    "'<module>' for module level): a part of a target, this run only")
     ap.add_argument("--file-order", action="store_true", help="run each mutant's tests in the clean run's "
                     "order (default: the quickest of the clean run first, once the clean tree passes in that order)")
     ap.add_argument("--fail-under", type=float, default=0.0, help="exit 1 if the score (%%) is below this")
@@ -700,7 +707,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown module {', '.join(sorted(unknown))}; known: {', '.join(t['name'] for t in targets)}")
         targets = [t for t in targets if t["name"] in args.module]
     equivalent = {(e["module"], e["function"], e["line"], e["change"]): e["reason"] for e in cfg.get("equivalent", [])}
-    extra = cfg.get("pytest_args", [])
+    base_extra = cfg.get("pytest_args", [])
 
     base = Path(tempfile.mkdtemp(prefix="qpsafe-mutation-"))
     workers: list[Path] = []
@@ -722,6 +729,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{t['name']}: {t['module']} is not in this tree, skipped", flush=True)
                 continue
             ms = mutants_of(base, t)
+            if args.function:        # this run only: the mutants of these functions (and what they contain)
+                ms = [m for m in ms if any(m.function == f or m.function.startswith(f + ".") for f in args.function)]
             used = set()
             for m in ms:
                 k = (m.module, m.function, m.text, m.change)
@@ -760,6 +769,7 @@ def main(argv: list[str] | None = None) -> int:
                 tests = [x for x in tests if x not in missing]
             cov_file = workers[0] / ".mutation-coverage.json"
             cov_file.unlink(missing_ok=True)
+            extra = base_extra + [a for d in t.get("deselect", []) for a in ("--deselect", d)]
             status, secs, why = run_tests(workers[0], tests, 3600, extra, coverage_of=None if not FORK else t["module"])
             cov = json.loads(cov_file.read_text()) if cov_file.exists() else {}
             if status != "survived":
