@@ -33,7 +33,9 @@
     - [capsule_closed_loop], [capsule_never_crosses]: the decision tree of Loop.v for the pair's
       carrying row (the witness row, or an end row when the witness is that end), named errors,
       the turn bound S and the budget E_e + S + gamma Z <= gamma margin: the capsule's clearance
-      sigma_k - r >= min(sigma_0 - r, margin - (E_e + S + gamma Z)/gamma) - W_k (E_e + S). *)
+      sigma_k - r >= min(sigma_0 - r, margin - (E_e + S + gamma Z)/gamma) - W_k (E_e + S);
+      [segment_turn], [turn_from_geometry]: with both ends on one link the turn bound is
+      S = |u| sum_i |Delta_i| + rho, from the chain of Reach.v. *)
 
 From Coq Require Import ZArith Reals Lra Psatz List.
 From QPSafe Require Import Constants Monitor Invariance Errors Fallback Safety Sampling Budget Reach Loop.
@@ -511,3 +513,88 @@ Proof.
 Qed.
 
 End CapsuleLoop.
+
+(** ** The segment's turn from the arm's geometry
+
+    Both ends of a capsule on one link (capsule.py: two frames with one parent joint): the same
+    chain L, offsets tfa and tfb.  Their difference u is the chain with its translations removed
+    applied to tfb - tfa ([chain_diff]), so it keeps its length ([chain_zero_norm]) and turns by at
+    most |u| sum_i |Delta_i| along the tick ([segment_turn]): the hypothesis [turn] of
+    [capsule_closed_loop] holds with S = |u| sum_i |Delta_i| + rho, Delta the tick's joint step. *)
+
+Definition zero_tr (l : Link) : Link := mkLink (lrot l) vzero.
+
+(** sum_i |Delta_i| over the joints of the chain. *)
+Fixpoint dsum (L : list Link) (js : list (R * R)) : R :=
+  match L, js with
+  | _ :: ls, (_, di) :: js' => Rabs di + dsum ls js'
+  | _, _ => 0
+  end.
+
+Lemma vadd_zero_l (x : V3) : vadd vzero x = x.
+Proof. destruct x. unfold vadd, vzero; simpl. f_equal; ring. Qed.
+
+Lemma chain_diff (L : list Link) (tfa tfb : V3) (js : list (R * R)) (t : R) :
+  vsub (ppos L tfb js t) (ppos L tfa js t) = ppos (map zero_tr L) (vsub tfb tfa) js t.
+Proof.
+  revert js. induction L as [|l ls IH]; intros [|[qi di] js]; simpl; try reflexivity.
+  rewrite vsub_add, mv_sub, rotz_sub, IH. unfold zero_tr; simpl. rewrite vadd_zero_l. reflexivity.
+Qed.
+
+Lemma all_orthogonal_zero (L : list Link) : all_orthogonal L -> all_orthogonal (map zero_tr L).
+Proof.
+  unfold all_orthogonal. intros H. apply Forall_map. eapply Forall_impl; [|exact H].
+  intros l Hl. exact Hl.
+Qed.
+
+Lemma chain_zero_norm (L : list Link) (tf : V3) (js : list (R * R)) (t : R) :
+  all_orthogonal L -> vnorm (ppos (map zero_tr L) tf js t) = vnorm tf.
+Proof.
+  revert js. induction L as [|l ls IH]; intros [|[qi di] js] HL; simpl; try reflexivity.
+  inversion HL as [|? ? Hl Hls]; subst. unfold zero_tr at 1; simpl.
+  rewrite vadd_zero_l, mv_isometry, rotz_isometry by exact Hl. apply IH. exact Hls.
+Qed.
+
+Lemma reach_zero (L : list Link) (tf : V3) : reach (map zero_tr L) tf = vnorm tf.
+Proof. induction L as [|l ls IH]; simpl; [reflexivity|]. rewrite IH, vnorm_zero. ring. Qed.
+
+Lemma speed_zero (L : list Link) (tf : V3) (js : list (R * R)) :
+  speed (map zero_tr L) tf js = vnorm tf * dsum L js.
+Proof.
+  revert js. induction L as [|l ls IH]; intros [|[qi di] js]; simpl; try ring.
+  rewrite reach_zero, IH. ring.
+Qed.
+
+Theorem segment_turn (L : list Link) (tfa tfb : V3) (js : list (R * R)) (n : V3) :
+  all_orthogonal L -> vnorm n <= 1 ->
+  Rabs (dot n (vsub (vsub (ppos L tfb js 1) (ppos L tfa js 1)) (vsub (ppos L tfb js 0) (ppos L tfa js 0))))
+    <= vnorm (vsub (ppos L tfb js 0) (ppos L tfa js 0)) * dsum L js.
+Proof.
+  intros HL Hn. rewrite !chain_diff.
+  pose proof (all_orthogonal_zero L HL) as H0.
+  eapply Rle_trans; [apply cauchy_schwarz|].
+  pose proof (chain_lipschitz (map zero_tr L) (vsub tfb tfa) js 1 0 H0) as C.
+  rewrite speed_zero, Rminus_0_r, Rabs_R1, Rmult_1_r in C.
+  rewrite chain_zero_norm by exact HL.
+  pose proof (vnorm_nonneg n). pose proof (vnorm_nonneg (vsub (ppos (map zero_tr L) (vsub tfb tfa) js 1)
+                                                          (ppos (map zero_tr L) (vsub tfb tfa) js 0))).
+  pose proof (vnorm_nonneg (vsub tfb tfa)).
+  apply Rle_trans with (1 * vnorm (vsub (ppos (map zero_tr L) (vsub tfb tfa) js 1)
+                                      (ppos (map zero_tr L) (vsub tfb tfa) js 0))); [|lra].
+  apply Rmult_le_compat_r; lra.
+Qed.
+
+(** So the turn term of one tick: max(t, 1 - t) |n.(u' - u)| + rho <= |u| sum_i |Delta_i| + rho. *)
+Corollary turn_from_geometry (L : list Link) (tfa tfb : V3) (js : list (R * R)) (n : V3) (t rho : R) :
+  all_orthogonal L -> vnorm n <= 1 -> 0 <= t <= 1 ->
+  Rmax t (1 - t) * Rabs (dot n (vsub (vsub (ppos L tfb js 1) (ppos L tfa js 1))
+                                     (vsub (ppos L tfb js 0) (ppos L tfa js 0)))) + rho
+    <= vnorm (vsub (ppos L tfb js 0) (ppos L tfa js 0)) * dsum L js + rho.
+Proof.
+  intros HL Hn Ht. pose proof (segment_turn L tfa tfb js n HL Hn) as T.
+  assert (HM : Rmax t (1 - t) <= 1) by (apply Rmax_lub; lra).
+  assert (HM0 : 0 <= Rmax t (1 - t)) by (eapply Rle_trans; [|apply Rmax_l]; lra).
+  pose proof (Rabs_pos (dot n (vsub (vsub (ppos L tfb js 1) (ppos L tfa js 1))
+                                    (vsub (ppos L tfb js 0) (ppos L tfa js 0))))).
+  nra.
+Qed.

@@ -273,3 +273,35 @@ def test_the_capsule_reach_is_both_ends_and_inside_the_path_checks_D(setup):
         both = np.maximum(reach_weights(ctl.arm, [c.frame_a]), reach_weights(ctl.arm, [c.frame_b]))
         assert reach[p].tolist() == both.tolist()
         assert (ctl.qp.reach_w >= both).all()
+
+
+def test_both_ends_of_every_capsule_are_one_chain_and_turn_within_the_proven_bound():
+    """``chain_diff`` / ``segment_turn`` need both ends on one chain L (the same joints and
+    placements, offsets tfa, tfb: Reach.v's model, as test_proof_binding checks for every frame);
+    then |n·(u' − u)| ≤ |u|·Σ_i |Δ_i| over the chain's joints, checked on random pose pairs of the
+    MPL with steps up to the joint speed limit at 8 Hz, for random unit n."""
+    from qpsafe.arm import mpl_arm
+
+    from .test_proof_binding import _coq_chain
+
+    arm = mpl_arm()
+    rng = np.random.default_rng(14)
+    for c in arm.capsules:
+        ja, la, tfa = _coq_chain(arm, c.frame_a)
+        jb, lb, tfb = _coq_chain(arm, c.frame_b)
+        assert ja == jb, c.name
+        for (Pa, ta), (Pb, tb) in zip(la, lb):
+            assert Pa.tolist() == Pb.tolist() and ta.tolist() == tb.tolist()
+        idx = [arm.model.joints[j].idx_q for j in ja]
+        for _ in range(200):
+            q = rng.uniform(arm.q_min, arm.q_max)
+            delta = rng.uniform(-1, 1, arm.nq) * C.qdot_abs_max * C.dt_max
+            n = rng.normal(size=3)
+            n /= np.linalg.norm(n)
+            k0 = evaluate(arm, (c.frame_a, c.frame_b), q)
+            k1 = evaluate(arm, (c.frame_a, c.frame_b), q + delta)
+            u0 = k0.P[k0.rows_of([c.frame_b])][0] - k0.P[k0.rows_of([c.frame_a])][0]
+            u1 = k1.P[k1.rows_of([c.frame_b])][0] - k1.P[k1.rows_of([c.frame_a])][0]
+            assert float(np.linalg.norm(u0)) > 0.05, c.name
+            bound = float(np.linalg.norm(u0)) * float(np.abs(delta[idx]).sum())
+            assert abs(float(n @ (u1 - u0))) <= bound * (1 + 1e-12) + 1e-15, c.name
