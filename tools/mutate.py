@@ -688,7 +688,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--file-order", action="store_true", help="run each mutant's tests in the clean run's "
                     "order (default: the quickest of the clean run first, once the clean tree passes in that order)")
     ap.add_argument("--fail-under", type=float, default=0.0, help="exit 1 if the score (%%) is below this")
-    ap.add_argument("--json", type=Path, help="write every mutant's outcome to this file")
+    ap.add_argument("--json", type=Path, help="write every mutant's outcome to this file (after each mutant, and at the end)")
     ap.add_argument("--config", type=Path, default=CONFIG)
     ap.add_argument("--resume", type=Path, help="a --json file of an earlier run: its killed mutants of a module "
                     "whose source is byte-identical in this snapshot are not run again (the others are)")
@@ -760,6 +760,18 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  {m.key}    {m.text}" + (f"    [equivalent: {m.reason}]" if m.status == "equivalent" else ""))
             return 0
 
+        def save_json() -> None:
+            """Every mutant's outcome so far (pending ones too): also after each mutant, so that a run
+            stopped half-way can be resumed (--resume) without re-running what it killed."""
+            if not args.json:
+                return
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            tmp = args.json.with_name(args.json.name + ".tmp")
+            tmp.write_text(json.dumps({"commit": commit, "sources": {
+                t["module"]: _sha256(base / t["module"]) for t, _ in per_target}, "mutants": [
+                {k: v for k, v in asdict(m).items() if k not in ("start", "end")} for m in all_mutants]}, indent=1))
+            tmp.replace(args.json)
+
         workers = [_worker_copy(base) for _ in range(max(1, args.jobs))]
         for t, ms in per_target:
             tests = t["tests"]
@@ -823,6 +835,7 @@ def main(argv: list[str] | None = None) -> int:
                         (w / m.module).write_bytes(original)
                         free.append(w)
                         m.status, m.seconds, m.reason = res
+                        save_json()
                         done += 1
                         print(f"  [{done:4d}/{len(todo)}] {m.status:8s} {m.seconds:5.1f}s {m.key}   {m.text[:60]}"
                               + (f"   <- {m.reason}" if m.status == "killed" else ""), flush=True)
@@ -854,11 +867,7 @@ def main(argv: list[str] | None = None) -> int:
         score = 100.0 * killed_all / total_all if total_all else 100.0
         print(f"\nsnapshot {commit}")
         print(f"mutation score: {killed_all}/{total_all} ({score:.1f} %)", flush=True)
-        if args.json:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps({"commit": commit, "sources": {
-                t["module"]: _sha256(base / t["module"]) for t, _ in per_target}, "mutants": [
-                {k: v for k, v in asdict(m).items() if k not in ("start", "end")} for m in all_mutants]}, indent=1))
+        save_json()
         return 1 if score < args.fail_under else 0
     finally:
         for d in [base, *workers]:
