@@ -22,6 +22,7 @@ two or three faces' footprints at once) no face acts; the literal law leaves tho
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,7 +82,19 @@ class Planes:
 
     def in_footprint(self, p: np.ndarray) -> np.ndarray:
         """Whether p projects inside each element's face rectangle, (F,) bool."""
-        return ((p >= self.lo) & (p <= self.hi)).all(axis=1)
+        xyz = np.asarray(p, dtype=float).tolist()
+        return np.array([self.footprint_holds(e, xyz) for e in range(self.count)], dtype=bool)
+
+    def footprint_holds(self, e: int, xyz: list[float]) -> bool:
+        """Whether the point ``xyz`` (x, y, z as floats) projects inside element e's closed face
+        rectangle: lo_e ≤ p ≤ hi_e on every axis (±inf along the normal; NaN is outside)."""
+        lo, hi = self._bounds[e]
+        return lo[0] <= xyz[0] <= hi[0] and lo[1] <= xyz[1] <= hi[1] and lo[2] <= xyz[2] <= hi[2]
+
+    @functools.cached_property
+    def _bounds(self) -> tuple[tuple[list[float], list[float]], ...]:
+        """Each element's footprint bounds as Python floats (for :meth:`footprint_holds`)."""
+        return tuple(zip(self.lo.tolist(), self.hi.tolist()))
 
 
 def box_faces(box: Box, keep_in: bool) -> list[tuple[np.ndarray, float, np.ndarray, np.ndarray, str]]:

@@ -175,3 +175,18 @@ def test_paper_mode_validate_takes_the_percept_endpoint_from_the_tick_bit_for_bi
     fk = frame_positions(arm, [arm.named["endpoint"]])
     want = np.array([fk(q)[0] for q in seen])
     assert np.array_equal(r.p_percept[:, 0].view(np.uint64), want.view(np.uint64))
+
+
+def test_last_directions_are_the_vectorised_sign_of_the_last_motion():
+    from qpsafe.sim.sensors import _last_directions
+
+    rng = np.random.default_rng(9)
+    band = Sensors.DEAD_BAND
+    for _ in range(300):
+        v = rng.choice([0.0, -0.0, 5e-4, -5e-4, band, -band, 2e-3, -2e-3, 0.3, -1.5, np.nan, np.inf, -np.inf], (10, 7))
+        old = rng.choice([0.0, 1.0, -1.0], 7)
+        moving = np.abs(v) > band                                    # the formula the fast path had
+        last = len(v) - 1 - np.argmax(moving[::-1], axis=0)
+        want = np.where(moving.any(axis=0), np.sign(v[last, np.arange(7)]), old)
+        got = np.array(_last_directions(v.tolist(), old.tolist(), band))
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64))

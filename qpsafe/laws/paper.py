@@ -52,20 +52,26 @@ def pushback_gain(d: np.ndarray, d_c: float, speed: float) -> np.ndarray:
 def paper_velocity(p: np.ndarray, v_des: np.ndarray, planes: Planes, k: PaperParams) -> PaperResult:
     """Eq. 12 over every planar element, reductions summed: the V_cmd that feeds eq. 8.
 
-    Eq. 10 and eq. 11 are evaluated on the elements that apply them only (usually none or a few):
-    each element's sum ``where(slowing, eq. 10, 0) + where(pushing, eq. 11, 0)`` is the same
-    elementwise arithmetic as over all of them, and every other element's is 0.0 + 0.0.
+    Only an element with 0 ≤ d_e < d* or 0 ≤ d_e < d_c* can apply eq. 10 or eq. 11: those few (usually
+    none) are tested for their footprint and evaluated one by one, each with the same arithmetic as
+    the vectorised ``where(slowing, eq. 10, 0) + where(pushing, eq. 11, 0)``; every other element's
+    reduction is 0.0 (tests/test_paper_speed.py holds the two bit for bit).
     """
     d = planes.distance(p)
     alpha = planes.vhat @ v_des
-    near = planes.in_footprint(p) & (d >= 0.0)
-    slowing = near & (d < k.slowdown_distance) & (alpha >= 0.0)
-    pushing = near & (d < k.pushback_distance)
-    gain = np.zeros(len(d))
-    act = np.flatnonzero(slowing | pushing)
-    if act.size:
-        a, da = alpha[act], d[act]
-        gain[act] = (np.where(slowing[act], slowdown_gain(a, da, k.slowdown_distance), 0.0)
-                     + np.where(pushing[act], pushback_gain(da, k.pushback_distance, k.pushback_speed), 0.0))
+    n = len(d)
+    slowing, pushing, gain = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n)
+    cand = ((d >= 0.0) & ((d < k.slowdown_distance) | (d < k.pushback_distance))).nonzero()[0]
+    if cand.size:
+        xyz = np.asarray(p, dtype=float).tolist()
+        for e in cand.tolist():
+            if not planes.footprint_holds(e, xyz):
+                continue
+            de, ae = d[e], alpha[e]
+            s = bool(de < k.slowdown_distance and ae >= 0.0)
+            u = bool(de < k.pushback_distance)
+            slowing[e], pushing[e] = s, u
+            gain[e] = ((slowdown_gain(ae, de, k.slowdown_distance) if s else 0.0)
+                       + (pushback_gain(de, k.pushback_distance, k.pushback_speed) if u else 0.0))
     v_cmd = v_des + gain @ planes.vhat
     return PaperResult(v_cmd, d, alpha, slowing, pushing)

@@ -144,9 +144,12 @@ class Plant:
             raise ValueError(f"dt = {dt!r} s is not a whole number of timesteps ({self.sim.timestep:g} s)")
         n_steps = int(round(n_steps))
         cmd = np.asarray(qdot_cmd, float)
-        cmd = np.where(np.isfinite(cmd), cmd, 0.0)
         vmax = self.sim.max_velocity
-        np.minimum(np.maximum(cmd, -vmax), vmax, out=self._ctrl)   # np.clip's values, without its wrapper
+        if cmd.shape == self._ctrl.shape:          # per joint, as Python floats: np.clip's values, NaN/inf → 0
+            isfin = math.isfinite
+            self._ctrl[:] = [min(max(c, -vmax), vmax) if isfin(c) else 0.0 for c in cmd.tolist()]
+        else:                                      # (a scalar or broadcastable command)
+            np.minimum(np.maximum(np.where(np.isfinite(cmd), cmd, 0.0), -vmax), vmax, out=self._ctrl)
         # fusion instants inside this step: every fuse_every-th timestep counted since reset
         first = (-self._steps) % self.fuse_every or self.fuse_every
         marks = range(first, n_steps + 1, self.fuse_every)
@@ -163,7 +166,8 @@ class Plant:
             cat(views, out=rows[k])
         qpos, qvel = rows[:, :nq], rows[:, nq:nq + nv]
         sites = rows[:, nq + nv:].reshape(K, S, 3)
-        ts = (self._steps + self._marks(first, n_steps)) * self.sim.timestep
+        ts = self._marks(first, n_steps) + self._steps     # (whole numbers: exact)
+        ts *= self.sim.timestep
         qm = qpos[:, self._qm_s]
         if self._all_lashed:
             qo = qm + qpos[:, self._ql_s]

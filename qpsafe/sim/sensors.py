@@ -119,6 +119,19 @@ def _quarter(ndim: int) -> np.ndarray:
     return out
 
 
+def _last_directions(rows: list[list[float]], direction: list[float], dead_band: float) -> list[float]:
+    """Per joint, the sign (±1.0) of its last velocity sample whose |v| is above the dead band, else
+    its old direction: np.sign's values (such a sample is nonzero, and NaN is never above the band)."""
+    out = list(direction)
+    for j in range(len(out)):
+        for row in reversed(rows):
+            x = row[j]
+            if abs(x) > dead_band:
+                out[j] = 1.0 if x > 0.0 else -1.0
+                break
+    return out
+
+
 @dataclass
 class FusionState:
     """The fusion's memory, per joint: percept = Hall count · quantum + correction."""
@@ -164,9 +177,7 @@ class Sensors:
         peak = np.maximum(st.peak, np.maximum.reduce(absv, axis=0))    # (ufunc reductions: no method wrappers)
         if np.maximum.reduce(peak) < p.slip_speed:                      # max |v| and the old peaks, NaN: not
             # no reversal can slip: only the direction of the last motion above the dead band is kept
-            moving = absv > self.DEAD_BAND
-            last = K - 1 - np.argmax(moving[::-1], axis=0)
-            st.direction = np.where(np.logical_or.reduce(moving, axis=0), np.sign(v[last, _arange(n)]), st.direction)
+            st.direction = np.array(_last_directions(v.tolist(), st.direction.tolist(), self.DEAD_BAND))
             st.peak = peak
             return None
         moving = absv > self.DEAD_BAND
