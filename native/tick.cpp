@@ -162,6 +162,15 @@ static void face_gaps(const double* p, const double* lo, const double* hi, doubl
 static SegBox segment_box(const double* a, const double* b, const double* lo, const double* hi) {
   SegBox r;
   double u[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+  double t;
+  bool finite = true;
+  for (int c = 0; c < 3; ++c)
+    if (!std::isfinite(a[c]) || !std::isfinite(lo[c]) || !std::isfinite(hi[c])) finite = false;
+  if (finite && u[0] == 0.0 && u[1] == 0.0 && u[2] == 0.0) {
+    // a point (a capsule's end rows): every s(t) below is ±0, so the search takes its first
+    // candidate, t = +0.0 — the same t without the search
+    t = 0.0;
+  } else {
   double ts[8] = {0, 0, 0, 0, 0, 0, 0, 1.0};
   for (int c = 0; c < 3; ++c) {
     if (u[c] != 0.0) {
@@ -186,9 +195,10 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
       if (s[j] >= 0.0) { k = j; break; }
   int km = std::max(k - 1, 0);
   double s0 = s[km], s1 = s[k], t0 = ts[km], t1 = ts[k];
-  double t = t1;
+  t = t1;
   if (k > 0 && s1 > s0) t = t0 - (s0 * (t1 - t0)) / (s1 - s0);
   t = npmin(npmax(t, t0), t1);
+  }
   double w[3], cw[3];
   for (int c = 0; c < 3; ++c) {
     w[c] = a[c] + t * u[c];
