@@ -190,3 +190,40 @@ def test_last_directions_are_the_vectorised_sign_of_the_last_motion():
         want = np.where(moving.any(axis=0), np.sign(v[last, np.arange(7)]), old)
         got = np.array(_last_directions(v.tolist(), old.tolist(), band))
         assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+
+
+@pytest.mark.parametrize("rate", [500.0, 1000.0, 250.0])
+def test_each_samples_sites_are_mj_kinematics_of_its_state(rate):
+    """The plant takes a sample's sites from the next step's position stage (kinematics of the same
+    qpos) instead of a separate mj_kinematics: the same sites and states, bit for bit, at any fusion
+    period and for steps that end between fusion instants."""
+    import mujoco
+
+    from qpsafe.sim.params import load_sim_sections
+
+    sim, sens = load_sim_sections(CFG.path, 7)
+    sens = replace(sens, fusion_rate=rate)
+    fast, ref = Plant(CFG, sim=sim, sensors=sens), Plant(CFG, sim=sim, sensors=sens)
+    fast.reset(CFG.start_q)
+    ref.reset(CFG.start_q)
+    m, d = ref.model, ref.data
+    steps = 0
+    for k in range(60):
+        cmd = np.full(7, 0.8 * (1 if (k // 7) % 2 else -1))
+        dt = [0.02, 0.003, 0.001, 0.004][k % 4]
+        s = fast.step(cmd, dt)
+        n = int(round(dt / sim.timestep))
+        d.ctrl[:] = np.clip(cmd, -sim.max_velocity, sim.max_velocity)
+        qpos, sites, done = [], [], 0
+        for mark in range(1, n + 1):
+            mujoco.mj_step(m, d)
+            if (steps + mark) % fast.fuse_every == 0:
+                mujoco.mj_kinematics(m, d)
+                qpos.append(d.qpos.copy())
+                sites.append(d.site_xpos.copy())
+        steps += n
+        assert len(s.t) == len(sites)
+        if sites:
+            assert np.array_equal(s.sites.view(np.uint64), np.array(sites).view(np.uint64))
+            assert np.array_equal(s.q_motor.view(np.uint64), np.array(qpos)[:, fast._qm].view(np.uint64))
+    assert np.array_equal(fast.data.qpos, ref.data.qpos) and np.array_equal(fast.data.qvel, ref.data.qvel)

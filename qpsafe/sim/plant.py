@@ -156,14 +156,24 @@ class Plant:
         K, S, n = len(marks), len(self.site_names), len(self._qm)
         nq, nv = m.nq, m.nv
         rows = np.empty((K, nq + nv + 3 * S))           # per sample: qpos | qvel | site positions
-        views = self._views
+        state, site_flat = self._views[:2], self._views[2]
+        W = nq + nv
         done = 0
         step, kin, cat = mujoco.mj_step, mujoco.mj_kinematics, np.concatenate
         for k, mark in enumerate(marks):
-            step(m, d, mark - done)
-            done = mark
-            kin(m, d)
-            cat(views, out=rows[k])
+            if mark > done:
+                step(m, d, mark - done)
+                done = mark
+            row = rows[k]
+            cat(state, out=row[:W])
+            if done < n_steps:
+                # the next step's position stage computes the kinematics of this state (the same
+                # mj_kinematics on the same qpos) before it integrates: its sites are this sample's
+                step(m, d, 1)
+                done += 1
+            else:
+                kin(m, d)
+            row[W:] = site_flat
         qpos, qvel = rows[:, :nq], rows[:, nq:nq + nv]
         sites = rows[:, nq + nv:].reshape(K, S, 3)
         ts = self._marks(first, n_steps) + self._steps     # (whole numbers: exact)
