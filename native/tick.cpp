@@ -453,15 +453,8 @@ class Tick {
       for (int r = R_; r < R_ + 2 * n; ++r)
         if (D_[r] < 0.0) inside = true;
       if (!inside && accepts(x_) && clear(q, x_, dtr_, c0_.data())) {
-        double slack = Inf;
-        bool nan = false;
-        for (int r = 0; r < R_ + 2 * n; ++r) {
-          double v = h_[r] - L_[r];
-          if (std::isnan(v)) nan = true;
-          slack = std::min(slack, v);
-        }
-        qd_out = x_;
-        return {QP, 1.0, *res.status, res.iterations, nan ? NaN : slack, "", seconds};
+        qd_out = x_;   // accepts(x_) left its left-hand sides in L_
+        return {QP, 1.0, *res.status, res.iterations, lhs_slack(), "", seconds};
       }
     }
     qd_out.setZero();
@@ -824,15 +817,8 @@ class Tick {
     if (!has_why) {
       if (accepts(x_)) {
         if (clear(q, x_, dtr_)) {
-          double slack = Inf;
-          bool nan = false;
-          for (int r = 0; r < R_ + 2 * n_; ++r) {
-            double v = h_[r] - L_[r];
-            if (std::isnan(v)) nan = true;
-            slack = std::min(slack, v);
-          }
-          out = x_;
-          return {QP, 1.0, *res.status, res.iterations, nan ? NaN : slack, "", seconds};
+          out = x_;    // accepts(x_) left its left-hand sides in L_
+          return {QP, 1.0, *res.status, res.iterations, lhs_slack(), "", seconds};
         }
         why = "nonlinear check: a fixture breached on the way to q + q̇·dt";
       } else {
@@ -851,6 +837,11 @@ class Tick {
 
   double slack(const Eigen::Ref<const Vec>& x) {  // QPMode._slack
     lhs(x, dtr_);
+    return lhs_slack();
+  }
+
+  // min over every row of h - L on the left-hand sides already in L_ (NaN if any is NaN)
+  double lhs_slack() const {
     double s = Inf;
     for (int r = 0; r < R_ + 2 * n_; ++r) {
       double v = h_[r] - L_[r];
