@@ -13,7 +13,7 @@ import pytest
 
 import qpsafe
 from qpsafe.cli import main
-from qpsafe.deploy.node import Node
+from qpsafe.deploy.node import Node, NodeState
 from qpsafe.deploy.protocol import Protocol, joint_signals
 from qpsafe.deploy.replay import read_log, replay
 from qpsafe.deploy.simarm import SimArm
@@ -33,9 +33,13 @@ def _run(log_dir: Path, mode: str, seconds: float) -> Node:
     threads = [threading.Thread(target=node.run, args=(stop,)), threading.Thread(target=arm.run, args=(stop,))]
     for t in threads:
         t.start()
-    t0, k = time.monotonic(), 0
+    t0, k, rearmed = time.monotonic(), 0, False
     while (t := time.monotonic() - t0) < seconds:
-        inp.intent((0.0, 0.08, 0.03) if t < 0.6 * seconds and k != 15 else (0.0, 0.0, 0.0))  # k 15: re-arm
+        # The re-arm's zero intent goes out only once the node is seen waiting for it (closed loop, so a
+        # loaded machine that drains the release and the next intent in one tick still logs the wait).
+        waiting = k > 14 and not rearmed and node.state.node_state is NodeState.REARM
+        inp.intent((0.0, 0.08, 0.03) if t < 0.6 * seconds and not waiting else (0.0, 0.0, 0.0))
+        rearmed |= waiting
         if k == 10:
             inp.estop(True)
         if k == 14:
