@@ -5,11 +5,15 @@ When the path check rejects a command x that passes the linear rows, the fallbac
 accepts as it stands (path "qp"), and one more step of 2⁻¹⁰·s0 is not (path "fallback", the
 nonlinear check). Checked by handing the tick those very commands through a solver that returns
 a given answer.
+
+Also the path check's rule itself (QPMode._clear) on made-up clearances with exact values: sums
+exactly on a piece's bound, the finest sampling, and the recovery form's breached pairs (below).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from .test_qp_path_check import DT, desired, rig, safe_states  # noqa: F401  (rig is a fixture)
 
@@ -63,3 +67,104 @@ def test_the_fallback_is_accepted_as_it_stands_and_one_bisection_step_more_is_no
     finally:
         ctl.qp.solver = adv
     assert checked >= 10, checked
+
+
+# -- the path check's rule, on exact values (QPMode._clear; proofs/Sampling.v) -----------------------
+#
+# The tick's path is q + τ·x·dt. Here q = 0, x = e₀ and dt = 1 with reach weights (1, 0, ..., 0), so
+# D = dt·Σ wᵢ|xᵢ| = 1 exactly and the configuration's first entry is τ itself; each pair's clearance
+# along the path is a function of τ given by the test (dyadic values: every sum below is exact).
+# The rule: a pair is clear on a piece [a, b] of N equal pieces if f(a) + f(b) ≥ D/N, with N = 1, 2,
+# 4, ..., 64 tried; f(0) is the tick's least clearance (safe state, c0 None) or c0 (recovery); in
+# recovery a pair already breached (c0 < 0; c0 = 0 is not breached) must only not be worse at τ = 1.
+
+
+class _PathOf:
+    """QPMode's path check on made-up clearances f_k(τ): ``check(pairs, c0)`` runs QPMode._clear on
+    a copy of the rig's QPMode whose FK returns the configuration and whose clearances are the f_k."""
+
+    def __init__(self, qp):
+        import copy
+
+        self.qp = copy.copy(qp)               # the rig's own object is left as it was
+        n = self.qp.n
+        self.n = n
+        self.qp.reach_w = np.eye(n)[0]
+        self.taus: list[float] = []
+
+    def check(self, pairs, c0=None, low=np.inf):
+        qp, self.taus = self.qp, []
+
+        def positions(q):
+            return np.array(q, float)
+
+        def clearances(P):
+            tau = float(P[0])
+            self.taus.append(tau)
+            return np.array([float(f(tau)) for f in pairs])
+
+        qp.positions, qp.clearances = positions, clearances
+        qp._low_now = low                    # safe state: the tick's least clearance; recovery: stale
+        x = np.eye(self.n)[0]
+        c0 = None if c0 is None else np.asarray(c0, float)
+        return qp._clear(np.zeros(self.n), x, 1.0, c0)
+
+
+@pytest.fixture
+def path(rig):  # noqa: F811
+    return _PathOf(rig[0].qp)
+
+
+def test_a_path_that_touches_zero_at_the_lipschitz_bound_is_clear_in_one_piece(path):
+    """f(0) = f(1) = D/2: f(0) + f(1) = D exactly, so one piece proves f ≥ 0 (the tightest such f,
+    D-Lipschitz, touches 0 at τ = 1/2: touching is clear). One FK, at τ = 1. The same path 2⁻⁴⁰ lower
+    dips below 0 at τ = 1/2 and is rejected at every N."""
+    v = lambda t: 0.5 - min(t, 1.0 - t)
+    assert path.check([v], low=0.5)
+    assert path.taus == [1.0]
+    assert not path.check([lambda t: v(t) - 2.0 ** -40], low=0.5)
+
+
+def test_a_piece_between_two_samples_exactly_on_the_bound_is_clear(path):
+    """One piece does not prove it (f(0) + f(1) = 0.75 < D); two do: [1/2, 1] has f(1/2) + f(1) =
+    1/2 = D/2 exactly and [0, 1/2] more. f ends exactly at 0 (touching) and is D-Lipschitz."""
+    f = lambda t: 0.75 - 0.5 * t if t <= 0.5 else 1.0 - t
+    assert path.check([f], low=0.75)
+    assert sorted(set(path.taus)) == [0.5, 1.0]
+    assert not path.check([lambda t: f(t) - 2.0 ** -40], low=0.75)
+
+
+def test_the_finest_sampling_is_64_pieces(path):
+    """A clearance held at 3/256 of D all along: f(a) + f(b) = 6/256 ≥ D/N only for N = 64, so it is
+    proven by 64 pieces and by no coarser sampling; held at 3/512 of D it would need 128 pieces,
+    which the check never takes (rejected; every sample at some j/64)."""
+    assert path.check([lambda t: 3.0 / 256], low=3.0 / 256)
+    assert set(path.taus) == {j / 64 for j in range(1, 65)}
+    assert not path.check([lambda t: 3.0 / 512], low=3.0 / 512)
+    assert set(path.taus) <= {j / 64 for j in range(1, 65)}
+
+
+def test_recovery_a_breached_pair_must_not_end_worse(path):
+    """In recovery (c0 given) a pair already breached (c0 < 0) passes when its clearance at τ = 1 is
+    no lower than c0 (equal included) and fails when it is lower, whichever breached pair it is; the
+    healthy pair is proven by its samples (0.6 + 0.6 ≥ D). The safe state's least clearance left
+    from an earlier tick (here inf) plays no part."""
+    healthy = lambda t: 0.6
+    for last in (True, False):
+        for f1, ok in ((-0.01, True), (-0.01 + 2.0 ** -20, True), (-0.01 - 2.0 ** -20, False)):
+            ends_at = lambda t, f1=f1: -0.01 + t * (f1 + 0.01)
+            steady = lambda t: -0.02
+            pairs = [healthy, steady, ends_at] if last else [healthy, ends_at, steady]
+            c0 = [0.6, -0.02, -0.01] if last else [0.6, -0.01, -0.02]
+            assert path.check(pairs, c0=c0, low=np.inf) is ok, (last, f1)
+            assert path.check(pairs, c0=c0, low=0.0) is ok, (last, f1)
+
+
+def test_recovery_a_pair_exactly_at_zero_is_held_to_the_sampling_rule(path):
+    """c0 = 0 is not breached: the pair must be proven clear by its samples, not only not be worse.
+    Staying at 0 is not proven (0 + 0 < D/N for every N); moving straight away at the bound,
+    f(τ) = D·τ, is proven in one piece (f(0) + f(1) = D), with f(0) = c0 and no FK at τ = 0."""
+    far = lambda t: 0.6
+    assert not path.check([lambda t: 0.0, far], c0=[0.0, 0.6])
+    assert path.check([lambda t: t, far], c0=[0.0, 0.6])
+    assert path.taus == [1.0]
