@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from qpsafe.monitor import CONSTANTS
+
 from .test_qp_path_check import DT, desired, rig, safe_states  # noqa: F401  (rig is a fixture)
 
 S0 = 1.0 - 1e-12
@@ -27,11 +29,12 @@ class _Fixed:
 
     def __init__(self):
         self.x = None
+        self.ok = True
 
     def solve(self, H, g, C, u, lb, ub):
         from qpsafe.laws.qp import SolveResult
 
-        return SolveResult(self.x.copy(), True, "adversary", 1, 0.0)
+        return SolveResult(self.x.copy(), self.ok, "adversary" if self.ok else "adversary failed", 1, 0.0)
 
 
 def test_the_fallback_is_accepted_as_it_stands_and_one_bisection_step_more_is_not(rig):  # noqa: F811
@@ -66,7 +69,7 @@ def test_the_fallback_is_accepted_as_it_stands_and_one_bisection_step_more_is_no
                 break
     finally:
         ctl.qp.solver = adv
-    assert checked >= 10, checked
+    assert checked == 2 * arm.nq, checked
 
 
 # -- the path check's rule, on exact values (QPMode._clear; proofs/Sampling.v) -----------------------
@@ -168,3 +171,119 @@ def test_recovery_a_pair_exactly_at_zero_is_held_to_the_sampling_rule(path):
     assert not path.check([lambda t: 0.0, far], c0=[0.0, 0.6])
     assert path.check([lambda t: t, far], c0=[0.0, 0.6])
     assert path.taus == [1.0]
+
+
+# -- the monitor's velocity limits and a non-finite answer, through the tick ---------------------------
+
+def _roomy_states(ctl, truth, rng, count, room=0.06, fix=None):
+    """States with every clearance above ``room`` and every joint 0.1 rad inside its range, but
+    for the joint ``fix = (i, value)`` if given."""
+    q0, arm = np.array(ctl.cfg.start_q), ctl.arm
+    out = []
+    for _ in range(20000):
+        q = np.clip(q0 + rng.normal(scale=0.5, size=arm.nq), arm.q_min + 0.1, arm.q_max - 0.1)
+        if fix is not None:
+            q[fix[0]] = fix[1]
+        if truth.clearances(q, euclid=True).min() > room:
+            out.append(q)
+            if len(out) == count:
+                return out
+    raise AssertionError(f"no roomy state with {fix}")
+
+
+def test_a_joint_exactly_at_its_velocity_limit_passes_and_one_ulp_above_does_not(rig):  # noqa: F811
+    """|q̇_i| ≤ vmax_i is the monitor's velocity limit (first_failing_row), closed: a command with
+    joint i at exactly ±vmax_i is the tick's answer as it stands (path "qp"), one ulp faster is
+    refused by the linear check naming that joint, on every joint and both signs."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1601)
+    fixed = _Fixed()
+    dt = 0.01
+    vlim = np.minimum(ctl.qp.vmax, CONSTANTS.qdot_abs_max)
+    states = _roomy_states(ctl, truth, rng, 3)
+    try:
+        ctl.qp.solver = fixed
+        for i in range(ctl.arm.nq):
+            for sign in (1.0, -1.0):
+                q = states[(i + int(sign > 0)) % len(states)]
+                x = np.zeros(ctl.arm.nq)
+                x[i] = sign * vlim[i]
+                fixed.x = x
+                qd = ctl.step(q, desired(rng), dt)
+                assert ctl.last.path == "qp", (i, sign, ctl.last.path, ctl.last.why)
+                np.testing.assert_array_equal(qd, x)
+                x[i] = np.nextafter(x[i], sign * np.inf)
+                fixed.x = x
+                ctl.step(q, desired(rng), dt)
+                assert ctl.last.path == "fallback", (i, sign, ctl.last.path)
+                assert ctl.last.why == f"linear check: joint {i + 1} velocity limit", ctl.last.why
+    finally:
+        ctl.qp.solver = adv
+
+
+def test_a_non_finite_answer_falls_back_on_the_scaled_eq9_command(rig):  # noqa: F811
+    """A solver answer with a NaN or inf (reported solved or not) is not used: the fallback scales
+    the unconstrained eq. 9 command, the damped least squares (JᵀJ + λ²I)⁻¹Jᵀv of the endpoint's
+    Jacobian, to the rows and the path check (s > 0 in these roomy states), and says so."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1602)
+    fixed = _Fixed()
+    lam = ctl.qp.damping
+    moved = 0
+    try:
+        ctl.qp.solver = fixed
+        for k, q in enumerate(_roomy_states(ctl, truth, rng, 6)):
+            bad = np.zeros(ctl.arm.nq)
+            bad[k % ctl.arm.nq] = (np.nan, np.inf, -np.inf)[k % 3]
+            fixed.x, fixed.ok = bad, k % 2 == 0
+            v = desired(rng)
+            qd = ctl.step(q, v, DT)
+            rec = ctl.last
+            assert rec.path == "fallback", (rec.path, rec.why)
+            assert rec.why.endswith("non-finite answer, eq. 9 command scaled instead"), rec.why
+            assert rec.why.startswith("solver") and ("adversary" in rec.why) == (not fixed.ok), rec.why
+            J = ctl.arm.jacobian(q)
+            eq9 = np.linalg.solve(J.T @ J + lam ** 2 * np.eye(ctl.arm.nq), J.T @ v)
+            s = rec.fallback_scale
+            assert np.all(np.isfinite(qd))
+            if s > 0:
+                np.testing.assert_allclose(qd, s * eq9, rtol=1e-9, atol=1e-12)
+                moved += 1
+    finally:
+        ctl.qp.solver = adv
+    assert moved >= 3, moved
+
+
+def test_inside_a_joint_margin_a_retreat_at_exactly_the_velocity_limit_is_taken_as_it_stands(rig):  # noqa: F811
+    """Recovery's first step (a joint inside its margin of a limit: that joint row rejects q̇ = 0)
+    takes the barrier QP's answer when it passes the proven rows: a retreat of that joint at exactly
+    vmax_i is the answer as it stands (path "qp", the state being in a margin, not a region); one
+    ulp faster is not, and the tick's answer then keeps within the limit. Every joint, both ends."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1603)
+    fixed = _Fixed()
+    arm, p = ctl.arm, ctl.cfg.qp
+    dt = 0.01
+    vlim = np.minimum(ctl.qp.vmax, CONSTANTS.qdot_abs_max)
+    checked = 0
+    try:
+        ctl.qp.solver = fixed
+        for i in range(arm.nq):
+            for up in (True, False):
+                edge = arm.q_max[i] - 0.5 * p.joint_margin if up else arm.q_min[i] + 0.5 * p.joint_margin
+                q, = _roomy_states(ctl, truth, rng, 1, room=0.05, fix=(i, edge))   # joint i in its margin
+                x = np.zeros(arm.nq)
+                x[i] = -vlim[i] if up else vlim[i]
+                fixed.x = x
+                qd = ctl.step(q, desired(rng), dt)
+                assert ctl.last.path == "qp" and ctl.last.why is None, (i, up, ctl.last.path, ctl.last.why)
+                np.testing.assert_array_equal(qd, x)
+                x[i] = np.nextafter(x[i], x[i] * np.inf)
+                fixed.x = x
+                qd = ctl.step(q, desired(rng), dt)
+                assert not np.array_equal(qd, x), (i, up, ctl.last.path)
+                assert np.all(np.abs(qd) <= vlim), (i, up, qd)
+                checked += 1
+    finally:
+        ctl.qp.solver = adv
+    assert checked == 2 * arm.nq, checked
