@@ -75,6 +75,26 @@ def reach_bound(arm: Arm, frame_ids: list[int]) -> float:
     return float(reach_weights(arm, frame_ids).max(initial=0.0))
 
 
+def linearisation_bound(K: float, qdot: np.ndarray, dt: float) -> float:
+    """E_lin = K·|Δ|²/2 of one tick's step Δ = q̇·dt (proofs/Curvature.v `geometric_linearisation`):
+    how far a face row's distance may move off its linear part −g·Δ, K = Σ_i w_i of
+    :func:`reach_weights` (`curvature_bound`)."""
+    h = float(np.linalg.norm(qdot)) * dt
+    return 0.5 * K * h * h
+
+
+def ask_scale(away: float, e: float) -> float:
+    """Recovery's weak-tick scale: of s·v, s ∈ [0, 1], the s of largest proven climb s·a − s²·e
+    (a = away, v's slowest violated face row's move away, e = its linearisation_bound):
+    min(1, a/(2e)), where s·v moves every such row away by ≥ 2 s²·e, twice its own bound
+    (proofs/Progress.v `ask_scale_meets_ask`). 0 when a ≤ 0 (no s moves that row away), 1 when e = 0."""
+    if not away > 0.0:          # NaN too
+        return 0.0
+    if not e > 0.0:
+        return 1.0
+    return min(1.0, away / (2.0 * e))
+
+
 @dataclass(slots=True)
 class QPOutcome:
     qdot: np.ndarray
@@ -422,11 +442,19 @@ class QPMode:
         3. Otherwise the recovery monitor: every healthy row holds, every violated row strictly
            moves away (row_holds with d = m: g·q̇·dt ≤ −eps), and the nonlinear check on the true
            clearances (none breached, or if already breached, not worse). Candidates: the barrier
-           QP's answer, the QP that only asks every violated row to move away, and the least-norm
-           push that moves every violated row away at once; each is tried at s = 1, 1/2, 1/4, ...
-           (the violated rows stay away-moving at every s; healthy rows and the path check only get
-           easier as s shrinks); the barrier QP's answer is taken if it passes at s = 1, else the
-           accepted candidate whose slowest violated row moves away the most. None → "stop".
+           QP's answer; the linearisation-ask QP (the move-away QP's rows, each violated face row
+           asked to move away by twice the linearisation bound of the move-away QP's answer); the
+           least-norm push that moves every violated row away at once; the move-away QP (every
+           violated row asked only to move away, by δ). The ask:
+           each violated face row moves away by at least the command's own linearisation bound
+           K·|q̇·dt|²/2 (:func:`linearisation_bound`). Each candidate v is tried at s = s₀, s₀/2,
+           ..., s₀ = :func:`ask_scale` (≤ 1; s·v then meets the ask twice over); the barrier QP's
+           answer is taken if it passes at s = 1, else the accepted candidate of largest proven
+           climb (min over violated rows of away − its bound). Only if none passes: the best
+           away-motion, each candidate at s = 1, 1/2, ... (the ladder before the ask), the one whose
+           slowest violated row moves away the most, why "short of the linearisation ask" when it
+           does not meet it. None → "stop" (exactly when no candidate passes the monitor at any s
+           of the ladder from 1: the ask never holds recovery still).
 
         dt_true is the tick's own dt, dt the rows' (max(dt_true, dt_min)). Raising dt and clamping d
         up to −d_abs_max keep an accepted row sound only when γ(d − m) ≥ 0 or Σ g q̇ ≥ 0
@@ -469,17 +497,17 @@ class QPMode:
             return QPOutcome(v, "recovery" if inside else "qp", label, 1.0, r.status, r.iterations, slack, p_end)
         # 3: the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly
         # away): γ·(m − m) − eps = −eps exactly, so RowCheck decides them as row_holds does
-        # (proofs/Loop.v branch BWeak, `weak_branch_row`: each violated row's linear part does not
-        # approach; with a per-tick error ≤ E the distance may fall by up to E on such a tick, which
-        # `decision_tree_closed_loop` counts: no floor is proven for this branch alone)
+        # (proofs/Loop.v branch BWeak, `weak_branch_row`). Each violated face row is asked to move
+        # away by ≥ the tick's proven linearisation bound: proofs/Progress.v `weak_ask_met`,
+        # `decision_tree_ask_progress` (the tick loses at most E_grad + E_track); only if no
+        # candidate can, the best away-motion: `decision_tree_progress` (it may lose max(0, E_e − away))
         hm_rec = hm.copy()
         hm_rec[~zero_ok] = -CONSTANTS.eps
+        bad, bad_face = ~zero_ok, ~zero_ok[:R]
+        K = float(self.reach_w.sum())               # Curvature.v `curvature_bound`: K = Σ_i w_i
 
-        def largest(v: np.ndarray) -> float:
-            """The largest s of 1, 1/2, ..., 2^-(RECOVERY_HALVINGS − 1) whose s·v passes, else 0."""
-            if not np.isfinite(v).all():
-                return 0.0
-            s = 1.0
+        def largest(v: np.ndarray, s: float) -> float:
+            """The largest of s, s/2, ..., s·2^-(RECOVERY_HALVINGS − 1) whose multiple of v passes, else 0."""
             for _ in range(RECOVERY_HALVINGS):
                 vs = v * s
                 if self._accepts(vs, dt, hm_rec) and self._clear(q, vs, dt, c0):
@@ -487,27 +515,57 @@ class QPMode:
                 s *= 0.5
             return 0.0
 
-        # the barrier QP's answer if it passes whole (it moves every violated row away at the
-        # barrier's own rate); else, of the accepted candidates, the one whose slowest violated row
-        # moves away the most this tick (the move-away QP asks only δ of each: beside many violated
-        # capsule rows it can pass at s = 1 while barely moving — a whole hand inside a box stayed)
+        def climb(v: np.ndarray) -> float:
+            """v's proven climb: min over violated rows of away − its bound (a face row's
+            linearisation_bound; a joint row is linear in q, bound 0)."""
+            away = -self._lhs(v, dt)
+            away[:R] -= linearisation_bound(K, v, dt)
+            return float(away[bad].min())
+
+        # of the candidates, scaled to s ≤ ask_scale (every violated face row moves away by ≥ twice
+        # its own linearisation bound), the barrier QP's answer if it passes whole, else the one of
+        # largest proven climb (the move-away QP asks only δ of each row: beside many violated capsule
+        # rows it passed at s = 1 while barely moving — a whole hand inside a box stayed — and a fast
+        # command barely moving a row away may let the curvature bring it closer)
         best: tuple[float, np.ndarray, str, SolveResult] | None = None
-        best_away = -np.inf
+        best_climb = -np.inf
+        short = []                      # candidates whose ask scale is below 1: the ladder from 1 untried
         for name, v, r in self._recovery_candidates(x, finite, res, zero_ok, dt):
-            s = largest(v)
+            if not np.isfinite(v).all():
+                continue
+            slowest = float(-self._lhs(v, dt)[:R][bad_face].max(initial=-np.inf))   # +inf: none violated
+            s0 = ask_scale(slowest, linearisation_bound(K, v, dt))
+            s = largest(v, s0) if s0 > 0.0 else 0.0
+            if s0 < 1.0:
+                short.append((name, v, r))
             if not s > 0.0:
                 continue
             if name == "barrier QP" and s == 1.0:
                 best = (s, v, name, r)
                 break
-            away = float(-self._lhs(v * s, dt)[~zero_ok].max())   # the slowest violated row's move away
-            if away > best_away:
-                best, best_away = (s, v, name, r), away
+            c = climb(v * s)
+            if c > best_climb:
+                best, best_climb = (s, v, name, r), c
+        note = ""
+        if best is None:
+            # no candidate meets the ask: the best away-motion (the largest slowest violated row's
+            # move away) on the ladder from s = 1 — liveness: recovery stops only when no candidate
+            # passes the recovery monitor at any s of that ladder
+            best_away = -np.inf
+            for name, v, r in short:
+                s = largest(v, 1.0)
+                if not s > 0.0:
+                    continue
+                away = float(-self._lhs(v * s, dt)[bad].max())   # the slowest violated row's move away
+                if away > best_away:
+                    best, best_away = (s, v, name, r), away
         if best is not None:
             s, v, name, r = best
             qdot = v * s
+            if climb(qdot) < 0.0:       # (on the ask's ladder only by rounding: `ask_scale_meets_ask`)
+                note = ", short of the linearisation ask"
             log.info("qpsafe: recovery (%s, s = %.3g): %s", name, s, why)
-            return QPOutcome(qdot, "recovery", f"{why}; {name}", s, r.status, r.iterations,
+            return QPOutcome(qdot, "recovery", f"{why}; {name}{note}", s, r.status, r.iterations,
                              self._slack(h, qdot, dt), p_end)
         log.warning("qpsafe: %s; no recovery command passed the monitor: zero command", why)
         return QPOutcome(np.zeros(n), "stop", why + "; no recovery command passed the monitor", 0.0,
@@ -562,8 +620,20 @@ class QPMode:
         # an unconverged answer too (the monitor decides, not the solver): beside a row resting on
         # its margin the move-away QP is degenerate and ProxSuite can run out of iterations with an
         # answer that meets every row (a hand in a gap narrower than it needs, issue 10)
-        if res2.ok or np.isfinite(x2).all():
-            yield "move-away QP", x2, res2
+        usable2 = res2.ok or bool(np.isfinite(x2).all())
+        # the same QP asking every violated face row to move away by twice the linearisation bound
+        # of the δ answer, δ + 2·K·|x₂·dt|²/2 (Progress.v `weak_ask_progress`: a move away of at
+        # least the tick's own bound costs the row nothing of it); a joint row is linear in q: δ.
+        # Healthy rows keep their barrier rows, so unlike the push below it slides along a face it
+        # must not approach. _recovery scales whichever is taken to meet the ask (ask_scale).
+        if usable2 and bool(np.isfinite(x2).all()):
+            ask = 2.0 * linearisation_bound(float(self.reach_w.sum()), x2, dt)
+            u3 = u2.copy()
+            u3[~ok_face] = -(TIGHTEN + ask) / dt
+            res3 = self.solver.solve(self.H, self.g, self.rows.G, u3, lb2, ub2)
+            x3 = np.asarray(res3.x, float)
+            if res3.ok or np.isfinite(x3).all():
+                yield "linearisation-ask QP", x3, res3
         # the least-norm q̇ that moves every violated row away at the same rate (A q̇ = −1, A the
         # violated rows' g: face rows, +e_i above a joint's range, −e_i below), at the velocity limit
         A = np.concatenate((self.rows.G[~ok_face], np.eye(n)[~ok_up], -np.eye(n)[~ok_down]))
@@ -572,6 +642,8 @@ class QPMode:
             peak = float(np.max(np.abs(push) / self.vmax))
             if peak > 0.0 and np.isfinite(peak):
                 yield "push away", push / peak, res2
+        if usable2:
+            yield "move-away QP", x2, res2
 
     # -- bookkeeping -----------------------------------------------------------------------------------
     def _slack(self, h: np.ndarray, x: np.ndarray, dt: float) -> float:
