@@ -267,3 +267,11 @@ def test_a_controller_that_raises_is_an_internal_fault_and_zero(ctx):
     out = n.tick(n.percepts(), n.intent(0.0, 0.0, 0.0625))
     assert n.s.fault is Fault.INTERNAL and out.path == "stop" and not out.qdot.any()
     assert "controller raised RuntimeError: boom" in out.events
+
+
+@pytest.mark.parametrize("mode, code", [("paper", 0), ("qp", 1)])
+def test_status_names_the_filters_mode(mode, code):
+    ctx = NodeContext.build(qpsafe.load_config("configs/seated.toml"), mode)
+    n = Link(ctx)
+    for frames in ((), (n.percepts(), n.intent(0.0, 0.0, 0.0625))):      # starting, then running
+        assert decode(n.tick(*frames), "Status").signals["Mode"] == code
