@@ -17,7 +17,10 @@ import pytest
 
 from qpsafe.monitor import CONSTANTS
 
-from .test_qp_path_check import DT, desired, rig, safe_states  # noqa: F401  (rig is a fixture)
+import qpsafe
+
+from .conftest import CONFIGS
+from .test_qp_path_check import SETUP, DT, Truth, desired, points_only_arm, rig, safe_states  # noqa: F401  (rig is a fixture)
 
 S0 = 1.0 - 1e-12
 
@@ -177,13 +180,13 @@ def test_recovery_a_pair_exactly_at_zero_is_held_to_the_sampling_rule(path):
 
 def _roomy_states(ctl, truth, rng, count, room=0.06, fix=None):
     """States with every clearance above ``room`` and every joint 0.1 rad inside its range, but
-    for the joint ``fix = (i, value)`` if given."""
+    for the joints ``fix = {i: value}`` if given."""
     q0, arm = np.array(ctl.cfg.start_q), ctl.arm
     out = []
     for _ in range(20000):
         q = np.clip(q0 + rng.normal(scale=0.5, size=arm.nq), arm.q_min + 0.1, arm.q_max - 0.1)
-        if fix is not None:
-            q[fix[0]] = fix[1]
+        for i, v in (fix or {}).items():
+            q[i] = v
         if truth.clearances(q, euclid=True).min() > room:
             out.append(q)
             if len(out) == count:
@@ -271,7 +274,7 @@ def test_inside_a_joint_margin_a_retreat_at_exactly_the_velocity_limit_is_taken_
         for i in range(arm.nq):
             for up in (True, False):
                 edge = arm.q_max[i] - 0.5 * p.joint_margin if up else arm.q_min[i] + 0.5 * p.joint_margin
-                q, = _roomy_states(ctl, truth, rng, 1, room=0.05, fix=(i, edge))   # joint i in its margin
+                q, = _roomy_states(ctl, truth, rng, 1, room=0.05, fix={i: edge})   # joint i in its margin
                 x = np.zeros(arm.nq)
                 x[i] = -vlim[i] if up else vlim[i]
                 fixed.x = x
@@ -287,3 +290,118 @@ def test_inside_a_joint_margin_a_retreat_at_exactly_the_velocity_limit_is_taken_
     finally:
         ctl.qp.solver = adv
     assert checked == 2 * arm.nq, checked
+
+
+def _joint_slacks(ctl, q, x, dt):
+    """γ(d − m_j) − g·q̇·dt of every joint row (upper rows, then lower), as row_holds rounds them."""
+    arm, p = ctl.arm, ctl.cfg.qp
+    up = ((arm.q_max - q) - p.joint_margin) * p.gamma - (x + 0.0) * dt
+    down = ((q - arm.q_min) - p.joint_margin) * p.gamma - (0.0 - x) * dt
+    return np.concatenate((up, down))
+
+
+def test_a_qp_answer_is_recorded_whole_with_its_least_row_slack(rig):  # noqa: F811
+    """A command the monitor accepts as it stands has fallback scale 1 and the record's min_slack is
+    the least over every row of γ(d − m) − g·q̇·dt, whichever row it is: here each joint's upper
+    and lower row in turn, the joint 0.01 rad outside its margin and moving toward its limit."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1604)
+    fixed = _Fixed()
+    arm, p = ctl.arm, ctl.cfg.qp
+    try:
+        ctl.qp.solver = fixed
+        for i in range(arm.nq):
+            for up in (True, False):
+                edge = arm.q_max[i] - p.joint_margin - 0.01 if up else arm.q_min[i] + p.joint_margin + 0.01
+                q, = _roomy_states(ctl, truth, rng, 1, fix={i: edge})
+                x = 0.01 * rng.uniform(-1.0, 1.0, size=arm.nq)
+                x[i] = 0.05 if up else -0.05
+                fixed.x = x
+                qd = ctl.step(q, desired(rng), DT)
+                rec = ctl.last
+                assert rec.path == "qp" and rec.why is None, (i, up, rec.path, rec.why)
+                np.testing.assert_array_equal(qd, x)
+                assert rec.fallback_scale == 1.0
+                slacks = _joint_slacks(ctl, q, x, DT)
+                assert int(np.argmin(slacks)) == i + (0 if up else arm.nq)
+                assert rec.min_slack == pytest.approx(slacks.min(), abs=1e-15), (i, up)
+    finally:
+        ctl.qp.solver = adv
+
+
+def test_a_row_breaking_answer_is_scaled_exactly_to_its_binding_row(rig):  # noqa: F811
+    """A command that breaks one linear row (joint j toward a limit 0.02 rad beyond its margin at
+    0.5 rad/s, dt = 0.1) is scaled to that row's bound, s = (γ(d − m) − 2 eps)/(g·x·dt)·(1 − 1e-12),
+    when the path check accepts s·x: rows x does not move play no part, also one resting 1.5 eps
+    above its bound (γ(d − m) < 2 eps, g·x·dt = 0). The record's min_slack is the least row slack
+    of the command returned. Every joint, both limits."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1605)
+    fixed = _Fixed()
+    arm, p = ctl.arm, ctl.cfg.qp
+    eps = CONSTANTS.eps
+    try:
+        ctl.qp.solver = fixed
+        for j in range(arm.nq):
+            for up in (True, False):
+                k = 6 if j != 6 else 5                     # a wrist joint resting on its upper bound
+                rest = arm.q_max[k] - (p.joint_margin + 1.5 * eps / p.gamma)
+                h_k = ((arm.q_max[k] - rest) - p.joint_margin) * p.gamma
+                assert 1.25 * eps <= h_k <= 1.75 * eps, h_k / eps
+                edge = arm.q_max[j] - p.joint_margin - 0.02 if up else arm.q_min[j] + p.joint_margin + 0.02
+                q, = _roomy_states(ctl, truth, rng, 1, fix={j: edge, k: rest})
+                x = np.zeros(arm.nq)
+                x[j] = 0.5 if up else -0.5
+                fixed.x = x
+                qd = ctl.step(q, desired(rng), DT)
+                rec = ctl.last
+                assert rec.path == "fallback", (j, up, rec.path, rec.why)
+                assert rec.why == f"linear check: joint {j + 1} {'upper' if up else 'lower'} limit row", rec.why
+                d = (arm.q_max[j] - q[j]) if up else (q[j] - arm.q_min[j])
+                a = (x[j] + 0.0) * DT if up else (0.0 - x[j]) * DT
+                s = (((d - p.joint_margin) * p.gamma - 2 * eps) / a) * (1.0 - 1e-12)
+                assert rec.fallback_scale == s, (j, up, rec.fallback_scale, s)
+                np.testing.assert_array_equal(qd, x * s)
+                assert rec.min_slack == pytest.approx(_joint_slacks(ctl, q, x * s, DT).min(), abs=1e-15)
+    finally:
+        ctl.qp.solver = adv
+
+
+SLOW = [20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0]     # deg/s, a different limit per joint, all < 1 rad/s
+
+
+@pytest.fixture(scope="module")
+def slow_rig(tmp_path_factory):
+    """The rig's set-up with per-joint velocity limits below 1 rad/s."""
+    path = tmp_path_factory.mktemp("slow") / "setup.toml"
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    assert "max_joint_velocity = 229.0" in SETUP
+    path.write_text(SETUP.replace("max_joint_velocity = 229.0", f"max_joint_velocity = {SLOW}"))
+    cfg = qpsafe.load_config(path)
+    ctl = qpsafe.SafetyController(cfg)
+    return ctl, _Fixed(), Truth(cfg, ctl.arm)
+
+
+def test_a_command_over_a_joints_velocity_limit_is_scaled_exactly_to_it(slow_rig):
+    """Joint i at 1.5·vmax_i (either sign; vmax_i < 1 rad/s, its own per joint), the others at a
+    quarter of theirs: the linear check names joint i's velocity limit and the fallback scales the
+    command to it, s = vmax_i/|x_i|·(1 − 1e-12), when the rows and the path check allow it."""
+    ctl, fixed, truth = slow_rig
+    rng = np.random.default_rng(1606)
+    vmax = ctl.qp.vmax
+    np.testing.assert_allclose(vmax, np.deg2rad(SLOW))
+    ctl.qp.solver = fixed
+    states = _roomy_states(ctl, truth, rng, 4)
+    for i in range(ctl.arm.nq):
+        for sign in (1.0, -1.0):
+            x = 0.25 * vmax * rng.choice([-1.0, 1.0], size=ctl.arm.nq)
+            x[i] = 1.5 * sign * vmax[i]
+            fixed.x = x
+            qd = ctl.step(states[i % len(states)], desired(rng), 0.02)
+            rec = ctl.last
+            assert rec.path == "fallback" and rec.why == f"linear check: joint {i + 1} velocity limit", rec.why
+            s = (vmax[i] / abs(x[i])) * (1.0 - 1e-12)
+            assert rec.fallback_scale == s, (i, sign, rec.fallback_scale, s)
+            np.testing.assert_array_equal(qd, x * s)
+            assert np.all(np.abs(qd) <= vmax)
