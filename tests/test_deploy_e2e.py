@@ -273,7 +273,10 @@ def test_a_bus_off_error_frame_reopens_the_bus(cfg, tmp_path):
         r.input.bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False))
         r.play(0.5)
     st = r.node.stats
-    assert st.reopens == 1 and st.bus_errors == 1 and st.dropped == {"error_frame": 1}
+    # One frame sent; the node may receive it twice: python-can's virtual send loops over the channel's
+    # queue list while the node's reopen appends its new bus's queue to it (seen on a loaded machine).
+    # Each one received is counted once as a bus error and dropped once; the bus is reopened once.
+    assert st.reopens == 1 and st.bus_errors == st.dropped["error_frame"] in (1, 2) and set(st.dropped) == {"error_frame"}
     assert moving(r.outs[-1])
     assert "bus error on bus-off" in (tmp_path / "log" / "node.log").read_text()
 
