@@ -178,16 +178,16 @@ def test_recovery_a_pair_exactly_at_zero_is_held_to_the_sampling_rule(path):
 
 # -- the monitor's velocity limits and a non-finite answer, through the tick ---------------------------
 
-def _roomy_states(ctl, truth, rng, count, room=0.06, fix=None):
-    """States with every clearance above ``room`` and every joint 0.1 rad inside its range, but
-    for the joints ``fix = {i: value}`` if given."""
+def _roomy_states(ctl, truth, rng, count, room=0.06, fix=None, near=np.inf):
+    """States with every clearance above ``room`` (and the least below ``near``) and every joint
+    0.1 rad inside its range, but for the joints ``fix = {i: value}`` if given."""
     q0, arm = np.array(ctl.cfg.start_q), ctl.arm
     out = []
     for _ in range(20000):
         q = np.clip(q0 + rng.normal(scale=0.5, size=arm.nq), arm.q_min + 0.1, arm.q_max - 0.1)
         for i, v in (fix or {}).items():
             q[i] = v
-        if truth.clearances(q, euclid=True).min() > room:
+        if room < truth.clearances(q, euclid=True).min() < near:
             out.append(q)
             if len(out) == count:
                 return out
@@ -405,3 +405,97 @@ def test_a_command_over_a_joints_velocity_limit_is_scaled_exactly_to_it(slow_rig
             assert rec.fallback_scale == s, (i, sign, rec.fallback_scale, s)
             np.testing.assert_array_equal(qd, x * s)
             assert np.all(np.abs(qd) <= vmax)
+
+
+def test_a_command_toward_a_row_resting_on_its_bound_gets_the_zero_command(rig):  # noqa: F811
+    """A joint resting 1.5 eps above its bound (γ(d − m) < 2 eps: the state is safe, q̇ = 0 passes)
+    and a command that moves it toward its limit: no s > 0 passes that row, so the fallback's scale
+    is 0 and the command zero (not a negative multiple of x, which would pass that row)."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1607)
+    fixed = _Fixed()
+    arm, p = ctl.arm, ctl.cfg.qp
+    eps = CONSTANTS.eps
+    try:
+        ctl.qp.solver = fixed
+        for k in range(arm.nq):
+            for up in (True, False):
+                off = p.joint_margin + 1.5 * eps / p.gamma
+                rest = arm.q_max[k] - off if up else arm.q_min[k] + off
+                q, = _roomy_states(ctl, truth, rng, 1, room=0.03, fix={k: rest})
+                x = 0.05 * rng.uniform(-1.0, 1.0, size=arm.nq)
+                x[k] = 0.01 if up else -0.01
+                fixed.x = x
+                qd = ctl.step(q, desired(rng), DT)
+                rec = ctl.last
+                assert rec.path == "fallback", (k, up, rec.path, rec.why)
+                assert rec.why == f"linear check: joint {k + 1} {'upper' if up else 'lower'} limit row", rec.why
+                assert rec.fallback_scale == 0.0
+                np.testing.assert_array_equal(qd, np.zeros(arm.nq))
+    finally:
+        ctl.qp.solver = adv
+
+
+def test_near_a_fixture_the_rows_bound_is_kept_when_the_path_check_accepts_it(rig):  # noqa: F811
+    """The path check is first asked about s·x at the rows' bound s: when it accepts (here: the
+    least clearance now, at least D = dt·Σ wᵢ|s·xᵢ|), that s is the answer, also a few centimetres
+    from a fixture, whatever the check would say of a faster command. Joint j breaks its row
+    (0.5 rad/s toward a limit 0.02 rad beyond its margin), every joint, both limits."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1608)
+    fixed = _Fixed()
+    arm, p = ctl.arm, ctl.cfg.qp
+    eps = CONSTANTS.eps
+    kept = 0
+    try:
+        ctl.qp.solver = fixed
+        for j in range(arm.nq):
+            for up in (True, False):
+                edge = arm.q_max[j] - p.joint_margin - 0.02 if up else arm.q_min[j] + p.joint_margin + 0.02
+                for q in _roomy_states(ctl, truth, rng, 4, room=0.005, near=0.03, fix={j: edge}):
+                    x = np.zeros(arm.nq)
+                    x[j] = 0.5 if up else -0.5
+                    d = (arm.q_max[j] - q[j]) if up else (q[j] - arm.q_min[j])
+                    a = (x[j] + 0.0) * DT if up else (0.0 - x[j]) * DT
+                    s = (((d - p.joint_margin) * p.gamma - 2 * eps) / a) * (1.0 - 1e-12)
+                    if truth.clearances(q).min() - 1e-6 < DT * float(truth.w @ np.abs(x * s)):
+                        continue                   # the least clearance does not settle it at once
+                    fixed.x = x
+                    ctl.step(q, desired(rng), DT)
+                    rec = ctl.last
+                    assert rec.path == "fallback" and rec.why.startswith("linear check"), (rec.path, rec.why)
+                    assert rec.fallback_scale == s, (j, up, rec.fallback_scale, s)
+                    kept += 1
+    finally:
+        ctl.qp.solver = adv
+    assert kept >= 20, kept
+
+
+def test_when_the_path_check_accepts_no_fraction_of_the_command_the_fallback_is_zero(rig):  # noqa: F811
+    """A path check that accepts nothing but standing still (as the real one does with a fixture
+    in the way at every scale: D = 0 is always clear): every bisection step is rejected, so the
+    fallback's scale is 0 and its command zero, never the command the check refused."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1609)
+    fixed = _Fixed()
+    asked = []
+
+    def only_standing_still(q, x, dt, c0):
+        asked.append(float(np.abs(x).max()))
+        return not np.any(x)
+
+    try:
+        ctl.qp.solver = fixed
+        ctl.qp._clear = only_standing_still
+        for q in _roomy_states(ctl, truth, rng, 3):
+            fixed.x = 0.1 * rng.uniform(-1.0, 1.0, size=ctl.arm.nq)
+            asked.clear()
+            qd = ctl.step(q, desired(rng), DT)
+            rec = ctl.last
+            assert rec.path == "fallback" and rec.why.startswith("nonlinear check"), (rec.path, rec.why)
+            assert rec.fallback_scale == 0.0
+            np.testing.assert_array_equal(qd, np.zeros(ctl.arm.nq))
+            assert len(asked) >= 2 and min(asked) > 0.0        # it was asked about fractions of x
+    finally:
+        ctl.qp.solver = adv
+        del ctl.qp._clear
