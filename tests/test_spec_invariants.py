@@ -1,0 +1,232 @@
+"""The fuzz checker (qpsafe/fuzz/invariants.py), clause by clause: its stated tolerances by their
+numbers, its face bounds on the side of every face, its capsule bounds at their stated resolution
+and its bisection budgets at their stated size.
+
+Written against tools/mutate.py's invariants target (issue 16): the checker is the oracle of every
+campaign, so a weaker checker must fail a test of its own. Each test states a documented property
+at its value: a joint 1.5e-9 rad past its range (reported) and 0.75e-9 (not), a point outside the
+workspace on a corner's diagonal (where the √3 face bound is exact), a segment whose sampled
+bound is exactly L/64 below its minimum, a zoom that ends 16^-10 of the axis wide, a path no bound
+settles that costs exactly the budget.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import qpsafe
+from qpsafe.barriers import BodySetup, Exemption
+from qpsafe.fixtures import Box
+from qpsafe.fuzz.invariants import Checker, Fixture, box_sd, segment_minimum
+from qpsafe.fuzz.plant import Tick
+
+from .conftest import CONFIGS
+
+
+@pytest.fixture(scope="module")
+def seated():
+    return qpsafe.load_config(CONFIGS / "seated.toml")
+
+
+@pytest.fixture(scope="module")
+def mpl():
+    return qpsafe.mpl_arm()
+
+
+def tick(q, q_next, qdot=None):
+    qdot = np.zeros(len(q)) if qdot is None else np.asarray(qdot, float)
+    return Tick(0, 0.0, 0, "paper", np.asarray(q, float), np.asarray(q_next, float), np.asarray(q, float),
+                np.zeros(3), qdot, 0.02, 0.02, None)
+
+
+def only(cfg, *boxes, exempt=()):
+    """The set-up with exactly these keep-outs, a workspace far from every pose used here, and
+    the (capsule, box) pairs ``exempt`` not watched."""
+    ws = Box(cfg.workspace.name, np.full(3, -1.5), np.full(3, 1.5))
+    body = BodySetup(exemptions=tuple(Exemption(c, f, "test") for c, f in exempt))
+    return dataclasses.replace(cfg, keepouts=tuple(boxes), workspace=ws, body=body)
+
+
+CAPSULES = ("upper_arm", "forearm", "hand")
+
+
+# -- the tolerances, by their numbers ---------------------------------------------------------------
+
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_is_allowed_one_nanoradian_past_its_range_and_no_more(seated, mpl, joint):
+    checker = Checker(only(seated), mpl)
+    q0 = np.array(seated.start_q)
+    for side in (1.0, -1.0):
+        for beyond, reported in ((0.75e-9, False), (1.5e-9, True)):
+            q1 = q0.copy()
+            q1[joint] = (mpl.q_max[joint] + beyond) if side > 0 else (mpl.q_min[joint] - beyond)
+            kinds = [v.kind for v in checker.check(tick(q1, q1))]
+            assert ("joint-position" in kinds) == reported, (side, beyond)
+
+
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_speed_is_allowed_one_part_in_a_billion_over_its_limit_and_no_more(seated, mpl, joint):
+    checker = Checker(only(seated), mpl)
+    q0 = np.array(seated.start_q)
+    vmax = float(checker.vmax[joint])
+    for over, reported in ((0.5e-9, False), (2e-9, True)):
+        for sign in (1.0, -1.0):
+            qd = np.zeros(7)
+            qd[joint] = sign * vmax * (1 + over)
+            kinds = [v.kind for v in checker.check(tick(q0, q0, qd))]
+            assert ("joint-velocity" in kinds) == reported, (over, sign)
+
+
+# -- the face bounds ---------------------------------------------------------------------------
+
+LO, HI = np.array([-0.3, -0.2, 0.1]), np.array([0.4, 0.5, 0.6])
+
+
+def test_face_distances_are_positive_on_the_allowed_side_of_every_face():
+    ws, ko = Fixture("ws", LO, HI, True), Fixture("ko", LO, HI, False)
+    inside = (LO + HI) / 2
+    assert (ws.faces(inside) > 0).all() and (ko.faces(inside) < 0).all()
+    for axis in range(3):
+        for side, face in ((1.0, axis), (-1.0, axis + 3)):
+            p = inside.copy()
+            p[axis] = (HI if side > 0 else LO)[axis] + side * 0.01       # 1 cm beyond that face
+            f_ws, f_ko = ws.faces(p), ko.faces(p)
+            assert f_ws[face] == pytest.approx(-0.01) and f_ko[face] == pytest.approx(0.01)
+            assert (np.delete(f_ws, face) > 0).all() and (np.delete(f_ko, face) < 0).all()
+
+
+@pytest.mark.parametrize("depth", [1e-6, 1e-3, 0.05])
+def test_the_workspace_face_bound_is_exact_on_a_corners_diagonal_and_below_the_clearance(depth):
+    """Outside the workspace by e on all three faces of a corner, the Euclidean depth is √3·e: the
+    face bound φ(−e) = √3·(−e) is that clearance exactly; elsewhere outside it is below it."""
+    ws = Fixture("ws", LO, HI, True)
+    rng = np.random.default_rng(1)
+    for corner in range(8):
+        c = np.where([(corner >> i) & 1 for i in range(3)], HI, LO)
+        out = np.where(c == HI, 1.0, -1.0)
+        p = c + out * depth
+        assert ws.face_bound(ws.faces(p)) == pytest.approx(float(ws.clearance(p)), rel=1e-9)
+        assert float(ws.clearance(p)) == pytest.approx(-np.sqrt(3) * depth, rel=1e-9)
+        for _ in range(20):
+            q = c + out * depth * rng.uniform(0.0, 1.0, 3)
+            assert ws.face_bound(ws.faces(q)) <= float(ws.clearance(q)) + 1e-15
+    inside = (LO + HI) / 2
+    assert ws.face_bound(ws.faces(inside)) == pytest.approx(0.25)      # inside: the nearest face, as is
+    assert ws.face_bound(np.full(6, 0.0)) == 0.0
+
+
+def test_the_keepout_face_bound_is_its_farthest_face_distance():
+    ko = Fixture("ko", LO, HI, False)
+    for axis in range(3):
+        for side in (1.0, -1.0):
+            p = (LO + HI) / 2
+            p[axis] = (HI if side > 0 else LO)[axis] + side * 0.02
+            assert ko.face_bound(ko.faces(p)) == pytest.approx(0.02) == pytest.approx(float(ko.clearance(p)))
+    assert ko.face_bound(ko.faces((LO + HI) / 2)) == pytest.approx(float(ko.clearance((LO + HI) / 2)))
+
+
+# -- the capsule bounds at their stated resolution ------------------------------------------------
+
+def test_box_sd_is_the_euclidean_distance_outside_and_minus_the_depth_inside():
+    c = (LO + HI) / 2
+    assert box_sd(c, LO, HI) == pytest.approx(-0.25)                  # 0.25 from the nearest face
+    for axis in range(3):
+        for side in (1.0, -1.0):
+            p = c.copy()
+            p[axis] = (HI if side > 0 else LO)[axis] + side * 0.03
+            assert box_sd(p, LO, HI) == pytest.approx(0.03)
+            p[axis] -= side * 0.05                                     # 2 cm inside that face
+            assert box_sd(p, LO, HI) == pytest.approx(-min(0.02, *(np.delete(np.minimum(HI - p, p - LO), axis))))
+    corner = HI + np.array([0.03, 0.04, 0.12])
+    assert box_sd(corner, LO, HI) == pytest.approx(0.13)              # 3-4-12: a corner's distance
+    many = np.array([corner, c])
+    assert np.allclose(box_sd(many, LO, HI), [0.13, -0.25])
+
+
+def test_an_unzoomed_segments_lower_bound_is_its_samples_less_L_over_64():
+    """A segment parallel to a face, in its shadow, at distance d: every sample is d, the proven
+    lower bound is d − L/64 (33 samples, pieces of L/32 whose middle is at most L/64 from a sample)."""
+    d, L = 0.02, 0.3
+    a = np.array([[-0.1, -0.1, HI[2] + d]])
+    b = a + np.array([[L, 0.0, 0.0]])
+    lower, upper = segment_minimum(a, b, LO[None], HI[None], np.array([-np.inf]))
+    assert upper[0] == pytest.approx(d, abs=1e-15)
+    assert lower[0] == pytest.approx(d - L / 64, abs=1e-15)
+
+
+@pytest.mark.parametrize("t_star", [0.37, 0.5, 0.81])
+def test_a_zoomed_segments_bounds_are_16_to_the_minus_10_of_the_axis_apart(t_star):
+    """A segment passing an edge of the box (a unique, interior minimum at t*): the zoom brackets
+    the minimum in nine steps of 1/16 each from 1/16, so upper − lower = L·16^-10 < 1e-12·L, and
+    upper is the true minimum to that width."""
+    d = 0.015
+    edge = np.array([HI[0], HI[1]])                                    # the edge x = HI_x, y = HI_y
+    p_star = np.array([edge[0] + d / np.sqrt(2), edge[1] + d / np.sqrt(2), 0.3])
+    u = np.array([1.0, -1.0, 0.4]) / np.linalg.norm([1.0, -1.0, 0.4]) * 0.25   # ⟂ to the edge's normal
+    a, b = p_star - t_star * u, p_star + (1 - t_star) * u
+    L = float(np.linalg.norm(b - a))
+    lower, upper = segment_minimum(a[None], b[None], LO[None], HI[None], np.array([np.inf]))
+    assert upper[0] - lower[0] == pytest.approx(L * 16.0 ** -10, rel=1e-3)
+    assert lower[0] <= d <= upper[0] + 1e-15 and upper[0] - d < L * 16.0 ** -10
+    no_zoom = segment_minimum(a[None], b[None], LO[None], HI[None], np.array([-np.inf]))
+    assert no_zoom[0][0] < lower[0] - 1e-6 and no_zoom[1][0] >= upper[0]
+
+
+def test_only_the_pairs_below_their_refine_level_are_zoomed():
+    d, L = 0.02, 0.3
+    a = np.array([[-0.1, -0.1, HI[2] + d], [-0.1, -0.1, HI[2] + d]])
+    b = a + np.array([[L, 0.0, 0.0], [L, 0.0, 0.0]])
+    los, his = np.array([LO, LO]), np.array([HI, HI])
+    just = segment_minimum(a, b, los, his, np.full(2, -np.inf))[0][0]  # the sampled lower bound, d − L/64
+    assert just == pytest.approx(d - L / 64, abs=1e-15)
+    lower, _ = segment_minimum(a, b, los, his, np.array([just, np.nextafter(just, 1.0)]))
+    assert lower[0] == just                                            # not below its refine level: as sampled
+    assert lower[1] > just + 0.9 * L / 64                              # below: zoomed (flat: tight at once)
+
+
+# -- the bisection budgets, at their stated size ---------------------------------------------------
+
+def _sliding():
+    """Joint 1 turns the arm about the base's vertical axis: every frame keeps its height."""
+    q = np.deg2rad([40.0, 0, 20, 30, 0, 0, 0])
+    qb = q.copy()
+    qb[0] += 0.5
+    return q, qb
+
+
+def test_a_point_path_no_bound_settles_costs_exactly_4096_bisections_then_is_unproven(seated, mpl):
+    """The endpoint slides 0.5 nm inside a box's top face for a whole tick (within the tolerance:
+    never a sample below −1e-9, yet no bound proves ≥ −1e-9 on pieces longer than ~1e-4): the
+    checker bisects its budget, 4096, and reports the path unproven, conservatively."""
+    q, qb = _sliding()
+    z = mpl.endpoint(q)[2]
+    assert abs(mpl.endpoint(qb)[2] - z) < 1e-15
+    lid = Box("lid", np.full(3, -1.4), np.array([1.4, 1.4, z + 0.5e-9]))
+    checker = Checker(only(seated, lid, exempt=[(c, "lid") for c in CAPSULES]), mpl)
+    found = [v for v in checker.check(tick(q, qb)) if v.what == "lid"]
+    assert checker.bisections == 4097 and checker.unproven == 1            # 4096 allowed, the next refused
+    assert [(v.point, v.key, v.detail.get("unproven")) for v in found] == \
+        [("endpoint", "keepout/between-ticks/unproven", True)]
+    assert 0.0 < found[0].tau < 1.0
+
+
+def test_a_capsule_path_no_bound_settles_costs_exactly_256_bisections_then_is_unproven(seated, mpl):
+    """The hanging hand (q = 0) turned by joint 1, its capsule 0.5 nm into a box's bottom face the
+    whole way: 256 bisections, then unproven."""
+    q = np.zeros(7)
+    qb = q.copy()
+    qb[0] = 0.5
+    ends = mpl.capsule_ends(q)
+    hand = next(i for i, c in enumerate(mpl.capsules) if c.name == "hand")
+    r = mpl.capsules[hand].radius
+    z = ends.a[hand][2]
+    assert abs(ends.b[hand][2] - z) < 1e-15
+    lid = Box("lid", np.array([-1.4, -1.4, z + r - 0.5e-9]), np.full(3, 1.4))
+    checker = Checker(only(seated, lid, exempt=[("upper_arm", "lid"), ("forearm", "lid")]), mpl)
+    found = [v for v in checker.check(tick(q, qb)) if v.what == "lid"]
+    assert checker.bisections == 257 and checker.unproven == 1
+    assert [(v.point, v.key, v.detail.get("unproven")) for v in found] == \
+        [("hand", "keepout/body/between-ticks/unproven", True)]
