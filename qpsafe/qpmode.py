@@ -8,10 +8,13 @@
         first the proven rows with the true d (a move away by ≥ γ(m − d)): the barrier QP's answer,
         else the slowest command under the same rows blended toward it (proofs/Budget.v
         `proven_row_never_crosses`) → "qp" in a margin, "recovery" inside a region; only then
-        "recovery" on weaker rows: the first of (the barrier QP, the QP that only asks to move away,
-        a push along the violated rows' normals) that the recovery monitor accepts: every healthy
-        row holds, every violated row strictly moves away (row_holds with d = m: g·q̇·dt ≤ −eps), and no
-        fixture's true clearance at q + q̇·dt is breached or, if already breached, worse. None → "stop".
+        "recovery" on weaker rows: of (the barrier QP, the QP asking each violated face row for its
+        linearisation bound, a push along the violated rows' normals, the QP that only asks to move
+        away), scaled so that every violated face row moves away by ≥ the command's own linearisation
+        bound K·|q̇·dt|²/2 (else, only if none can, the best away-motion), one the recovery monitor
+        accepts: every healthy row holds, every violated row strictly moves away (row_holds with d = m:
+        g·q̇·dt ≤ −eps), and no fixture's true clearance at q + q̇·dt is breached or, if already
+        breached, worse. None → "stop".
 
 docs/qp.md has the argument; the tick record (``path``, ``why``) says which branch ran and why.
 """
