@@ -2,7 +2,7 @@
 
     Loop.v's [decision_tree_closed_loop] charges every weak or stop tick the whole error Ee: a weak
     row (recovery's d := m, g.qdot.dt <= -eps) only promises no approach.  The code's recovery
-    takes, of its candidates, the one whose slowest violated row moves away the most
+    asks every violated face row to move away by at least its tick's linearisation bound
     (qpsafe.qpmode.QPMode._recovery, step 3): that move away, away k = -(sum g_i qdot_i) dt >= 0,
     is progress the theorem can count.
 
@@ -16,7 +16,15 @@
     - [switching_decision_tree], [switching_never_crosses]: a keep-out face re-chosen every tick on
       perceived distances (Loop.v [switching_closed_loop]) over the whole decision tree, weak ticks
       included: X_k - r >= min(X_0 - r, margin - (Ee + (2 - gamma) Z)/gamma) - sum over weak ticks of
-      max(0, Ee + 2Z - away j), X the true max-face distance. *)
+      max(0, Ee + 2Z - away j), X the true max-face distance.
+    - [weak_ask_progress], [weak_ask_met], [decision_tree_ask_progress], [ask_loss_met]: the code's
+      ask (each violated face row moves away by at least its tick's own linearisation bound e k =
+      K |Delta_k|^2 / 2): a tick meeting it loses at most E_grad + E_track, and the closed loop
+      charges each weak tick only max(0, e j + E_grad + E_track - away j).
+    - [ask_scale_meets_ask], [ask_climb_mono], [ask_scale_best]: the scale the code takes for a
+      command (qpsafe.qpmode.ask_scale, s <= min(1, a / (2 e))) meets that ask twice over and has
+      the largest climb s a - s^2 e.  A weak tick where no command meets the ask (the best
+      away-motion) is bounded by [weak_tick_progress] / [decision_tree_progress]. *)
 
 From Coq Require Import ZArith Reals Lra Psatz List.
 From QPSafe Require Import Constants Monitor Invariance Errors Fallback Safety Loop.
@@ -161,7 +169,120 @@ Proof.
     lra.
 Qed.
 
+(** ** The code's ask (qpsafe.qpmode.ask_scale, QPMode._recovery step 3)
+
+    The code asks every violated face row of a weak tick to move away by at least the tick's own
+    linearisation bound e k = K |Delta_k|^2 / 2 (Curvature.v [geometric_linearisation]; at most the
+    uniform E_lin).  [weak_ask_progress]: a tick's clearance moves by at least away - e - (E_grad +
+    E_track), e any bound on that tick's linearisation error; [weak_ask_met]: a weak tick meeting
+    the ask (away >= e) loses at most E_grad + E_track; [decision_tree_ask_progress]: the closed
+    loop charging each weak tick only max(0, e j + E_grad + E_track - away j) ([ask_loss]),
+    [ask_loss_met]: at most W_k (E_grad + E_track) when every weak tick meets the ask. *)
+
+Theorem weak_ask_progress (k : nat) (e : R) :
+  Rabs (Dpred k - (D k - a_true k)) <= e ->
+  (D k - r) + (away k - e) - (E_grad + E_track) <= D (S k) - r.
+Proof.
+  intros H1. pose proof (gradient_error k) as H2. pose proof (tracking k) as H3.
+  unfold away, approach. apply abs_le_inv in H1, H2, H3. lra.
+Qed.
+
+Corollary weak_ask_met (k : nat) (e : R) :
+  proven_b (br k) = false -> Rabs (Dpred k - (D k - a_true k)) <= e -> e <= away k ->
+  0 <= away k /\ (D k - r) - (E_grad + E_track) <= D (S k) - r.
+Proof.
+  intros Hb H1 He. destruct (weak_tick_progress k Hb) as [Ha _].
+  pose proof (weak_ask_progress k e H1). split; lra.
+Qed.
+
+Fixpoint ask_loss (e : nat -> R) (k : nat) : R :=
+  match k with
+  | O => 0
+  | S j => ask_loss e j + (if proven_b (br j) then 0 else Rmax 0 (e j + E_grad + E_track - away j))
+  end.
+
+Lemma ask_loss_nonneg (e : nat -> R) (k : nat) : 0 <= ask_loss e k.
+Proof.
+  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
+  pose proof (Rmax_0_nonneg (e k + E_grad + E_track - away k)). lra.
+Qed.
+
+Theorem decision_tree_ask_progress (e : nat -> R) :
+  (forall k, Rabs (Dpred k - (D k - a_true k)) <= e k) -> r <= D O -> forall k,
+  Rmin (D O - r) progress_floor - ask_loss e k <= D k - r.
+Proof.
+  intros He H0 k. pose proof progress_floor_nonneg as HL.
+  induction k as [|k IH].
+  - simpl. pose proof (Rmin_l (D O - r) progress_floor). lra.
+  - simpl. set (B := Rmin (D O - r) progress_floor - ask_loss e k) in *.
+    assert (HBdef : B = Rmin (D O - r) progress_floor - ask_loss e k) by reflexivity.
+    assert (HB : B <= progress_floor).
+    { pose proof (Rmin_r (D O - r) progress_floor). pose proof (ask_loss_nonneg e k). lra. }
+    pose proof (tick_error k) as T. apply abs_le_inv in T.
+    destruct (proven_b (br k)) eqn:Hb.
+    + pose proof (proven_branch_row choice gamma margin r g qd dhat dc dt dtr br rows xq cands
+                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow.
+      pose proof (percept k) as Hp. apply abs_le_inv in Hp.
+      assert (Hg : gamma * (dhat k - D k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+      assert (HLg : gamma * progress_floor = gamma * margin - Et) by (unfold progress_floor; field; lra).
+      assert (Step : D (S k) - r - progress_floor >= (1 - gamma) * (D k - r - progress_floor)) by nra.
+      assert ((1 - gamma) * (D k - r - progress_floor) >= (1 - gamma) * (B - progress_floor)) by nra.
+      assert (0 <= gamma * (progress_floor - B)) by (apply Rmult_le_pos; lra).
+      assert ((1 - gamma) * (B - progress_floor) >= B - progress_floor) by nra.
+      lra.
+    + pose proof (weak_ask_progress k (e k) (He k)) as P.
+      pose proof (Rmax_0_ge (e k + E_grad + E_track - away k)). lra.
+Qed.
+
+Corollary ask_loss_met (e : nat -> R) (k : nat) :
+  (forall j, (j < k)%nat -> proven_b (br j) = false -> e j <= away j) ->
+  ask_loss e k <= weak_count br k * (E_grad + E_track).
+Proof.
+  assert (HE : 0 <= E_grad + E_track).
+  { pose proof (gradient_error O) as H2. pose proof (tracking O) as H3.
+    pose proof (Rabs_pos (a_true O - dot_ex 0 (combine (g O) (qd O)) * dt O)).
+    pose proof (Rabs_pos (D (S O) - Dpred O)). lra. }
+  induction k as [|k IH]; intros Hmet; simpl; [lra|].
+  assert (IH' : ask_loss e k <= weak_count br k * (E_grad + E_track)) by (apply IH; intros j Hj; apply Hmet; lia).
+  destruct (proven_b (br k)) eqn:Hb; [lra|].
+  pose proof (Hmet k ltac:(lia) Hb) as Hk.
+  assert (Rmax 0 (e k + E_grad + E_track - away k) <= E_grad + E_track) by (apply Rmax_lub; lra).
+  lra.
+Qed.
+
 End WeakProgress.
+
+(** ** The scale the code takes for a weak-tick command (qpsafe.qpmode.ask_scale)
+
+    For a command v with slowest violated face row's move away a and linearisation bound e, the
+    command s v moves that row away by s a and has the bound s^2 e (K |s v dt|^2 / 2).  The code
+    takes s <= min(1, a / (2 e)) (the first of its ladder the monitor accepts).
+    [ask_scale_meets_ask]: there s v moves away by at least twice its own bound;
+    [ask_climb_mono]: the climb s a - s^2 e only grows with s up to a / (2 e) (so the ladder's
+    first accepted s is its best); [ask_scale_best]: a / (2 e) has the largest climb of any s. *)
+
+Lemma ask_scale_meets_ask (a e s : R) :
+  0 <= e -> 0 <= s -> 2 * s * e <= a -> 2 * (s * s * e) <= s * a.
+Proof. intros He Hs Ha. nra. Qed.
+
+Lemma ask_climb_mono (a e t s : R) :
+  0 <= e -> 0 <= t <= s -> 2 * s * e <= a -> t * a - t * t * e <= s * a - s * s * e.
+Proof.
+  intros He Ht Ha.
+  assert (Hte : t * e <= s * e) by (apply Rmult_le_compat_r; lra).
+  assert (0 <= (s - t) * (a - (s + t) * e)) by (apply Rmult_le_pos; lra).
+  nra.
+Qed.
+
+Lemma ask_scale_best (a e t : R) :
+  0 < e -> t * a - t * t * e <= (a / (2 * e)) * a - (a / (2 * e)) * (a / (2 * e)) * e.
+Proof.
+  intros He. set (s := a / (2 * e)).
+  assert (Hs : a = 2 * e * s) by (unfold s; field; lra).
+  pose proof (Rle_0_sqr (t - s)) as Hq. unfold Rsqr in Hq.
+  assert (0 <= e * ((t - s) * (t - s))) by (apply Rmult_le_pos; lra).
+  rewrite Hs. nra.
+Qed.
 
 (** ** A keep-out face re-chosen on perceived distances, over the decision tree, weak ticks included
 

@@ -14,13 +14,19 @@ the weak ticks' least away and the clearance they gained.
 
 from __future__ import annotations
 
+import inspect
 import logging
+import math
 import re
+from fractions import Fraction
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import qpsafe
+from qpsafe import qpmode
 from qpsafe.barriers.capsule import CapsuleKeepOut
 from qpsafe.monitor import CONSTANTS as C
 from qpsafe.monitor import row_holds
@@ -116,31 +122,114 @@ def test_progress_theorems_have_exactly_loops_hypotheses():
         assert f"`{name}`" in part, name
 
 
-@pytest.mark.xfail(strict=True, reason="recovery's weak ticks ask only delta = 1e-9 m of away per violated row "
-                   "(QPMode._recovery step 3): on the torso witness at 1 kHz the hand capsule's rows against the "
-                   "torso (hand@torso, hand.b@torso) move away by less than the tick's proven E_lin on 24 of 300 "
-                   "weak ticks, so decision_tree_progress charges those ticks; a proven progress rate needs "
-                   "recovery to ask away >= E_e of every violated row (a change to the safety code, not made here)")
-def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisation_error():
-    """``decision_tree_progress`` charges a weak tick nothing when away >= E_e; with the exact plant
-    E_e is Curvature.v's E_lin = K·H²/2. Would every weak tick of the torso witness at 1 kHz meet it?"""
+def _weak_ticks(rate: int, ticks: int, until_safe: bool = False):
+    """QP mode's own ticks out of the torso witness (exact plant, 0.1 m/s out) at ``rate``: for each
+    BWeak tick, (least away over its violated rows, the tick's proven linearisation bound K·H²/2
+    (Curvature.v, H = |q̇|·dt), the slowest violated row's label, why); and the first tick index in a
+    safe state (BQP) or None. ``until_safe`` stops 10 ticks after it."""
     ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
     ctl.native = None
     qp = ctl.qp
     labels = list(qp.rows.labels)
     K = float(reach_weights(ctl.arm, [f for b in qp.barriers if not b.box for f in b.frame_ids]).sum())
-    q, dt = Q_IN_TORSO.copy(), 1e-3
-    short = {}
-    for _ in range(300):
+    q, dt = Q_IN_TORSO.copy(), 1.0 / rate
+    weak, first_safe = [], None
+    for k in range(ticks):
         qd = ctl.step(q, np.array([0.0, 0.0, 0.1]), dt)
         rows = qp._trows()
-        if loop_branch(ctl, qd) == "BWeak":
+        branch = loop_branch(ctl, qd)
+        if branch == "BWeak":
             H = float(np.linalg.norm(qd)) * rows.dt
+            least, label = np.inf, None
             for i, (g, d, m) in enumerate(zip(rows.G, rows.d, rows.m)):
                 if row_holds(g, [0.0] * len(qd), rows.dt, d, m, rows.gamma, C.eps):
                     continue
                 away = -sum(gi * float(xi) for gi, xi in zip(g, qd)) * rows.dt
-                if away < K * H * H / 2:
-                    short[labels[i]] = short.get(labels[i], 0) + 1
+                if away < least:
+                    least, label = away, labels[i]
+            weak.append((least, K * H * H / 2, label, ctl.last.why))
+        elif branch == "BQP" and first_safe is None:
+            first_safe = k
         q = q + qd * dt
-    assert not short, short
+        if until_safe and first_safe is not None and k >= first_safe + 10:
+            break
+    return weak, first_safe
+
+
+@pytest.mark.parametrize("rate, ticks", [(1000, 700), (2000, 300)])
+def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisation_error(rate, ticks):
+    """``weak_ask_met`` / ``decision_tree_ask_progress`` charge a weak tick only E_grad + E_track when
+    every violated face row moves away by at least the tick's own linearisation bound (with the exact
+    plant E_e is Curvature.v's E_lin = K·H²/2): QPMode._recovery asks it of every weak tick, and its
+    ``ask_scale`` meets it twice over. Before the ask (δ = 1e-9 m of away per violated row) the hand
+    capsule's rows against the torso fell short on 47 of 1500 weak ticks at 1 kHz, 82 at 2 kHz, and
+    the arm had not left the torso after 1.5 s at 1 kHz; now it is clear (a safe state) in < 0.7 s."""
+    weak, first_safe = _weak_ticks(rate, ticks, until_safe=True)
+    assert len(weak) > 100, len(weak)
+    short = [(a, e, label, why) for a, e, label, why in weak if a < 2.0 * e * (1 - 1e-9)]
+    assert not short, short[:3]
+    assert all("short of the linearisation ask" not in why for *_, why in weak)
+    ratio = min(a / e for a, e, *_ in weak if e > 0)
+    climb = min(a - e for a, e, *_ in weak)
+    if rate == 1000:
+        assert first_safe is not None and first_safe < 600, first_safe
+    print(f"\nseated torso witness @ {rate} Hz: {len(weak)} BWeak ticks, least away {min(a for a, *_ in weak):.3g} m, "
+          f"least away / its K·H²/2 {ratio:.3g}, least proven climb away − K·H²/2 {climb:.3g} m, "
+          f"first safe tick {first_safe}")
+
+
+def test_a_weak_tick_that_cannot_meet_the_ask_still_moves_away(monkeypatch):
+    """The best away-motion (``decision_tree_progress`` then applies, a loss of max(0, E_e − away)):
+    with an ask no command can meet (a linearisation bound of 1 m, ``ask_scale`` 0) recovery still
+    takes, of the candidates on the ladder s = 1, 1/2, ..., the one whose slowest violated row moves
+    away the most — never the stop while one passes the monitor (issue "liveness") — and says so in
+    ``why``. Likewise with the true bound and only ``ask_scale`` forced to 0."""
+    monkeypatch.setattr(qpmode, "ask_scale", lambda away, e: 0.0)
+    free, _ = _weak_ticks(1000, 20)
+    monkeypatch.setattr(qpmode, "linearisation_bound", lambda K, v, dt: 1.0)
+    weak, _ = _weak_ticks(1000, 20)
+    assert len(weak) == 20, len(weak)                      # every tick BWeak, none a stop (loop_branch)
+    assert all(a > 0.0 for a, *_ in weak)
+    assert all(why.endswith(", short of the linearisation ask") for *_, why in weak), weak[0][3]
+    assert len(free) == 20 and all(a > 0.0 for a, *_ in free)
+
+
+@settings(max_examples=200, deadline=None)
+@given(a=st.floats(-1e-3, 1e-2), e=st.floats(0.0, 1e-3), t=st.floats(0.0, 1.0))
+def test_ask_scale_is_progress_v_s_scale(a, e, t):
+    """``ask_scale_meets_ask`` (2·s·e ≤ a ⇒ s·v moves away by ≥ 2·s²·e, twice its own bound),
+    ``ask_climb_mono`` and ``ask_scale_best`` (no t ∈ [0, 1] climbs more than s), in exact rationals."""
+    s = qpmode.ask_scale(a, e)
+    assert 0.0 <= s <= 1.0
+    if a <= 0.0:
+        assert s == 0.0
+        return
+    A, E, S, T = (Fraction(v) for v in (a, e, s, t))
+    assert 2 * S * E <= A * (1 + Fraction(1, 10**12))        # the lemma's premise (one rounding of a/(2e))
+    assert 2 * S * S * E <= S * A * (1 + Fraction(1, 10**12))
+    assert T * A - T * T * E <= S * A - S * S * E + Fraction(1, 10**30)
+    assert qpmode.ask_scale(a, 0.0) == 1.0 and qpmode.ask_scale(math.inf, e) == 1.0
+    assert qpmode.ask_scale(math.nan, e) == 0.0
+
+
+def test_linearisation_bound_is_curvature_v_s():
+    """E_lin = K·|Δ|²/2, Δ = q̇·dt, Euclidean norm (Curvature.v ``geometric_linearisation``); quadratic in
+    q̇ (the s² of ``ask_scale_meets_ask``); QPMode's K is Σ_i w_i of the weights its path check uses."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    qp = ctl.qp
+    v = np.array([0.3, -1.2, 0.5, 2.0, -0.1, 0.0, 0.7])
+    K = float(qp.reach_w.sum())
+    assert K == float(reach_weights(ctl.arm, [f for b in qp.barriers if not b.box for f in b.frame_ids]).sum())
+    e = qpmode.linearisation_bound(K, v, 1e-3)
+    assert e == pytest.approx(K * float(v @ v) * 1e-6 / 2, rel=1e-14)
+    assert qpmode.linearisation_bound(K, 0.25 * v, 1e-3) == pytest.approx(e / 16, rel=1e-14)
+    assert qpmode.linearisation_bound(K, np.zeros(7), 1e-3) == 0.0
+
+
+def test_recovery_cites_the_progress_theorems_it_keeps():
+    """The code's one-line references (QPMode._recovery step 3, ask_scale) name theorems of Progress.v."""
+    text = (PROOFS / "Progress.v").read_text()
+    src = inspect.getsource(qpmode.QPMode._recovery) + inspect.getsource(qpmode.ask_scale)
+    for name in ("weak_ask_met", "decision_tree_ask_progress", "decision_tree_progress", "ask_scale_meets_ask"):
+        assert f"`{name}`" in src, name
+        assert re.search(rf"^(Theorem|Lemma|Corollary) {name}\b", text, re.M), name

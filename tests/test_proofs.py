@@ -111,3 +111,11 @@ def test_the_end_to_end_theorem_has_exactly_the_named_hypotheses():
         assert f"`{name}`" in case, name
     names = {t.name for t in THEOREMS if t.module == "Loop"}
     assert {"decision_tree_closed_loop", "decision_tree_never_crosses", "proven_branch_row"} <= names
+
+
+def test_recoverys_weak_tick_ask_is_in_the_theorem_list():
+    """Progress.v's theorems for recovery's weak-tick ask (QPMode._recovery step 3, ask_scale) are
+    built and their assumptions checked with the others."""
+    names = {t.name for t in THEOREMS if t.module == "Progress"}
+    assert {"weak_ask_progress", "weak_ask_met", "decision_tree_ask_progress", "ask_loss_met",
+            "ask_scale_meets_ask", "ask_climb_mono", "ask_scale_best", "decision_tree_progress"} <= names
