@@ -171,6 +171,7 @@ def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisati
     assert all("short of the linearisation ask" not in why for *_, why in weak)
     ratio = min(a / e for a, e, *_ in weak if e > 0)
     climb = min(a - e for a, e, *_ in weak)
+    assert climb > 1e-8, climb           # a rate, not a standstill (asking only δ: 1.4e-12 m at 2 kHz)
     if rate == 1000:
         assert first_safe is not None and first_safe < 600, first_safe
     print(f"\nseated torso witness @ {rate} Hz: {len(weak)} BWeak ticks, least away {min(a for a, *_ in weak):.3g} m, "
