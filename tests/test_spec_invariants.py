@@ -72,7 +72,7 @@ def test_a_joint_speed_is_allowed_one_part_in_a_billion_over_its_limit_and_no_mo
     checker = Checker(only(seated), mpl)
     q0 = np.array(seated.start_q)
     vmax = float(checker.vmax[joint])
-    for over, reported in ((0.5e-9, False), (2e-9, True)):
+    for over, reported in ((0.75e-9, False), (1.5e-9, True)):
         for sign in (1.0, -1.0):
             qd = np.zeros(7)
             qd[joint] = sign * vmax * (1 + over)
@@ -169,7 +169,7 @@ def test_a_zoomed_segments_bounds_are_16_to_the_minus_10_of_the_axis_apart(t_sta
     a, b = p_star - t_star * u, p_star + (1 - t_star) * u
     L = float(np.linalg.norm(b - a))
     lower, upper = segment_minimum(a[None], b[None], LO[None], HI[None], np.array([np.inf]))
-    assert upper[0] - lower[0] == pytest.approx(L * 16.0 ** -10, rel=1e-3)
+    assert upper[0] - lower[0] == pytest.approx(L * 16.0 ** -10, rel=1e-3, abs=0.0)
     assert lower[0] <= d <= upper[0] + 1e-15 and upper[0] - d < L * 16.0 ** -10
     no_zoom = segment_minimum(a[None], b[None], LO[None], HI[None], np.array([-np.inf]))
     assert no_zoom[0][0] < lower[0] - 1e-6 and no_zoom[1][0] >= upper[0]
