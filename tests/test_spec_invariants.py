@@ -175,6 +175,21 @@ def test_a_zoomed_segments_bounds_are_16_to_the_minus_10_of_the_axis_apart(t_sta
     assert no_zoom[0][0] < lower[0] - 1e-6 and no_zoom[1][0] >= upper[0]
 
 
+@pytest.mark.parametrize("t_star", [0.0, 0.01, 0.02, 0.98, 0.99, 1.0])
+def test_a_zoom_on_a_minimum_at_or_near_an_end_keeps_it_in_its_bracket(t_star):
+    """The least sample at an end of the axis (t* = 0 or 1, or within its first or last piece): the
+    bracket is the end's piece, so the zoom still holds the minimum: lower ≤ min ≤ upper, upper the
+    minimum to 16^-10 of the axis."""
+    d = 0.015
+    p_star = np.array([HI[0] + d / np.sqrt(2), HI[1] + d / np.sqrt(2), 0.3])
+    u = np.array([1.0, -1.0, 0.4]) / np.linalg.norm([1.0, -1.0, 0.4]) * 0.25
+    a, b = p_star - t_star * u, p_star + (1 - t_star) * u
+    L = float(np.linalg.norm(b - a))
+    lower, upper = segment_minimum(a[None], b[None], LO[None], HI[None], np.array([np.inf]))
+    assert lower[0] <= d + 1e-16 and d <= upper[0] + 1e-16
+    assert 0.0 <= upper[0] - lower[0] <= L * 16.0 ** -10 * (1 + 1e-6) and upper[0] - d <= L * 16.0 ** -10
+
+
 def test_only_the_pairs_below_their_refine_level_are_zoomed():
     d, L = 0.02, 0.3
     a = np.array([[-0.1, -0.1, HI[2] + d], [-0.1, -0.1, HI[2] + d]])
