@@ -13,6 +13,7 @@ settles that costs exactly the budget.
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import numpy as np
 import pytest
@@ -20,7 +21,8 @@ import pytest
 import qpsafe
 from qpsafe.barriers import BodySetup, Exemption
 from qpsafe.fixtures import Box
-from qpsafe.fuzz.invariants import Checker, Fixture, box_sd, segment_minimum
+from qpsafe.fuzz.invariants import (Checker, Fixture, body_pairs, box_sd, control_points, reach_bounds,
+                                    segment_minimum)
 from qpsafe.fuzz.plant import Tick
 
 from .conftest import CONFIGS
@@ -175,7 +177,7 @@ def test_a_zoomed_segments_bounds_are_16_to_the_minus_10_of_the_axis_apart(t_sta
     assert no_zoom[0][0] < lower[0] - 1e-6 and no_zoom[1][0] >= upper[0]
 
 
-@pytest.mark.parametrize("t_star", [0.0, 0.01, 0.02, 0.98, 0.99, 1.0])
+@pytest.mark.parametrize("t_star", [0.0, 1e-6, 0.01, 0.02, 0.98, 0.99, 1 - 1e-6, 1.0])
 def test_a_zoom_on_a_minimum_at_or_near_an_end_keeps_it_in_its_bracket(t_star):
     """The least sample at an end of the axis (t* = 0 or 1, or within its first or last piece): the
     bracket is the end's piece, so the zoom still holds the minimum: lower ≤ min ≤ upper, upper the
@@ -188,6 +190,17 @@ def test_a_zoom_on_a_minimum_at_or_near_an_end_keeps_it_in_its_bracket(t_star):
     lower, upper = segment_minimum(a[None], b[None], LO[None], HI[None], np.array([np.inf]))
     assert lower[0] <= d + 1e-16 and d <= upper[0] + 1e-16
     assert 0.0 <= upper[0] - lower[0] <= L * 16.0 ** -10 * (1 + 1e-6) and upper[0] - d <= L * 16.0 ** -10
+
+
+def test_the_lower_bound_is_the_better_of_the_samples_and_the_zoom():
+    """A segment straight through a 2 cm slab (sd = |z − z_c| − h along all of it, a V of slope L with
+    its tip on a sample): the samples prove the minimum −h exactly, the zoom only to L·16^-10; the
+    lower bound is the better one, −h."""
+    h, L = 0.01, 0.4
+    lo, hi = np.array([-0.5, -0.5, -h]), np.array([0.5, 0.5, h])
+    a, b = np.array([[0.1, 0.2, -L / 2]]), np.array([[0.1, 0.2, L / 2]])
+    lower, upper = segment_minimum(a, b, lo[None], hi[None], np.array([np.inf]))
+    assert upper[0] == pytest.approx(-h, abs=1e-15) and lower[0] == pytest.approx(-h, abs=1e-15)
 
 
 def test_only_the_pairs_below_their_refine_level_are_zoomed():
@@ -245,3 +258,59 @@ def test_a_capsule_path_no_bound_settles_costs_exactly_256_bisections_then_is_un
     assert checker.bisections == 257 and checker.unproven == 1
     assert [(v.point, v.key, v.detail.get("unproven")) for v in found] == \
         [("hand", "keepout/body/between-ticks/unproven", True)]
+
+
+# -- the reach bounds and what the checker watches -----------------------------------------------
+
+def _chain(joints):
+    """A pinocchio chain of (joint model, offset from the parent) with a frame 0.1 m past the last."""
+    import pinocchio as pin
+
+    m = pin.Model()
+    parent = 0
+    for jm, off in joints:
+        parent = m.addJoint(parent, jm, pin.SE3(np.eye(3), np.asarray(off, float)), f"j{parent + 1}")
+    m.addFrame(pin.Frame("tip", parent, 0, pin.SE3(np.eye(3), np.array([0.1, 0.0, 0.0])), pin.FrameType.OP_FRAME))
+    return types.SimpleNamespace(model=m), m.getFrameId("tip")
+
+
+def test_a_reach_bound_sums_the_link_offsets_from_each_joint_out_to_the_point():
+    import pinocchio as pin
+
+    arm, tip = _chain([(pin.JointModelRZ(), [0.0, 0.0, 0.5]), (pin.JointModelRY(), [0.3, 0.0, 0.0]),
+                       (pin.JointModelRX(), [0.0, 0.4, 0.0])])
+    # joint 3 is 0.1 from the tip, joint 2 0.4 + 0.1 from it, joint 1 0.3 + 0.4 + 0.1 (its own offset from the base not)
+    assert np.allclose(reach_bounds(arm, tip), [0.8, 0.5, 0.1], rtol=0, atol=1e-15)
+
+
+def test_a_reach_bound_is_refused_for_a_joint_that_is_not_revolute():
+    import pinocchio as pin
+
+    arm, tip = _chain([(pin.JointModelRZ(), [0.0, 0.0, 0.5]), (pin.JointModelPX(), [0.3, 0.0, 0.0])])
+    with pytest.raises(ValueError, match="revolute joints only"):
+        reach_bounds(arm, tip)
+
+
+def test_a_capsules_reach_is_the_larger_of_its_ends_on_every_joint(seated, mpl):
+    pairs = body_pairs(seated, mpl)
+    assert {bp.capsule for bp in pairs} == set(CAPSULES)
+    for bp in pairs:
+        ra, rb = reach_bounds(mpl, bp.frame_a), reach_bounds(mpl, bp.frame_b)
+        assert np.array_equal(bp.reach_a, ra) and np.array_equal(bp.reach_b, rb)
+        assert np.array_equal(bp.reach, np.maximum(ra, rb)), bp.capsule
+        assert (ra != rb).any()                        # (the ends differ: which one is larger matters)
+
+
+def test_the_endpoint_keeps_no_clearance_when_the_setup_does_not_list_it(seated, mpl):
+    """Without an endpoint table the endpoint is watched with radius 0: 1 mm from a box is clear,
+    1 mm inside it a breach."""
+    cfg = dataclasses.replace(only(seated), control_points=())
+    (end,) = control_points(cfg, mpl)
+    assert end.name == "endpoint" and end.radius == 0.0
+    q = np.array(seated.start_q)
+    p = mpl.endpoint(q)
+    for gap, reported in ((1e-3, False), (-1e-3, True)):
+        box = Box("probe", p + np.array([gap, -0.02, -0.02]), p + np.array([gap + 0.03, 0.02, 0.02]))
+        c = dataclasses.replace(cfg, keepouts=(box,))
+        found = [v for v in Checker(c, mpl).check(tick(q, q)) if v.what == "probe" and not v.detail.get("body")]
+        assert bool(found) == reported, gap
