@@ -58,6 +58,26 @@ Proof.
   intros H1 H2 H. apply abs_le_inv in H1, H2. lra.
 Qed.
 
+(** The decision tree, per tick, as qpmode.py takes it, on one row (coefficients g k, the monitor's
+    d dc k, m = margin + r): the one home of the [tick] hypothesis of Loop.v's [DecisionTree],
+    Progress.v's [WeakProgress] and [SwitchingTree] and Capsule.v's [CapsuleLoop]. *)
+Definition code_tick (choice : Z -> bool) (gamma m : R) (g qd : nat -> list R) (dc dtr : nat -> R)
+    (br : nat -> Branch) (rows : nat -> list FRow) (xq cands : nat -> list R) (k : nat) : Prop :=
+  match br k with
+  | BQP => zero_ok choice gamma eps (mkFRow (g k) (dc k) m)
+           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
+           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
+  | BFallback => In (mkFRow (g k) (dc k) m) (rows k)
+           /\ (forall f, In f (rows k) -> zero_ok choice gamma eps f)
+           /\ qd k = fallback choice (rows k) (xq k) (dtr k) gamma eps (cands k)
+           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
+  | BProven => in_range (g k) (qd k) (dtr k) (dc k) m gamma
+           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
+  | BWeak => in_range (g k) (qd k) (dtr k) m m gamma
+           /\ row_accepts choice (g k) (qd k) (dtr k) m m gamma eps
+  | BStop => qd k = zeros (length (g k))
+  end.
+
 Section DecisionTree.
 
 Variable choice : Z -> bool.
@@ -86,21 +106,7 @@ Hypothesis dt_rule : forall k, 0 <= dt k <= dtr k.
 Hypothesis recovery_dt : forall k, br k = BProven \/ br k = BWeak -> dtr k = dt k.
 Hypothesis clamp : forall k, proven_b (br k) = true -> dc k <= dhat k.
 (** The decision tree, per tick, as qpmode.py takes it. *)
-Hypothesis tick : forall k,
-  match br k with
-  | BQP => zero_ok choice gamma eps (mkFRow (g k) (dc k) m)
-           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
-           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
-  | BFallback => In (mkFRow (g k) (dc k) m) (rows k)
-           /\ (forall f, In f (rows k) -> zero_ok choice gamma eps f)
-           /\ qd k = fallback choice (rows k) (xq k) (dtr k) gamma eps (cands k)
-           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
-  | BProven => in_range (g k) (qd k) (dtr k) (dc k) m gamma
-           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
-  | BWeak => in_range (g k) (qd k) (dtr k) m m gamma
-           /\ row_accepts choice (g k) (qd k) (dtr k) m m gamma eps
-  | BStop => qd k = zeros (length (g k))
-  end.
+Hypothesis tick : forall k, code_tick choice gamma m g qd dc dtr br rows xq cands k.
 
 (** a k: the row's exact linear approach this tick. *)
 Definition approach (k : nat) : R := dot_ex 0 (combine (g k) (qd k)) * dt k.
@@ -124,7 +130,7 @@ Qed.
 Lemma proven_branch_row (k : nat) :
   proven_b (br k) = true -> approach k <= gamma * (dhat k - m).
 Proof.
-  intros Hb. pose proof (tick k) as T. pose proof (clamp k Hb) as Hc.
+  intros Hb. pose proof (tick k) as T. unfold code_tick in T. pose proof (clamp k Hb) as Hc.
   assert (Hex : row_exact (g k) (qd k) (dt k) (dc k) m gamma).
   { destruct (br k) eqn:E; simpl in Hb; try discriminate.
     - destruct T as (Hz & Hr & Ha). exact (safe_row_exact k Hz Hr Ha).
@@ -142,7 +148,7 @@ Qed.
 (** Recovery's weak row and the stop never approach, to first order. *)
 Lemma weak_branch_row (k : nat) : proven_b (br k) = false -> approach k <= 0.
 Proof.
-  intros Hb. pose proof (tick k) as T. unfold approach.
+  intros Hb. pose proof (tick k) as T. unfold code_tick in T. unfold approach.
   destruct (br k) eqn:E; simpl in Hb; try discriminate.
   - destruct T as (Hr & Ha). rewrite <- (recovery_dt k (or_intror E)).
     exact (recovery_row_sound choice _ _ _ _ _ Hr Ha).

@@ -59,21 +59,7 @@ Hypothesis budget : E_lin + E_grad + E_track + gamma * Z <= gamma * margin.
 Hypothesis dt_rule : forall k, 0 <= dt k <= dtr k.
 Hypothesis recovery_dt : forall k, br k = BProven \/ br k = BWeak -> dtr k = dt k.
 Hypothesis clamp : forall k, proven_b (br k) = true -> dc k <= dhat k.
-Hypothesis tick : forall k,
-  match br k with
-  | BQP => zero_ok choice gamma eps (mkFRow (g k) (dc k) m)
-           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
-           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
-  | BFallback => In (mkFRow (g k) (dc k) m) (rows k)
-           /\ (forall f, In f (rows k) -> zero_ok choice gamma eps f)
-           /\ qd k = fallback choice (rows k) (xq k) (dtr k) gamma eps (cands k)
-           /\ in_range (g k) (qd k) (dtr k) (dc k) m gamma
-  | BProven => in_range (g k) (qd k) (dtr k) (dc k) m gamma
-           /\ row_accepts choice (g k) (qd k) (dtr k) (dc k) m gamma eps
-  | BWeak => in_range (g k) (qd k) (dtr k) m m gamma
-           /\ row_accepts choice (g k) (qd k) (dtr k) m m gamma eps
-  | BStop => qd k = zeros (length (g k))
-  end.
+Hypothesis tick : forall k, code_tick choice gamma m g qd dc dtr br rows xq cands k.
 
 Local Notation Ee := (E_lin + E_grad + E_track).
 Local Notation Et := (E_lin + E_grad + E_track + gamma * Z).
@@ -316,21 +302,7 @@ Hypothesis budget : Ee + (2 - gamma) * Z <= gamma * margin.
 Hypothesis dt_rule : forall k, 0 <= dt k <= dtr k.
 Hypothesis recovery_dt : forall k, br k = BProven \/ br k = BWeak -> dtr k = dt k.
 Hypothesis clamp : forall k, proven_b (br k) = true -> dc k <= dhat (c k) k.
-Hypothesis tick : forall k,
-  match br k with
-  | BQP => zero_ok choice gamma eps (mkFRow (gf k) (dc k) m)
-           /\ in_range (gf k) (qd k) (dtr k) (dc k) m gamma
-           /\ row_accepts choice (gf k) (qd k) (dtr k) (dc k) m gamma eps
-  | BFallback => In (mkFRow (gf k) (dc k) m) (rows k)
-           /\ (forall f, In f (rows k) -> zero_ok choice gamma eps f)
-           /\ qd k = fallback choice (rows k) (xq k) (dtr k) gamma eps (cands k)
-           /\ in_range (gf k) (qd k) (dtr k) (dc k) m gamma
-  | BProven => in_range (gf k) (qd k) (dtr k) (dc k) m gamma
-           /\ row_accepts choice (gf k) (qd k) (dtr k) (dc k) m gamma eps
-  | BWeak => in_range (gf k) (qd k) (dtr k) m m gamma
-           /\ row_accepts choice (gf k) (qd k) (dtr k) m m gamma eps
-  | BStop => qd k = zeros (length (gf k))
-  end.
+Hypothesis tick : forall k, code_tick choice gamma m gf qd dc dtr br rows xq cands k.
 
 Definition sw_away (k : nat) : R := - approach gf qd dt k.
 

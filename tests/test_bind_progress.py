@@ -98,7 +98,8 @@ SWITCHING_HYPOTHESES = ["gamma_pos", "max_attained", "max_bound", "chosen_in", "
 
 
 def test_progress_theorems_have_exactly_loops_hypotheses():
-    """WeakProgress takes Loop.v's DecisionTree hypotheses word for word (the same ``tick``);
+    """WeakProgress takes Loop.v's DecisionTree hypotheses word for word (the same ``tick``, Loop.v's
+    ``code_tick``, the decision tree's one home, as Capsule.v's and SwitchingTree's);
     SwitchingTree Loop.v's Switching geometry plus the decision tree on the chosen face's row; each
     hypothesis named in docs/safety-case.md."""
     text = (PROOFS / "Progress.v").read_text()
@@ -116,6 +117,11 @@ def test_progress_theorems_have_exactly_loops_hypotheses():
         assert " ".join(mine.split()) == " ".join(theirs.split()), name
     sw = section(text, "SwitchingTree")
     assert re.findall(r"^Hypothesis (\w+)", sw, re.M) == SWITCHING_HYPOTHESES
+    capsule = section((PROOFS / "Capsule.v").read_text(), "CapsuleLoop")
+    assert "Definition code_tick" in loop and "match br k with" not in tree + weak + sw + capsule
+    assert "Hypothesis tick : forall k, code_tick choice gamma m g qd dc dtr br rows xq cands k." in tree
+    assert "Hypothesis tick : forall k, code_tick choice gamma m g qd dc dtr br rows xq cands k." in capsule
+    assert "Hypothesis tick : forall k, code_tick choice gamma m gf qd dc dtr br rows xq cands k." in sw
     case = (PROOFS.parent / "docs" / "safety-case.md").read_text()
     part = case[case.index("### Weak ticks and face switching"):]
     for name in set(PROGRESS_HYPOTHESES + SWITCHING_HYPOTHESES):
