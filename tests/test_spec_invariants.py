@@ -314,3 +314,36 @@ def test_the_endpoint_keeps_no_clearance_when_the_setup_does_not_list_it(seated,
         c = dataclasses.replace(cfg, keepouts=(box,))
         found = [v for v in Checker(c, mpl).check(tick(q, q)) if v.what == "probe" and not v.detail.get("body")]
         assert bool(found) == reported, gap
+
+
+@pytest.mark.parametrize("in_workspace", [True, False])
+def test_a_listed_point_is_held_inside_the_workspace_exactly_when_its_table_says_so(seated, mpl, in_workspace):
+    from qpsafe.config import ControlPointConfig
+
+    q = np.array(seated.start_q)
+    w = mpl.position(q, "wrist")
+    ws = Box(seated.workspace.name, w - 0.5, w + np.array([0.5, 0.5, -0.01]))     # the wrist 1 cm above it
+    cfg = dataclasses.replace(only(seated), workspace=ws, body=BodySetup(
+        exemptions=tuple(Exemption(c, seated.workspace.name, "test") for c in CAPSULES)),
+        control_points=(ControlPointConfig(frame="wrist", workspace=in_workspace),))
+    points = {cp.name: cp for cp in control_points(cfg, mpl)}
+    assert [f.name for f in points["wrist"].fixtures] == ([seated.workspace.name] if in_workspace else [])
+    found = [v for v in Checker(cfg, mpl).check(tick(q, q)) if v.point == "wrist"]
+    assert [v.kind for v in found] == (["workspace"] if in_workspace else [])
+    if in_workspace:
+        assert found[0].amount == pytest.approx(0.01, rel=1e-9)
+
+
+def test_body_pairs_are_zoomed_only_where_a_breach_is_possible_by_default(seated, mpl):
+    """zoom_below = 0 (the default): a capsule far from every box keeps its sampled bounds (its
+    lower bound up to L/64 under the sample); zoom_below = 10 m zooms every pair to 1e-12 of its axis."""
+    q = np.array(seated.start_q)
+    p = mpl.endpoint(q)
+    far = only(seated, Box("near", p + np.array([0.2, -0.05, -0.05]), p + np.array([0.3, 0.05, 0.05])))
+    plain = Checker(far, mpl)
+    lower, upper = plain.body_bounds(q)
+    assert (lower >= 0.0).all() and (lower < 0.5).any()             # clear (some within 0.5 m): nothing to zoom
+    assert (upper - lower).max() > 1e-4
+    zoomed = Checker(far, mpl, zoom_below=10.0)
+    lz, uz = zoomed.body_bounds(q)
+    assert (uz - lz).max() < 1e-12 and np.allclose(uz, upper, rtol=0, atol=1e-9)
