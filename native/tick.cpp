@@ -67,17 +67,21 @@ static constexpr double TOUCH = 1e-9;     // qpsafe.barriers.segment_box.TOUCH
 static constexpr double END_T = 1e-9;     // qpsafe.barriers.capsule.END_T
 
 static const std::string UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
+static constexpr double POLISH_DUAL_TOL = 1e-10;  // qpsafe.laws.qp.POLISH_DUAL_TOL
+// qpsafe.laws.qp.LAST_ACTIVE_SET: a solve answered on the last polished solve's active set
+static const std::string LAST_ACTIVE_SET =
+    "optimum on the last solve's active set (KKT conditions checked), solver not called";
 
 // The stage profile (docs/bench.md "where the microseconds go"): wall ns per stage summed over the
 // ticks since it was turned on. A measurement only, off unless Tick.profile(True): no decision of
 // the tick reads a clock. Nested stages ("of which") are also inside their parent's time.
 enum Stage : int {
-  ST_TICK, ST_KIN, ST_ROWS, ST_EVAL, ST_COST, ST_SHORTCUT, ST_PROX, ST_PROX_UPDATE, ST_PROX_SOLVE, ST_POLISH,
+  ST_TICK, ST_KIN, ST_ROWS, ST_EVAL, ST_COST, ST_SHORTCUT, ST_LAST_SET, ST_PROX, ST_PROX_UPDATE, ST_PROX_SOLVE, ST_POLISH,
   ST_ACCEPT, ST_CLEAR, ST_FALLBACK, ST_RECOVERY, ST_N
 };
 static const char* STAGE_NAMES[ST_N] = {
   "tick (C++, all)", "kinematics (FK, J of every frame)", "barrier rows", "distances, h, range check",
-  "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "ProxSuite (prox.cpp)", "of which update",
+  "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "last active set (KKT check)", "ProxSuite (prox.cpp)", "of which update",
   "of which solve", "polish", "monitor: row check", "monitor: path check", "fallback: largest safe scale",
   "recovery, step 1 (true clearances, checks)"};
 using Clock = std::chrono::steady_clock;
@@ -926,8 +930,17 @@ class Tick {
     return prox();
   }
 
-  // ProxQP.solve: ProxSuite (prox.cpp), then the polish
+  // ProxQP.solve: the last polished solve's active set first (kkt_optimum with ν ≥ 0), else
+  // ProxSuite (prox.cpp), then the polish
   Solve prox() {
+    if (last_ok_) {
+      Span sp(*this, ST_LAST_SET);
+      if (kkt(0.0)) {
+        x_ = xp_;
+        return {true, &LAST_ACTIVE_SET, 0};
+      }
+    }
+    last_ok_ = false;
     bool ok;
     {
       Span sp(*this, ST_PROX);
@@ -948,8 +961,9 @@ class Tick {
     return {ok, &solver_->status(), solver_->iterations()};
   }
 
-  // qpsafe.laws.qp.polish on x_: the KKT system of the active set read off ProxSuite's answer; x_
-  // becomes its exact optimum when that passes, else stays the solver's answer
+  // qpsafe.laws.qp.polish on x_: the active set read off ProxSuite's answer (active_set), then its
+  // KKT point (kkt_optimum); x_ becomes that exact optimum when it certifies itself, else stays the
+  // solver's answer. The set is kept for the next solve (prox) when it certified.
   void polish(const Vec& z, double tol = 1e-4) {
     int n = n_, m = R_;
     const Vec& x = x_;
@@ -964,13 +978,24 @@ class Tick {
       if (zb > 1e-9 && ub_[i] - x[i] < tol) up_.push_back(i);
       if (zb < -1e-9 && x[i] - lb_[i] < tol) lo_.push_back(i);
     }
+    if (int(act_.size() + up_.size() + lo_.size()) > n) return;
+    if (kkt(POLISH_DUAL_TOL)) {
+      x_ = xp_;
+      last_ok_ = true;
+    }
+  }
+
+  // qpsafe.laws.qp.kkt_optimum on the active set act_, up_, lo_: xp_ and true when the KKT point of
+  // that face is primal feasible (to 1e-13) with every multiplier ≥ −dual_tol (the QP's optimum)
+  bool kkt(double dual_tol) {
+    int n = n_, m = R_;
     int k = int(act_.size() + up_.size() + lo_.size());
     if (k == 0) {
       Eigen::FullPivLU<Mat> chk(H_);
-      if (!chk.isInvertible()) return;
+      if (!chk.isInvertible()) return false;
       xp_ = H_.partialPivLu().solve(-g_);
     } else if (k > n) {
-      return;
+      return false;
     } else {
       // K = [[H, Aᵀ], [A, 0]] and rhs = [−g; b], A's rows: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i
       // (the buffers are resized only when k changes)
@@ -992,22 +1017,22 @@ class Tick {
         rhs_[row++] = -lb_[i];
       }
       lu_.compute(K_);
-      // numpy.linalg.solve raises on an exactly singular system: then the solver's answer stays
+      // numpy.linalg.solve raises on an exactly singular system: then no certificate
       for (int i = 0; i < n + k; ++i)
-        if (lu_.matrixLU()(i, i) == 0.0) return;
+        if (lu_.matrixLU()(i, i) == 0.0) return false;
       sol_ = lu_.solve(rhs_);
       for (int i = 0; i < k; ++i)
-        if (!(sol_[n + i] >= -1e-10)) return;
+        if (!(sol_[n + i] >= -dual_tol)) return false;
       xp_ = sol_.head(n);
     }
     for (int i = 0; i < n; ++i)
-      if (!(xp_[i] <= ub_[i] + 1e-13) || !(xp_[i] >= lb_[i] - 1e-13)) return;
+      if (!(xp_[i] <= ub_[i] + 1e-13) || !(xp_[i] >= lb_[i] - 1e-13)) return false;
     if (m) {
       Cx_.noalias() = G_ * xp_;
       for (int r = 0; r < m; ++r)
-        if (!(Cx_[r] <= u_[r] + 1e-13)) return;
+        if (!(Cx_[r] <= u_[r] + 1e-13)) return false;
     }
-    x_ = xp_;
+    return true;
   }
 
   // the stage profile's scope: a stage's wall time, only while profiling
@@ -1035,6 +1060,7 @@ class Tick {
   double gamma_ = 0, damping_ = 0, mj_ = 0, eps_abs_ = 1e-9, orientation_weight_ = 0;
   int max_iter_ = 50;
   bool polish_ = true, m_ok_ = false, ready_ = false;
+  bool last_ok_ = false;  // act_, up_, lo_ hold the last polished solve's active set (ProxQP._last)
   // per-tick buffers (preallocated in finish)
   Eigen::MatrixX3d P_, Pm_;
   std::vector<Mat> J_;

@@ -126,6 +126,30 @@ def time_ticks(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: n
     return out
 
 
+#: the rows timed again each on its own (time_alone): the laws a reader compares, by the start of their names
+ALONE = ("paper mode", "qp mode, Python tick, ProxSuite", "qp mode, native tick", "pink daqp", "mink daqp (12")
+
+
+def time_alone(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: np.ndarray,
+               vs: np.ndarray, rounds: int = 2) -> dict[str, np.ndarray]:
+    """Per-call wall time (µs) of each function run alone over the whole trajectory, ``rounds`` times
+    with the order of the functions reversed every round (so a drift of the machine's speed does not
+    favour one); the calls of all rounds together. Interleaving (time_ticks) hands each function the
+    caches the others have just filled; here each runs warm on its own, as in a control loop."""
+    out: dict[str, list[np.ndarray]] = {name: [] for name in fns}
+    clock = time.perf_counter_ns
+    names = list(fns)
+    for r in range(rounds):
+        for name in (names if r % 2 == 0 else names[::-1]):
+            fn, t = fns[name], np.empty(len(qs))
+            for k in range(len(qs)):
+                t0 = clock()
+                fn(qs[k], vs[k])
+                t[k] = (clock() - t0) / 1000.0
+            out[name].append(t)
+    return {name: np.concatenate(ts) for name, ts in out.items()}
+
+
 def pink_tick(ctl: SafetyController, dt: float, solver: str) -> Callable[[np.ndarray, np.ndarray], object] | None:
     """pink's differential IK on the same MPL problem, or None if pink is not installed."""
     try:
@@ -354,6 +378,7 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
         what = f"{n_pairs} capsule–box pairs" + (", workspace as 6 slabs" if ws else "") + " + limits"
         fns[f"mink daqp ({what})"] = t
     out = time_ticks(fns, qs, vs)
+    out["__alone__"] = time_alone({k: f for k, f in fns.items() if k.startswith(ALONE)}, qs, vs)  # type: ignore[assignment]
     if nat is not None:
         c = nat.controller.native  # type: ignore[attr-defined]
         missing.append(f"native tick: {c.delegated} of {c.ticks} ticks handed to the Python tick (delegated)")
@@ -493,6 +518,26 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
     return out
 
 
+def _latency_table(console, results: dict[str, np.ndarray], title: str) -> float | None:
+    """One latency table (median, p99, max and the ratios to pink's and mink's daqp rows); pink's median."""
+    from rich.table import Table
+
+    ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
+    ref = float(np.median(results[ref_name])) if ref_name else None
+    mink_name = next((k for k in results if k.startswith("mink")), None)
+    mref = float(np.median(results[mink_name])) if mink_name else None
+    table = Table(title=title)
+    for col in ("path", "median", "p99", "max", "pink daqp ÷ this", "mink daqp ÷ this"):
+        table.add_column(col, justify="right" if col != "path" else "left")
+    for name, t in results.items():
+        med = float(np.median(t))
+        ratio = "" if ref is None or name.startswith("  ") else f"{ref / med:.2f}×"
+        mratio = "" if mref is None or name.startswith("  ") else f"{mref / med:.2f}×"
+        table.add_row(name, f"{med:.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}", ratio, mratio)
+    console.print(table)
+    return ref
+
+
 def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None = None) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -503,21 +548,14 @@ def print_bench(results: dict[str, np.ndarray], stages: dict[str, float] | None 
     missing = results.pop("__missing__", None) or []  # type: ignore[arg-type]
     rows = results.pop("__rows__", None) or {}  # type: ignore[arg-type]
     native_stages = results.pop("__native_stages__", None) or []  # type: ignore[arg-type]
+    alone = results.pop("__alone__", None) or {}  # type: ignore[arg-type]
     n = len(next(iter(results.values())))
-    ref_name = next((k for k in results if k.startswith("pink") and "daqp" in k), None)
-    ref = float(np.median(results[ref_name])) if ref_name else None
-    mink_name = next((k for k in results if k.startswith("mink")), None)
-    mref = float(np.median(results[mink_name])) if mink_name else None
-    table = Table(title=f"per-tick latency, µs ({n} ticks, one trajectory, interleaved tick by tick)")
-    for col in ("path", "median", "p99", "max", "pink daqp ÷ this", "mink daqp ÷ this"):
-        table.add_column(col, justify="right" if col != "path" else "left")
-    for name, t in results.items():
-        med = float(np.median(t))
-        ratio = "" if ref is None or name.startswith("  ") else f"{ref / med:.2f}×"
-        mratio = "" if mref is None or name.startswith("  ") else f"{mref / med:.2f}×"
-        table.add_row(name, f"{med:.1f}", f"{np.percentile(t, 99):.1f}", f"{t.max():.1f}", ratio, mratio)
     console = Console(width=150)
-    console.print(table)
+    ref = _latency_table(console, results, f"per-tick latency, µs ({n} ticks, one trajectory, interleaved tick by tick)")
+    if alone:
+        rounds = len(next(iter(alone.values()))) // max(n, 1)
+        _latency_table(console, alone, f"per-tick latency, µs, each law alone ({n} ticks × {rounds} rounds, "
+                                       "the order reversed every round)")
     for line in missing:
         console.print(line, markup=False)
     if rows:

@@ -490,10 +490,11 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
 
 
 def _solved(status: str) -> bool:
-    """Whether a tick's solver status is a solved QP (ProxSuite's, or the eq. 9 shortcut's)."""
+    """Whether a tick's solver status is a solved QP (ProxSuite's, the eq. 9 shortcut's or the last active set's)."""
+    from .laws.qp import LAST_ACTIVE_SET
     from .qpmode import UNCONSTRAINED
 
-    return status in ("PROXQP_SOLVED", UNCONSTRAINED)
+    return status in ("PROXQP_SOLVED", UNCONSTRAINED, LAST_ACTIVE_SET)
 
 
 def timing(setup: str = "seated", ticks: int = 2000, seed: int = 0) -> dict:

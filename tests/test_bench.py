@@ -34,7 +34,7 @@ def test_bench_command_prints_every_table_and_every_peer(capsys):
                  "QP mode paths on this trajectory", "pink daqp (PositionBarrier box + limits)",
                  "mink daqp (12 capsule–box pairs + limits)",
                  "mink daqp (18 capsule–box pairs, workspace as 6 slabs + limits)",
-                 "pink daqp ÷ this", "mink daqp ÷ this"):
+                 "pink daqp ÷ this", "mink daqp ÷ this", "each law alone (30 ticks × 2 rounds"):
         assert text in out, text
     if native_built():
         assert "qp mode, native tick" in out and "ticks handed to the Python tick" in out
@@ -183,3 +183,16 @@ def test_the_three_ball_row_guards_three_points_and_no_capsule(seated):
     res = run_bench(seated, ticks=5)
     assert res["__rows__"]["three balls"] == rows_per_tick(three)
     assert any("three balls" in k for k in res if not k.startswith("__"))
+
+
+def test_time_alone_runs_each_law_over_every_state_and_reverses_the_order_each_round():
+    from qpsafe.bench import time_alone
+
+    calls: list[tuple[str, float]] = []
+    fns = {name: (lambda q, v, name=name: calls.append((name, float(q[0])))) for name in ("a", "b", "c")}
+    qs, vs = np.arange(4.0).reshape(4, 1), np.zeros((4, 3))
+    out = time_alone(fns, qs, vs, rounds=3)
+    assert sorted(out) == ["a", "b", "c"] and all(t.shape == (12,) and (t >= 0).all() for t in out.values())
+    runs = [calls[i][0] for i in range(0, len(calls), 4)]
+    assert runs == ["a", "b", "c", "c", "b", "a", "a", "b", "c"]        # alone: four states in a row each
+    assert all(calls[i][1] == i % 4 for i in range(len(calls)))

@@ -227,10 +227,11 @@ def test_unconstrained_shortcut_is_the_qp_optimum(seated, rng):
 def test_solver_iterations_are_bounded_on_a_wild_problem(arm):
     """ProxSuite's max_iter counts outer iterations only; max_iter_in (1500 by default) once let a
     huge g run 600 400 iterations (1.4 s) in one tick. Now: at most max_iterations · (INNER + 1),
-    no cold retry after running out, and the answer is not called solved."""
+    no cold retry after running out, and the answer is not called solved. (Polish off: with it on,
+    the last solve's active set is tried first and may certify the optimum without ProxSuite.)"""
     from qpsafe.laws.qp import INNER_ITERATIONS
 
-    p = QPParams()
+    p = QPParams(polish=False)
     n = arm.nq
     qp = ProxQP(n, 3, p)
     q = (arm.q_min + arm.q_max) / 2

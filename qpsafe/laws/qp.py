@@ -38,11 +38,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 TIGHTEN = 1e-9        # δ: metres (rad for joint rows) taken off every row's right-hand side
 INF = 1e20            # "no lower bound" for ProxSuite rows
+POLISH_DUAL_TOL = 1e-10   # polish keeps its exact answer when every multiplier ν ≥ −this (kkt_optimum)
+#: the status of a solve answered on the last solve's active set (ProxQP.solve), ProxSuite not called
+LAST_ACTIVE_SET = "optimum on the last solve's active set (KKT conditions checked), solver not called"
 INNER_ITERATIONS = 10  # ProxSuite's inner iterations per outer one (max_iter_in; it defaults to 1500)
 #: ProxSuite's settings beyond eps_abs, eps_rel, max_iter and max_iter_in, by name: ProxQP applies
 #: them, and the native tick the same (qpsafe.native passes them to native/prox.cpp), so that both
@@ -125,7 +129,12 @@ def joint_cost(qdot_des: np.ndarray, H: np.ndarray, g: np.ndarray) -> None:
 
 
 class ProxQP:
-    """One ProxSuite dense QP, made once: ``solve`` updates it and warm-starts from the last answer."""
+    """One ProxSuite dense QP, made once: ``solve`` updates it and warm-starts from the last answer.
+
+    With polish on, a solve first tries the last polished solve's active set (:func:`kkt_optimum`
+    with ν ≥ 0): when that certifies itself, it is the optimum and ProxSuite is not called
+    (status ``LAST_ACTIVE_SET``); otherwise ProxSuite solves and polish reads the next set.
+    """
 
     name = "proxsuite"
 
@@ -144,6 +153,7 @@ class ProxQP:
                        proxsuite.proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE)
         self.qp = self._make()
         self._ready = False                          # init (not update) on the next solve
+        self._last: ActiveSet | None = None          # the last polished solve's active set (solve)
 
     def _make(self):
         """The ProxSuite object: made at start-up, and made again after a solve that failed (its
@@ -180,6 +190,14 @@ class ProxQP:
     def solve(self, H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray,
               lb: np.ndarray, ub: np.ndarray) -> SolveResult:
         t0 = time.perf_counter()
+        if self._last is not None:
+            # The last polished solve's active set, tried first: its KKT point, when primal feasible
+            # with every ν ≥ 0, is this QP's optimum (exact, as polish would give it from ProxSuite's
+            # answer on the same set). Consecutive ticks mostly keep their active set.
+            xp = kkt_optimum(H, g, C, u, lb, ub, self._last, 0.0)
+            if xp is not None:
+                return SolveResult(xp, True, LAST_ACTIVE_SET, 0, time.perf_counter() - t0)
+        self._last = None
         qp = self.qp
         try:
             fresh = not self._ready
@@ -213,54 +231,86 @@ class ProxQP:
             x = np.array(x)             # (this answer outlives the object)
             self.qp, self._ready = self._make(), False
         if ok and self.polish:
-            x = polish(H, g, C, u, lb, ub, x, qp.results.z)
+            x, self._last = polish(H, g, C, u, lb, ub, x, qp.results.z)
         return SolveResult(x, ok, info.status.name, iters, time.perf_counter() - t0)
 
 
-def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
-           x: np.ndarray, z: np.ndarray, tol: float = 1e-4) -> np.ndarray:
-    """Refine a first-order answer on its active set: the KKT system solved exactly (as OSQP's polish).
+class ActiveSet(NamedTuple):
+    """Which constraints hold with equality at an optimum: face rows, upper and lower velocity bounds."""
 
-    ProxSuite's residuals are ≤ eps_abs, so its x is off by up to eps_abs / λ² (λ² the smallest
-    eigenvalue of H: 2.5e-5 for λ = 5 mm). With the active set A (dual > 0, slack < tol) read off
-    its answer, [[H, Aᵀ], [A, 0]] [x; ν] = [−g; b] gives the exact optimum of that face. The
-    refined x is kept only if it is primal feasible (to 1e-13) and ν ≥ 0 (dual feasible): then it is
-    the optimum of the QP; otherwise the solver's own answer is returned unchanged.
-    """
-    n, m = len(x), len(u)
+    rows: np.ndarray       # indices into C, u
+    upper: np.ndarray      # joints at ub
+    lower: np.ndarray      # joints at lb
+
+    @property
+    def size(self) -> int:
+        return len(self.rows) + len(self.upper) + len(self.lower)
+
+
+def active_set(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, x: np.ndarray, z: np.ndarray,
+               tol: float = 1e-4) -> ActiveSet:
+    """The active set read off a first-order answer: dual > 1e-9 and slack < tol (rows, then bounds)."""
+    m = len(u)
     zr, zb = z[:m], z[m:]
     act = (zr > 1e-9) & (u - C @ x < tol) if m else np.zeros(0, bool)
-    up = (zb > 1e-9) & (ub - x < tol)
-    lo = (zb < -1e-9) & (x - lb < tol)
-    k = int(act.sum() + up.sum() + lo.sum())
+    return ActiveSet(np.flatnonzero(act), np.flatnonzero((zb > 1e-9) & (ub - x < tol)),
+                     np.flatnonzero((zb < -1e-9) & (x - lb < tol)))
+
+
+def kkt_optimum(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                A: ActiveSet, dual_tol: float) -> np.ndarray | None:
+    """The minimiser of the QP on the face of the active set A, when it certifies itself as the QP's optimum.
+
+    [[H, Aᵀ], [A, 0]] [x; ν] = [−g; b] (A's rows: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i;
+    A empty: H x = −g). x is returned only if it is primal feasible (every row and bound, to 1e-13)
+    and ν ≥ −dual_tol: the KKT conditions of a convex QP, so x is its optimum (strictly convex: the
+    only one). None otherwise, or when the system is singular or A has more than n constraints.
+    """
+    n, m = len(g), len(u)
+    na, nu_, k = len(A.rows), len(A.upper), A.size
     if k == 0:
         try:
             xp = np.linalg.solve(H, -g)
         except np.linalg.LinAlgError:
-            return x
+            return None
     elif k > n:
-        return x
+        return None
     else:
-        A = np.zeros((k, n))
+        M = np.zeros((k, n))
         b = np.zeros(k)
-        na = int(act.sum())
-        A[:na], b[:na] = C[act], u[act]
-        iu, il = np.flatnonzero(up), np.flatnonzero(lo)
-        A[np.arange(na, na + len(iu)), iu] = 1.0
-        b[na:na + len(iu)] = ub[iu]
-        A[np.arange(na + len(iu), k), il] = -1.0
-        b[na + len(iu):] = -lb[il]
+        M[:na], b[:na] = C[A.rows], u[A.rows]
+        M[np.arange(na, na + nu_), A.upper] = 1.0
+        b[na:na + nu_] = ub[A.upper]
+        M[np.arange(na + nu_, k), A.lower] = -1.0
+        b[na + nu_:] = -lb[A.lower]
         K = np.zeros((n + k, n + k))
-        K[:n, :n], K[:n, n:], K[n:, :n] = H, A.T, A
+        K[:n, :n], K[:n, n:], K[n:, :n] = H, M.T, M
         try:
             sol = np.linalg.solve(K, np.concatenate((-g, b)))
         except np.linalg.LinAlgError:
-            return x
+            return None
         xp, nu = sol[:n], sol[n:]
-        if not (nu >= -1e-10).all():
-            return x
+        if not (nu >= -dual_tol).all():
+            return None
     ok = ((xp <= ub + 1e-13).all() and (xp >= lb - 1e-13).all() and (m == 0 or (C @ xp <= u + 1e-13).all()))
-    return xp if ok else x          # (a NaN fails the comparisons)
+    return xp if ok else None          # (a NaN fails the comparisons)
+
+
+def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+           x: np.ndarray, z: np.ndarray, tol: float = 1e-4) -> tuple[np.ndarray, ActiveSet | None]:
+    """Refine a first-order answer on its active set: the KKT system solved exactly (as OSQP's polish).
+
+    ProxSuite's residuals are ≤ eps_abs, so its x is off by up to eps_abs / λ² (λ² the smallest
+    eigenvalue of H: 2.5e-5 for λ = 5 mm). With the active set A (dual > 0, slack < tol) read off
+    its answer, :func:`kkt_optimum` gives the exact optimum of that face; it is kept only if it
+    certifies itself (primal feasible to 1e-13, ν ≥ −1e-10): then it is the optimum of the QP, and A
+    is returned with it; otherwise the solver's own answer is returned unchanged, with None.
+    """
+    A = active_set(C, u, lb, ub, x, z, tol)
+    if A.size > len(x):
+        return x, None
+    xp = kkt_optimum(H, g, C, u, lb, ub, A, POLISH_DUAL_TOL)
+    return (x, None) if xp is None else (xp, A)
 
 
 class QpSolversQP:

@@ -1,0 +1,158 @@
+"""The last solve's active set, tried before ProxSuite (qpsafe.laws.qp: kkt_optimum, ProxQP.solve).
+
+A set's KKT point is the QP's optimum exactly when it is primal feasible with every multiplier ≥ 0;
+a wrong set (a slack row forced active, an active row left out) never passes. On QP mode's own
+constrained problems the answer is the one ProxSuite + polish gives, and a set that no longer holds
+goes to ProxSuite. The compiled tick does the same (same status, same answers).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qpsafe
+from qpsafe.laws import qp as law
+from qpsafe.laws.qp import LAST_ACTIVE_SET, ActiveSet, ProxQP, QPParams, kkt_optimum
+
+ROOT = Path(__file__).resolve().parent.parent
+NONE = np.zeros(0, int)
+
+
+def _random_qp(rng: np.random.Generator, n: int = 7, m: int = 20):
+    """A strictly convex QP whose optimum has some rows active (the unconstrained minimiser is far out)."""
+    A = rng.normal(size=(n, n))
+    H = A @ A.T + 0.1 * np.eye(n)
+    C = rng.normal(size=(m, n))
+    u = rng.uniform(0.1, 1.0, m)
+    g = -H @ (rng.normal(size=n) * 5.0)
+    return H, g, C, u, np.full(n, -1.0), np.full(n, 1.0)
+
+
+def _exact(H, g, C, u, lb, ub):
+    """The optimum by an independent active-set solver (qpsolvers' quadprog)."""
+    import qpsolvers
+
+    return np.asarray(qpsolvers.solve_qp(H, g, C, u, lb=lb, ub=ub, solver="quadprog"), float)
+
+
+def _set_at(x, C, u, lb, ub, tol=1e-9) -> ActiveSet:
+    return ActiveSet(np.flatnonzero(u - C @ x < tol), np.flatnonzero(ub - x < tol), np.flatnonzero(x - lb < tol))
+
+
+def test_the_kkt_point_of_the_optimums_active_set_is_the_optimum_and_a_wrong_set_never_passes():
+    rng = np.random.default_rng(7)
+    seen = wrong = 0
+    for _ in range(60):
+        H, g, C, u, lb, ub = _random_qp(rng)
+        x = _exact(H, g, C, u, lb, ub)
+        A = _set_at(x, C, u, lb, ub)
+        if A.size == 0 or A.size > 7:
+            continue
+        seen += 1
+        xp = kkt_optimum(H, g, C, u, lb, ub, A, 0.0)
+        assert xp is not None and np.abs(xp - x).max() <= 1e-7
+        slack = np.flatnonzero(u - C @ x > 1e-3)         # a row clearly not active, forced active
+        if len(slack) and A.size < 7:
+            forced = A._replace(rows=np.sort(np.append(A.rows, slack[0])))
+            assert kkt_optimum(H, g, C, u, lb, ub, forced, 0.0) is None
+            wrong += 1
+        if len(A.rows):                                   # an active row left out
+            assert kkt_optimum(H, g, C, u, lb, ub, A._replace(rows=A.rows[1:]), 0.0) is None
+            wrong += 1
+    assert seen >= 30 and wrong >= 30
+
+
+def test_kkt_optimum_refuses_more_constraints_than_variables_a_singular_system_and_nan():
+    n = 2
+    H, g = np.eye(n), np.array([-2.0, -2.0])
+    C, u = np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([1.0, 1.0])
+    lb, ub = np.full(n, -5.0), np.full(n, 5.0)
+    assert kkt_optimum(H, g, C, u, lb, ub, ActiveSet(np.array([0, 1]), NONE, NONE), 0.0) is None   # singular
+    assert kkt_optimum(H, g, C, u, lb, ub, ActiveSet(np.array([0]), np.array([0, 1]), NONE), 0.0) is None  # 3 > 2
+    assert kkt_optimum(H, np.array([np.nan, 0.0]), C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 0.0) is None
+    x = kkt_optimum(H, g, C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 0.0)
+    assert x is not None and x.tolist() == [1.0, 2.0]
+
+
+def test_a_multiplier_below_minus_the_tolerance_is_refused():
+    """ν ≥ −dual_tol: the row x₀ ≤ 1 forced active while the optimum is x₀ = 0.5 has ν = −0.5."""
+    H, g = np.eye(1), np.array([-0.5])
+    C, u, lb, ub = np.array([[1.0]]), np.array([1.0]), np.array([-5.0]), np.array([5.0])
+    A = ActiveSet(np.array([0]), NONE, NONE)
+    assert kkt_optimum(H, g, C, u, lb, ub, A, 0.0) is None
+    assert kkt_optimum(H, g, C, u, lb, ub, A, 0.49) is None
+    assert kkt_optimum(H, g, C, u, lb, ub, A, 0.51) is not None
+
+
+def test_a_set_that_no_longer_holds_goes_to_proxsuite_and_the_next_one_is_used():
+    n = 2
+    H, C, u = np.eye(n), np.eye(n), np.array([1.0, 1.0])
+    lb, ub = np.full(n, -5.0), np.full(n, 5.0)
+    qp = ProxQP(n, 2, QPParams())
+    r = qp.solve(H, np.array([-3.0, 0.0]), C, u, lb, ub)           # optimum (1, 0): row 0 active
+    assert r.ok and r.status == "PROXQP_SOLVED" and r.x.tolist() == [1.0, 0.0]
+    r = qp.solve(H, np.array([-4.0, 0.5]), C, u, lb, ub)           # still row 0: no ProxSuite call
+    assert r.ok and r.status == LAST_ACTIVE_SET and r.iterations == 0 and r.x.tolist() == [1.0, -0.5]
+    r = qp.solve(H, np.array([0.0, -3.0]), C, u, lb, ub)           # row 1 now: (1, 3) is infeasible
+    assert r.ok and r.status == "PROXQP_SOLVED" and r.x.tolist() == [0.0, 1.0]
+    r = qp.solve(H, np.array([0.5, -2.0]), C, u, lb, ub)
+    assert r.status == LAST_ACTIVE_SET and r.x.tolist() == [-0.5, 1.0]
+    off = ProxQP(n, 2, QPParams(polish=False))                      # without polish, ProxSuite every time
+    for gg in ([-3.0, 0.0], [-4.0, 0.5]):
+        assert off.solve(H, np.array(gg), C, u, lb, ub).status == "PROXQP_SOLVED"
+
+
+@pytest.fixture(scope="module")
+def problems():
+    from qpsafe import bench
+
+    cfg = qpsafe.load_config("configs/seated.toml")
+    qs, vs = bench.trajectory(cfg, 600, 0)
+    return cfg, bench.captured_problems(cfg, qs, vs)
+
+
+def test_on_qp_modes_own_problems_the_last_set_gives_proxsuite_and_polishs_answer(problems):
+    """The bench trajectory's constrained ticks: the answer with the last set tried first equals the
+    answer of ProxSuite + polish with no set (bit for bit seen; 1e-12 asserted), on most ticks
+    without calling ProxSuite."""
+    cfg, probs = problems
+    n, m = probs[0][0].shape[0], probs[0][2].shape[0]
+    warm, ref = ProxQP(n, m, cfg.qp), ProxQP(n, m, cfg.qp)
+    used = 0
+    for H, g, C, u, lb, ub in probs:
+        ref._last = None                                   # the reference: ProxSuite, then polish
+        a, b = warm.solve(H, g, C, u, lb, ub), ref.solve(H, g, C, u, lb, ub)
+        assert a.ok and b.ok and b.status == "PROXQP_SOLVED"
+        assert a.status in (LAST_ACTIVE_SET, "PROXQP_SOLVED")
+        assert np.abs(a.x - b.x).max() <= 1e-12
+        used += a.status == LAST_ACTIVE_SET
+    assert len(probs) > 300 and used > len(probs) // 2
+
+
+@pytest.mark.native
+@pytest.mark.skipif(os.environ.get("QPSAFE_NATIVE", "") == "0", reason="QPSAFE_NATIVE=0: the Python-only pass")
+def test_the_native_tick_tries_the_last_set_too_with_the_same_status_and_answers():
+    from qpsafe import bench, native
+    from qpsafe.controller import SafetyController
+
+    cfg = qpsafe.load_config("configs/seated.toml")
+    qs, vs = bench.trajectory(cfg, 400, 0)
+    nat, py = SafetyController(cfg, mode="qp"), SafetyController(cfg, mode="qp")
+    py.native = None
+    assert nat.native is not None
+    both = close = 0
+    for q, v in zip(qs, vs):
+        a, b = nat.step(q, v, 0.02), py.step(q, v, 0.02)
+        d = np.abs(a - b).max()
+        assert d <= native.CMD_LOOSE                  # the differential test's bounds (docs/native.md)
+        close += d <= native.CMD_TOL
+        both += nat.last.solver_status == py.last.solver_status == LAST_ACTIVE_SET
+    assert both > 100 and close >= 0.95 * len(qs)
+    src = (ROOT / "native" / "tick.cpp").read_text()            # the constant's one value, in both ticks
+    tol = float(re.search(r"POLISH_DUAL_TOL = ([0-9.e+-]+);", src).group(1))
+    assert tol == law.POLISH_DUAL_TOL
