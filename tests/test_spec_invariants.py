@@ -347,3 +347,135 @@ def test_body_pairs_are_zoomed_only_where_a_breach_is_possible_by_default(seated
     zoomed = Checker(far, mpl, zoom_below=10.0)
     lz, uz = zoomed.body_bounds(q)
     assert (uz - lz).max() < 1e-12 and np.allclose(uz, upper, rtol=0, atol=1e-9)
+
+
+# -- the checks of a start pose and the floor of a start left breached ----------------------------
+
+def test_a_start_is_refused_for_a_point_a_capsule_or_a_joint_and_accepted_on_a_face(seated, mpl):
+    q = np.array(seated.start_q)
+    p = mpl.endpoint(q)
+    checker = Checker(only(seated), mpl)
+    assert checker.start_violations(q) == []
+    # the endpoint exactly on a keep-out's face (dyadic offsets: box_sd is exactly 0 there)
+    on = Box("probe", p - np.array([0.125, 0.0625, 0.0625]), p + np.array([0.0, 0.0625, 0.0625]))
+    ck = Checker(only(seated, on, exempt=[(c, "probe") for c in CAPSULES]), mpl)
+    assert float(ck.pair_clearances(q)[-1]) == 0.0
+    assert ck.start_violations(q) == []
+    inside = Box("probe", on.lo, on.hi + np.array([1e-6, 0.0, 0.0]))
+    ck = Checker(only(seated, inside, exempt=[(c, "probe") for c in CAPSULES]), mpl)
+    assert ck.start_violations(q) == ["endpoint in probe"]
+    # a capsule alone in a box (the hand's middle, beside it; the endpoint 8 cm away)
+    qh = np.zeros(7)
+    ends = mpl.capsule_ends(qh)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    mid, r = (ends.a[k] + ends.b[k]) / 2, mpl.capsules[k].radius
+    box = Box("probe", mid + np.array([-0.02, -0.01, r - 1e-3]), mid + np.array([0.02, 0.01, r + 0.02]))
+    ck = Checker(only(seated, box), mpl)
+    assert ck.start_violations(qh) == ["forearm in probe"]
+    # a joint past its range, by a micro-radian, either side, every joint
+    for j in range(7):
+        for side in (1.0, -1.0):
+            qj = q.copy()
+            qj[j] = (mpl.q_max[j] + 1e-6) if side > 0 else (mpl.q_min[j] - 1e-6)
+            assert checker.start_violations(qj) == ["joint out of range"], (j, side)
+            qj[j] = mpl.q_max[j] if side > 0 else mpl.q_min[j]          # on the limit: a valid start
+            assert checker.start_violations(qj) == [], (j, side)
+
+
+def test_body_breaches_name_exactly_the_capsules_inside_and_body_clearances_are_the_lower_bounds(seated, mpl):
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    mid, r = (ends.a[k] + ends.b[k]) / 2, mpl.capsules[k].radius
+    box = Box("probe", mid + np.array([-0.02, -0.01, r - 1e-3]), mid + np.array([0.02, 0.01, r + 0.02]))
+    ck = Checker(only(seated, box), mpl)
+    found = ck.body_breaches(q)
+    assert [(c, f) for c, f, _ in found] == [("forearm", "probe")]
+    assert found[0][2] == pytest.approx(-1e-3, rel=1e-6)
+    lower, upper = ck.body_bounds(q)
+    assert np.array_equal(ck.body_clearances(q), lower) and (lower <= upper).all()
+    i = next(i for i, bp in enumerate(ck.body) if bp.capsule == "forearm" and bp.fixture.name == "probe")
+    assert ck.body_clearances(q)[i] == pytest.approx(-1e-3, rel=1e-6)
+    assert (np.delete(upper, i) > 0.005).all()                      # every other pair clear, and not listed
+
+
+def test_a_start_left_breached_holds_that_pair_to_its_depth_and_the_others_to_zero(seated, mpl):
+    """allow_start: the forearm starts 1 mm into a box; deeper is a breach, as deep or shallower not;
+    the clear pairs keep the floor 0 (coming closer, still clear, is no breach)."""
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    mid, r = (ends.a[k] + ends.b[k]) / 2, mpl.capsules[k].radius
+    box = Box("probe", mid + np.array([-0.02, -0.01, r - 1e-3]), mid + np.array([0.02, 0.01, r + 0.02]))
+    ck = Checker(only(seated, box), mpl)
+    assert [(c, f) for c, f, _ in ck.allow_start(q)] == [("forearm", "probe")]
+    i = next(i for i, bp in enumerate(ck.body) if bp.capsule == "forearm" and bp.fixture.name == "probe")
+    assert ck.body_floor[i] == pytest.approx(-1e-3, rel=1e-6)
+    assert (np.delete(ck.body_floor, i) == 0.0).all()
+    assert [v for v in ck.check(tick(q, q)) if v.detail.get("body")] == []      # as deep as it began
+    for dz, reported in ((+5e-4, True), (-5e-4, False)):           # the box moved 0.5 mm down (deeper) / up
+        deeper = Box("probe", box.lo - np.array([0.0, 0.0, dz]), box.hi)
+        c2 = Checker(only(seated, deeper), mpl)
+        c2.body_floor = ck.body_floor.copy()
+        assert bool([v for v in c2.check(tick(q, q)) if v.detail.get("body")]) == reported, dz
+
+
+# -- the second-order bound, where it is tight -------------------------------------------------------
+
+def _wrist_arc(mpl, frame, q_deg, axis, sign, span=0.4):
+    """Joint 7 alone turns ``frame`` on a circle whose radius is its reach bound (the link offset is
+    at right angles to the axis): the arc's sagitta s is the second-order bound M/8 to 1 %. At the
+    poses used here the bulge points along ``sign``·``axis`` (chosen so): returns the tick's ends,
+    s, and the ends' and the middle's coordinates along that direction."""
+    q = np.deg2rad(q_deg)
+    qa, qb = q.copy(), q.copy()
+    qa[6], qb[6] = -span / 2, span / 2
+    pa, pm, pb = (mpl.position(x, frame) for x in (qa, q, qb))
+    s = float(np.linalg.norm(pm - (pa + pb) / 2))
+    return qa, qb, pa, s, max(sign * pa[axis], sign * pb[axis]), sign * pm[axis]
+
+
+def _face_box(p_end, axis, sign, at, name="wall"):
+    """A big box beside p_end whose face toward the arm is at sign·x_axis = ``at``."""
+    lo, hi = p_end - 0.3, p_end + 0.3
+    if sign > 0:
+        lo[axis] = at
+    else:
+        hi[axis] = -at
+    return Box(name, lo, hi)
+
+
+def test_the_second_order_bound_settles_a_clear_arc_at_once_and_misses_no_dip(seated, mpl):
+    """The endpoint's arc bulges s toward a face (0.93·s past its ends along x): with the face 1.2·s
+    beyond the ends the arc is clear and the second-order bound proves it without a bisection; with
+    the face 0.6·s beyond them the arc dips 0.33·s into the box, which is found, either way along it."""
+    axis, sign = 0, 1.0
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "endpoint", [0, 0, 20, 120, 90, 30, 0], axis, sign)
+    assert mid - ends > 0.9 * s and s > 1e-3
+    exempt = [(c, "wall") for c in CAPSULES]
+    clear = Checker(only(seated, _face_box(pa, axis, sign, ends + 1.2 * s), exempt=exempt), mpl)
+    assert [v for v in clear.check(tick(qa, qb)) if v.what == "wall"] == []
+    assert clear.bisections == 0
+    for a, b in ((qa, qb), (qb, qa)):
+        dip = Checker(only(seated, _face_box(pa, axis, sign, ends + 0.6 * s), exempt=exempt), mpl)
+        found = [v for v in dip.check(tick(a, b)) if v.what == "wall"]
+        assert [v.key for v in found] == ["keepout/between-ticks/arc"], found
+        assert found[0].amount <= mid - ends - 0.6 * s + 1e-9
+
+
+def test_the_capsules_second_order_bound_settles_a_clear_arc_at_once_and_misses_no_dip(seated, mpl):
+    """The same for the hand capsule's fingertips, their arc bulging straight down (joint 7 turns
+    them; the wrist end stays on its axis): the face 1.2·s below the fingertip ball, clear without a
+    bisection; 0.6·s below it, a dip found, either way along the arc."""
+    axis, sign = 2, -1.0
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
+    assert mid - ends > 0.99 * s and s > 1e-3
+    r = next(c.radius for c in mpl.capsules if c.name == "hand")
+    exempt = [("upper_arm", "wall"), ("forearm", "wall")]
+    clear = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 1.2 * s), exempt=exempt), mpl)
+    assert [v for v in clear.check(tick(qa, qb)) if v.what == "wall"] == []
+    assert clear.bisections == 0
+    for a, b in ((qa, qb), (qb, qa)):
+        dip = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 0.6 * s), exempt=exempt), mpl)
+        found = [v for v in dip.check(tick(a, b)) if v.what == "wall"]
+        assert [(v.point, v.key) for v in found] == [("hand", "keepout/body/between-ticks")], found
