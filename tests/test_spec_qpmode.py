@@ -499,3 +499,82 @@ def test_when_the_path_check_accepts_no_fraction_of_the_command_the_fallback_is_
     finally:
         ctl.qp.solver = adv
         del ctl.qp._clear
+
+
+# -- the path check's reach weights, a stopped tick's record, the damping floor -----------------------
+
+SLIDE_URDF = """<?xml version="1.0"?>
+<robot name="slide">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="tip"/>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="l1"/><origin xyz="0 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-2" upper="2" effort="1" velocity="2"/>
+  </joint>
+  <joint name="j2" type="revolute">
+    <parent link="l1"/><child link="l2"/><origin xyz="0.1 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3.1" upper="3.1" effort="1" velocity="2"/>
+  </joint>
+  <joint name="j3" type="prismatic">
+    <parent link="l2"/><child link="tip"/><origin xyz="0 0 0"/><axis xyz="1 0 0"/>
+    <limit lower="-0.5" upper="0.2" effort="1" velocity="0.5"/>
+  </joint>
+</robot>
+"""
+
+
+def test_reach_weights_take_a_prismatic_joints_travel_either_way_and_reach_bound_their_max(tmp_path):
+    """A last prismatic joint travelling [−0.5, 0.2] m lengthens the chain by max(|lo|, |hi|) =
+    0.5 m (the larger end is the negative one): w = (0.1 + 0.5, 0.5, 1) m/rad, the prismatic joint
+    at unit rate, and every Jacobian column stays within them (joint 1's lever reaches 0.6 m with
+    the slide at −0.5 m folded back, beyond the 0.3 m of the positive travel alone). reach_bound is the
+    largest weight (here the last joint's), and 0 for no frame at all."""
+    from qpsafe.qpmode import reach_bound, reach_weights
+
+    (tmp_path / "slide.urdf").write_text(SLIDE_URDF)
+    (tmp_path / "slide.toml").write_text('urdf = "slide.urdf"\nendpoint = "tip"\n')
+    arm = qpsafe.load_arm(tmp_path / "slide.toml")
+    tip = [arm.frame_id("endpoint")]
+    w = reach_weights(arm, tip)
+    np.testing.assert_allclose(w, [0.6, 0.5, 1.0], atol=1e-12)
+    rng = np.random.default_rng(1610)
+    for q in [*rng.uniform(arm.q_min, arm.q_max, size=(300, 3)), np.array([0.0, 3.1, -0.5])]:
+        col = np.linalg.norm(arm.jacobian(q), axis=0)
+        assert np.all(col <= w + 1e-12), (q, col, w)
+    assert col[0] > 0.59         # folded back at −0.5 m: the negative travel counts
+    assert reach_bound(arm, tip) == float(w.max()) == 1.0
+    assert reach_bound(arm, []) == 0.0
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml")
+    ctl = qpsafe.SafetyController(mpl, mode="qp")
+    ids = [cp.frame_id for cp in ctl.qp.points]
+    assert reach_bound(ctl.arm, ids) == float(reach_weights(ctl.arm, ids).max()) < 1.0
+
+
+def test_a_tick_whose_dt_is_above_the_proven_range_stops_before_the_solver(rig):  # noqa: F811
+    """dt > dt_max: the zero command, path "stop", and no solver time recorded (it was not called)."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1611)
+    q, = _roomy_states(ctl, truth, rng, 1)
+    adv.x = None
+    qd = ctl.step(q, desired(rng), 2.0 * CONSTANTS.dt_max)
+    rec = ctl.last
+    assert rec.path == "stop" and "above the monitor's proven range" in rec.why, (rec.path, rec.why)
+    np.testing.assert_array_equal(qd, np.zeros(ctl.arm.nq))
+    assert rec.solve_seconds == 0.0 and adv.x is None
+
+
+def test_a_damping_of_zero_is_raised_to_a_strictly_convex_cost(rig, tmp_path):  # noqa: F811
+    """damping = 0 (eq. 5) is not a strictly convex QP: QP mode uses λ = 1e-4 m instead, so the
+    tick's Hessian is JᵀJ + 1e-8·I; a positive damping is used as given."""
+    ctl0, _, _ = rig
+    path = tmp_path / "setup.toml"
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    assert "damping = 0.005" in SETUP
+    for text, lam in ((SETUP.replace("damping = 0.005", "damping = 0.0"), 1e-4), (SETUP, 0.005)):
+        path.write_text(text)
+        ctl = qpsafe.SafetyController(qpsafe.load_config(path))
+        ctl.native = None                    # the Python tick's H is read below
+        q = np.array(ctl.cfg.start_q)
+        ctl.step(q, np.array([0.01, 0.0, 0.0]), DT)
+        J = ctl.arm.jacobian(q)
+        np.testing.assert_allclose(ctl.qp.H, J.T @ J + lam ** 2 * np.eye(ctl.arm.nq), rtol=0, atol=1e-15)
