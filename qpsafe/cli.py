@@ -201,6 +201,10 @@ def print_run_summary(cfg, trace, title: str, mode: str | None = None, body=None
           f"on {live.bad_input} ticks")
     for key, count in live.causes.items():
         print(f"  zero command ×{count}: {key}")
+    if mode == "qp" and trace.solve_seconds is not None:
+        late = int(np.sum(trace.solve_seconds > cfg.qp.time_budget))
+        print(f"QP answers over qp.time_budget_ms ({cfg.qp.time_budget * 1e3:g} ms): {late} of {len(trace.t)} ticks "
+              f"(wall time, a measurement: it never changes the answer)")
     status = 0
     if len(trace.t) and trace.stopped.all():
         first = trace.faults[0] if trace.faults else next(iter(live.causes), "")

@@ -108,6 +108,8 @@ class Trace:
     faults: list[str]
     dt: float
     causes: dict[str, int]  # the stopped or held ticks by cause_key
+    solve_seconds: np.ndarray | None = None   # (T,) QP mode: TickRecord.solve_seconds, a measurement
+                                              # (qp.time_budget_ms counts the late ones); None from a log
 
     @property
     def speed(self) -> np.ndarray:
@@ -137,7 +139,7 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
              v_cmd=np.empty((steps, 3)), v_law=np.empty((steps, 3)), qdot=np.empty((steps, n)),
              slowing=np.empty(steps, int), pushing=np.empty(steps, int), scale=np.empty(steps),
              stopped=np.zeros(steps, bool), held=np.zeros(steps, bool), moving=np.zeros(steps, bool),
-             bad_input=np.zeros(steps, bool))
+             bad_input=np.zeros(steps, bool), solve_seconds=np.zeros(steps))
     faults: list[str] = []
     causes: dict[str, int] = {}
     endpoint = ctl.arm.named["endpoint"]
@@ -165,6 +167,7 @@ def run_closed_loop(ctl: SafetyController, q0: np.ndarray, commands: Commands, d
         T["slowing"][k], T["pushing"][k], T["scale"][k] = rec.slowing.sum(), rec.pushing.sum(), rec.velocity_scale
         T["stopped"][k] = rec.path == "stop"
         T["bad_input"][k] = rec.bad_input
+        T["solve_seconds"][k] = rec.solve_seconds
         T["moving"][k] = bool(np.abs(v_des).max() > 0) and not rec.bad_input
         T["held"][k] = T["moving"][k] and not qdot.any()
         if T["stopped"][k] or T["held"][k]:

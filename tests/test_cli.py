@@ -113,3 +113,23 @@ def test_prove_without_coq_sources_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["prove", "--proofs", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no Coq proofs at" in err[0] and str(tmp_path) in err[0]
+
+
+def test_a_qp_run_counts_the_answers_over_the_time_budget(tmp_path, capsys):
+    """qp.time_budget_ms is a measurement: QP mode's answers that took longer are counted in the run's
+    summary (a 1 fs budget: every tick; 11.6 days: none), and the commands are the same either way."""
+    text = (CONFIGS / "seated.toml").read_text()
+    assert "time_budget_ms = 2.0" in text
+    commands = {}
+    for budget_ms, late in (("1e-12", 51), ("1e9", 0)):
+        cfg = tmp_path / f"seated-{late}.toml"
+        cfg.write_text(text.replace("time_budget_ms = 2.0", f"time_budget_ms = {budget_ms}"))
+        out = tmp_path / f"out-{late}"
+        assert main(["run", "--config", str(cfg), "--mode", "qp", "--duration", "1",
+                     "--commands", str(CONFIGS / "commands" / "series1_boundary.csv"), "--out", str(out)]) == 0
+        said = capsys.readouterr().out
+        assert f"QP answers over qp.time_budget_ms ({float(budget_ms):g} ms): {late} of 51 ticks" in said
+        with open(out / "log.csv") as fh:
+            rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
+        commands[late] = [[r[f"qdot{i}"] for i in range(1, 8)] for r in rows]
+    assert commands[51] == commands[0] and len(commands[0]) == 51
