@@ -479,3 +479,55 @@ def test_the_capsules_second_order_bound_settles_a_clear_arc_at_once_and_misses_
         dip = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 0.6 * s), exempt=exempt), mpl)
         found = [v for v in dip.check(tick(a, b)) if v.what == "wall"]
         assert [(v.point, v.key) for v in found] == [("hand", "keepout/body/between-ticks")], found
+
+
+def test_the_fingertips_leaving_the_workspace_only_mid_arc_are_found_and_a_clear_arc_settled(seated, mpl):
+    """The workspace's floor 0.6·s below the fingertip ball's lowest end: the arc (bulging s down)
+    takes the ball 0.4·s out of the workspace mid-tick: found, either way along it; the floor 1.2·s
+    below: clear, settled by the second-order bound without a bisection."""
+    axis, sign = 2, -1.0
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
+    r = next(c.radius for c in mpl.capsules if c.name == "hand")
+
+    def setup(gap):
+        lo, hi = np.full(3, -1.5), np.full(3, 1.5)
+        lo[axis] = -(ends + r + gap)                                  # the floor, below the ball
+        return dataclasses.replace(only(seated), workspace=Box(seated.workspace.name, lo, hi))
+
+    clear = Checker(setup(1.2 * s), mpl)
+    assert [v for v in clear.check(tick(qa, qb)) if v.detail.get("body")] == []
+    assert clear.bisections == 0
+    for a, b in ((qa, qb), (qb, qa)):
+        out = Checker(setup(0.6 * s), mpl)
+        found = [v for v in out.check(tick(a, b)) if v.detail.get("body")]
+        assert [(v.point, v.key) for v in found] == [("hand", "workspace/body/between-ticks")], found
+        assert found[0].amount <= mid - ends - 0.6 * s + 1e-9
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_an_exhausted_budget_reports_the_bound_of_the_interval_it_stopped_on(seated, mpl, monkeypatch, body):
+    """With no bisection allowed, the finding is the whole tick's bound: at τ = ½, as deep as
+    ρ/2 − min(c(0), c(1)) (the Lipschitz bound's least value on the interval), marked unproven."""
+    import qpsafe.fuzz.invariants as inv
+
+    monkeypatch.setattr(inv, "BODY_BISECTIONS" if body else "MAX_BISECTIONS", 0)
+    frame = "hand.b" if body else "endpoint"
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, frame, [0, 0, 60, 90, 90, -30, 0], 2, -1.0)
+    qb = qb.copy()
+    qb[6] += 0.05                                                     # unequal ends
+    r = next(c.radius for c in mpl.capsules if c.name == "hand") if body else 0.0
+    box = _face_box(pa, 2, -1.0, ends + r + 0.6 * s)
+    exempt = [(c, "wall") for c in CAPSULES if not (body and c == "hand")]
+    ck = Checker(only(seated, box, exempt=exempt), mpl)
+    if body:
+        i = next(i for i, bp in enumerate(ck.body) if bp.capsule == "hand" and bp.fixture.name == "wall")
+        c0, c1 = ck.body_bounds(qa)[0][i], ck.body_bounds(qb)[0][i]
+        rho = float(ck.body[i].reach @ np.abs(qb - qa))
+    else:
+        i = [k for k, (p, f) in enumerate(ck._pairs) if ck.points[p].fixtures[f].name == "wall"][0]
+        c0, c1 = ck.pair_clearances(qa)[i], ck.pair_clearances(qb)[i]
+        rho = float(ck._reach[i] @ np.abs(qb - qa))
+    found = [v for v in ck.check(tick(qa, qb)) if v.what == "wall" and bool(v.detail.get("body")) == body]
+    assert len(found) == 1 and found[0].detail.get("unproven") and found[0].tau == 0.5
+    assert found[0].amount == pytest.approx(rho / 2 - min(c0, c1), rel=1e-12)
+    assert c0 != c1                                                   # (the lesser end counts)
