@@ -156,3 +156,37 @@ def test_the_native_tick_tries_the_last_set_too_with_the_same_status_and_answers
     src = (ROOT / "native" / "tick.cpp").read_text()            # the constant's one value, in both ticks
     tol = float(re.search(r"POLISH_DUAL_TOL = ([0-9.e+-]+);", src).group(1))
     assert tol == law.POLISH_DUAL_TOL
+
+
+def test_polish_keeps_the_exact_point_when_every_multiplier_is_above_minus_1e_10():
+    """polish's dual tolerance (POLISH_DUAL_TOL = 1e-10): min ½x² + g x s.t. x ≤ 1 with ProxSuite's
+    answer reporting the row active. Forced onto the row, ν = −(1 + g): at −7e-11 the exact point
+    x = 1 is kept (with its set); at −1.3e-10 the solver's own answer is returned (no set)."""
+    assert law.POLISH_DUAL_TOL == 1e-10
+    H, C, u, lb, ub = np.eye(1), np.array([[1.0]]), np.array([1.0]), np.array([-5.0]), np.array([5.0])
+    z = np.array([1e-8, 0.0])                       # the row's dual > 1e-9, the bound's 0
+    for nu, kept in ((7e-11, True), (1.3e-10, False)):
+        g = np.array([-1.0 + nu])
+        x0 = np.array([1.0 - nu])                   # the solver's answer: the unconstrained optimum
+        x, A = law.polish(H, g, C, u, lb, ub, x0, z)
+        if kept:
+            assert x.tolist() == [1.0] and A is not None and A.rows.tolist() == [0]
+        else:
+            assert x is x0 and A is None
+
+
+def test_a_solve_reports_its_wall_time_and_proxsuite_starts_from_the_last_answer():
+    """SolveResult.seconds is the call's own wall time (qp.time_budget_ms counts it); after the first
+    solve (a cold one, from ProxSuite's init) the object is updated and starts from the previous
+    answer: the same problem again takes fewer iterations (polish off, so ProxSuite runs each time)."""
+    import time
+
+    rng = np.random.default_rng(3)
+    H, g, C, u, lb, ub = _random_qp(rng)
+    qp = ProxQP(7, len(u), QPParams(polish=False))
+    t0 = time.perf_counter()
+    first = qp.solve(H, g, C, u, lb, ub)
+    wall = time.perf_counter() - t0
+    assert first.ok and 0.0 < first.seconds <= wall
+    again = qp.solve(H, g, C, u, lb, ub)
+    assert again.ok and again.iterations < first.iterations and np.abs(again.x - first.x).max() <= 1e-6
