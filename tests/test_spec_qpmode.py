@@ -578,3 +578,32 @@ def test_a_damping_of_zero_is_raised_to_a_strictly_convex_cost(rig, tmp_path):  
         ctl.step(q, np.array([0.01, 0.0, 0.0]), DT)
         J = ctl.arm.jacobian(q)
         np.testing.assert_allclose(ctl.qp.H, J.T @ J + lam ** 2 * np.eye(ctl.arm.nq), rtol=0, atol=1e-15)
+
+
+def test_a_velocity_limit_above_the_proven_range_is_held_to_it(rig):  # noqa: F811
+    """QPMode given joint limits of 7 rad/s (the config refuses them; QPMode itself must not rely
+    on that) holds every joint to qdot_abs_max = 4 rad/s, the range the monitor's theorem covers:
+    a command with one joint at 6 rad/s is refused by the linear check and scaled exactly to
+    4 rad/s, s = 4/6·(1 − 1e-12)."""
+    from qpsafe.qpmode import QPMode
+
+    ctl0, _, truth = rig
+    cfg = ctl0.cfg
+    ctl = qpsafe.SafetyController(cfg)
+    old = ctl.qp
+    ctl.qp = QPMode(ctl.arm, old.p, old.points, old.damping, np.full(ctl.arm.nq, 7.0), cfg.workspace.lo,
+                    cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts], body=cfg.body,
+                    workspace_name=cfg.workspace.name)
+    ctl.native = None
+    np.testing.assert_array_equal(ctl.qp.vmax, np.full(ctl.arm.nq, CONSTANTS.qdot_abs_max))
+    fixed = _Fixed()
+    ctl.qp.solver = fixed
+    rng = np.random.default_rng(1612)
+    for i, q in zip(range(ctl.arm.nq), _roomy_states(ctl, truth, rng, ctl.arm.nq)):
+        x = np.zeros(ctl.arm.nq)
+        x[i] = 6.0 if i % 2 else -6.0
+        fixed.x = x
+        ctl.step(q, desired(rng), 0.005)
+        rec = ctl.last
+        assert rec.path == "fallback" and rec.why.startswith("linear check"), (i, rec.path, rec.why)
+        assert rec.fallback_scale == (CONSTANTS.qdot_abs_max / 6.0) * (1.0 - 1e-12), (i, rec.fallback_scale)
