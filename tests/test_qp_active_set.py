@@ -190,3 +190,9 @@ def test_a_solve_reports_its_wall_time_and_proxsuite_starts_from_the_last_answer
     assert first.ok and 0.0 < first.seconds <= wall
     again = qp.solve(H, g, C, u, lb, ub)
     assert again.ok and again.iterations < first.iterations and np.abs(again.x - first.x).max() <= 1e-6
+    warm = ProxQP(7, len(u), QPParams())                  # polish on: the second answer is the last set's
+    warm.solve(H, g, C, u, lb, ub)
+    t0 = time.perf_counter()
+    r = warm.solve(H, g, C, u, lb, ub)
+    wall = time.perf_counter() - t0
+    assert r.status == LAST_ACTIVE_SET and 0.0 < r.seconds <= wall
