@@ -131,7 +131,8 @@ class SafetyController:
         self.damping = cfg.controller.damping
         self._v_in_max = cfg.controller.max_input_speed
         self._frames = [self.arm.named["endpoint"]]
-        self._q_lo, self._q_hi = self.arm.q_min - 1e-9, self.arm.q_max + 1e-9   # within_limits' tol
+        # Arm.within_limits' bounds (tol 1e-9) as Python floats: 7 comparisons cost less than 4 numpy calls
+        self._q_lims = tuple(zip((self.arm.q_min - 1e-9).tolist(), (self.arm.q_max + 1e-9).tolist()))
         points = []
         for cp in cfg.control_points:
             try:
@@ -215,16 +216,16 @@ class SafetyController:
         dtf = _finite_positive(dt)
         if dtf is None:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        in_limits = bool(np.logical_and.reduce(q >= self._q_lo)            # Arm.within_limits (ufunc
-                         and np.logical_and.reduce(q <= self._q_hi))        # reductions: no .all() wrapper)
-        if not ((in_limits or np.isfinite(q).all()) and np.isfinite(v_des).all()):  # (in limits: finite)
+        ql, vl = q.tolist(), v_des.tolist()
+        in_limits = all(lo <= x <= hi for (lo, hi), x in zip(self._q_lims, ql))    # Arm.within_limits
+        if not ((in_limits or all(map(math.isfinite, ql))) and all(map(math.isfinite, vl))):  # (in limits: finite)
             return self._stop(q, v_des, "non-finite q or v_des", bad_input=True)
         if omega is not None:
             if not np.isfinite(omega).all():
                 return self._stop(q, v_des, "non-finite angular velocity in v_des", bad_input=True)
             if not omega.any():
                 omega = None                         # a zero angular part: the 3-D path, bit for bit
-        speed = math.hypot(*v_des.tolist())            # (hypot does not overflow)
+        speed = math.hypot(*vl)                        # (hypot does not overflow)
         if not speed <= self._v_in_max:
             return self._stop(q, v_des, f"desired speed {speed:.3g} m/s above "
                               f"controller.max_input_speed ({self._v_in_max:g} m/s)", bad_input=True)
@@ -278,7 +279,7 @@ class SafetyController:
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")
         qdot = out.qdot
-        if not np.logical_and.reduce(np.isfinite(qdot)):   # cannot happen (the monitor rejects NaN); a guard
+        if not all(map(math.isfinite, qdot.tolist())):      # cannot happen (the monitor rejects NaN); a guard
             return self._stop(q, v_des, "non-finite joint command")
         p = out.p_end
         if out.path == "stop" and fault is None:
