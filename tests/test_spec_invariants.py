@@ -531,3 +531,29 @@ def test_an_exhausted_budget_reports_the_bound_of_the_interval_it_stopped_on(sea
     assert len(found) == 1 and found[0].detail.get("unproven") and found[0].tau == 0.5
     assert found[0].amount == pytest.approx(rho / 2 - min(c0, c1), rel=1e-12)
     assert c0 != c1                                                   # (the lesser end counts)
+
+
+def test_a_capsules_reach_is_the_larger_of_its_ends_whichever_end_is_a(seated, mpl):
+    swapped = types.SimpleNamespace(model=mpl.model, capsules=tuple(
+        dataclasses.replace(c, frame_a=c.frame_b, frame_b=c.frame_a) for c in mpl.capsules))
+    for bp in body_pairs(seated, swapped):
+        ra, rb = reach_bounds(mpl, bp.frame_a), reach_bounds(mpl, bp.frame_b)
+        assert np.array_equal(bp.reach, np.maximum(ra, rb)), bp.capsule
+        assert (ra > rb).any()                         # (here a is the far end)
+
+
+@pytest.mark.parametrize("depth", [2e-9, 1e-3])
+def test_the_hands_wrist_end_past_the_workspace_is_reported(seated, mpl, depth):
+    """The hanging hand's upper (wrist) end ball past the workspace's +y face, its fingertips
+    inside: the capsule is outside by that depth (both end balls must be inside)."""
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "hand")
+    a, b, r = ends.a[k], ends.b[k], mpl.capsules[k].radius
+    assert a[1] > b[1] + 0.15
+    lo, hi = np.full(3, -1.5), np.full(3, 1.5)
+    hi[1] = a[1] + r - depth
+    cfg = dataclasses.replace(only(seated), workspace=Box(seated.workspace.name, lo, hi))
+    found = [v for v in Checker(cfg, mpl).check(tick(q, q)) if v.detail.get("body")]
+    assert [(v.point, v.kind) for v in found] == [("hand", "workspace")]
+    assert found[0].amount == pytest.approx(depth, rel=1e-6, abs=0.0)
