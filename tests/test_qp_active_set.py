@@ -196,3 +196,21 @@ def test_a_solve_reports_its_wall_time_and_proxsuite_starts_from_the_last_answer
     r = warm.solve(H, g, C, u, lb, ub)
     wall = time.perf_counter() - t0
     assert r.status == LAST_ACTIVE_SET and 0.0 < r.seconds <= wall
+
+
+def test_the_active_set_is_read_off_duals_above_1e_9_and_slacks_below_1e_4():
+    """active_set: a face row is active when its dual is > 1e-9 and its slack u − C x < 1e-4; an upper
+    bound when its dual is > 1e-9 and ub − x < 1e-4; a lower one when its dual is < −1e-9 and
+    x − lb < 1e-4 (ProxSuite's box duals carry the sign of the side)."""
+    from qpsafe.laws.qp import active_set
+
+    C = np.eye(3)
+    x = np.zeros(3)
+    lb, ub = np.array([-7e-5, -1.3e-4, -7e-5]), np.array([7e-5, 1.3e-4, 2e-9])
+    u = np.array([7e-5, 1.3e-4, 7e-5])
+    z = np.array([2e-9, 2e-9, 1e-9,   2e-9, 2e-9, -2e-9])
+    A = active_set(C, u, lb, ub, x, z)
+    assert A.rows.tolist() == [0] and A.upper.tolist() == [0] and A.lower.tolist() == [2]
+    B = active_set(C, u, lb, ub, x, -z)          # the duals' signs flipped: only lower bounds can be active
+    assert B.rows.tolist() == [] and B.upper.tolist() == [2] and B.lower.tolist() == [0]
+    assert A.size == 3 and B.size == 2 and ActiveSet(NONE, NONE, NONE).size == 0
