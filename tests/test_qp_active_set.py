@@ -214,3 +214,10 @@ def test_the_active_set_is_read_off_duals_above_1e_9_and_slacks_below_1e_4():
     B = active_set(C, u, lb, ub, x, -z)          # the duals' signs flipped: only lower bounds can be active
     assert B.rows.tolist() == [] and B.upper.tolist() == [2] and B.lower.tolist() == [0]
     assert A.size == 3 and B.size == 2 and ActiveSet(NONE, NONE, NONE).size == 0
+    # each threshold exactly, the other condition clearly met: per component, a dual of exactly 1e-9
+    # (slack 0), a slack of exactly 1e-4 (dual 5e-9), and both clearly met (the only one active)
+    lim = np.array([0.0, 1e-4, 0.0])
+    up = active_set(C, lim, -lim, lim, x, np.array([1e-9, 5e-9, 5e-9] * 2))
+    assert up.rows.tolist() == [2] and up.upper.tolist() == [2] and up.lower.tolist() == []
+    down = active_set(C, lim, -lim, lim, x, np.array([1e-9, 5e-9, 5e-9, -1e-9, -5e-9, -5e-9]))
+    assert down.rows.tolist() == [2] and down.upper.tolist() == [] and down.lower.tolist() == [2]
