@@ -373,3 +373,43 @@ def test_without_slip_the_hall_path_never_slips():
     s = _sensors(correction_rate=0.0, gear_ratio=1e7)
     v = np.repeat(np.array([3.0, -3.0] * 5)[:, None], N, axis=1)
     assert np.abs(_shift(s, v)).max() <= s.hall_quantum
+
+
+def test_the_peak_speed_and_the_direction_carry_over_from_one_update_to_the_next():
+    """Fast forward in one update, a slow reversal at the start of the next: it slips (the peak
+    since the last reversal is the earlier update's); a reversal on the last sample of an update
+    slips in that update."""
+    s = _slip_sensors()
+    q = (Q_MIN + Q_MAX) / 2
+    s.reset(q, q)
+    p0 = s.state.fused.copy()
+    hold = np.repeat(q[None, :], 5, axis=0)
+    s.update(hold, hold, np.full((5, N), 1.5))
+    out = s.update(hold, hold, np.full((5, N), -0.3))
+    hq = s.hall_quantum
+    assert (np.abs(out[0] - p0) >= SLIP / 2 - hq).all() and (np.sign(out[0] - p0) == 1).all()
+    v = np.full((5, N), 0.3)
+    v[-1] = 1.5                                                        # (the peak since: 0.3 … 1.5 at the end)
+    v[-1, :3] = -1.5                                                   # joints 1-3 reverse on the last sample
+    before = out[-1]
+    out = s.update(hold, hold, v)
+    assert (np.abs(out[:-1] - before) <= hq).all()                     # 0.3 after −0.3: a reversal from 0.3 rad/s
+    assert (np.abs(out[-1, :3] - before[:3]) <= hq).all()              # −1.5 after 0.3: from 0.3 rad/s, no slip
+    v = np.full((3, N), 1.5)
+    v[-1] = -1.5                                                       # joints 4-7: from 1.5 rad/s, on the last sample
+    out2 = s.update(hold[:3], hold[:3], v)
+    assert (np.abs(out2[:-1, 3:] - out[-1, 3:]) <= hq).all()
+    assert (np.abs(out2[-1, 3:] - out[-1, 3:]) >= SLIP / 2 - hq).all()
+
+
+@pytest.mark.parametrize("slip_speed", [0.5, 2.0])
+def test_the_peak_starts_again_from_zero_at_each_reversal(slip_speed):
+    """Whatever the slip speed: after a reversal from above it (which slips), one from below it does not."""
+    s = _slip_sensors(slip_speed=slip_speed)
+    fast, slow = 1.5 * slip_speed, 0.6 * slip_speed
+    v = np.zeros((9, N))
+    v[:3], v[3:6], v[6:] = fast, -slow, slow
+    sh = _shift(s, v)
+    hq = s.hall_quantum
+    assert (np.abs(sh[3]) >= SLIP / 2 - hq).all()
+    assert np.abs(sh[6:] - sh[5]).max() <= hq
