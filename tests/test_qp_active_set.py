@@ -75,6 +75,12 @@ def test_kkt_optimum_refuses_more_constraints_than_variables_a_singular_system_a
     assert kkt_optimum(H, g, C, u, lb, ub, ActiveSet(np.array([0, 1]), NONE, NONE), 0.0) is None   # singular
     assert kkt_optimum(H, g, C, u, lb, ub, ActiveSet(np.array([0]), np.array([0, 1]), NONE), 0.0) is None  # 3 > 2
     assert kkt_optimum(H, np.array([np.nan, 0.0]), C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 0.0) is None
+    # three rows through one point of the plane with ν = ½ each: their KKT system solves, yet a set of
+    # more constraints than variables is refused (docstring): ProxSuite decides such a tick
+    x0, M = np.array([0.001, 0.299]), np.array([[-0.274, -0.891], [-0.455, -0.992], [0.06, 1.34]])
+    three = ActiveSet(np.arange(3), NONE, NONE)
+    assert kkt_optimum(np.eye(2), -x0 - M.T @ np.full(3, 0.5), M, M @ x0, np.full(2, -9.0), np.full(2, 9.0),
+                       three, 0.0) is None
     x = kkt_optimum(H, g, C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 0.0)
     assert x is not None and x.tolist() == [1.0, 2.0]
 
@@ -221,3 +227,28 @@ def test_the_active_set_is_read_off_duals_above_1e_9_and_slacks_below_1e_4():
     assert up.rows.tolist() == [2] and up.upper.tolist() == [2] and up.lower.tolist() == []
     down = active_set(C, lim, -lim, lim, x, np.array([1e-9, 5e-9, 5e-9, -1e-9, -5e-9, -5e-9]))
     assert down.rows.tolist() == [2] and down.upper.tolist() == [] and down.lower.tolist() == [2]
+
+
+def test_the_certificate_accepts_exactly_up_to_1e_13_outside_and_a_multiplier_of_exactly_zero():
+    """kkt_optimum's primal tolerance is 1e-13 on every row and bound, both sides, the last row too, and
+    with one row (m = 1) the row is checked; ν = 0 exactly passes (dual_tol 0: ν ≥ −0)."""
+    one, wide = np.eye(1), (np.array([-5.0]), np.array([5.0]))
+    empty = ActiveSet(NONE, NONE, NONE)
+    for ub in (0.25, 1.0):                  # the unconstrained optimum exactly 1e-13 above ub, then more
+        for over, ok in ((1e-13, True), (2e-13, False)):
+            x = kkt_optimum(one, np.array([-(ub + over)]), np.zeros((0, 1)), np.zeros(0), np.array([-5.0]),
+                            np.array([ub]), empty, 0.0)
+            assert (x is not None) == ok, (ub, over)
+            x = kkt_optimum(one, np.array([ub + over]), np.zeros((0, 1)), np.zeros(0), np.array([-ub]),
+                            np.array([5.0]), empty, 0.0)
+            assert (x is not None) == ok, ("lower", ub, over)
+            x = kkt_optimum(one, np.array([-(ub + over)]), np.array([[1.0]]), np.array([ub]), *wide, empty, 0.0)
+            assert (x is not None) == ok, ("row", ub, over)
+    # two rows, only the last one violated: refused
+    C2, u2 = np.array([[1.0], [1.0]]), np.array([5.0, 0.5])
+    assert kkt_optimum(one, np.array([-1.0]), C2, u2, *wide, empty, 0.0) is None
+    assert kkt_optimum(one, np.array([-1.0]), C2[:1], u2[:1], *wide, empty, 0.0) is not None
+    # the row x ≤ 1 forced active at the unconstrained optimum x = 1: ν = 0 exactly, accepted
+    x = kkt_optimum(one, np.array([-1.0]), np.array([[1.0]]), np.array([1.0]), *wide,
+                    ActiveSet(np.array([0]), NONE, NONE), 0.0)
+    assert x is not None and x.tolist() == [1.0]
