@@ -126,8 +126,14 @@ def time_ticks(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: n
     return out
 
 
-#: the rows timed again each on its own (time_alone): the laws a reader compares, by the start of their names
-ALONE = ("paper mode", "qp mode, Python tick, ProxSuite", "qp mode, native tick", "pink daqp", "mink daqp (12")
+#: the rows timed again each on its own (time_alone): the laws a reader compares (run_bench's row names)
+ALONE = ("paper mode (FK, J, eq. 10-12, eq. 9, limits)", "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)",
+         "qp mode, native tick (qpsafe._native; same checks and record)", "pink daqp (PositionBarrier box + limits)")
+
+
+def alone_rows(names) -> list[str]:
+    """The rows of the alone table: ALONE's, and mink's capsule pairs without the workspace slabs."""
+    return [k for k in names if k in ALONE or (k.startswith("mink daqp (") and "slabs" not in k)]
 
 
 def time_alone(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: np.ndarray,
@@ -378,10 +384,10 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
         what = f"{n_pairs} capsule–box pairs" + (", workspace as 6 slabs" if ws else "") + " + limits"
         fns[f"mink daqp ({what})"] = t
     out = time_ticks(fns, qs, vs)
-    out["__alone__"] = time_alone({k: f for k, f in fns.items() if k.startswith(ALONE)}, qs, vs)  # type: ignore[assignment]
-    if nat is not None:
+    if nat is not None:                 # (counted on the interleaved pass: warm-up and timed ticks)
         c = nat.controller.native  # type: ignore[attr-defined]
         missing.append(f"native tick: {c.delegated} of {c.ticks} ticks handed to the Python tick (delegated)")
+    out["__alone__"] = time_alone({k: fns[k] for k in alone_rows(fns)}, qs, vs)  # type: ignore[assignment]
     out["__missing__"] = missing  # type: ignore[assignment]
     out["__rows__"] = rows  # type: ignore[assignment]
     out["__paths__"] = _paths(qp, qs, vs, dt)  # type: ignore[assignment]
@@ -431,6 +437,7 @@ def solver_study(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, objec
     timed.timings = timed.qp.settings.compute_timings = True
     wall, own, xs = [], [], []
     for H, g, C, u, lb, ub in probs:
+        prox._last = timed._last = None      # ProxSuite on every problem (not the last solve's active set)
         r = prox.solve(H, g, C, u, lb, ub)
         wall.append(r.seconds * 1e6)
         xs.append(np.array(r.x) if r.ok else None)

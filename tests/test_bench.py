@@ -196,3 +196,15 @@ def test_time_alone_runs_each_law_over_every_state_and_reverses_the_order_each_r
     runs = [calls[i][0] for i in range(0, len(calls), 4)]
     assert runs == ["a", "b", "c", "c", "b", "a", "a", "b", "c"]        # alone: four states in a row each
     assert all(calls[i][1] == i % 4 for i in range(len(calls)))
+
+
+def test_the_alone_table_has_the_five_compared_laws():
+    from qpsafe.bench import alone_rows
+
+    names = ["paper mode (FK, J, eq. 10-12, eq. 9, limits)", "  of which kinematics (Pinocchio FK + J, endpoint)",
+             "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)",
+             "qp mode, native tick (qpsafe._native; same checks and record)", "qp mode, native tick, three balls",
+             "pink daqp (PositionBarrier box + limits)", "pink proxqp (PositionBarrier box + limits)",
+             "mink daqp (12 capsule–box pairs + limits)",
+             "mink daqp (18 capsule–box pairs, workspace as 6 slabs + limits)"]
+    assert alone_rows(names) == [names[0], names[2], names[3], names[5], names[7]]

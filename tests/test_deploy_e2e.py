@@ -37,14 +37,15 @@ def cfg():
 class Rig:
     """Node, sim arm and an input device on one virtual channel, each on its own bus object."""
 
-    def __init__(self, cfg, tmp_path, node_bus=None, bus_factory=None, mode=None, plant="kinematic"):
+    def __init__(self, cfg, tmp_path, node_bus=None, bus_factory=None, mode=None, plant="kinematic",
+                 reopen_interval=0.05):
         self.channel = f"qpsafe-test-{uuid.uuid4().hex}"
         self.cfg = cfg
         self.buses = []
         self.node_bus = node_bus(self.channel) if node_bus else self._bus()
         self.node = Node(cfg, self.node_bus, mode=mode, log_dir=tmp_path / "log",
                          bus_factory=(lambda: bus_factory(self.channel)) if bus_factory else None,
-                         reopen_interval=0.05)
+                         reopen_interval=reopen_interval)
         self.node.keep_outputs = True
         self.arm = SimArm(cfg, self._bus(), plant_kind=plant)
         self.input = Sender(self._bus())
@@ -268,7 +269,9 @@ def test_sim_arm_refuses_a_period_off_the_plant_timestep(capsys):
 
 
 def test_a_bus_off_error_frame_reopens_the_bus(cfg, tmp_path):
-    with Rig(cfg, tmp_path, bus_factory=lambda ch: vbus(ch)) as r:
+    # (a reopen interval longer than the rest of the run: a second copy of the frame, however late, is
+    # counted but cannot reopen the bus again)
+    with Rig(cfg, tmp_path, bus_factory=lambda ch: vbus(ch), reopen_interval=2.0) as r:
         r.play(0.3)
         r.input.bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False))
         r.play(0.5)

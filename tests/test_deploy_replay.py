@@ -33,17 +33,19 @@ def _run(log_dir: Path, mode: str, seconds: float) -> Node:
     threads = [threading.Thread(target=node.run, args=(stop,)), threading.Thread(target=arm.run, args=(stop,))]
     for t in threads:
         t.start()
-    t0, k, rearmed = time.monotonic(), 0, False
+    t0, k, released, rearmed = time.monotonic(), 0, False, False
     while (t := time.monotonic() - t0) < seconds:
-        # The re-arm's zero intent goes out only once the node is seen waiting for it (closed loop, so a
-        # loaded machine that drains the release and the next intent in one tick still logs the wait).
-        waiting = k > 14 and not rearmed and node.state.node_state is NodeState.REARM
+        # Closed loop, so that a loaded machine that drains several sends in one tick still logs each
+        # state: the release goes out once the node is seen in ESTOP (from k 14), the re-arm's zero
+        # intent once it is seen waiting for it (REARM).
+        waiting = released and not rearmed and node.state.node_state is NodeState.REARM
         inp.intent((0.0, 0.08, 0.03) if t < 0.6 * seconds and not waiting else (0.0, 0.0, 0.0))
         rearmed |= waiting
         if k == 10:
             inp.estop(True)
-        if k == 14:
+        if k >= 14 and not released and node.state.node_state is NodeState.ESTOP:
             inp.estop(False)
+            released = True
         if k == 20:
             bad = bytearray(inp.frame("Intent", {"Vx": 1.0}).data)
             bad[3] ^= 1
