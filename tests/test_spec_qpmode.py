@@ -550,7 +550,8 @@ def test_reach_weights_take_a_prismatic_joints_travel_either_way_and_reach_bound
 
 
 def test_a_tick_whose_dt_is_above_the_proven_range_stops_before_the_solver(rig):  # noqa: F811
-    """dt > dt_max: the zero command, path "stop", and no solver time recorded (it was not called)."""
+    """dt > dt_max: the zero command, path "stop", scale 0, and no solver iterations or time
+    recorded (it was not called)."""
     ctl, adv, truth = rig
     rng = np.random.default_rng(1611)
     q, = _roomy_states(ctl, truth, rng, 1)
@@ -559,7 +560,8 @@ def test_a_tick_whose_dt_is_above_the_proven_range_stops_before_the_solver(rig):
     rec = ctl.last
     assert rec.path == "stop" and "above the monitor's proven range" in rec.why, (rec.path, rec.why)
     np.testing.assert_array_equal(qd, np.zeros(ctl.arm.nq))
-    assert rec.solve_seconds == 0.0 and adv.x is None
+    assert rec.fallback_scale == 0.0 and rec.solver_status == "not solved"
+    assert rec.iterations == 0 and rec.solve_seconds == 0.0 and adv.x is None
 
 
 def test_a_damping_of_zero_is_raised_to_a_strictly_convex_cost(rig, tmp_path):  # noqa: F811
