@@ -609,3 +609,21 @@ def test_a_velocity_limit_above_the_proven_range_is_held_to_it(rig):  # noqa: F8
         rec = ctl.last
         assert rec.path == "fallback" and rec.why.startswith("linear check"), (i, rec.path, rec.why)
         assert rec.fallback_scale == (CONSTANTS.qdot_abs_max / 6.0) * (1.0 - 1e-12), (i, rec.fallback_scale)
+
+
+def test_a_joint_more_than_d_abs_max_outside_its_range_is_outside_the_proven_range(rig):  # noqa: F811
+    """A row distance below −d_abs_max (here a joint 4.5 rad beyond either end of its range; every
+    joint, both ends) is outside the range the monitor's theorems cover: recovery is refused and
+    the command is zero, whichever row it is."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1613)
+    arm = ctl.arm
+    for i in range(arm.nq):
+        for up in (True, False):
+            q, = _roomy_states(ctl, truth, rng, 1, room=0.0)
+            q[i] = arm.q_max[i] + 4.5 if up else arm.q_min[i] - 4.5
+            qd = ctl.step(q, desired(rng), DT)
+            rec = ctl.last
+            assert rec.path == "stop", (i, up, rec.path, rec.why)
+            assert f"row distance below −{CONSTANTS.d_abs_max} m" in rec.why, (i, up, rec.why)
+            np.testing.assert_array_equal(qd, np.zeros(arm.nq))
