@@ -627,3 +627,26 @@ def test_a_joint_more_than_d_abs_max_outside_its_range_is_outside_the_proven_ran
             assert rec.path == "stop", (i, up, rec.path, rec.why)
             assert f"row distance below −{CONSTANTS.d_abs_max} m" in rec.why, (i, up, rec.why)
             np.testing.assert_array_equal(qd, np.zeros(arm.nq))
+
+
+def test_qp_mode_guards_the_set_ups_own_body_keys(write_config):
+    """The set-up's [[exemption]] removes exactly that capsule's pair with that fixture from QP
+    mode's rows and clearances, and its [[capsule]] radius enlarges that capsule's rows' margin."""
+    from .conftest import BASE_TOML
+
+    plain = qpsafe.SafetyController(qpsafe.load_config(write_config(BASE_TOML)), mode="qp").qp
+    body = qpsafe.SafetyController(qpsafe.load_config(write_config(BASE_TOML + """
+[[capsule]]
+name = "hand"
+radius = 0.09
+
+[[exemption]]
+capsule = "upper_arm"
+fixture = "head"
+reason = "the head box is only a placeholder in this test"
+""")), mode="qp").qp
+    assert "upper_arm@head" in plain.pair_labels
+    assert set(plain.pair_labels) - set(body.pair_labels) == {"upper_arm@head"}
+    assert set(body.pair_labels) <= set(plain.pair_labels)
+    hand = [i for i, lab in enumerate(body.rows.labels) if lab.startswith("hand")]
+    assert hand and all(body.rows.m[i] > plain.rows.m[plain.rows.labels.index(body.rows.labels[i])] for i in hand)
