@@ -149,11 +149,11 @@ def test_the_table_residual_is_the_interpolation_error_of_the_table(amp_deg):
     L = e.table.shape[1] - 1
     worst = 0.0
     for j in range(N):
-        phi = np.linspace(0.3, 2 * np.pi - 0.3, 30011)
+        phi = np.linspace(0.3, 2 * np.pi - 0.3, 200011)
         u = solve_u(phi, e.amp, e.psi[j])
         est = np.interp(phi * L / (2 * np.pi), np.arange(L + 1), e.table[j] + e.zero[j])
         worst = max(worst, float(np.abs(est - u).max()))
-    assert s.lut_residual() == pytest.approx(worst, rel=2e-3)
+    assert s.lut_residual() == pytest.approx(worst, rel=2e-5, abs=0.0)     # (its grid: 20001 points of θ)
     coarse = Sensors(Q_MIN, Q_MAX, replace(IDEAL, nonlinearity=float(np.deg2rad(amp_deg)), lut_entries=16))
     assert coarse.lut_residual() > 10 * s.lut_residual()
 
@@ -413,3 +413,17 @@ def test_the_peak_starts_again_from_zero_at_each_reversal(slip_speed):
     hq = s.hall_quantum
     assert (np.abs(sh[3]) >= SLIP / 2 - hq).all()
     assert np.abs(sh[6:] - sh[5]).max() <= hq
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_table_residual_of_one_joint_is_its_own_interpolation_error(seed):
+    """The same on single joints with other phases (seeds): wherever on the turn the worst error
+    falls, and of either sign."""
+    p = replace(IDEAL, nonlinearity=float(np.deg2rad(10.0)), seed=seed, calibration=np.zeros(1))
+    s = Sensors(np.array([-1.0]), np.array([1.0]), p)
+    e = s.encoder
+    L = e.table.shape[1] - 1
+    phi = np.linspace(0.3, 2 * np.pi - 0.3, 200011)
+    u = solve_u(phi, e.amp, e.psi[0])
+    err = np.interp(phi * L / (2 * np.pi), np.arange(L + 1), e.table[0] + e.zero[0]) - u
+    assert s.lut_residual() == pytest.approx(float(np.abs(err).max()), rel=2e-5, abs=0.0)
