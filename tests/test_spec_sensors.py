@@ -415,11 +415,12 @@ def test_the_peak_starts_again_from_zero_at_each_reversal(slip_speed):
     assert np.abs(sh[6:] - sh[5]).max() <= hq
 
 
-@pytest.mark.parametrize("seed", range(8))
-def test_the_table_residual_of_one_joint_is_its_own_interpolation_error(seed):
-    """The same on single joints with other phases (seeds): wherever on the turn the worst error
-    falls, and of either sign."""
-    p = replace(IDEAL, nonlinearity=float(np.deg2rad(10.0)), seed=seed, calibration=np.zeros(1))
+@pytest.mark.parametrize("entries", [64, 8])
+@pytest.mark.parametrize("seed", range(5))
+def test_the_table_residual_of_one_joint_is_its_own_interpolation_error(seed, entries):
+    """The same on single joints with other phases (seeds) and tables: wherever on the turn the worst
+    error falls (up to the window's edges), and of either sign."""
+    p = replace(IDEAL, nonlinearity=float(np.deg2rad(10.0)), seed=seed, calibration=np.zeros(1), lut_entries=entries)
     s = Sensors(np.array([-1.0]), np.array([1.0]), p)
     e = s.encoder
     L = e.table.shape[1] - 1
