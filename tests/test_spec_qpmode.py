@@ -650,3 +650,26 @@ reason = "the head box is only a placeholder in this test"
     assert set(body.pair_labels) <= set(plain.pair_labels)
     hand = [i for i, lab in enumerate(body.rows.labels) if lab.startswith("hand")]
     assert hand and all(body.rows.m[i] > plain.rows.m[plain.rows.labels.index(body.rows.labels[i])] for i in hand)
+
+
+def test_a_joint_inside_its_margin_is_recovery_whichever_joint(rig):  # noqa: F811
+    """One joint inside its margin (half of it left) makes the state unsafe whichever joint and
+    end it is: a QP answer of zero (which that row refuses) goes to recovery, whose why names the
+    row, not to the safe state's fallback."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1614)
+    fixed = _Fixed()
+    arm, p = ctl.arm, ctl.cfg.qp
+    try:
+        ctl.qp.solver = fixed
+        for i in range(arm.nq):
+            for up in (True, False):
+                edge = arm.q_max[i] - 0.5 * p.joint_margin if up else arm.q_min[i] + 0.5 * p.joint_margin
+                q, = _roomy_states(ctl, truth, rng, 1, room=0.05, fix={i: edge})
+                fixed.x = np.zeros(arm.nq)
+                ctl.step(q, desired(rng), 0.01)
+                rec = ctl.last
+                assert rec.path != "fallback", (i, up, rec.path, rec.why)
+                assert f"inside a margin: joint {i + 1} {'upper' if up else 'lower'}" in rec.why, (i, up, rec.why)
+    finally:
+        ctl.qp.solver = adv
