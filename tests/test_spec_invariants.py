@@ -557,3 +557,25 @@ def test_the_hands_wrist_end_past_the_workspace_is_reported(seated, mpl, depth):
     found = [v for v in Checker(cfg, mpl).check(tick(q, q)) if v.detail.get("body")]
     assert [(v.point, v.kind) for v in found] == [("hand", "workspace")]
     assert found[0].amount == pytest.approx(depth, rel=1e-6, abs=0.0)
+
+
+@pytest.mark.parametrize("axis", range(3))
+def test_a_non_finite_v_cmd_is_reported_on_every_axis(seated, mpl, axis):
+    from types import SimpleNamespace
+
+    q = np.array(seated.start_q)
+    v = np.zeros(3)
+    v[axis] = np.nan
+    t = dataclasses.replace(tick(q, q), record=SimpleNamespace(v_cmd=v, fault=None, path="paper"))
+    assert "non-finite" in [x.kind for x in Checker(only(seated), mpl).check(t)]
+
+
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_speed_finding_is_as_large_as_the_excess(seated, mpl, joint):
+    q = np.array(seated.start_q)
+    checker = Checker(only(seated), mpl)
+    qd = np.zeros(7)
+    qd[joint] = -1.25 * checker.vmax[joint]
+    (v,) = [x for x in checker.check(tick(q, q, qd)) if x.kind == "joint-velocity"]
+    assert v.what == f"joint{joint + 1}"
+    assert v.amount == pytest.approx(0.25 * checker.vmax[joint], rel=1e-6, abs=0.0)
