@@ -78,10 +78,16 @@ def reach_bound(arm: Arm, frame_ids: list[int]) -> float:
     return float(reach_weights(arm, frame_ids).max(initial=0.0))
 
 
+def curvature_bound(reach_w: np.ndarray) -> float:
+    """K = Σ_i w_i of :func:`reach_weights` (proofs/Curvature.v `curvature_bound`): m/rad²."""
+    return float(reach_w.sum())
+
+
 def linearisation_bound(K: float, qdot: np.ndarray, dt: float) -> float:
     """E_lin = K·|Δ|²/2 of one tick's step Δ = q̇·dt (proofs/Curvature.v `geometric_linearisation`):
-    how far a face row's distance may move off its linear part −g·Δ, K = Σ_i w_i of
-    :func:`reach_weights` (`curvature_bound`)."""
+    how far a face row's distance may move off its linear part −g·Δ, K = :func:`curvature_bound`:
+    a point row, a keep-out's max-face row, a capsule end row (a capsule witness row also turns:
+    Capsule.v's S, not in this bound)."""
     h = float(np.linalg.norm(qdot)) * dt
     return 0.5 * K * h * h
 
@@ -342,9 +348,11 @@ class QPMode:
             self.check.holds(self.rows.G, x, dt, hm).all())
 
     def _solve(self, G: np.ndarray) -> SolveResult:
-        """The QP's optimum. One exact shortcut: the unconstrained minimiser (eq. 9) is the optimum
+        """The QP's optimum. First exact shortcut: the unconstrained minimiser (eq. 9) is the optimum
         whenever it meets every row and bound (a strictly convex QP), which is most ticks away from
-        the fixtures; every other tick ProxSuite (the one QP object, warm-started) solves it."""
+        the fixtures; every other tick goes to the solver, whose ProxQP tries the last solve's active
+        set (the second shortcut, laws/qp.py) before ProxSuite. ``seconds``: the whole of it, as the
+        compiled tick times it."""
         t0 = time.perf_counter()
         _, xf, info = dposv(self.H, self.g)        # Cholesky solve H x = g (LAPACK, no numpy wrapper)
         if info == 0:
@@ -352,7 +360,9 @@ class QPMode:
             if self._violation(xf).max() <= 0.0:      # C_all x_u − b_all: every row and bound
                 return SolveResult(xf, True, UNCONSTRAINED, 0, time.perf_counter() - t0)
         # (H not positive definite, info != 0, or a row or bound violated: the solver decides)
-        return self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
+        res = self.solver.solve(self.H, self.g, G, self.u, self.lb, self.ub)
+        res.seconds = time.perf_counter() - t0        # a measurement (the record): eq. 9's attempt included
+        return res
 
     def _violation(self, x: np.ndarray) -> np.ndarray:
         """C_all x − b_all (C_all[:R] is G itself; fills b_all from this tick's u, ub, lb)."""
@@ -507,7 +517,7 @@ class QPMode:
         hm_rec = hm.copy()
         hm_rec[~zero_ok] = -CONSTANTS.eps
         bad, bad_face = ~zero_ok, ~zero_ok[:R]
-        K = float(self.reach_w.sum())               # Curvature.v `curvature_bound`: K = Σ_i w_i
+        K = curvature_bound(self.reach_w)
 
         def largest(v: np.ndarray, s: float) -> float:
             """The largest of s, s/2, ..., s·2^-(RECOVERY_HALVINGS − 1) whose multiple of v passes, else 0."""
@@ -630,7 +640,7 @@ class QPMode:
         # Healthy rows keep their barrier rows, so unlike the push below it slides along a face it
         # must not approach. _recovery scales whichever is taken to meet the ask (ask_scale).
         if usable2 and bool(np.isfinite(x2).all()):
-            ask = 2.0 * linearisation_bound(float(self.reach_w.sum()), x2, dt)
+            ask = 2.0 * linearisation_bound(curvature_bound(self.reach_w), x2, dt)
             u3 = u2.copy()
             u3[~ok_face] = -(TIGHTEN + ask) / dt
             res3 = self.solver.solve(self.H, self.g, self.rows.G, u3, lb2, ub2)
