@@ -21,7 +21,7 @@ import pytest
 import qpsafe
 from qpsafe.barriers import BodySetup, Exemption
 from qpsafe.fixtures import Box
-from qpsafe.fuzz.invariants import (Checker, Fixture, body_pairs, box_sd, control_points, reach_bounds,
+from qpsafe.fuzz.invariants import (TOLERANCE, Checker, Fixture, body_pairs, box_sd, control_points, reach_bounds,
                                     segment_minimum)
 from qpsafe.fuzz.plant import Tick
 
@@ -579,3 +579,178 @@ def test_a_joint_speed_finding_is_as_large_as_the_excess(seated, mpl, joint):
     (v,) = [x for x in checker.check(tick(q, q, qd)) if x.kind == "joint-velocity"]
     assert v.what == f"joint{joint + 1}"
     assert v.amount == pytest.approx(0.25 * checker.vmax[joint], rel=1e-6, abs=0.0)
+
+
+# -- what a tick's findings say, and what the checker keeps between ticks ----------------------------
+
+def test_a_start_left_breached_is_held_at_the_ticks_ends_only(seated, mpl):
+    """allow_start: a pair left breached by the start is held to its start depth at a tick's end
+    only (at its floor the path bound could settle only by bisecting to the tolerance): the
+    fingertip ball starts 0.3·s into a box and its arc dips 0.9·s deeper mid-tick, back to its start
+    depth at the end: not reported, and its path not searched."""
+    axis, sign = 2, -1.0
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
+    r = next(c.radius for c in mpl.capsules if c.name == "hand")
+    ck = Checker(only(seated, _face_box(pa, axis, sign, ends + r - 0.3 * s),
+                      exempt=[("upper_arm", "wall"), ("forearm", "wall")]), mpl)
+    (start,) = ck.allow_start(qa)
+    assert start[:2] == ("hand", "wall") and start[2] == pytest.approx(-0.3 * s, rel=1e-6)
+    i = next(i for i, bp in enumerate(ck.body) if bp.capsule == "hand" and bp.fixture.name == "wall")
+    assert ck.body_bounds(qb)[1][i] - ck.body_floor[i] >= -1e-12        # back at (or above) its start depth
+    assert mid - ends > 0.9 * s                                       # the arc: 0.9·s deeper mid-tick
+    assert [v for v in ck.check(tick(qa, qb)) if v.detail.get("body")] == []
+    assert ck.bisections == 0
+
+
+def test_least_body_is_each_capsules_least_lower_bound_at_the_ticks_ends(seated, mpl):
+    """least_body (the campaigns' per-capsule minimum): per capsule, the least of its pairs' proven
+    lower bounds at the end of every tick checked so far, whichever pair and tick it came from
+    (zoomed here: exact to 1e-12 of the axis)."""
+    q0 = np.zeros(7)
+    ends = mpl.capsule_ends(q0)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    mid, r = (ends.a[k] + ends.b[k]) / 2, mpl.capsules[k].radius
+    near = Box("near", mid + np.array([-0.02, -0.01, r + 0.01]), mid + np.array([0.02, 0.01, r + 0.05]))
+    far = Box("far", mid + np.array([-0.02, -0.01, r + 0.20]), mid + np.array([0.02, 0.01, r + 0.25]))
+    ck = Checker(only(seated, near, far), mpl, zoom_below=1.0)
+    q1 = q0.copy()
+    q1[0] = 0.3                                                       # turned away from the boxes
+    ticks = [tick(q0, q0), tick(q0, q1), tick(q1, q1)]
+    seen = {}
+    for t in ticks:
+        assert [v for v in ck.check(t) if v.detail.get("body")] == []
+        lower = Checker(only(seated, near, far), mpl, zoom_below=1.0).body_bounds(t.q_next)[0]
+        for bp, c in zip(ck.body, lower):
+            seen[bp.capsule] = min(seen.get(bp.capsule, np.inf), float(c))
+    assert set(ck.least_body) == set(CAPSULES) and ck.least_body == seen
+    assert ck.least_body["forearm"] == pytest.approx(0.01, rel=1e-9)   # the near box, from the first tick
+    forearm = [float(c) for bp, c in zip(ck.body, Checker(only(seated, near, far), mpl, zoom_below=1.0).body_bounds(q1)[0])
+               if bp.capsule == "forearm"]
+    assert min(forearm) > 0.0105 and forearm[-1] > forearm[0]         # (neither the last tick's nor its last pair's)
+
+
+def test_a_findings_tau_is_the_ticks_end_unless_it_lies_between_ticks_and_a_monitor_finding_has_no_size(seated, mpl):
+    """Findings of the tick's end (the outputs, a joint's speed and position, the monitor's record)
+    are at τ = 1; a monitor finding has no amount: 0."""
+    from types import SimpleNamespace
+
+    q = np.array(seated.start_q)
+    q1 = q.copy()
+    q1[3] = mpl.q_max[3] + 1e-3
+    qd = np.zeros(7)
+    qd[2] = 2.0 * float(np.broadcast_to(seated.controller.max_joint_velocity, 7)[2])
+    t = dataclasses.replace(tick(q, q1, qd), record=SimpleNamespace(path="qp", v_cmd=np.array([np.nan, 0.0, 0.0]),
+                                                                    fault=None))
+    found = {v.kind: v for v in Checker(only(seated), mpl).check(t)}
+    assert set(found) == {"non-finite", "joint-velocity", "joint-position", "monitor"}
+    assert all(v.tau == 1.0 for v in found.values())
+    assert found["monitor"].amount == 0.0 and found["monitor"].what == "path 'qp' in paper mode"
+    assert found["joint-position"].amount == pytest.approx(1e-3 - 1e-9, rel=1e-9)
+
+
+def test_a_tick_that_starts_where_the_last_ended_reuses_that_poses_clearances(seated, mpl):
+    """The checker keeps the clearances of the last true pose: a tick that starts where the last one
+    ended gives the findings (and bisections) of a fresh checker, and that pose's clearances are not
+    computed again: one set per tick, at its end (the first tick: at both ends)."""
+    axis, sign = 0, 1.0
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "endpoint", [0, 0, 20, 120, 90, 30, 0], axis, sign)
+    cfg = only(seated, _face_box(pa, axis, sign, ends + 0.6 * s), exempt=[(c, "wall") for c in CAPSULES])
+    ck = Checker(cfg, mpl)
+    calls = []
+    for name in ("pair_clearances", "body_bounds"):
+        real = getattr(ck, name)
+
+        def counted(q, *rest, _real=real, _name=name):
+            if not rest:
+                calls.append((_name, tuple(q)))
+            return _real(q, *rest)
+
+        setattr(ck, name, counted)
+    key = lambda found: [(v.key, v.what, v.point, v.amount, v.tau) for v in found]   # noqa: E731
+    for k, (a, b) in enumerate(((qa, qa), (qa, qb), (qb, qa), (qa, qa))):
+        fresh = Checker(cfg, mpl)
+        before = ck.bisections
+        del calls[:]
+        got, want = ck.check(tick(a, b)), fresh.check(tick(a, b))
+        assert key(got) == key(want) and ck.bisections - before == fresh.bisections, k
+        assert sorted(calls) == sorted([("pair_clearances", tuple(b)), ("body_bounds", tuple(b))] * (1 + (k == 0))), k
+        assert bool(want) == (k in (1, 2))                              # (the arc dips into the wall both ways)
+
+
+# -- the bisection rule's two thresholds, at their values ---------------------------------------------
+
+def _turn(R, rho):
+    """The joint-1 turn a (from q_1 = 0) whose bound R·a rounds to exactly rho."""
+    a = rho / R
+    for _ in range(100):
+        if R * a == rho:
+            return a
+        a = np.nextafter(a, np.inf if R * a < rho else -np.inf)
+    raise AssertionError(rho)
+
+
+def _inside(seated, mpl, body):
+    """q (q_1 = 0) and a checker whose one box holds the endpoint 1 µm inside its top face (body
+    False), or the forearm 1 mm into its bottom face (body True); the index of that pair."""
+    q = np.array(seated.start_q, float)
+    q[0] = 0.0
+    if not body:
+        p = mpl.endpoint(q)
+        box = Box("probe", p - 0.05, p + np.array([0.05, 0.05, 1e-6]))
+        ck = Checker(dataclasses.replace(only(seated, box, exempt=[(c, "probe") for c in CAPSULES]),
+                                         control_points=()), mpl)
+        return q, ck, [k for k, (i, j) in enumerate(ck._pairs) if ck.points[i].fixtures[j].name == "probe"][0]
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    mid, r = (ends.a[k] + ends.b[k]) / 2, mpl.capsules[k].radius
+    box = Box("probe", mid + np.array([-0.05, -0.01, r - 1e-3]), mid + np.array([0.05, 0.01, r + 0.02]))
+    ck = Checker(only(seated, box, exempt=[("upper_arm", "probe"), ("hand", "probe")]), mpl)
+    return q, ck, next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "probe")
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_a_piece_whose_reach_bound_is_the_tolerance_is_not_bisected(seated, mpl, body):
+    """"down to ρ ≤ TOLERANCE": a tick that moves the point (or the capsule) inside a box by a
+    bound ρ of exactly 1e-9 m is not searched between its ends (they are the tick's own findings);
+    one ulp more and it is bisected, its middle sample (inside) reported."""
+    q, ck, i = _inside(seated, mpl, body)
+    reach = ck.body[i].reach[0] if body else ck.points[0].reach[0]
+    for rho, bisected in ((TOLERANCE, False), (np.nextafter(TOLERANCE, 1.0), True)):
+        qb = q.copy()
+        qb[0] = _turn(float(reach), rho)
+        ck.bisections = 0
+        if body:
+            ca, cb = (float(ck.body_bounds(x)[0][i]) for x in (q, qb))
+            found = ck.body_path_minimum(i, q, qb, ca, cb)
+            depth = float(ck.body_bounds(q + 0.5 * (qb - q))[1][i])
+        else:
+            ca, cb = (float(ck.pair_clearances(x)[i]) for x in (q, qb))
+            found = ck.path_minimum(0, 1, q, qb, ca, cb)
+            depth = float(ck.pair_clearances(q + 0.5 * (qb - q))[i])
+        assert max(ca, cb) < -0.9e-6
+        if bisected:
+            assert found == (0.5, depth, True) and ck.bisections == 1
+        else:
+            assert found is None and ck.bisections == 0
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_a_piece_whose_lipschitz_bound_is_exactly_minus_the_tolerance_is_settled(seated, mpl, body):
+    """The bisection rule on the end clearances it is given: (c_a + c_b − ρ)/2 ≥ −TOLERANCE settles
+    the piece, at exactly −1e-9 too; one ulp below it the piece is bisected (here the point, or the
+    capsule, lies inside the box, so its middle sample is reported)."""
+    q, ck, i = _inside(seated, mpl, body)
+    reach = ck.body[i].reach[0] if body else ck.points[0].reach[0]
+    qb = q.copy()
+    qb[0] = 3e-9 / reach
+    rho = float(reach) * qb[0]                                         # ρ = R_1·|Δq_1|, the one joint moved
+    assert 2e-9 < rho < 4e-9
+    cb = rho - 2 * TOLERANCE
+    assert 0.5 * (0.0 + cb - rho) == -TOLERANCE                       # (exact: the operands are within 2x)
+    for c1, settled in ((cb, True), (np.nextafter(cb, -1.0), False)):
+        ck.bisections = 0
+        found = ck.body_path_minimum(i, q, qb, 0.0, c1) if body else ck.path_minimum(0, 1, q, qb, 0.0, c1)
+        if settled:
+            assert found is None and ck.bisections == 0
+        else:
+            assert found[0] == 0.5 and found[1] < -0.9e-6 and found[2] and ck.bisections == 1
