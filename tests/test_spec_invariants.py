@@ -445,46 +445,69 @@ def _face_box(p_end, axis, sign, at, name="wall"):
     return Box(name, lo, hi)
 
 
-def test_the_second_order_bound_settles_a_clear_arc_at_once_and_misses_no_dip(seated, mpl):
+@pytest.mark.parametrize("radius", [0.0, 0.002])
+def test_the_second_order_bound_settles_a_clear_arc_at_once_and_misses_no_dip(seated, mpl, radius):
     """The endpoint's arc bulges s toward a face (0.93·s past its ends along x): with the face 1.2·s
     beyond the ends the arc is clear and the second-order bound proves it without a bisection; with
-    the face 0.6·s beyond them the arc dips 0.33·s into the box, which is found, either way along it."""
+    the face 0.6·s beyond them the arc dips 0.33·s into the box, which is found, either way along it:
+    the first bisection's sample, the arc's middle (τ = ½), as deep as it is there. The endpoint
+    with a radius (its bulk, 2 mm): the same, the faces that much farther."""
+    from qpsafe.config import ControlPointConfig
+
     axis, sign = 0, 1.0
     qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "endpoint", [0, 0, 20, 120, 90, 30, 0], axis, sign)
     assert mid - ends > 0.9 * s and s > 1e-3
     exempt = [(c, "wall") for c in CAPSULES]
-    clear = Checker(only(seated, _face_box(pa, axis, sign, ends + 1.2 * s), exempt=exempt), mpl)
+
+    def setup(gap):
+        cfg = only(seated, _face_box(pa, axis, sign, ends + radius + gap), exempt=exempt)
+        return dataclasses.replace(cfg, control_points=(ControlPointConfig(frame="endpoint", radius=radius),))
+
+    clear = Checker(setup(1.2 * s), mpl)
+    assert clear.points[0].radius == radius
     assert [v for v in clear.check(tick(qa, qb)) if v.what == "wall"] == []
     assert clear.bisections == 0
     for a, b in ((qa, qb), (qb, qa)):
-        dip = Checker(only(seated, _face_box(pa, axis, sign, ends + 0.6 * s), exempt=exempt), mpl)
+        dip = Checker(setup(0.6 * s), mpl)
         found = [v for v in dip.check(tick(a, b)) if v.what == "wall"]
-        assert [v.key for v in found] == ["keepout/between-ticks/arc"], found
-        assert found[0].amount <= mid - ends - 0.6 * s + 1e-9
+        assert [(v.key, v.tau) for v in found] == [("keepout/between-ticks/arc", 0.5)], found
+        assert found[0].amount == pytest.approx(mid - ends - 0.6 * s, rel=0.0, abs=1e-12)
 
 
-def test_the_capsules_second_order_bound_settles_a_clear_arc_at_once_and_misses_no_dip(seated, mpl):
+def _swapped(mpl):
+    """The same arm with every capsule's ends named the other way round (frame_a ↔ frame_b)."""
+    return dataclasses.replace(mpl, capsules=tuple(dataclasses.replace(c, frame_a=c.frame_b, frame_b=c.frame_a)
+                                                   for c in mpl.capsules))
+
+
+@pytest.mark.parametrize("swap", [False, True])
+def test_the_capsules_second_order_bound_settles_a_clear_arc_at_once_and_misses_no_dip(seated, mpl, swap):
     """The same for the hand capsule's fingertips, their arc bulging straight down (joint 7 turns
     them; the wrist end stays on its axis): the face 1.2·s below the fingertip ball, clear without a
-    bisection; 0.6·s below it, a dip found, either way along the arc."""
+    bisection; 0.6·s below it, a dip found, either way along the arc — whichever end of the capsule
+    is its frame_a (the bound is the capsule's, not its first end's)."""
+    arm = _swapped(mpl) if swap else mpl
     axis, sign = 2, -1.0
     qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
     assert mid - ends > 0.99 * s and s > 1e-3
     r = next(c.radius for c in mpl.capsules if c.name == "hand")
     exempt = [("upper_arm", "wall"), ("forearm", "wall")]
-    clear = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 1.2 * s), exempt=exempt), mpl)
+    clear = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 1.2 * s), exempt=exempt), arm)
     assert [v for v in clear.check(tick(qa, qb)) if v.what == "wall"] == []
     assert clear.bisections == 0
     for a, b in ((qa, qb), (qb, qa)):
-        dip = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 0.6 * s), exempt=exempt), mpl)
+        dip = Checker(only(seated, _face_box(pa, axis, sign, ends + r + 0.6 * s), exempt=exempt), arm)
         found = [v for v in dip.check(tick(a, b)) if v.what == "wall"]
-        assert [(v.point, v.key) for v in found] == [("hand", "keepout/body/between-ticks")], found
+        assert [(v.point, v.key, v.tau) for v in found] == [("hand", "keepout/body/between-ticks", 0.5)], found
+        assert found[0].amount == pytest.approx(mid - ends - 0.6 * s, rel=0.0, abs=1e-12)   # the ball's depth there
 
 
-def test_the_fingertips_leaving_the_workspace_only_mid_arc_are_found_and_a_clear_arc_settled(seated, mpl):
+@pytest.mark.parametrize("swap", [False, True])
+def test_the_fingertips_leaving_the_workspace_only_mid_arc_are_found_and_a_clear_arc_settled(seated, mpl, swap):
     """The workspace's floor 0.6·s below the fingertip ball's lowest end: the arc (bulging s down)
     takes the ball 0.4·s out of the workspace mid-tick: found, either way along it; the floor 1.2·s
-    below: clear, settled by the second-order bound without a bisection."""
+    below: clear, settled by the second-order bound without a bisection (whichever end is frame_a)."""
+    arm = _swapped(mpl) if swap else mpl
     axis, sign = 2, -1.0
     qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
     r = next(c.radius for c in mpl.capsules if c.name == "hand")
@@ -494,14 +517,14 @@ def test_the_fingertips_leaving_the_workspace_only_mid_arc_are_found_and_a_clear
         lo[axis] = -(ends + r + gap)                                  # the floor, below the ball
         return dataclasses.replace(only(seated), workspace=Box(seated.workspace.name, lo, hi))
 
-    clear = Checker(setup(1.2 * s), mpl)
+    clear = Checker(setup(1.2 * s), arm)
     assert [v for v in clear.check(tick(qa, qb)) if v.detail.get("body")] == []
     assert clear.bisections == 0
     for a, b in ((qa, qb), (qb, qa)):
-        out = Checker(setup(0.6 * s), mpl)
+        out = Checker(setup(0.6 * s), arm)
         found = [v for v in out.check(tick(a, b)) if v.detail.get("body")]
-        assert [(v.point, v.key) for v in found] == [("hand", "workspace/body/between-ticks")], found
-        assert found[0].amount <= mid - ends - 0.6 * s + 1e-9
+        assert [(v.point, v.key, v.tau) for v in found] == [("hand", "workspace/body/between-ticks", 0.5)], found
+        assert found[0].amount == pytest.approx(mid - ends - 0.6 * s, rel=0.0, abs=1e-12)
 
 
 @pytest.mark.parametrize("body", [False, True])
@@ -754,3 +777,77 @@ def test_a_piece_whose_lipschitz_bound_is_exactly_minus_the_tolerance_is_settled
             assert found is None and ck.bisections == 0
         else:
             assert found[0] == 0.5 and found[1] < -0.9e-6 and found[2] and ck.bisections == 1
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_a_tick_is_searched_exactly_when_its_lipschitz_bound_is_below_minus_the_tolerance(seated, mpl, body):
+    """A large motion of every joint (1 rad each: the second-order bound, M/8 > the clearances, can
+    settle nothing) high above a floor: with the floor placed so that (c(0) + c(1) − ρ)/2 = −0.75e-9
+    the tick is settled at once, with no bisection; at −1.25e-9 it is bisected once (its halves are
+    then settled: the path is clear far above the floor). The endpoint's path, or the hand's
+    (zoomed: its clearance exact)."""
+    qa = np.array([0.5, -1.0, 0.0, 0.5, -0.5, -0.5, -0.5])
+    qb = qa + 1.0
+
+    def setup(top):
+        ws = Box(seated.workspace.name, np.full(3, -100.0), np.full(3, 100.0))
+        floor = Box("floor", np.array([-50.0, -50.0, -60.0]), np.array([50.0, 50.0, top]))
+        watched = ("hand",) if body else ()
+        return dataclasses.replace(seated, keepouts=(floor,), workspace=ws, control_points=(), body=BodySetup(
+            exemptions=tuple(Exemption(c, "floor", "test") for c in CAPSULES if c not in watched)))
+
+    def clearances(ck):
+        if body:
+            i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "floor")
+            return [float(ck.body_bounds(q)[0][i]) for q in (qa, qb)], float(ck.body[i].reach @ np.abs(qb - qa))
+        i = next(k for k, (p, f) in enumerate(ck._pairs) if ck.points[p].fixtures[f].name == "floor")
+        return [float(ck.pair_clearances(q)[i]) for q in (qa, qb)], float(ck._reach[i] @ np.abs(qb - qa))
+
+    (c0, c1), rho = clearances(Checker(setup(-10.0), mpl, zoom_below=100.0))
+    assert min(c0, c1) > 1.0 and rho > 2.9
+    for bound, bisections in ((-0.75e-9, 0), (-1.25e-9, 1)):
+        top = (c0 + c1 - rho - 2 * bound) / 2 - 10.0                 # each clearance is its height above the floor
+        ck = Checker(setup(top), mpl, zoom_below=100.0)
+        (d0, d1), _ = clearances(ck)
+        assert 0.5 * (d0 + d1 - rho) == pytest.approx(bound, rel=0.0, abs=1e-14)
+        assert [v for v in ck.check(tick(qa, qb)) if v.what == "floor"] == []
+        assert ck.bisections == bisections, bound
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_a_dip_on_a_tick_whose_ends_mirror_each_other_is_found(seated, mpl, body):
+    """Joint 1 turns the outstretched arm (q = 0, along −y) from −0.3 to +0.3 rad, every other joint at
+    0 (the tick's ends mirror each other, q' = −q): the endpoint (or the hand's fingertip ball) swings
+    on a horizontal circle whose middle bulges s toward a face 0.6·s beyond its nearer end: it dips
+    0.4·s in at the arc's middle (τ = ½), found there at that depth."""
+    frame = "hand.b" if body else "endpoint"
+    qa, qb = np.zeros(7), np.zeros(7)
+    qa[0], qb[0] = -0.3, 0.3
+    ya = min(mpl.position(qa, frame)[1], mpl.position(qb, frame)[1])   # the end nearer the face
+    s = ya - mpl.position(np.zeros(7), frame)[1]                       # the bulge toward −y past it
+    r = next(c.radius for c in mpl.capsules if c.name == "hand") if body else 0.0
+    face = ya - r - 0.6 * s
+    box = Box("wall", np.array([-0.5, face - 0.3, -0.4]), np.array([0.5, face, 0.4]))
+    exempt = [(c, "wall") for c in CAPSULES if not (body and c == "hand")]
+    ck = Checker(dataclasses.replace(only(seated, box, exempt=exempt), control_points=()), mpl)
+    found = [v for v in ck.check(tick(qa, qb)) if v.what == "wall"]
+    assert [(v.point, v.tau, bool(v.detail.get("body"))) for v in found] == [("hand" if body else "endpoint", 0.5, body)]
+    assert found[0].amount == pytest.approx(0.4 * s, rel=1e-9)
+
+
+def test_a_capsule_touching_a_box_is_no_breach_of_a_start_whatever_its_lower_bound(seated, mpl):
+    """A breach is a sample inside (module docstring: a false alarm cannot come from the bounds): the
+    outstretched forearm's top exactly at a box's bottom face, its sampled clearance ≥ 0 (to
+    rounding) and its proven lower bound 16^-10 of the axis below 0, is not a breached start:
+    body_breaches lists nothing, start_violations accepts it, allow_start's floor stays 0."""
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    top = max(ends.a[k][2], ends.b[k][2]) + mpl.capsules[k].radius
+    lid = Box("lid", np.array([-0.1, -0.6, top]), np.array([0.1, -0.25, top + 0.25]))   # over the whole axis
+    ck = Checker(only(seated, lid, exempt=[("upper_arm", "lid"), ("hand", "lid")]), mpl)
+    i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "lid")
+    lower, upper = ck.body_bounds(q)
+    assert 0.0 <= upper[i] < 1e-15 and -1e-12 < lower[i] < 0.0
+    assert ck.body_breaches(q) == [] and ck.start_violations(q) == []
+    assert ck.allow_start(q) == [] and (ck.body_floor == 0.0).all()
