@@ -851,3 +851,75 @@ def test_a_capsule_touching_a_box_is_no_breach_of_a_start_whatever_its_lower_bou
     assert 0.0 <= upper[i] < 1e-15 and -1e-12 < lower[i] < 0.0
     assert ck.body_breaches(q) == [] and ck.start_violations(q) == []
     assert ck.allow_start(q) == [] and (ck.body_floor == 0.0).all()
+
+
+@pytest.mark.parametrize("path", ["qp", "fallback"])
+def test_a_monitored_branch_may_leave_a_row_short_by_the_tolerance_and_no_more(path):
+    """"on 'qp' and 'fallback' every linear row must hold (min_slack ≥ −TOLERANCE)": exactly −1e-9
+    accepted, one ulp below refused (as a bypass)."""
+    from types import SimpleNamespace
+
+    from qpsafe.fuzz.invariants import monitor_bypassed
+
+    why = None if path == "qp" else "linear check"
+    rec = lambda slack: SimpleNamespace(path=path, why=why, min_slack=slack)   # noqa: E731
+    assert monitor_bypassed(rec(-TOLERANCE), "qp") is None
+    assert "broken row" in monitor_bypassed(rec(np.nextafter(-TOLERANCE, -1.0)), "qp")
+
+
+def test_a_branch_that_is_not_monitored_is_a_bypass_whatever_reason_it_gives():
+    from types import SimpleNamespace
+
+    from qpsafe.fuzz.invariants import monitor_bypassed
+
+    for path in ("raw-solver", "qp2", "paper"):
+        rec = SimpleNamespace(path=path, why="the solver said so", min_slack=0.0)
+        assert monitor_bypassed(rec, "qp") == f"path {path!r} is not a monitored branch"
+
+
+@pytest.mark.parametrize("between", [False, True])
+def test_a_body_findings_detail_is_the_ticks_dt_rate_and_asked_speed(seated, mpl, between):
+    """A capsule's finding (class body, or body/between-ticks) says the tick's dt, its rate 1/dt and
+    the asked speed |v_des|."""
+    if between:
+        axis, sign = 2, -1.0
+        qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
+        r = next(c.radius for c in mpl.capsules if c.name == "hand")
+        cfg = only(seated, _face_box(pa, axis, sign, ends + r + 0.6 * s), exempt=[("upper_arm", "wall"), ("forearm", "wall")])
+    else:
+        qa = qb = np.zeros(7)
+        ends = mpl.capsule_ends(qa)
+        k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+        mid, r = (ends.a[k] + ends.b[k]) / 2, mpl.capsules[k].radius
+        cfg = only(seated, Box("wall", mid + np.array([-0.02, -0.01, r - 1e-3]), mid + np.array([0.02, 0.01, r + 0.02])))
+    t = dataclasses.replace(tick(qa, qb), dt=0.008, v_des=np.array([0.03, 0.0, -0.04]))
+    (v,) = [v for v in Checker(cfg, mpl).check(t) if v.detail.get("body")]
+    assert v.key == ("keepout/body/between-ticks" if between else "keepout/body")
+    assert v.detail["dt"] == 0.008 and v.detail["rate"] == pytest.approx(125.0, rel=1e-12)
+    assert v.detail["speed_des"] == pytest.approx(0.05, rel=1e-12)
+
+
+@pytest.mark.parametrize("who", ["endpoint", "hand", "hand, ends swapped"])
+def test_a_dip_past_the_nearer_end_of_an_uneven_arc_is_found_either_way(seated, mpl, who):
+    """Joint 7 turns −0.2 → +0.3 rad: the arc's ends lie at unequal distances from the face (the far
+    one 2.7 mm farther for the endpoint, 4.6 mm for the fingertips), which is 1 mm beyond the nearer
+    end: the arc's bulge dips in past it. Found either way along the arc, by the first bisection
+    (τ = ½), as deep as the pose there — the second-order bound uses the nearer end's faces,
+    whichever end of the tick (and of the capsule) that is."""
+    body = who != "endpoint"
+    frame, q_deg, axis, sign = ("hand.b", [0, 0, 60, 90, 90, -30, 0], 2, -1.0) if body else \
+        ("endpoint", [0, 0, 20, 120, 90, 30, 0], 0, 1.0)
+    q = np.deg2rad(q_deg)
+    qa, qb = q.copy(), q.copy()
+    qa[6], qb[6] = -0.2, 0.3
+    x = lambda qq: sign * mpl.position(qq, frame)[axis]                # noqa: E731  (toward the face)
+    near = max(x(qa), x(qb))
+    assert near - min(x(qa), x(qb)) > 2.5e-3 and x(q) - near > 1.5e-3
+    r = next(c.radius for c in mpl.capsules if c.name == "hand") if body else 0.0
+    exempt = [(c, "wall") for c in CAPSULES if not (body and c == "hand")]
+    cfg = only(seated, _face_box(mpl.position(q, frame), axis, sign, near + r + 1e-3), exempt=exempt)
+    arm = _swapped(mpl) if who.endswith("swapped") else mpl
+    for a, b in ((qa, qb), (qb, qa)):
+        found = [v for v in Checker(cfg, arm).check(tick(a, b)) if v.what == "wall"]
+        assert [(v.point, v.tau) for v in found] == [("hand" if body else "endpoint", 0.5)], found
+        assert found[0].amount == pytest.approx(x(0.5 * (qa + qb)) - near - 1e-3, rel=0.0, abs=1e-12)
