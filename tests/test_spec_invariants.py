@@ -923,3 +923,52 @@ def test_a_dip_past_the_nearer_end_of_an_uneven_arc_is_found_either_way(seated, 
         found = [v for v in Checker(cfg, arm).check(tick(a, b)) if v.what == "wall"]
         assert [(v.point, v.tau) for v in found] == [("hand" if body else "endpoint", 0.5)], found
         assert found[0].amount == pytest.approx(x(0.5 * (qa + qb)) - near - 1e-3, rel=0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("radius, reported", [(TOLERANCE, False), (1.5 * TOLERANCE, True)])
+def test_a_tick_ending_exactly_one_nanometre_inside_the_points_bulk_is_allowed(seated, mpl, radius, reported):
+    """The endpoint arrives (joint 1 turning it toward the box) exactly on a keep-out's face
+    (dyadic offsets: its distance there is exactly 0), its radius 1e-9: c = −1e-9 at the tick's end,
+    allowed (c ≥ −TOLERANCE), and nothing found on the way in; radius 1.5e-9: reported at τ = 1,
+    1.5e-9 deep."""
+    from qpsafe.config import ControlPointConfig
+
+    q = np.array(seated.start_q)
+    q1 = q.copy()
+    q1[0] += 0.01
+    p, p1 = mpl.endpoint(q), mpl.endpoint(q1)
+    axis = int(np.argmax(np.abs(p1 - p)))
+    side = np.sign((p1 - p)[axis])
+    lo, hi = p1 - 0.0625, p1 + 0.0625
+    w = 2.0 ** -10                                                    # (p1 ± w, their middle and half: exact)
+    if side > 0:
+        lo[axis], hi[axis] = p1[axis], p1[axis] + w                   # the box ahead of the endpoint, its face at p1
+    else:
+        lo[axis], hi[axis] = p1[axis] - w, p1[axis]
+    cfg = dataclasses.replace(only(seated, Box("probe", lo, hi), exempt=[(c, "probe") for c in CAPSULES]),
+                              control_points=(ControlPointConfig(frame="endpoint", radius=radius),))
+    ck = Checker(cfg, mpl)
+    i = next(k for k, (a, f) in enumerate(ck._pairs) if ck.points[a].fixtures[f].name == "probe")
+    assert ck.pair_clearances(q1)[i] == -radius and ck.pair_clearances(q)[i] > 1e-3
+    found = [v for v in ck.check(tick(q, q1)) if v.what == "probe"]
+    assert [(v.tau, v.amount) for v in found] == ([(1.0, radius)] if reported else [])
+
+
+@pytest.mark.parametrize("deeper, reported", [(TOLERANCE, False), (np.nextafter(TOLERANCE, 1.0), True)])
+def test_a_start_left_breached_may_end_a_tick_one_nanometre_deeper_and_no_more(seated, mpl, deeper, reported):
+    """The fingertip ball 2 nm into a box at both ends of its arc (0.9·s deeper mid-tick), the pair
+    held to a floor (as allow_start sets one) exactly 1e-9 above its depth at the tick's end: allowed,
+    and its path not searched; one ulp more: reported at the tick's end, at its depth."""
+    axis, sign = 2, -1.0
+    qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "hand.b", [0, 0, 60, 90, 90, -30, 0], axis, sign)
+    r = next(c.radius for c in mpl.capsules if c.name == "hand")
+    ck = Checker(only(seated, _face_box(pa, axis, sign, ends + r - 2e-9),
+                      exempt=[("upper_arm", "wall"), ("forearm", "wall")]), mpl)
+    i = next(i for i, bp in enumerate(ck.body) if bp.capsule == "hand" and bp.fixture.name == "wall")
+    end = float(ck.body_bounds(qb)[1][i])
+    assert -2.1e-9 < end < -1.9e-9
+    ck.body_floor[i] = end + deeper
+    assert end - ck.body_floor[i] == -deeper                          # (exact: the operands are within 2x)
+    found = [v for v in ck.check(tick(qa, qb)) if v.detail.get("body")]
+    assert [(v.point, v.tau, v.amount) for v in found] == ([("hand", 1.0, -end)] if reported else [])
+    assert ck.bisections == 0
