@@ -972,3 +972,70 @@ def test_a_start_left_breached_may_end_a_tick_one_nanometre_deeper_and_no_more(s
     found = [v for v in ck.check(tick(qa, qb)) if v.detail.get("body")]
     assert [(v.point, v.tau, v.amount) for v in found] == ([("hand", 1.0, -end)] if reported else [])
     assert ck.bisections == 0
+
+
+@pytest.mark.parametrize("turn", [0.003, 0.004])
+@pytest.mark.parametrize("who", ["endpoint", "hand", "hand, ends swapped"])
+def test_a_path_sliding_half_a_nanometre_inside_a_face_costs_the_second_order_bounds_bisections(seated, mpl, who, turn):
+    """Joint 1 turns the point (or the hand, its capsule level) by a few mrad, keeping its height, 0.5 nm
+    inside a box's face: no sample is a breach, the Lipschitz bound settles no piece (its ρ·h ≫ 1e-9),
+    and the second-order bound settles a piece of width h once M/8·h² ≤ 0.5e-9, M = R_1·Δq_1² (R_1: the
+    point's reach, or the larger of the capsule's ends'): a full binary tree, 2^K − 1 bisections, K the
+    least with M/8·4^−K ≤ 0.5e-9 (two turns: M/8 4^−K sits a quarter and three quarters of a factor 4
+    below the threshold)."""
+    body = who != "endpoint"
+    if body:
+        q = np.zeros(7)
+        hand = next(i for i, c in enumerate(mpl.capsules) if c.name == "hand")
+        z = mpl.capsule_ends(q).a[hand][2] + mpl.capsules[hand].radius
+        lid = Box("lid", np.array([-1.4, -1.4, z - 0.5e-9]), np.full(3, 1.4))       # its bottom face
+        cfg = only(seated, lid, exempt=[("upper_arm", "lid"), ("forearm", "lid")])
+    else:
+        q = np.deg2rad([40.0, 0, 20, 30, 0, 0, 0])
+        lid = Box("lid", np.full(3, -1.4), np.array([1.4, 1.4, mpl.endpoint(q)[2] + 0.5e-9]))   # its top face
+        cfg = only(seated, lid, exempt=[(c, "lid") for c in CAPSULES])
+    ck = Checker(cfg, _swapped(mpl) if who.endswith("swapped") else mpl)
+    R = next(bp.reach[0] for bp in ck.body if bp.fixture.name == "lid") if body else ck.points[0].reach[0]
+    qb = q.copy()
+    qb[0] += turn
+    curv = R * turn ** 2 / 8                                           # M/8
+    K = next(k for k in range(40) if curv * 4.0 ** -k <= 0.5e-9)
+    assert curv * 4.0 ** -K < 0.4e-9 and curv * 4.0 ** (1 - K) > 0.7e-9   # (not at the threshold)
+    assert [v for v in ck.check(tick(q, qb)) if v.what == "lid"] == []
+    assert ck.bisections == 2 ** K - 1 and ck.unproven == 0
+
+
+@pytest.mark.parametrize("body", [False, True])
+def test_a_budget_exhausted_after_one_bisection_reports_the_bound_of_a_half(seated, mpl, monkeypatch, body):
+    """A budget of one bisection on a path no bound settles (a point, or the hanging hand, sliding
+    0.5 nm inside a face for 0.5 rad of joint 1): the tick is bisected once, then the first half
+    searched exhausts it: the finding is that half's bound, at its middle (τ = ¼ or ¾), as deep as
+    ρ_half/2 − min(c at its ends) with ρ_half = ρ/2, marked unproven."""
+    import qpsafe.fuzz.invariants as inv
+
+    monkeypatch.setattr(inv, "BODY_BISECTIONS" if body else "MAX_BISECTIONS", 1)
+    if body:
+        q = np.zeros(7)
+        hand = next(i for i, c in enumerate(mpl.capsules) if c.name == "hand")
+        z = mpl.capsule_ends(q).a[hand][2] + mpl.capsules[hand].radius
+        lid = Box("lid", np.array([-1.4, -1.4, z - 0.5e-9]), np.full(3, 1.4))
+        ck = Checker(only(seated, lid, exempt=[("upper_arm", "lid"), ("forearm", "lid")]), mpl)
+        i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "lid")
+        clearance = lambda x: float(ck.body_bounds(x)[0][i])          # noqa: E731
+        reach = ck.body[i].reach
+    else:
+        q, _ = _sliding()
+        lid = Box("lid", np.full(3, -1.4), np.array([1.4, 1.4, mpl.endpoint(q)[2] + 0.5e-9]))
+        ck = Checker(only(seated, lid, exempt=[(c, "lid") for c in CAPSULES]), mpl)
+        i = next(k for k, (p, f) in enumerate(ck._pairs) if ck.points[p].fixtures[f].name == "lid")
+        clearance = lambda x: float(ck.pair_clearances(x)[i])         # noqa: E731
+        reach = ck._reach[i]
+    qb = q.copy()
+    qb[0] += 0.5
+    rho = float(reach @ np.abs(qb - q))
+    c = {t: clearance(q + t * (qb - q)) for t in (0.0, 0.5, 1.0)}
+    found = [v for v in ck.check(tick(q, qb)) if v.what == "lid"]
+    assert len(found) == 1 and found[0].detail.get("unproven") and found[0].tau in (0.25, 0.75)
+    assert ck.bisections == 2 and ck.unproven == 1                    # one allowed, the next refused
+    ends = (0.0, 0.5) if found[0].tau == 0.25 else (0.5, 1.0)
+    assert found[0].amount == pytest.approx(rho / 4 - min(c[t] for t in ends), rel=1e-12)
