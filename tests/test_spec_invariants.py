@@ -1039,3 +1039,27 @@ def test_a_budget_exhausted_after_one_bisection_reports_the_bound_of_a_half(seat
     assert ck.bisections == 2 and ck.unproven == 1                    # one allowed, the next refused
     ends = (0.0, 0.5) if found[0].tau == 0.25 else (0.5, 1.0)
     assert found[0].amount == pytest.approx(rho / 4 - min(c[t] for t in ends), rel=1e-12)
+
+
+def test_a_pair_held_to_a_start_floor_is_zoomed_only_below_that_floor(seated, mpl):
+    """body_bounds zooms a pair where its samples cannot prove it above its floor: the forearm held to
+    a start's floor 10 mm deep, now 8 mm clear of the box (its sampled lower bound L/64-ish below
+    that, still above the floor), keeps the samples' bound; the pair 12 mm into the box (below its
+    floor) is zoomed to 1e-12 of its axis."""
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    a, b, r = ends.a[k], ends.b[k], mpl.capsules[k].radius
+    mid = (a + b) / 2
+    for gap, zoomed in ((8e-3, False), (-12e-3, True)):
+        box = Box("probe", mid + np.array([-0.02, -0.01, r + gap]), mid + np.array([0.02, 0.01, r + 0.05]))
+        ck = Checker(only(seated, box, exempt=[("upper_arm", "probe"), ("hand", "probe")]), mpl)
+        i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "probe")
+        ck.body_floor[i] = -10e-3                                     # (as allow_start sets it for a start 10 mm in)
+        lower, upper = ck.body_bounds(q)
+        sampled = segment_minimum(a[None], b[None], box.lo[None], box.hi[None], np.array([-np.inf]))
+        assert upper[i] == pytest.approx(gap, abs=1e-12)
+        if zoomed:
+            assert upper[i] - lower[i] < 1e-12
+        else:
+            assert lower[i] == sampled[0][0] - r and -10e-3 < lower[i] < 8e-3 - 1e-3
