@@ -1,0 +1,286 @@
+"""QP mode's recovery (QPMode._recovery, _proven_retreat, _recovery_candidates), stated as what a
+caller sees (docs/qp.md "Recovery"; proofs/Loop.v's decision tree, proofs/Progress.v's ask).
+
+A state is unsafe when some row rejects q̇ = 0. Then, in this order:
+
+1. the barrier QP's answer under the proven rows with the true d → path "qp" inside a margin,
+   "recovery" inside a region (a pair's true clearance below 0 or a joint outside its range);
+2. the proven-row retreat: the slowest command under the same rows, blended toward the QP's
+   answer by a bisection of RETREAT_BISECTIONS = 6 steps (t on the grid k/64);
+3. the recovery rows (every violated row strictly away, every healthy row held), each candidate
+   tried on the ladder s₀, s₀/2, ..., s₀·2⁻³⁹ (RECOVERY_HALVINGS = 40 rungs);
+4. none → "stop", the zero command.
+
+An unsafe tick with dt below the proven dt_min, or a row distance below −d_abs_max, is refused
+before any of it. The tests hand the tick chosen commands through a 'solver' that returns what it
+is told (the rig of tests/test_qp_path_check.py: the MPL's control points only, γ = 1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import qpsafe
+from qpsafe.laws.qp import SolveResult
+from qpsafe.monitor import CONSTANTS
+
+from .conftest import CONFIGS
+from .test_qp_path_check import SETUP, Truth, desired, points_only_arm
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    path = tmp_path_factory.mktemp("recovery") / "setup.toml"
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    path.write_text(SETUP)
+    cfg = qpsafe.load_config(path)
+    ctl = qpsafe.SafetyController(cfg)
+    ctl.native = None                    # the Python tick (its solver is the one handed to it)
+    return ctl, Truth(cfg, ctl.arm)
+
+
+class Told:
+    """A 'solver' that returns the command it is told: ``x`` for the barrier QP (eq. 9's cost),
+    ``retreat`` for the proven-row retreat's QP (its diagonal cost), ``others`` for the rest."""
+
+    name = "told"
+
+    def __init__(self, x, retreat=None, others=None, ok=True):
+        self.x, self.retreat, self.others, self.ok = x, retreat, others, ok
+        self.calls: list[str] = []
+
+    def solve(self, H, g, C, u, lb, ub):
+        diag = bool(np.array_equal(H, np.diag(np.diag(H))))
+        if not self.calls:
+            kind, x = "barrier", self.x
+        elif diag and self.retreat is not None:
+            kind, x = "retreat", self.retreat
+        else:
+            kind, x = "other", self.others if self.others is not None else np.full(len(lb), np.nan)
+        self.calls.append(kind)
+        ok = self.ok if kind == "barrier" else True
+        return SolveResult(np.array(x, float), ok, "told" if ok else "told failed", 3, 0.0)
+
+
+def _roomy(ctl, truth, rng, room=0.05, fix=None):
+    """A state with every clearance above ``room`` and every joint 0.1 rad inside its range, but
+    for the joints ``fix = {i: value}``."""
+    q0, arm = np.array(ctl.cfg.start_q), ctl.arm
+    for _ in range(20000):
+        q = np.clip(q0 + rng.normal(scale=0.5, size=arm.nq), arm.q_min + 0.1, arm.q_max - 0.1)
+        for i, v in (fix or {}).items():
+            q[i] = v
+        if truth.clearances(q, euclid=True).min() > room:
+            return q
+    raise AssertionError(f"no roomy state with {fix}")
+
+
+def _in_margin(ctl, i, up):
+    arm, p = ctl.arm, ctl.cfg.qp
+    return arm.q_max[i] - 0.5 * p.joint_margin if up else arm.q_min[i] + 0.5 * p.joint_margin
+
+
+def _step(ctl, solver, q, dt, rng):
+    ctl.qp.solver = solver
+    qd = ctl.step(q, desired(rng), dt)
+    return qd, ctl.last
+
+
+# -- 0: refused before recovery ---------------------------------------------------------------------
+
+def test_an_unsafe_tick_below_the_proven_dt_min_is_refused_and_one_at_dt_min_is_not(rig):
+    """Inside a margin (one joint, every joint and end), a tick of dt below dt_min = 2⁻¹² s (its rows
+    would be checked with dt raised to dt_min, which an unsafe state does not make sound) is the
+    zero command with scale 0 and no iterations, and says why; at exactly dt_min recovery runs."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1701)
+    n = ctl.arm.nq
+    dmin = CONSTANTS.dt_min
+    for i in range(n):
+        for up in (True, False):
+            q = _roomy(ctl, truth, rng, fix={i: _in_margin(ctl, i, up)})
+            qd, rec = _step(ctl, Told(np.zeros(n)), q, np.nextafter(dmin, 0.0), rng)
+            assert rec.path == "stop", (i, up, rec.path, rec.why)
+            assert rec.why.startswith("unsafe state with dt = ") and "below the monitor's proven dt_min" in rec.why, rec.why
+            assert rec.why.endswith(": recovery refused, zero command"), rec.why
+            assert rec.fallback_scale == 0.0 and rec.iterations == 0, (rec.fallback_scale, rec.iterations)
+            np.testing.assert_array_equal(qd, np.zeros(n))
+            away = np.zeros(n)                 # out of the margin in one tick of dt_min: > m_j/2 / dt_min rad/s
+            vlim = min(ctl.qp.vmax[i], CONSTANTS.qdot_abs_max)
+            away[i] = -0.98 * vlim if up else 0.98 * vlim
+            qd, rec = _step(ctl, Told(away), q, dmin, rng)
+            assert rec.path == "qp" and rec.why is None, (i, up, rec.path, rec.why)
+            np.testing.assert_array_equal(qd, away)
+
+
+def test_a_row_distance_below_minus_d_abs_max_is_named_at_any_dt(rig):
+    """A joint 4.5 rad past its range (a row distance below −d_abs_max = −4 m, outside the proven
+    range) stops the tick whatever dt is, at exactly dt_min and at 100 Hz: the why names the
+    distance, not the dt; the record's scale is 0 and its iterations 0."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1702)
+    arm, n = ctl.arm, ctl.arm.nq
+    for i in range(n):
+        for up in (True, False):
+            q = _roomy(ctl, truth, rng, room=0.0)
+            q[i] = arm.q_max[i] + 4.5 if up else arm.q_min[i] - 4.5
+            for dt in (CONSTANTS.dt_min, 0.01):
+                qd, rec = _step(ctl, Told(np.zeros(n)), q, dt, rng)
+                assert rec.path == "stop", (i, up, dt, rec.path)
+                assert rec.why == (f"unsafe state with a row distance below −{CONSTANTS.d_abs_max} m (outside the "
+                                   "proven range): recovery refused, zero command"), (i, up, dt, rec.why)
+                assert rec.fallback_scale == 0.0 and rec.iterations == 0, (rec.fallback_scale, rec.iterations)
+                np.testing.assert_array_equal(qd, np.zeros(n))
+
+
+# -- the why: inside a region or a margin, and which rows ---------------------------------------------
+
+def _retreat_of(ctl, q, dt, rows, extra=1e-6):
+    """A retreat that moves each violated joint row (i, up) away by exactly its proven row's ask
+    γ(m_j − d) plus ``extra``: that row's slack γ(d − m_j) − g·q̇·dt is then ``extra``."""
+    arm, p = ctl.arm, ctl.cfg.qp
+    v = np.zeros(arm.nq)
+    for i, up in rows:
+        d = arm.q_max[i] - q[i] if up else q[i] - arm.q_min[i]
+        speed = (p.gamma * (p.joint_margin - d) + extra) / dt
+        v[i] = -speed if up else speed
+    return v
+
+
+def test_the_why_names_the_first_four_violated_rows_in_row_order_and_marks_more(rig):
+    """The why of an unsafe tick names the violated rows in the rows' order — face rows, then every
+    joint's upper row, then every joint's lower row — the first four of them, followed by " ..."
+    only when there are more than four. Here joints inside their margins (4, then 5, alternating
+    ends), the barrier QP's answer unusable (NaN) and the proven-row retreat taken (t = 0)."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1703)
+    n, dt = ctl.arm.nq, 0.01
+    U, L = True, False
+    for rows, tail in (([(1, U), (2, L), (4, U), (5, L)], ""), ([(6, L), (4, U), (5, U), (1, L), (2, L)], " ..."),
+                       ([(6, U), (5, L), (4, L), (3, U)], "")):
+        q = _roomy(ctl, truth, rng, room=0.02, fix={i: _in_margin(ctl, i, up) for i, up in rows})
+        names = [f"joint {i + 1} upper" for i in sorted(i for i, up in rows if up)]
+        names += [f"joint {i + 1} lower" for i in sorted(i for i, up in rows if not up)]
+        v0 = _retreat_of(ctl, q, dt, rows)
+        qd, rec = _step(ctl, Told(np.full(n, np.nan), retreat=v0), q, dt, rng)
+        assert rec.why == ("inside a margin: " + ", ".join(names[:4]) + tail
+                           + "; proven-row retreat (t = 0 of the barrier QP's answer)"), (rows, rec.why)
+        assert rec.path == "qp" and rec.fallback_scale == 1.0, (rec.path, rec.fallback_scale)
+        np.testing.assert_array_equal(qd, v0)
+
+
+def test_the_proven_rows_answer_records_its_least_row_slack_whichever_joint(rig):
+    """Steps 1 and 2 (the barrier QP's answer under the proven rows; else the proven-row retreat)
+    record the command as the solver gave it, scale 1, and min_slack the least γ(d − m) − g·q̇·dt
+    over every row — here the violated joint's row, left 1e-6 rad of slack (every joint, both ends:
+    the last row of all is joint 7's lower row). Inside the margin the path is "qp", past the range
+    (by 1 mrad: a region) "recovery", and the why says which step gave the command."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1704)
+    arm, n, dt, p = ctl.arm, ctl.arm.nq, 0.01, ctl.cfg.qp
+    for i in range(n):
+        for up in (True, False):
+            end = "upper" if up else "lower"
+            for place in ("margin", "region"):
+                edge = _in_margin(ctl, i, up) if place == "margin" else (
+                    arm.q_max[i] + 1e-3 if up else arm.q_min[i] - 1e-3)
+                q = _roomy(ctl, truth, rng, fix={i: edge})
+                v0 = _retreat_of(ctl, q, dt, [(i, up)])
+                for step in ("barrier", "retreat"):
+                    told = Told(v0) if step == "barrier" else Told(np.full(n, np.nan), retreat=v0)
+                    qd, rec = _step(ctl, told, q, dt, rng)
+                    assert rec.path == ("qp" if place == "margin" else "recovery"), (i, up, place, step, rec.path, rec.why)
+                    if step == "retreat":
+                        assert rec.why == (f"inside a {place}: joint {i + 1} {end}; proven-row retreat "
+                                           "(t = 0 of the barrier QP's answer)"), rec.why
+                    elif place == "region":
+                        assert rec.why == f"inside a region: joint {i + 1} {end}; barrier QP (proven rows)", rec.why
+                    else:
+                        assert rec.why is None, rec.why
+                    np.testing.assert_array_equal(qd, v0)
+                    assert rec.fallback_scale == 1.0
+                    up_s = ((arm.q_max - q) - p.joint_margin) * p.gamma - (v0 + 0.0) * dt
+                    down_s = ((q - arm.q_min) - p.joint_margin) * p.gamma - (0.0 - v0) * dt
+                    rows = ctl.qp.rows
+                    face_s = (rows.d - rows.m) * p.gamma - (rows.G @ v0) * dt
+                    slacks = np.concatenate((face_s, up_s, down_s))
+                    assert np.argmin(slacks) == ctl.qp.R + i + (0 if up else n), (i, up, np.argmin(slacks))
+                    assert rec.min_slack == pytest.approx(1e-6, abs=1e-12), (i, up, place, step, rec.min_slack)
+
+
+def test_a_joint_outside_its_range_is_inside_a_region_and_one_exactly_on_its_limit_is_not(rig):
+    """A joint past either end of its range (by 1 mrad; every joint and end) puts the arm inside a
+    region: the barrier QP's answer that retreats it by the proven row is taken whole (scale 1) as
+    path "recovery", why naming the row. Exactly on the limit (q = q_max or q_min: distance 0) it is
+    only inside the margin: the same kind of answer is path "qp"."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1705)
+    arm, n, dt = ctl.arm, ctl.arm.nq, 0.01
+    vlim = np.minimum(ctl.qp.vmax, CONSTANTS.qdot_abs_max)
+    for i in range(n):
+        for up in (True, False):
+            end = "upper" if up else "lower"
+            for past, path in ((1e-3, "recovery"), (0.0, "qp")):
+                q = _roomy(ctl, truth, rng, fix={i: arm.q_max[i] + past if up else arm.q_min[i] - past})
+                x = np.zeros(n)
+                x[i] = -0.9 * vlim[i] if up else 0.9 * vlim[i]
+                qd, rec = _step(ctl, Told(x), q, dt, rng)
+                assert rec.path == path, (i, up, past, rec.path, rec.why)
+                if path == "recovery":
+                    assert rec.why == f"inside a region: joint {i + 1} {end}; barrier QP (proven rows)", rec.why
+                else:
+                    assert rec.why is None, rec.why
+                assert rec.fallback_scale == 1.0
+                np.testing.assert_array_equal(qd, x)
+
+
+def _one_pair_breached(ctl, truth, rng, k, depth=0.01):
+    """A state with pair k's true clearance in [−depth, 0) and every other pair's above 0.01, every
+    joint 0.1 rad inside its range."""
+    q0, arm = np.array(ctl.cfg.start_q), ctl.arm
+    for _ in range(40000):
+        q = np.clip(q0 + rng.normal(scale=0.8, size=arm.nq), arm.q_min + 0.1, arm.q_max - 0.1)
+        c = truth.clearances(q, euclid=True)
+        if -depth <= c[k] < 0.0 and np.delete(c, k).min() > 0.01:
+            return q
+    raise AssertionError(f"no state with only pair {k} breached")
+
+
+def test_any_one_pair_breached_is_inside_a_region(rig):
+    """Whichever pair (point, fixture) alone has a true clearance below 0 — the endpoint out of the
+    workspace or in a keep-out, the wrist ball in a keep-out, the last pair included — the state is
+    inside a region and the why names one of that pair's rows, whatever recovery then does."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1706)
+    n = ctl.arm.nq
+    for k, pair in enumerate(ctl.qp.pair_labels):
+        q = _one_pair_breached(ctl, truth, rng, k)
+        qd, rec = _step(ctl, Told(np.zeros(n)), q, 0.01, rng)
+        assert rec.why is not None and rec.why.startswith(f"inside a region: {pair}"), (pair, rec.path, rec.why)
+
+
+def test_a_point_exactly_on_a_workspace_face_is_in_the_margin_and_one_ulp_past_it_in_a_region(tmp_path, rig):
+    """The region is open: a pair whose true clearance is exactly 0 (here the endpoint exactly on
+    the workspace's +x face, the face moved onto it) is only inside the margin; the face one ulp
+    nearer (the endpoint one ulp outside the workspace) puts it inside a region."""
+    ctl0, truth = rig
+    rng = np.random.default_rng(1707)
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    n = ctl0.arm.nq
+    for _ in range(3):
+        q = _roomy(ctl0, truth, rng, room=0.03)
+        px = float(ctl0.qp.positions(q)[ctl0.qp.end_index][0])
+        assert px > 0.1
+        for hi, place in ((px, "margin"), (float(np.nextafter(px, -np.inf)), "region")):
+            text = SETUP.replace("max = [0.60, 0.30, 0.25]", f"max = [{hi!r}, 0.30, 0.25]")
+            assert text != SETUP
+            (tmp_path / "setup.toml").write_text(text)
+            ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+            ctl.native = None
+            c = ctl.qp.clearances(ctl.qp.positions(q))
+            assert c[0] == (0.0 if place == "margin" else -(px - hi)) and (c[1:] > 0).all(), c
+            qd, rec = _step(ctl, Told(np.zeros(n)), q, 0.01, rng)
+            assert rec.why.startswith(f"inside a {place}: endpoint@workspace:+x"), (place, rec.why)
