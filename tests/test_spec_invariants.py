@@ -1063,3 +1063,24 @@ def test_a_pair_held_to_a_start_floor_is_zoomed_only_below_that_floor(seated, mp
             assert upper[i] - lower[i] < 1e-12
         else:
             assert lower[i] == sampled[0][0] - r and -10e-3 < lower[i] < 8e-3 - 1e-3
+
+
+def test_a_capsule_whose_clearance_is_exactly_zero_is_no_breach(seated, mpl):
+    """The set-up's radius for the forearm set to exactly its axis' (zoomed) distance to a box above
+    it: its clearance is exactly 0 (touching), not a breach (a breach is c < 0); a radius one ulp
+    larger is."""
+    q = np.zeros(7)
+    ends = mpl.capsule_ends(q)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "forearm")
+    a, b = ends.a[k], ends.b[k]
+    mid = (a + b) / 2
+    box = Box("probe", mid + np.array([-0.02, -0.01, 0.03]), mid + np.array([0.02, 0.01, 0.08]))
+    d = float(segment_minimum(a[None], b[None], box.lo[None], box.hi[None], np.array([np.inf]))[1][0])
+    for radius, breached in ((d, False), (np.nextafter(d, 1.0), True)):
+        cfg = only(seated, box, exempt=[("upper_arm", "probe"), ("hand", "probe")])
+        cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, radius=(("forearm", radius),)))
+        ck = Checker(cfg, mpl)
+        i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "probe")
+        assert ck.body[i].radius == radius
+        assert ck.body_bounds(q)[1][i] == (0.0 if not breached else d - radius)
+        assert [(c, f) for c, f, _ in ck.body_breaches(q)] == ([("forearm", "probe")] if breached else [])
