@@ -1084,3 +1084,55 @@ def test_a_capsule_whose_clearance_is_exactly_zero_is_no_breach(seated, mpl):
         assert ck.body[i].radius == radius
         assert ck.body_bounds(q)[1][i] == (0.0 if not breached else d - radius)
         assert [(c, f) for c, f, _ in ck.body_breaches(q)] == ([("forearm", "probe")] if breached else [])
+
+
+@pytest.mark.parametrize("radius, reported", [(TOLERANCE, False), (1.5 * TOLERANCE, True)])
+def test_a_mid_tick_sample_exactly_one_nanometre_inside_the_points_bulk_is_allowed(seated, mpl, radius, reported):
+    """Joint 1 swings the outstretched endpoint from −0.3 to +0.3 rad; at the tick's middle (q = 0,
+    the first bisection's sample) it touches a box's face exactly (dyadic box: its distance exactly
+    0), elsewhere it is outside. Its radius 1e-9: that sample is at c = −1e-9 exactly, allowed, and
+    nothing is found; radius 1.5e-9: found there, at τ = ½, 1.5e-9 deep."""
+    from qpsafe.config import ControlPointConfig
+
+    qa, qb = np.zeros(7), np.zeros(7)
+    qa[0], qb[0] = -0.3, 0.3
+    pm = mpl.endpoint(qa + 0.5 * (qb - qa))
+    lo, hi = pm - 0.0625, pm + 0.0625
+    lo[1], hi[1] = pm[1] - 2.0 ** -10, pm[1]                          # the box beyond it in −y, its face at pm
+    cfg = dataclasses.replace(only(seated, Box("probe", lo, hi), exempt=[(c, "probe") for c in CAPSULES]),
+                              control_points=(ControlPointConfig(frame="endpoint", radius=radius),))
+    ck = Checker(cfg, mpl)
+    i = next(k for k, (a, f) in enumerate(ck._pairs) if ck.points[a].fixtures[f].name == "probe")
+    assert ck.pair_clearances(np.zeros(7))[i] == -radius and min(ck.pair_clearances(qa)[i], ck.pair_clearances(qb)[i]) > 0.1
+    found = [(v.tau, v.amount) for v in ck.check(tick(qa, qb)) if v.what == "probe"]
+    assert found == ([(0.5, radius)] if reported else [])
+
+
+def test_a_capsules_mid_tick_sample_exactly_one_nanometre_below_its_floor_is_allowed(seated, mpl):
+    """body_path_minimum (a pair's clearance less its floor): the hand swung by joint 1 through q = 0
+    with its fingertip ball 2 nm into a box there, the pair's floor exactly 1e-9 above that depth:
+    the first bisection's sample (τ = ½) is exactly −1e-9 below the floor, allowed; the search goes
+    on and reports the deeper sample past it (the ball's deepest pose is not q = 0: the hand is
+    1 cm off the joint's axis); one ulp more floor: that sample itself."""
+    qa, qb = np.zeros(7), np.zeros(7)
+    qa[0], qb[0] = -0.3, 0.3
+    qm = qa + 0.5 * (qb - qa)
+    k = next(i for i, c in enumerate(mpl.capsules) if c.name == "hand")
+    face = mpl.capsule_ends(qm).b[k][1] - mpl.capsules[k].radius + 2e-9
+    box = Box("wall", np.array([-0.5, face - 0.3, -0.4]), np.array([0.5, face, 0.4]))
+    ck = Checker(dataclasses.replace(only(seated, box, exempt=[("upper_arm", "wall"), ("forearm", "wall")]),
+                                     control_points=()), mpl)
+    i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "wall")
+    ck.body_floor[i] = -1e-9
+    middle = float(ck.body_bounds(qm)[1][i])
+    assert -2.1e-9 < middle < -1.9e-9
+    for deeper in (TOLERANCE, np.nextafter(TOLERANCE, 1.0)):
+        ck.body_floor[i] = middle + deeper
+        assert middle - ck.body_floor[i] == -deeper                     # (exact: the operands are within 2x)
+        ca, cb = (float(ck.body_bounds(x)[0][i] - ck.body_floor[i]) for x in (qa, qb))
+        assert min(ca, cb) > 0.01
+        found = ck.body_path_minimum(i, qa, qb, ca, cb)
+        if deeper == TOLERANCE:
+            assert found[0] != 0.5 and found[1] < -deeper and found[2]
+        else:
+            assert found == (0.5, -deeper, True)
