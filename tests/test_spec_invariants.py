@@ -902,8 +902,8 @@ def test_a_body_findings_detail_is_the_ticks_dt_rate_and_asked_speed(seated, mpl
 @pytest.mark.parametrize("who", ["endpoint", "hand", "hand, ends swapped"])
 def test_a_dip_past_the_nearer_end_of_an_uneven_arc_is_found_either_way(seated, mpl, who):
     """Joint 7 turns −0.2 → +0.3 rad: the arc's ends lie at unequal distances from the face (the far
-    one 2.7 mm farther for the endpoint, 4.6 mm for the fingertips), which is 1 mm beyond the nearer
-    end: the arc's bulge dips in past it. Found either way along the arc, by the first bisection
+    one 2.7 mm farther for the endpoint, 4.6 mm for the fingertips), which is 1 mm (the fingertips:
+    3 mm) beyond the nearer end: the arc's bulge dips in past it. Found either way along the arc, by the first bisection
     (τ = ½), as deep as the pose there — the second-order bound uses the nearer end's faces,
     whichever end of the tick (and of the capsule) that is."""
     body = who != "endpoint"
@@ -917,12 +917,13 @@ def test_a_dip_past_the_nearer_end_of_an_uneven_arc_is_found_either_way(seated, 
     assert near - min(x(qa), x(qb)) > 2.5e-3 and x(q) - near > 1.5e-3
     r = next(c.radius for c in mpl.capsules if c.name == "hand") if body else 0.0
     exempt = [(c, "wall") for c in CAPSULES if not (body and c == "hand")]
-    cfg = only(seated, _face_box(mpl.position(q, frame), axis, sign, near + r + 1e-3), exempt=exempt)
+    gap = 3e-3 if body else 1e-3
+    cfg = only(seated, _face_box(mpl.position(q, frame), axis, sign, near + r + gap), exempt=exempt)
     arm = _swapped(mpl) if who.endswith("swapped") else mpl
     for a, b in ((qa, qb), (qb, qa)):
         found = [v for v in Checker(cfg, arm).check(tick(a, b)) if v.what == "wall"]
         assert [(v.point, v.tau) for v in found] == [("hand" if body else "endpoint", 0.5)], found
-        assert found[0].amount == pytest.approx(x(0.5 * (qa + qb)) - near - 1e-3, rel=0.0, abs=1e-12)
+        assert found[0].amount == pytest.approx(x(0.5 * (qa + qb)) - near - gap, rel=0.0, abs=1e-12)
 
 
 @pytest.mark.parametrize("radius, reported", [(TOLERANCE, False), (1.5 * TOLERANCE, True)])
@@ -1136,3 +1137,25 @@ def test_a_capsules_mid_tick_sample_exactly_one_nanometre_below_its_floor_is_all
             assert found[0] != 0.5 and found[1] < -deeper and found[2]
         else:
             assert found == (0.5, -deeper, True)
+
+
+@pytest.mark.parametrize("radius, reported", [(TOLERANCE, False), (1.5 * TOLERANCE, True)])
+def test_a_tick_ending_with_a_capsule_exactly_one_nanometre_in_is_allowed(seated, mpl, radius, reported):
+    """Joint 1 brings the outstretched hand's fingertips (its capsule's end a here: the sample t = 0
+    is that point exactly) onto a dyadic box's face (distance exactly 0), its radius 1e-9 (the
+    set-up's radius table): c = −1e-9 exactly at the tick's end, allowed, and nothing found on the
+    way in; radius 1.5e-9: reported at τ = 1, 1.5e-9 deep."""
+    arm = _swapped(mpl)
+    q0, qa = np.zeros(7), np.zeros(7)
+    qa[0] = -0.01
+    k = next(i for i, c in enumerate(arm.capsules) if c.name == "hand")
+    tip = arm.capsule_ends(q0).a[k]
+    lo, hi = tip - 0.0625, tip + 0.0625
+    lo[1], hi[1] = tip[1] - 2.0 ** -10, tip[1]                        # the box beyond the fingertips in −y
+    cfg = only(seated, Box("probe", lo, hi), exempt=[("upper_arm", "probe"), ("forearm", "probe")])
+    cfg = dataclasses.replace(cfg, body=dataclasses.replace(cfg.body, radius=(("hand", radius),)))
+    ck = Checker(cfg, arm)
+    i = next(i for i, bp in enumerate(ck.body) if bp.fixture.name == "probe")
+    assert ck.body_bounds(q0)[1][i] == -radius and ck.body_bounds(qa)[1][i] > 1e-4
+    found = [(v.point, v.tau, v.amount) for v in ck.check(tick(qa, q0)) if v.what == "probe"]
+    assert found == ([("hand", 1.0, radius)] if reported else [])
