@@ -68,9 +68,10 @@ static constexpr double END_T = 1e-9;     // qpsafe.barriers.capsule.END_T
 
 static const std::string UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
 static constexpr double POLISH_DUAL_TOL = 1e-10;  // qpsafe.laws.qp.POLISH_DUAL_TOL
-// qpsafe.laws.qp.LAST_ACTIVE_SET: a solve answered on the last polished solve's active set
+// qpsafe.laws.qp.LAST_ACTIVE_SET: a solve answered from the last certified solve's active set
 static const std::string LAST_ACTIVE_SET =
-    "optimum on the last solve's active set (KKT conditions checked), solver not called";
+    "optimum reached from the last solve's active set (KKT conditions checked), solver not called";
+static constexpr int SET_CHANGES = 32;  // qpsafe.laws.qp.SET_CHANGES
 
 // The stage profile (docs/bench.md "where the microseconds go"): wall ns per stage summed over the
 // ticks since it was turned on. A measurement only, off unless Tick.profile(True): no decision of
@@ -81,7 +82,7 @@ enum Stage : int {
 };
 static const char* STAGE_NAMES[ST_N] = {
   "tick (C++, all)", "kinematics (FK, J of every frame)", "barrier rows", "distances, h, range check",
-  "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "last active set (KKT check)", "ProxSuite (prox.cpp)", "of which update",
+  "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "from the last active set (dual steps, KKT check)", "ProxSuite (prox.cpp)", "of which update",
   "of which solve", "polish", "monitor: row check", "monitor: path check", "fallback: largest safe scale",
   "recovery, step 1 (true clearances, checks)"};
 using Clock = std::chrono::steady_clock;
@@ -930,14 +931,15 @@ class Tick {
     return prox();
   }
 
-  // ProxQP.solve: the last polished solve's active set first (kkt_optimum with ν ≥ 0), else
+  // ProxQP.solve: from the last certified solve's active set first (continue_active_set), else
   // ProxSuite (prox.cpp), then the polish
   Solve prox() {
     if (last_ok_) {
       Span sp(*this, ST_LAST_SET);
-      if (kkt(0.0)) {
+      int changes = continue_set(SET_CHANGES);
+      if (changes >= 0) {
         x_ = xp_;
-        return {true, &LAST_ACTIVE_SET, 0};
+        return {true, &LAST_ACTIVE_SET, changes};
       }
     }
     last_ok_ = false;
@@ -985,54 +987,205 @@ class Tick {
     }
   }
 
-  // qpsafe.laws.qp.kkt_optimum on the active set act_, up_, lo_: xp_ and true when the KKT point of
-  // that face is primal feasible (to 1e-13) with every multiplier ≥ −dual_tol (the QP's optimum)
-  bool kkt(double dual_tol) {
+  // constraint j of the stacked rows a_j x ≤ b_j (qpsafe.laws.qp.continue_active_set's Ast, bst):
+  // face rows j < m (G_, u_), then x_i ≤ ub_i, then −x_i ≤ −lb_i
+  double a_dot(int j, const Vec& x) const {
     int n = n_, m = R_;
-    int k = int(act_.size() + up_.size() + lo_.size());
+    if (j < m) {
+      double s = 0.0;  // (numpy's C @ x, to rounding: only the steps' choices use it)
+      for (int i = 0; i < n; ++i) s += G_(j, i) * x[i];
+      return s;
+    }
+    return j < m + n ? x[j - m] : -x[j - m - n];
+  }
+  double b_of(int j) const {
+    int n = n_, m = R_;
+    return j < m ? u_[j] : (j < m + n ? ub_[j - m] : -lb_[j - m - n]);
+  }
+
+  // qpsafe.laws.qp.kkt_point on the face of the stacked constraints S: [[H, Mᵀ], [M, 0]] [x; ν] =
+  // [−c; b_S] (with_b) or [−c; 0]; sol_ = [x; ν]. False when the system is singular.
+  bool face_point(const std::vector<int>& S, const Vec& c, bool with_b) {
+    int n = n_, m = R_, k = int(S.size());
     if (k == 0) {
       Eigen::FullPivLU<Mat> chk(H_);
       if (!chk.isInvertible()) return false;
-      xp_ = H_.partialPivLu().solve(-g_);
-    } else if (k > n) {
-      return false;
-    } else {
-      // K = [[H, Aᵀ], [A, 0]] and rhs = [−g; b], A's rows: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i
-      // (the buffers are resized only when k changes)
-      K_.setZero(n + k, n + k);
-      rhs_.resize(n + k);
-      K_.topLeftCorner(n, n) = H_;
-      for (int i = 0; i < n; ++i) rhs_[i] = -g_[i];
-      int row = n;
-      for (int r : act_) {
-        for (int j = 0; j < n; ++j) K_(row, j) = K_(j, row) = G_(r, j);
-        rhs_[row++] = u_[r];
-      }
-      for (int i : up_) {
-        K_(row, i) = K_(i, row) = 1.0;
-        rhs_[row++] = ub_[i];
-      }
-      for (int i : lo_) {
-        K_(row, i) = K_(i, row) = -1.0;
-        rhs_[row++] = -lb_[i];
-      }
-      lu_.compute(K_);
-      // numpy.linalg.solve raises on an exactly singular system: then no certificate
-      for (int i = 0; i < n + k; ++i)
-        if (lu_.matrixLU()(i, i) == 0.0) return false;
-      sol_ = lu_.solve(rhs_);
-      for (int i = 0; i < k; ++i)
-        if (!(sol_[n + i] >= -dual_tol)) return false;
-      xp_ = sol_.head(n);
+      sol_ = H_.partialPivLu().solve(-c);
+      return true;
     }
+    // (the buffers are resized only when k changes)
+    K_.setZero(n + k, n + k);
+    rhs_.resize(n + k);
+    K_.topLeftCorner(n, n) = H_;
+    for (int i = 0; i < n; ++i) rhs_[i] = -c[i];
+    int row = n;
+    for (int j : S) {
+      if (j < m) {
+        for (int i = 0; i < n; ++i) K_(row, i) = K_(i, row) = G_(j, i);
+      } else if (j < m + n) {
+        K_(row, j - m) = K_(j - m, row) = 1.0;
+      } else {
+        K_(row, j - m - n) = K_(j - m - n, row) = -1.0;
+      }
+      rhs_[row++] = with_b ? b_of(j) : 0.0;
+    }
+    lu_.compute(K_);
+    // numpy.linalg.solve raises on an exactly singular system: then no point
+    for (int i = 0; i < n + k; ++i)
+      if (lu_.matrixLU()(i, i) == 0.0) return false;
+    sol_ = lu_.solve(rhs_);
+    return true;
+  }
+
+  // qpsafe.laws.qp._certified: ν ≥ −dual_tol and x primal feasible to 1e-13 (NaN fails)
+  bool certified(const Vec& x, const double* nu, int k, double dual_tol) {
+    int n = n_, m = R_;
+    for (int i = 0; i < k; ++i)
+      if (!(nu[i] >= -dual_tol)) return false;
     for (int i = 0; i < n; ++i)
-      if (!(xp_[i] <= ub_[i] + 1e-13) || !(xp_[i] >= lb_[i] - 1e-13)) return false;
+      if (!(x[i] <= ub_[i] + 1e-13) || !(x[i] >= lb_[i] - 1e-13)) return false;
     if (m) {
-      Cx_.noalias() = G_ * xp_;
+      Cx_.noalias() = G_ * x;
       for (int r = 0; r < m; ++r)
         if (!(Cx_[r] <= u_[r] + 1e-13)) return false;
     }
     return true;
+  }
+
+  // the stacked set of act_, up_, lo_ (ActiveSet's order) into S_, and back
+  void stack_set() {
+    int n = n_, m = R_;
+    S_.clear();
+    for (int r : act_) S_.push_back(r);
+    for (int i : up_) S_.push_back(m + i);
+    for (int i : lo_) S_.push_back(m + n + i);
+  }
+  void unstack_set() {
+    int n = n_, m = R_;
+    std::sort(S_.begin(), S_.end());
+    act_.clear();
+    up_.clear();
+    lo_.clear();
+    for (int j : S_) (j < m ? act_ : (j < m + n ? up_ : lo_)).push_back(j < m ? j : (j < m + n ? j - m : j - m - n));
+  }
+
+  // qpsafe.laws.qp.kkt_optimum on the active set act_, up_, lo_: xp_ and true when the KKT point of
+  // that face is primal feasible (to 1e-13) with every multiplier ≥ −dual_tol (the QP's optimum)
+  bool kkt(double dual_tol) {
+    int n = n_;
+    stack_set();
+    int k = int(S_.size());
+    if (k > n || !face_point(S_, g_, true)) return false;
+    xp_ = sol_.head(n);
+    return certified(xp_, sol_.data() + n, k, dual_tol);
+  }
+
+  // qpsafe.laws.qp.continue_active_set from the set act_, up_, lo_ (Goldfarb-Idnani dual steps):
+  // the number of changes, with xp_ the certified optimum and act_, up_, lo_ its set; −1 when it
+  // does not certify, is singular, infeasible, would hold more than n rows, or needs more than
+  // max_changes changes
+  int continue_set(int max_changes) {
+    int n = n_;
+    stack_set();
+    int changes = 0;
+    for (;;) {  // 1. dual feasible: the most negative multiplier dropped until every ν ≥ 0
+      int k = int(S_.size());
+      if (k > n) return -1;
+      if (!face_point(S_, g_, true)) {
+        if (k == 0) return -1;
+        S_.clear();
+        ++changes;
+        continue;
+      }
+      int jmin = -1;  // numpy's argmin of ν, when its min is < 0 (a NaN: no drop)
+      double lmin = 0.0;
+      bool nan = false;
+      for (int j = 0; j < k; ++j) {
+        double l = sol_[n + j];
+        if (std::isnan(l)) nan = true;
+        else if (l < lmin) {
+          lmin = l;
+          jmin = j;
+        }
+      }
+      if (nan) jmin = -1;
+      xg_ = sol_.head(n);
+      lam_.assign(sol_.data() + n, sol_.data() + n + k);
+      if (jmin >= 0) {
+        if (changes == max_changes) return -1;
+        S_.erase(S_.begin() + jmin);
+        ++changes;
+        continue;
+      }
+      break;
+    }
+    bool added = false;
+    for (;;) {  // 2. the most violated constraint, added
+      int total = R_ + 2 * n, p = 0;
+      double vmax = -Inf;
+      bool nan = false;
+      for (int j = 0; j < total; ++j) {  // numpy's argmax (a NaN: none violated, the certificate decides)
+        double v = a_dot(j, xg_) - b_of(j);
+        if (std::isnan(v)) {
+          nan = true;
+          break;
+        }
+        if (v > vmax) {
+          vmax = v;
+          p = j;
+        }
+      }
+      if (nan) break;
+      if (!(vmax > 1e-13)) break;
+      double t_p = 0.0;
+      for (;;) {
+        if (changes == max_changes) return -1;
+        ++changes;
+        dir_.setZero(n);
+        if (p < R_) for (int i = 0; i < n; ++i) dir_[i] = G_(p, i);
+        else if (p < R_ + n) dir_[p - R_] = 1.0;
+        else dir_[p - R_ - n] = -1.0;
+        if (!face_point(S_, dir_, false)) return -1;
+        int k = int(S_.size());
+        double slope = 0.0;
+        for (int i = 0; i < n; ++i) slope += dir_[i] * sol_[i];
+        double t2 = slope < 0.0 ? (a_dot(p, xg_) - b_of(p)) / -slope : Inf;
+        double t1 = Inf;
+        int jb = -1;
+        for (int j = 0; j < k; ++j) {
+          double dl = sol_[n + j];
+          if (dl < 0.0) {
+            double t = -lam_[j] / dl;
+            if (t < t1) {
+              t1 = t;
+              jb = j;
+            }
+          }
+        }
+        if (!(t1 < Inf || t2 < Inf)) return -1;
+        if (t2 <= t1) {  // full step: p joins the set
+          for (int i = 0; i < n; ++i) xg_[i] = xg_[i] + t2 * sol_[i];
+          for (int j = 0; j < k; ++j) lam_[j] = lam_[j] + t2 * sol_[n + j];
+          lam_.push_back(t_p + t2);
+          S_.push_back(p);
+          break;
+        }
+        for (int i = 0; i < n; ++i) xg_[i] = xg_[i] + t1 * sol_[i];
+        for (int j = 0; j < k; ++j) lam_[j] = lam_[j] + t1 * sol_[n + j];
+        t_p += t1;
+        lam_.erase(lam_.begin() + jb);
+        S_.erase(S_.begin() + jb);
+      }
+      added = true;
+      if (int(S_.size()) > n) return -1;
+    }
+    unstack_set();  // 3. the set reached, certified
+    if (!added) {   // step 1's point is this set's KKT point
+      if (!certified(xg_, lam_.data(), int(lam_.size()), 0.0)) return -1;
+      xp_ = xg_;
+      return changes;
+    }
+    return kkt(0.0) ? changes : -1;
   }
 
   // the stage profile's scope: a stage's wall time, only while profiling
@@ -1076,7 +1229,9 @@ class Tick {
   std::vector<char> ok0_;       // recovery: which of them are ≥ 0
   Vec qs_, x_, xs_, xp_, Cx_, rhs_, sol_;  // a path sample's q, the answer, a scaled answer, polish's
   Mat Gc_, K_;
-  std::vector<int> act_, up_, lo_;
+  std::vector<int> act_, up_, lo_, S_;  // an active set, and continue_set's stacked working set
+  std::vector<double> lam_;              // continue_set's multipliers
+  Vec dir_, xg_;                         // continue_set's a_p and its point
   Eigen::LLT<Mat> llt_;
   Eigen::PartialPivLU<Mat> lu_;
   std::unique_ptr<ProxSolver> solver_;

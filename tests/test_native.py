@@ -337,13 +337,17 @@ def test_the_stage_profile_counts_stages_and_changes_no_answer():
 @needs_native
 def test_the_python_ticks_prox_settings_reach_the_native_solver():
     """qpsafe.laws.qp.PROX_SETTINGS is the one home of ProxSuite's settings: the native tick applies
-    each (a different initial guess changes its iteration count), and refuses a name it does not know."""
+    each (a different initial guess changes its iteration count: polish off, so that ProxSuite
+    answers every constrained tick), and refuses a name it does not know."""
+    import dataclasses
+
     from qpsafe.bench import trajectory
     from qpsafe.laws.qp import PROX_SETTINGS
 
     assert PROX_SETTINGS["initial_guess"] == "COLD_START_WITH_PREVIOUS_RESULT"
     cfg = load_config("seated")
     qs, vs = trajectory(cfg, 200, 0, 0.02)
+    cfg = dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, polish=False))
     iters = {}
     for guess in ("COLD_START_WITH_PREVIOUS_RESULT", "NO_INITIAL_GUESS"):
         ctl = SafetyController(cfg, mode="qp")

@@ -1,4 +1,5 @@
-"""The last solve's active set, tried before ProxSuite (qpsafe.laws.qp: kkt_optimum, ProxQP.solve).
+"""The last solve's active set, continued by dual steps before ProxSuite (qpsafe.laws.qp: kkt_optimum,
+continue_active_set, ProxQP.solve).
 
 A set's KKT point is the QP's optimum exactly when it is primal feasible with every multiplier ≥ 0;
 a wrong set (a slack row forced active, an active row left out) never passes. On QP mode's own
@@ -95,7 +96,7 @@ def test_a_multiplier_below_minus_the_tolerance_is_refused():
     assert kkt_optimum(H, g, C, u, lb, ub, A, 0.51) is not None
 
 
-def test_a_set_that_no_longer_holds_goes_to_proxsuite_and_the_next_one_is_used():
+def test_a_set_that_no_longer_holds_is_changed_by_dual_steps_and_proxsuite_is_called_past_the_bound(monkeypatch):
     n = 2
     H, C, u = np.eye(n), np.eye(n), np.array([1.0, 1.0])
     lb, ub = np.full(n, -5.0), np.full(n, 5.0)
@@ -104,13 +105,70 @@ def test_a_set_that_no_longer_holds_goes_to_proxsuite_and_the_next_one_is_used()
     assert r.ok and r.status == "PROXQP_SOLVED" and r.x.tolist() == [1.0, 0.0]
     r = qp.solve(H, np.array([-4.0, 0.5]), C, u, lb, ub)           # still row 0: no ProxSuite call
     assert r.ok and r.status == LAST_ACTIVE_SET and r.iterations == 0 and r.x.tolist() == [1.0, -0.5]
-    r = qp.solve(H, np.array([0.0, -3.0]), C, u, lb, ub)           # row 1 now: (1, 3) is infeasible
-    assert r.ok and r.status == "PROXQP_SOLVED" and r.x.tolist() == [0.0, 1.0]
+    r = qp.solve(H, np.array([0.0, -3.0]), C, u, lb, ub)           # row 1 now: row 0 dropped, row 1 added
+    assert r.ok and r.status == LAST_ACTIVE_SET and r.iterations == 2 and r.x.tolist() == [0.0, 1.0]
     r = qp.solve(H, np.array([0.5, -2.0]), C, u, lb, ub)
-    assert r.status == LAST_ACTIVE_SET and r.x.tolist() == [-0.5, 1.0]
+    assert r.status == LAST_ACTIVE_SET and r.iterations == 0 and r.x.tolist() == [-0.5, 1.0]
+    monkeypatch.setattr(law, "SET_CHANGES", 1)                      # two changes needed, one allowed
+    r = qp.solve(H, np.array([-3.0, 0.0]), C, u, lb, ub)
+    assert r.ok and r.status == "PROXQP_SOLVED" and r.x.tolist() == [1.0, 0.0]
     off = ProxQP(n, 2, QPParams(polish=False))                      # without polish, ProxSuite every time
     for gg in ([-3.0, 0.0], [-4.0, 0.5]):
         assert off.solve(H, np.array(gg), C, u, lb, ub).status == "PROXQP_SOLVED"
+
+
+def test_dual_steps_from_any_start_set_reach_the_optimum_and_return_its_certified_set():
+    """continue_active_set from the empty set, the optimum's own set, that set with a slack row forced
+    in or an active one left out, and a random subset: the optimum of an independent solver
+    (quadprog), with a set whose kkt_optimum is the returned point bit for bit; from the optimum's
+    own set no change and step 1's point itself."""
+    rng = np.random.default_rng(11)
+    seen = 0
+    for _ in range(60):
+        H, g, C, u, lb, ub = _random_qp(rng)
+        x = _exact(H, g, C, u, lb, ub)
+        A = _set_at(x, C, u, lb, ub)
+        if A.size > 7:
+            continue
+        starts = [ActiveSet(NONE, NONE, NONE), A, A._replace(rows=A.rows[1:]),
+                  ActiveSet(np.sort(rng.choice(len(u), 3, replace=False)), NONE, NONE)]
+        slack = np.flatnonzero(u - C @ x > 1e-3)
+        if len(slack) and A.size < 7:
+            starts.append(A._replace(rows=np.sort(np.append(A.rows, slack[0]))))
+        for start in starts:
+            r = law.continue_active_set(H, g, C, u, lb, ub, start, 64)
+            assert r is not None, (start, A)
+            assert np.abs(r.x - x).max() <= 1e-7
+            xp = kkt_optimum(H, g, C, u, lb, ub, r.active, 0.0)
+            assert xp is not None and xp.tobytes() == r.x.tobytes()
+            assert all((np.diff(a) > 0).all() for a in r.active)      # ActiveSet's order: sorted, no repeats
+        own = law.continue_active_set(H, g, C, u, lb, ub, A, 0)
+        if own is not None:                                         # (A as read off quadprog may be off by rounding)
+            assert own.changes == 0 and own.x.tobytes() == kkt_optimum(H, g, C, u, lb, ub, A, 0.0).tobytes()
+            seen += 1
+    assert seen >= 30
+
+
+def test_dual_steps_stop_at_their_bound_and_on_an_infeasible_qp_a_nan_or_too_many_rows():
+    """max_changes bounds the work: a problem that takes k changes is answered with k and not with
+    k − 1. An infeasible QP (x₀ ≤ −1 and −x₀ ≤ −1), a NaN in g, and a start with more rows than
+    variables give None (ProxSuite then decides)."""
+    H, lb, ub = np.eye(2), np.full(2, -5.0), np.full(2, 5.0)
+    C, u = np.eye(2), np.array([1.0, 1.0])
+    g = np.array([-3.0, -3.0])                                       # optimum (1, 1): both rows
+    start = ActiveSet(NONE, NONE, NONE)
+    r = law.continue_active_set(H, g, C, u, lb, ub, start, 2)
+    assert r is not None and r.changes == 2 and r.x.tolist() == [1.0, 1.0] and r.active.rows.tolist() == [0, 1]
+    assert law.continue_active_set(H, g, C, u, lb, ub, start, 1) is None
+    bad = np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0])
+    assert law.continue_active_set(H, np.zeros(2), *bad, lb, ub, start, 64) is None
+    assert law.continue_active_set(H, np.array([np.nan, 0.0]), C, u, lb, ub, start, 64) is None
+    three = ActiveSet(np.array([0, 1]), np.array([0]), NONE)
+    assert law.continue_active_set(H, g, C, u, lb, ub, three, 64) is None
+    # a dependent start (row 0 twice, as rows 0 and 2): steps begin from the empty set and still arrive
+    C3, u3 = np.vstack((C, C[:1])), np.append(u, u[0])
+    r = law.continue_active_set(H, g, C3, u3, lb, ub, ActiveSet(np.array([0, 2]), NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [1.0, 1.0]
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +195,7 @@ def test_on_qp_modes_own_problems_the_last_set_gives_proxsuite_and_polishs_answe
         assert a.status in (LAST_ACTIVE_SET, "PROXQP_SOLVED")
         assert np.abs(a.x - b.x).max() <= 1e-12
         used += a.status == LAST_ACTIVE_SET
-    assert len(probs) > 300 and used > len(probs) // 2
+    assert len(probs) > 300 and used >= len(probs) - 2            # ProxSuite on the first (no set yet)
 
 
 @pytest.mark.native

@@ -45,8 +45,10 @@ import numpy as np
 TIGHTEN = 1e-9        # δ: metres (rad for joint rows) taken off every row's right-hand side
 INF = 1e20            # "no lower bound" for ProxSuite rows
 POLISH_DUAL_TOL = 1e-10   # polish keeps its exact answer when every multiplier ν ≥ −this (kkt_optimum)
-#: the status of a solve answered on the last solve's active set (ProxQP.solve), ProxSuite not called
-LAST_ACTIVE_SET = "optimum on the last solve's active set (KKT conditions checked), solver not called"
+#: the status of a solve answered from the last solve's active set (ProxQP.solve: the set itself, or
+#: dual active-set steps from it, continue_active_set), ProxSuite not called
+LAST_ACTIVE_SET = "optimum reached from the last solve's active set (KKT conditions checked), solver not called"
+SET_CHANGES = 32      # continue_active_set: at most this many constraints added or dropped, then ProxSuite
 INNER_ITERATIONS = 10  # ProxSuite's inner iterations per outer one (max_iter_in; it defaults to 1500)
 #: ProxSuite's settings beyond eps_abs, eps_rel, max_iter and max_iter_in, by name: ProxQP applies
 #: them, and the native tick the same (qpsafe.native passes them to native/prox.cpp), so that both
@@ -131,9 +133,11 @@ def joint_cost(qdot_des: np.ndarray, H: np.ndarray, g: np.ndarray) -> None:
 class ProxQP:
     """One ProxSuite dense QP, made once: ``solve`` updates it and warm-starts from the last answer.
 
-    With polish on, a solve first tries the last polished solve's active set (:func:`kkt_optimum`
-    with ν ≥ 0): when that certifies itself, it is the optimum and ProxSuite is not called
-    (status ``LAST_ACTIVE_SET``); otherwise ProxSuite solves and polish reads the next set.
+    With polish on, a solve first goes on from the last certified solve's active set
+    (:func:`continue_active_set`: that set, or the dual active-set steps from it, at most
+    ``SET_CHANGES`` changes): when the set it reaches certifies itself (:func:`kkt_optimum` with
+    ν ≥ 0), its KKT point is the optimum and ProxSuite is not called (status ``LAST_ACTIVE_SET``,
+    ``iterations`` the set's changes); otherwise ProxSuite solves and polish reads the next set.
     """
 
     name = "proxsuite"
@@ -191,12 +195,14 @@ class ProxQP:
               lb: np.ndarray, ub: np.ndarray) -> SolveResult:
         t0 = time.perf_counter()
         if self._last is not None:
-            # The last polished solve's active set, tried first: its KKT point, when primal feasible
-            # with every ν ≥ 0, is this QP's optimum (exact, as polish would give it from ProxSuite's
-            # answer on the same set). Consecutive ticks mostly keep their active set.
-            xp = kkt_optimum(H, g, C, u, lb, ub, self._last, 0.0)
-            if xp is not None:
-                return SolveResult(xp, True, LAST_ACTIVE_SET, 0, time.perf_counter() - t0)
+            # From the last certified solve's active set: consecutive ticks mostly keep it, or change
+            # it by a few rows. The set reached, when its KKT point is primal feasible with every
+            # ν ≥ 0, gives this QP's optimum (exact, as polish would give it from ProxSuite's answer
+            # on the same set).
+            r = continue_active_set(H, g, C, u, lb, ub, self._last, SET_CHANGES)
+            if r is not None:
+                self._last = r.active
+                return SolveResult(r.x, True, LAST_ACTIVE_SET, r.changes, time.perf_counter() - t0)
         self._last = None
         qp = self.qp
         try:
@@ -257,43 +263,152 @@ def active_set(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, x: 
                      np.flatnonzero((zb < -1e-9) & (x - lb < tol)))
 
 
+def kkt_point(H: np.ndarray, g: np.ndarray, M: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The stationary point of ½xᵀHx + gᵀx on the face M x = b and its multipliers ν:
+    [[H, Mᵀ], [M, 0]] [x; ν] = [−g; b] (M empty: H x = −g, ν empty). None when the system is singular."""
+    n, k = len(g), len(b)
+    try:
+        if k == 0:
+            return np.linalg.solve(H, -g), np.zeros(0)
+        K = np.zeros((n + k, n + k))
+        K[:n, :n], K[:n, n:], K[n:, :n] = H, M.T, M
+        sol = np.linalg.solve(K, np.concatenate((-g, b)))
+    except np.linalg.LinAlgError:
+        return None
+    return sol[:n], sol[n:]
+
+
+def _face(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, A: ActiveSet) -> tuple[np.ndarray, np.ndarray]:
+    """M, b of A's face: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i (in A's order)."""
+    n, na, nu_, k = len(ub), len(A.rows), len(A.upper), A.size
+    M = np.zeros((k, n))
+    b = np.zeros(k)
+    M[:na], b[:na] = C[A.rows], u[A.rows]
+    M[np.arange(na, na + nu_), A.upper] = 1.0
+    b[na:na + nu_] = ub[A.upper]
+    M[np.arange(na + nu_, k), A.lower] = -1.0
+    b[na + nu_:] = -lb[A.lower]
+    return M, b
+
+
+def _certified(xp: np.ndarray, nu: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+               dual_tol: float) -> bool:
+    """The KKT conditions of a convex QP at a face's stationary point: ν ≥ −dual_tol and primal
+    feasible (every row and bound, to 1e-13). A NaN fails the comparisons."""
+    return bool((nu >= -dual_tol).all() and (xp <= ub + 1e-13).all() and (xp >= lb - 1e-13).all()
+                and (len(u) == 0 or (C @ xp <= u + 1e-13).all()))
+
+
 def kkt_optimum(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
                 A: ActiveSet, dual_tol: float) -> np.ndarray | None:
     """The minimiser of the QP on the face of the active set A, when it certifies itself as the QP's optimum.
 
-    [[H, Aᵀ], [A, 0]] [x; ν] = [−g; b] (A's rows: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i;
-    A empty: H x = −g). x is returned only if it is primal feasible (every row and bound, to 1e-13)
-    and ν ≥ −dual_tol: the KKT conditions of a convex QP, so x is its optimum (strictly convex: the
-    only one). None otherwise, or when the system is singular or A has more than n constraints.
+    [[H, Aᵀ], [A, 0]] [x; ν] = [−g; b] (:func:`kkt_point`; A's rows: the active face rows, then
+    x_i ≤ ub_i, −x_i ≤ −lb_i; A empty: H x = −g). x is returned only if it is primal feasible (every
+    row and bound, to 1e-13) and ν ≥ −dual_tol: the KKT conditions of a convex QP, so x is its
+    optimum (strictly convex: the only one). None otherwise, or when the system is singular or A has
+    more than n constraints.
+    """
+    if A.size > len(g):
+        return None
+    r = kkt_point(H, g, *_face(C, u, lb, ub, A))
+    if r is None or not _certified(r[0], r[1], C, u, lb, ub, dual_tol):
+        return None
+    return r[0]
+
+
+class Continued(NamedTuple):
+    """:func:`continue_active_set`'s answer: the optimum, its active set, the set's changes."""
+
+    x: np.ndarray
+    active: ActiveSet
+    changes: int
+
+
+def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray,
+                        ub: np.ndarray, start: ActiveSet, max_changes: int) -> Continued | None:
+    """The QP's optimum reached from the active set ``start`` by dual active-set steps, certified.
+
+    Goldfarb & Idnani's dual method (Math. Programming 27, 1983) from a warm start, on the rows
+    a_j x ≤ b_j = C x ≤ u, x ≤ ub, −x ≤ −lb (H positive definite):
+
+    1. a dual-feasible start: the KKT point of ``start``'s face (:func:`kkt_point`), dropping the
+       constraint with the most negative multiplier until every ν ≥ 0 (the empty set is; a singular
+       start begins from the empty set);
+    2. while a constraint p is violated (the most violated, a_p x − b_p > 1e-13): the step
+       (dx, dν) of [[H, Mᵀ], [M, 0]] [dx; dν] = [−a_p; 0] raises p's multiplier t from 0; a full
+       step t = (a_p x − b_p)/(−a_p dx) adds p, a partial one (a multiplier ν_j + t dν_j reaching
+       0 first) drops j and goes on with p; neither finite: the QP is infeasible;
+    3. the set reached, in ActiveSet's order: its :func:`kkt_optimum` with ν ≥ 0 — the exact
+       optimum polish would give on that set (step 1's own point when nothing was added).
+
+    None when the set does not certify itself, the system is singular, more than n constraints
+    would be active, the QP looks infeasible, or after ``max_changes`` constraints added or dropped
+    (the work is bounded by that count alone: no wall-clock decision). Whatever the steps did, only
+    a certified KKT point is returned.
     """
     n, m = len(g), len(u)
-    na, nu_, k = len(A.rows), len(A.upper), A.size
-    if k == 0:
-        try:
-            xp = np.linalg.solve(H, -g)
-        except np.linalg.LinAlgError:
+    Ast = np.vstack((C.reshape(m, n), np.eye(n), -np.eye(n)))
+    bst = np.concatenate((u, ub, -lb))
+    S = [*start.rows.tolist(), *(m + start.upper).tolist(), *(m + n + start.lower).tolist()]
+    changes = 0
+    while True:                                        # 1. dual feasible
+        if len(S) > n:
             return None
-    elif k > n:
-        return None
-    else:
-        M = np.zeros((k, n))
-        b = np.zeros(k)
-        M[:na], b[:na] = C[A.rows], u[A.rows]
-        M[np.arange(na, na + nu_), A.upper] = 1.0
-        b[na:na + nu_] = ub[A.upper]
-        M[np.arange(na + nu_, k), A.lower] = -1.0
-        b[na + nu_:] = -lb[A.lower]
-        K = np.zeros((n + k, n + k))
-        K[:n, :n], K[:n, n:], K[n:, :n] = H, M.T, M
-        try:
-            sol = np.linalg.solve(K, np.concatenate((-g, b)))
-        except np.linalg.LinAlgError:
+        r = kkt_point(H, g, Ast[S], bst[S])
+        if r is None:
+            if not S:
+                return None
+            S, changes = [], changes + 1
+            continue
+        x, lam = r
+        if lam.size and lam.min() < 0.0:
+            if changes == max_changes:
+                return None
+            del S[int(np.argmin(lam))]
+            changes += 1
+            continue
+        break
+    added = False
+    while True:                                        # 2. the most violated constraint, added
+        viol = Ast @ x - bst
+        p = int(np.argmax(viol))
+        if not viol[p] > 1e-13:
+            break
+        t_p = 0.0
+        while True:
+            if changes == max_changes:
+                return None
+            changes += 1
+            r = kkt_point(H, Ast[p], Ast[S], np.zeros(len(S)))
+            if r is None:
+                return None
+            dx, dl = r
+            slope = float(Ast[p] @ dx)                 # −dxᵀH dx: < 0 unless a_p is in the face's span
+            t2 = (float(Ast[p] @ x) - bst[p]) / -slope if slope < 0.0 else np.inf
+            t1, jb = np.inf, -1
+            for j in np.flatnonzero(dl < 0.0).tolist():
+                t = -lam[j] / dl[j]
+                if t < t1:
+                    t1, jb = t, j
+            if not (t1 < np.inf or t2 < np.inf):       # (NaN too)
+                return None
+            if t2 <= t1:                               # full step: p joins the set
+                x, lam = x + t2 * dx, np.append(lam + t2 * dl, t_p + t2)
+                S.append(p)
+                break
+            x, lam, t_p = x + t1 * dx, np.delete(lam + t1 * dl, jb), t_p + t1
+            del S[jb]
+        added = True
+        if len(S) > n:
             return None
-        xp, nu = sol[:n], sol[n:]
-        if not (nu >= -dual_tol).all():
-            return None
-    ok = ((xp <= ub + 1e-13).all() and (xp >= lb - 1e-13).all() and (m == 0 or (C @ xp <= u + 1e-13).all()))
-    return xp if ok else None          # (a NaN fails the comparisons)
+    S.sort()                                           # 3. the set reached, certified
+    A = ActiveSet(np.array([j for j in S if j < m], int), np.array([j - m for j in S if m <= j < m + n], int),
+                  np.array([j - m - n for j in S if j >= m + n], int))
+    if not added:                                      # step 1's point is this set's KKT point
+        return Continued(x, A, changes) if _certified(x, lam, C, u, lb, ub, 0.0) else None
+    xp = kkt_optimum(H, g, C, u, lb, ub, A, 0.0)
+    return None if xp is None else Continued(xp, A, changes)
 
 
 def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
