@@ -550,10 +550,11 @@ def test_an_exhausted_budget_reports_the_bound_of_the_interval_it_stopped_on(sea
         i = [k for k, (p, f) in enumerate(ck._pairs) if ck.points[p].fixtures[f].name == "wall"][0]
         c0, c1 = ck.pair_clearances(qa)[i], ck.pair_clearances(qb)[i]
         rho = float(ck._reach[i] @ np.abs(qb - qa))
-    found = [v for v in ck.check(tick(qa, qb)) if v.what == "wall" and bool(v.detail.get("body")) == body]
-    assert len(found) == 1 and found[0].detail.get("unproven") and found[0].tau == 0.5
-    assert found[0].amount == pytest.approx(rho / 2 - min(c0, c1), rel=1e-12)
-    assert c0 != c1                                                   # (the lesser end counts)
+    for a, b in ((qa, qb), (qb, qa)):                                 # the lesser end first, then last
+        found = [v for v in ck.check(tick(a, b)) if v.what == "wall" and bool(v.detail.get("body")) == body]
+        assert len(found) == 1 and found[0].detail.get("unproven") and found[0].tau == 0.5
+        assert found[0].amount == pytest.approx(rho / 2 - min(c0, c1), rel=1e-12)
+    assert abs(c0 - c1) > 1e-4                                        # (the lesser end counts)
 
 
 def test_a_capsules_reach_is_the_larger_of_its_ends_whichever_end_is_a(seated, mpl):
