@@ -50,6 +50,7 @@ class Told:
     def __init__(self, x, retreat=None, others=None, ok=True):
         self.x, self.retreat, self.others, self.ok = x, retreat, others, ok
         self.calls: list[str] = []
+        self.inputs: list[tuple] = []          # (H, g, C, u, lb, ub) of each call, copied
 
     def solve(self, H, g, C, u, lb, ub):
         diag = bool(np.array_equal(H, np.diag(np.diag(H))))
@@ -60,6 +61,7 @@ class Told:
         else:
             kind, x = "other", self.others if self.others is not None else np.full(len(lb), np.nan)
         self.calls.append(kind)
+        self.inputs.append(tuple(np.array(a, float) for a in (H, g, C, u, lb, ub)))
         ok = self.ok if kind == "barrier" else True
         return SolveResult(np.array(x, float), ok, "told" if ok else "told failed", 3, 0.0)
 
@@ -284,3 +286,74 @@ def test_a_point_exactly_on_a_workspace_face_is_in_the_margin_and_one_ulp_past_i
             assert c[0] == (0.0 if place == "margin" else -(px - hi)) and (c[1:] > 0).all(), c
             qd, rec = _step(ctl, Told(np.zeros(n)), q, 0.01, rng)
             assert rec.why.startswith(f"inside a {place}: endpoint@workspace:+x"), (place, rec.why)
+
+
+# -- 2: the proven-row retreat ------------------------------------------------------------------------
+
+def test_the_retreat_is_the_slowest_command_under_the_barrier_qps_own_rows(rig):
+    """The retreat's QP: H = diag(w_i² + λ²) (w the path check's reach weights, λ the damping),
+    g = 0, and the barrier QP's rows, bounds and velocity box unchanged (every joint, both ends)."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1708)
+    n, dt = ctl.arm.nq, 0.01
+    w, lam = ctl.qp.reach_w, ctl.qp.damping          # (the set-up's damping = 0.005)
+    assert lam == 0.005 and (w > 0).all()
+    for i in range(n):
+        for up in (True, False):
+            q = _roomy(ctl, truth, rng, fix={i: _in_margin(ctl, i, up)})
+            told = Told(np.full(n, np.nan), retreat=_retreat_of(ctl, q, dt, [(i, up)]))
+            _step(ctl, told, q, dt, rng)
+            assert told.calls[:2] == ["barrier", "retreat"], told.calls
+            (H0, g0, *rows0), (H, g, *rows) = told.inputs[:2]
+            np.testing.assert_allclose(H, np.diag(w * w + lam * lam), rtol=1e-15, atol=0)
+            np.testing.assert_array_equal(g, np.zeros(n))
+            for a, b in zip(rows0, rows):
+                np.testing.assert_array_equal(a, b)
+
+
+def _blend_case(ctl, truth, rng, i, k, dt, share):
+    """Joint i inside its upper margin, the retreat v₀ moving it out (1e-6 rad to spare), and a
+    barrier QP answer x = v₀ + c·e_k whose joint k runs at vlim_k/share: a blend v₀ + t(x − v₀) keeps
+    joint k within its velocity limit exactly when t ≤ share."""
+    q = _roomy(ctl, truth, rng, room=0.06, fix={i: _in_margin(ctl, i, True)})
+    v0 = _retreat_of(ctl, q, dt, [(i, True)])
+    vlim = min(ctl.qp.vmax[k], CONSTANTS.qdot_abs_max)
+    x = v0.copy()
+    x[k] = vlim / share
+    return q, v0, x
+
+
+def test_the_retreat_blends_toward_the_qps_answer_on_the_grid_of_sixty_fourths(rig):
+    """When the QP's answer x fails the monitor and the retreat v₀ passes, the command is the blend
+    v₀ + t(x − v₀) with t the largest multiple of 1/64 whose blend passes (six bisection steps on
+    [0, 1]): with blends passing exactly for t ≤ 0.305, t = 19/64 (0.3047 = 39/128 would pass too,
+    and is not on the grid); with blends passing only for t ≤ 0.01 (< 1/64), t = 0: v₀ itself."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1709)
+    n, dt = ctl.arm.nq, 0.01
+    for i, k in ((0, 1), (3, 6), (6, 2), (4, 5)):
+        for share, t, shown in ((0.305, 19 / 64, "0.297"), (0.01, 0.0, "0")):
+            q, v0, x = _blend_case(ctl, truth, rng, i, k, dt, share)
+            qd, rec = _step(ctl, Told(x, retreat=v0), q, dt, rng)
+            assert rec.path == "qp", (i, k, share, rec.path, rec.why)
+            assert rec.why == (f"inside a margin: joint {i + 1} upper; proven-row retreat (t = {shown} of the "
+                               "barrier QP's answer)"), (i, k, share, rec.why)
+            np.testing.assert_array_equal(qd, v0 + t * (x - v0) if t else v0)
+            assert rec.fallback_scale == 1.0
+
+
+def test_a_retreat_that_does_not_keep_the_proven_row_is_not_taken(rig):
+    """A retreat v₀ that moves the violated joint away by 1e-6 rad less than its proven row asks
+    (and a barrier QP answer that cannot be used) is not the command: recovery's weaker rows decide
+    (here the push along the row), and the why does not name the retreat."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1710)
+    n, dt = ctl.arm.nq, 0.01
+    for i in range(n):
+        for up in (True, False):
+            q = _roomy(ctl, truth, rng, fix={i: _in_margin(ctl, i, up)})
+            v0 = _retreat_of(ctl, q, dt, [(i, up)], extra=-1e-6)
+            qd, rec = _step(ctl, Told(np.full(n, np.nan), retreat=v0), q, dt, rng)
+            assert "proven-row retreat" not in rec.why, (i, up, rec.why)
+            assert not np.array_equal(qd, v0), (i, up)
+            assert rec.path == "recovery", (i, up, rec.path, rec.why)
