@@ -496,12 +496,12 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
     ctl.arm.kinematics = wrap("kinematics (Pinocchio, all points)", ctl.arm.kinematics)  # type: ignore[method-assign]
     m.rows.build = wrap("barrier rows (faces, max-face choice)", m.rows.build)  # type: ignore[method-assign]
     m._solve = wrap("QP answer: eq. 9 shortcut check, else the solver", m._solve)  # type: ignore[method-assign]
-    m.solver.solve = wrap("  of which ProxSuite update + solve", m.solver.solve)  # type: ignore[method-assign]
+    m.solver.solve = wrap("  of which ProxQP.solve (dual steps from the last set, else ProxSuite)", m.solver.solve)  # type: ignore[method-assign]
     m._accepts = wrap("monitor: row_holds on every row", m._accepts)  # type: ignore[method-assign]
     m._clear = wrap("monitor: FK along the tick, clearances", m._clear)  # type: ignore[method-assign]
     qpmode.first_failing_row = wrap("monitor: row_holds on every row", saved)
     names = ["kinematics (Pinocchio, all points)", "barrier rows (faces, max-face choice)",
-             "QP answer: eq. 9 shortcut check, else the solver", "  of which ProxSuite update + solve",
+             "QP answer: eq. 9 shortcut check, else the solver", "  of which ProxQP.solve (dual steps from the last set, else ProxSuite)",
              "monitor: row_holds on every row", "monitor: FK along the tick, clearances"]
     per: dict[str, list[float]] = {k: [] for k in names}
     called = 0
@@ -511,7 +511,7 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
             t0 = clock()
             ctl.step(q, v, dt)
             total = (clock() - t0) / 1000.0
-            called += "  of which ProxSuite update + solve" in acc
+            called += "  of which ProxQP.solve (dual steps from the last set, else ProxSuite)" in acc
             for k in names:
                 per[k].append(acc.get(k, 0.0))
             inner = sum(v for k, v in acc.items() if not k.startswith("  "))
@@ -521,7 +521,7 @@ def breakdown(cfg: Config, qs: np.ndarray, vs: np.ndarray) -> dict[str, float]:
         qpmode.first_failing_row = saved
     out = {k: float(np.mean(v)) for k, v in per.items()}
     out["whole tick (median)"] = float(np.median(per["whole tick (mean)"]))
-    out[f"ticks that called the solver: {called} of {len(qs)}"] = float("nan")
+    out[f"ticks that called ProxQP.solve: {called} of {len(qs)}"] = float("nan")
     return out
 
 
