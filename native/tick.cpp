@@ -389,18 +389,32 @@ class Tick {
   }
 
   // -- one tick --------------------------------------------------------------------------------------
-  // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment).
+  // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment). Also the
+  // endpoint p and J(q)·q̇ of the answer (the record's v_cmd; zero on a delegated tick).
   std::tuple<int, double, std::string, int, double, std::string, double> tick(
       Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in, bool six, Arr1 qdot_out,
-      Arr1 p_out, Arr2 J_out) {
+      Arr1 p_out, Arr1 vcmd_out) {
+    auto res = tick_body(q_in, v_in, dt, qdot_des, joint, omega_in, Jw_in, six, qdot_out, p_out);
+    const Mat& J = J_[end_];
+    const double* qd = qdot_out.data();
+    for (int r = 0; r < 3; ++r) {
+      double s = 0.0;
+      for (int j = 0; j < n_; ++j) s += J(r, j) * qd[j];
+      vcmd_out.data()[r] = s;
+    }
+    return res;
+  }
+
+ private:
+  std::tuple<int, double, std::string, int, double, std::string, double> tick_body(
+      Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in, bool six, Arr1 qdot_out,
+      Arr1 p_out) {
     Span all(*this, ST_TICK);
     int n = n_;
     Eigen::Map<const Vec> q(q_in.data(), n);
     evaluate(q, dt);
     Eigen::Map<Vec> qd_out(qdot_out.data(), n);
     for (int c = 0; c < 3; ++c) p_out.data()[c] = P_(end_, c);
-    for (int r = 0; r < 3; ++r)
-      for (int j = 0; j < n; ++j) J_out.data()[r * n + j] = J_[end_](r, j);
     // an unsafe state: recovery's first step is answered here (below); its refusals (dt below the
     // monitor's dt_min, a distance clamped up) and every later step are the Python tick's
     if (!dtr_ok_ || (!safe_ && (dt < c_.dt_min || deep_))) {
@@ -466,6 +480,8 @@ class Tick {
     return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
   }
 
+
+ public:
   // -- the pieces, exposed for the differential tests ------------------------------------------------
   // rows at q (QPMode.tick's first half): G (R, n), D (R + 2n), h, hm; returns (safe, static_ok, deep)
   std::tuple<bool, bool, bool, bool> rows_at(Arr1 q_in, double dt, Arr2 G, Arr1 D, Arr1 h, Arr1 hm, Arr2 P, Arr3 J) {

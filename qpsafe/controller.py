@@ -269,12 +269,12 @@ class SafetyController:
             if self.native is not None:         # the compiled tick: the same outcome (docs/native.md)
                 st = self.native.step(q, v_des, dt, omega,
                                       None if omega is None else self.arm.angular_jacobian(q), qdot_des)
-                out, J_end = st.outcome, st.jac_end
+                out, v_cmd = st.outcome, st.v_cmd
             else:
                 pos, jac = self.arm.kinematics(q, qp.frames)
                 out = qp.tick(q, v_des, dt, pos, jac, omega, None if omega is None else self.arm.angular_jacobian(q),
                               qdot_des)
-                J_end = jac[qp.end_index]
+                v_cmd = jac[qp.end_index] @ out.qdot
         except Exception as exc:  # noqa: BLE001 — never an exception to the arm: stop, log, record
             log.exception("qpsafe: QP mode failed")
             return self._stop(q, v_des, f"QP mode internal error: {type(exc).__name__}: {exc}")
@@ -289,7 +289,7 @@ class SafetyController:
         # so the record takes them read-only as the paper path's does; v_des, the caller's, is copied
         own = self.native is not None and not st.delegated
         self.last = (_own_record if own else TickRecord)(
-            mode=self._mode, path=out.path, p=p, v_des=v_des.copy() if own else v_des, v_cmd=J_end @ qdot,
+            mode=self._mode, path=out.path, p=p, v_des=v_des.copy() if own else v_des, v_cmd=v_cmd,
             v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f, pushing=no_f,
             velocity_scale=1.0, position_clamped=no_n, fault=fault, why=out.why, fallback_scale=out.scale,
             solver_status=out.status, iterations=out.iterations, min_slack=out.min_slack,

@@ -77,11 +77,11 @@ def unsupported(qp: QPMode) -> str | None:
 
 
 class NativeStep(NamedTuple):
-    """One tick of :meth:`NativeQP.step`: the outcome, the endpoint's Jacobian J(q) (3, n) for the
-    record's v_cmd, and whether the Python tick answered it (a delegated tick)."""
+    """One tick of :meth:`NativeQP.step`: the outcome, the endpoint velocity of its command
+    J(q)·q̇ (3,) for the record's v_cmd, and whether the Python tick answered it (a delegated tick)."""
 
     outcome: QPOutcome
-    jac_end: np.ndarray
+    v_cmd: np.ndarray
     delegated: bool
 
 
@@ -158,16 +158,16 @@ class NativeQP:
     # -- the tick ---------------------------------------------------------------------------------
     def step(self, q: np.ndarray, v_des: np.ndarray, dt: float, omega: np.ndarray | None = None,
              J_w: np.ndarray | None = None, qdot_des: np.ndarray | None = None) -> NativeStep:
-        """QPMode.tick's answer at (q, v_des, dt) (kinematics included), with J(q) of the endpoint."""
+        """QPMode.tick's answer at (q, v_des, dt) (kinematics included), with J(q)·q̇ of the endpoint."""
         self.ticks += 1
         q = np.ascontiguousarray(q, dtype=float)
         if self._intact():
             n = self.n
-            qdot, p, J = np.empty(n), np.empty(3), np.empty((3, n))
+            qdot, p, vc = np.empty(n), np.empty(3), np.empty(3)
             v = np.ascontiguousarray(v_des, dtype=float)
             if qdot_des is None and omega is None:          # a hand velocity (the common tick)
                 code, s, status, iters, slack, why, secs = self._t.tick(
-                    q, v, float(dt), self._zero, False, self._zero3, self._zero3n, False, qdot, p, J)
+                    q, v, float(dt), self._zero, False, self._zero3, self._zero3n, False, qdot, p, vc)
             else:
                 joint = qdot_des is not None
                 qd = np.ascontiguousarray(qdot_des, dtype=float) if joint else self._zero
@@ -175,19 +175,19 @@ class NativeQP:
                 w = np.ascontiguousarray(omega, dtype=float) if six else self._zero3
                 Jw = np.ascontiguousarray(J_w, dtype=float) if six else self._zero3n
                 code, s, status, iters, slack, why, secs = self._t.tick(
-                    q, v, float(dt), qd, joint, w, Jw, six, qdot, p, J)
+                    q, v, float(dt), qd, joint, w, Jw, six, qdot, p, vc)
             if code == _native.QP:
-                return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), J, False)
+                return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False)
             if code != _native.DELEGATE:
                 logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
-                return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), J,
+                return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), vc,
                                   False)
         # handed to the Python tick, the reference (docs/native.md)
         self.delegated += 1
         qp = self.qp
         pos, jac = qp.arm.kinematics(q, qp.frames)
         out = qp.tick(q, v_des, dt, pos, jac, omega, J_w, qdot_des)
-        return NativeStep(out, jac[qp.end_index], True)
+        return NativeStep(out, jac[qp.end_index] @ out.qdot, True)
 
     def _intact(self) -> bool:
         """Whether ``qp`` is still what the C++ tick was made from (no attribute re-set, no method or

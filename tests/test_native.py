@@ -141,7 +141,7 @@ def test_recovery_first_step_runs_natively():
     out, J = _reference_outcome(cfg, q, v)
     assert st.outcome.path == out.path == "qp" and st.outcome.why == out.why is None
     assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
-    assert np.array_equal(st.jac_end, J)
+    assert np.abs(st.v_cmd - J @ st.outcome.qdot).max() <= 1e-15    # J(q)·q̇ of the answer
 
 
 @needs_native
@@ -157,7 +157,7 @@ def test_inside_a_region_is_handed_to_the_python_tick():
     out, J = _reference_outcome(cfg, q, np.zeros(3))
     assert st.outcome.path == out.path == "recovery" and st.outcome.why == out.why
     assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
-    assert np.array_equal(st.jac_end, J)
+    assert np.abs(st.v_cmd - J @ st.outcome.qdot).max() <= 1e-15    # J(q)·q̇ of the answer
 
 
 @needs_native
