@@ -1160,3 +1160,24 @@ def test_a_tick_ending_with_a_capsule_exactly_one_nanometre_in_is_allowed(seated
     assert ck.body_bounds(q0)[1][i] == -radius and ck.body_bounds(qa)[1][i] > 1e-4
     found = [(v.point, v.tau, v.amount) for v in ck.check(tick(qa, q0)) if v.what == "probe"]
     assert found == ([("hand", 1.0, radius)] if reported else [])
+
+
+@pytest.mark.parametrize("joint", range(7))
+def test_a_joint_speed_exactly_at_its_tolerated_limit_and_a_joint_exactly_at_its_tolerated_stop_are_allowed(
+        seated, mpl, joint):
+    """|q̇_i| = q̇max_i·(1 + VELOCITY_RTOL) exactly is allowed, one ulp more reported; q'_i = q_min,i −
+    JOINT_TOLERANCE exactly is allowed, one ulp below reported."""
+    from qpsafe.fuzz.invariants import JOINT_TOLERANCE, VELOCITY_RTOL
+
+    checker = Checker(only(seated), mpl)
+    q0 = np.array(seated.start_q)
+    at = float(checker.vmax[joint] * (1.0 + VELOCITY_RTOL))
+    for speed, reported in ((at, False), (np.nextafter(at, np.inf), True)):
+        qd = np.zeros(7)
+        qd[joint] = -speed
+        assert ("joint-velocity" in [v.kind for v in checker.check(tick(q0, q0, qd))]) == reported, speed
+    stop = mpl.q_min[joint] - JOINT_TOLERANCE
+    for qj, reported in ((stop, False), (np.nextafter(stop, -np.inf), True)):
+        q1 = q0.copy()
+        q1[joint] = qj
+        assert ("joint-position" in [v.kind for v in checker.check(tick(q1, q1))]) == reported, qj
