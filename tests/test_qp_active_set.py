@@ -310,3 +310,21 @@ def test_the_certificate_accepts_exactly_up_to_1e_13_outside_and_a_multiplier_of
     x = kkt_optimum(one, np.array([-1.0]), np.array([[1.0]]), np.array([1.0]), *wide,
                     ActiveSet(np.array([0]), NONE, NONE), 0.0)
     assert x is not None and x.tolist() == [1.0]
+
+
+def test_a_problem_set_changes_away_is_continued_and_one_more_goes_to_proxsuite():
+    """SET_CHANGES = 32 bounds the dual steps (docs/qp.md): min ½‖x‖² − 3·Σx s.t. x_i ≤ 1 has all n
+    rows active; from the empty set of the last solve (an unconstrained optimum) that is n additions.
+    n = 32: answered from the last set in 32 changes; n = 33: ProxSuite."""
+    assert law.SET_CHANGES == 32
+    for n, continued in ((32, True), (33, False)):
+        qp = ProxQP(n, n, QPParams())
+        C, u, lb, ub = np.eye(n), np.ones(n), np.full(n, -5.0), np.full(n, 5.0)
+        first = qp.solve(np.eye(n), np.zeros(n), C, u, lb, ub)          # optimum 0: nothing active
+        assert first.status == "PROXQP_SOLVED" and qp._last is not None and qp._last.size == 0
+        r = qp.solve(np.eye(n), np.full(n, -3.0), C, u, lb, ub)
+        assert r.ok and r.x.tolist() == [1.0] * n
+        if continued:
+            assert r.status == LAST_ACTIVE_SET and r.iterations == n
+        else:
+            assert r.status == "PROXQP_SOLVED"
