@@ -299,3 +299,26 @@ def test_the_gil_is_handed_over_within_a_tenth_of_a_period_while_the_node_runs(c
     assert r.node.stats.ticks > 0
     assert min(seen) <= 0.1 / cfg.controller.rate + 1e-12
     assert sys.getswitchinterval() == before
+
+
+def test_a_log_that_cannot_be_written_does_not_stop_the_commands(cfg, tmp_path, monkeypatch):
+    """Writing the logs fails (a full disk) from the tenth tick on: every failure is counted, the first
+    is logged once, and the node goes on commanding the arm (docs/deploy.md's fault table)."""
+    from qpsafe.deploy import node as node_mod
+
+    real, calls = node_mod._Logs.tick, []
+
+    def full_disk(self, k, *a, **kw):
+        calls.append(k)
+        if len(calls) > 10:
+            raise OSError(28, "No space left on device")
+        return real(self, k, *a, **kw)
+
+    monkeypatch.setattr(node_mod._Logs, "tick", full_disk)
+    with Rig(cfg, tmp_path) as r:
+        r.play(1.0)
+    st = r.node.stats
+    assert st.log_errors == len(calls) - 10 and st.log_errors >= 5
+    assert sum(moving(o) for o in r.outs[-10:]) >= 7           # commands go on after the logs failed
+    text = (tmp_path / "log" / "node.log").read_text()
+    assert text.count("writing the logs failed: OSError") == 1
