@@ -109,7 +109,9 @@ def _own_record(**kw) -> TickRecord:
     if len(d) != _RECORD_FIELDS:
         raise TypeError(f"_own_record: fields {sorted(set(d) ^ {f.name for f in fields(TickRecord)})} missing or unknown")
     for f in _ARRAY_FIELDS:
-        d[f].setflags(write=False)
+        a = d[f]
+        if a.flags.writeable:              # (the shared read-only constants are already)
+            a.setflags(write=False)
     return rec
 
 
