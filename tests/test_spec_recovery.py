@@ -357,3 +357,229 @@ def test_a_retreat_that_does_not_keep_the_proven_row_is_not_taken(rig):
             assert "proven-row retreat" not in rec.why, (i, up, rec.why)
             assert not np.array_equal(qd, v0), (i, up)
             assert rec.path == "recovery", (i, up, rec.path, rec.why)
+
+
+# -- 3: recovery's weaker rows: the candidates' ladder and the choice among them ----------------------
+#
+# Here recovery's candidate list is replaced by chosen commands (QPMode._recovery_candidates is the
+# generator of (name, q̇, solver result) that _recovery draws from), the barrier QP's answer and the
+# retreat's are unusable (NaN), and the one violated row is joint i's upper row (inside its margin):
+# with no face row violated the ask's scale s₀ is 1, so every candidate's ladder is 1, 1/2, 1/4, ...
+
+def _weak(ctl, truth, rng, monkeypatch, cands, i=2, dt=0.01):
+    """One tick in joint i's upper margin with recovery's candidates ``cands`` [(name, q̇)]."""
+    q = _roomy(ctl, truth, rng, room=0.06, fix={i: _in_margin(ctl, i, True)})
+    n = ctl.arm.nq
+    given = [(name, np.array(v, float), SolveResult(np.array(v, float), True, f"status of {name}", 7 + k, 0.0))
+             for k, (name, v) in enumerate(cands)]
+    monkeypatch.setattr(ctl.qp, "_recovery_candidates", lambda x, finite, res, zero_ok, dt: iter(given))
+    try:
+        return _step(ctl, Told(np.full(n, np.nan)), q, dt, rng)
+    finally:
+        monkeypatch.undo()
+
+
+def _away(ctl, i, speed):
+    """q̇ moving joint i down (away from its upper limit) at ``speed`` rad/s."""
+    v = np.zeros(ctl.arm.nq)
+    v[i] = -speed
+    return v
+
+
+def test_each_candidate_is_tried_on_forty_rungs_from_its_scale(rig, monkeypatch):
+    """A candidate is tried at s = 1, 1/2, ..., 2⁻³⁹ (RECOVERY_HALVINGS = 40 rungs) and the first
+    rung whose s·q̇ passes the recovery monitor is taken: a retreat 1.5·2³⁸ times over joint i's
+    velocity limit passes first at 2⁻³⁹ (0.75 of the limit) and is the command, scale 2⁻³⁹, with
+    that candidate's solver status and iterations; one 1.5·2³⁹ times over would pass only at 2⁻⁴⁰,
+    which is not tried: no command passes and the tick stops. One within the limit is taken whole."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1711)
+    for i in (0, 2, 6):
+        vlim = min(ctl.qp.vmax[i], CONSTANTS.qdot_abs_max)
+        v = _away(ctl, i, 1.5 * 2.0 ** 38 * vlim)
+        qd, rec = _weak(ctl, truth, rng, monkeypatch, [("push away", v)], i=i)
+        assert rec.path == "recovery" and rec.fallback_scale == 2.0 ** -39, (i, rec.path, rec.fallback_scale, rec.why)
+        assert rec.why == f"inside a margin: joint {i + 1} upper; push away", rec.why
+        assert (rec.solver_status, rec.iterations) == ("status of push away", 7)
+        np.testing.assert_array_equal(qd, v * 2.0 ** -39)
+        qd, rec = _weak(ctl, truth, rng, monkeypatch, [("push away", _away(ctl, i, 1.5 * 2.0 ** 39 * vlim))], i=i)
+        assert rec.path == "stop" and rec.fallback_scale == 0.0 and rec.iterations == 0, (i, rec.path, rec.why)
+        assert rec.why == f"inside a margin: joint {i + 1} upper; no recovery command passed the monitor", rec.why
+        np.testing.assert_array_equal(qd, np.zeros(ctl.arm.nq))
+        v = _away(ctl, i, 0.75 * vlim)
+        qd, rec = _weak(ctl, truth, rng, monkeypatch, [("move-away QP", v)], i=i)
+        assert rec.fallback_scale == 1.0 and rec.why.endswith("; move-away QP"), (rec.fallback_scale, rec.why)
+        np.testing.assert_array_equal(qd, v)
+
+
+def test_a_candidate_that_leaves_a_violated_row_where_it_is_is_not_taken(rig, monkeypatch):
+    """The recovery monitor asks every violated row to move strictly away (g·q̇·dt ≤ −eps): a
+    command that moves another joint only (joint i's row still) passes no rung, even as the barrier
+    QP's answer; nor does one moving joint i toward its limit. Then the next candidate is taken."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1712)
+    for i, k in ((2, 4), (6, 0)):
+        vlim = min(ctl.qp.vmax[i], CONSTANTS.qdot_abs_max)
+        still = np.zeros(ctl.arm.nq)
+        still[k] = 0.5
+        for first in (still, -_away(ctl, i, 0.5 * vlim)):
+            qd, rec = _weak(ctl, truth, rng, monkeypatch, [("barrier QP", first), ("move-away QP", _away(ctl, i, 0.1))], i=i)
+            assert rec.why.endswith("; move-away QP") and rec.fallback_scale == 1.0, (i, rec.why)
+            np.testing.assert_array_equal(qd, _away(ctl, i, 0.1))
+        qd, rec = _weak(ctl, truth, rng, monkeypatch, [("barrier QP", still)], i=i)
+        assert rec.path == "stop", (i, rec.path, rec.why)
+
+
+def test_of_the_candidates_that_pass_the_largest_proven_climb_is_taken(rig, monkeypatch):
+    """Of the candidates that pass, the one whose slowest violated row moves away the most (its
+    proven climb; a joint row is linear: no bound taken off) is the command, whatever the order; on
+    a tie the first. The barrier QP's answer is taken at once if it passes whole (s = 1), even when
+    a later candidate would climb more, but not when it passes only at s = 1/2. A non-finite
+    candidate is passed over."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1713)
+    i = 3
+    vlim = min(ctl.qp.vmax[i], CONSTANTS.qdot_abs_max)
+    slow, fast = _away(ctl, i, 0.3 * vlim), _away(ctl, i, 0.6 * vlim)
+    nan = np.full(ctl.arm.nq, np.nan)
+    cases = [
+        ([("A", slow), ("B", fast)], "B", 1.0),
+        ([("B", fast), ("A", slow)], "B", 1.0),
+        ([("A", slow), ("A again", slow.copy())], "A", 1.0),
+        ([("barrier QP", slow), ("B", fast)], "barrier QP", 1.0),
+        ([("barrier QP", _away(ctl, i, 1.5 * vlim)), ("B", _away(ctl, i, 0.9 * vlim))], "B", 1.0),
+        ([("barrier QP", _away(ctl, i, 1.5 * vlim)), ("B", slow)], "barrier QP", 0.5),
+        ([("N", nan), ("A", slow)], "A", 1.0),
+    ]
+    for cands, name, s in cases:
+        qd, rec = _weak(ctl, truth, rng, monkeypatch, cands, i=i)
+        assert rec.why == f"inside a margin: joint {i + 1} upper; {name}", ([c for c, _ in cands], rec.why)
+        assert rec.fallback_scale == s, ([c for c, _ in cands], rec.fallback_scale)
+        v = dict(cands)[name]
+        np.testing.assert_array_equal(qd, v * s)
+        assert rec.solver_status == f"status of {name}"
+
+
+@pytest.fixture(scope="module")
+def face(tmp_path_factory, rig):
+    """The endpoint 0.2 mm inside the workspace's +x face (margin 0.5 mm: that face row is violated,
+    every other row healthy and roomy): the rig's set-up with that face moved, the state, the row's
+    g (the endpoint Jacobian's x row) and K = Σ reach weights."""
+    ctl0, truth = rig
+    rng = np.random.default_rng(1714)
+    q = _roomy(ctl0, truth, rng, room=0.06)
+    px = float(ctl0.qp.positions(q)[ctl0.qp.end_index][0])
+    path = tmp_path_factory.mktemp("face") / "setup.toml"
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    path.write_text(SETUP.replace("max = [0.60, 0.30, 0.25]", f"max = [{px + 2e-4!r}, 0.30, 0.25]"))
+    ctl = qpsafe.SafetyController(qpsafe.load_config(path))
+    ctl.native = None
+    g = ctl.arm.jacobian(q)[0]
+    return ctl, q, g, float(ctl.qp.reach_w.sum())
+
+
+def _face_tick(face, monkeypatch, cands, dt, rng):
+    ctl, q, g, K = face
+    given = [(name, np.array(v, float), SolveResult(np.array(v, float), True, f"status of {name}", 1, 0.0))
+             for name, v in cands]
+    monkeypatch.setattr(ctl.qp, "_recovery_candidates", lambda x, finite, res, zero_ok, dt: iter(given))
+    try:
+        qd, rec = _step(ctl, Told(np.full(ctl.arm.nq, np.nan)), q, dt, rng)
+    finally:
+        monkeypatch.undo()
+    assert rec.why.startswith("inside a margin: endpoint@workspace:+x;"), rec.why
+    np.testing.assert_allclose(ctl.qp.rows.G[0], g, rtol=1e-12, atol=1e-15)   # the violated row's g
+    return qd, rec
+
+
+def _face_cmd(face, away, spin, dt, seed):
+    """A command moving the +x face row away by ``away`` metres this tick (−g·q̇·dt), plus a motion
+    of norm ``spin`` rad/s that the row does not see (⊥ g): it only adds to |q̇|, so to the bound."""
+    ctl, q, g, K = face
+    r = np.random.default_rng(seed).normal(size=len(g))
+    u = r - (r @ g) / (g @ g) * g
+    return -(away / dt) * g / (g @ g) + spin * u / np.linalg.norm(u)
+
+
+def _ask(face, v, dt):
+    """(a, e, ask_scale): the row's move away, the linearisation bound K·|q̇·dt|²/2, min(1, a/(2e))."""
+    ctl, q, g, K = face
+    a = -float(g @ v) * dt
+    e = 0.5 * K * float(v @ v) * dt * dt
+    return a, e, min(1.0, a / (2.0 * e))
+
+
+def test_a_candidate_is_scaled_to_its_ask_when_that_is_below_one(face, monkeypatch):
+    """Inside a face's margin a candidate's ladder starts at s₀ = min(1, a/(2e)) (a: the violated face
+    row's move away, e: the command's linearisation bound K·|q̇·dt|²/2): a command whose bound is
+    large beside its move away is taken at exactly s₀ < 1, meeting the ask (no "short of ..."); one
+    whose bound is small is taken whole."""
+    rng = np.random.default_rng(1715)
+    dt = 0.002
+    for away, spin, seed in ((1e-5, 2.0, 1), (5e-6, 1.5, 2), (1e-5, 0.2, 3)):
+        v = _face_cmd(face, away, spin, dt, seed)
+        a, e, s0 = _ask(face, v, dt)
+        qd, rec = _face_tick(face, monkeypatch, [("push away", v)], dt, rng)
+        assert rec.path == "recovery" and rec.why.endswith("; push away"), (away, spin, rec.path, rec.why)
+        assert rec.fallback_scale == pytest.approx(s0, rel=1e-9), (away, spin, rec.fallback_scale, s0)
+        np.testing.assert_allclose(qd, v * s0, rtol=1e-9, atol=1e-15)
+        if spin >= 1.0:
+            assert s0 < 0.5, s0
+        else:
+            assert s0 == 1.0, s0
+
+
+def test_a_candidate_moving_a_violated_face_row_toward_its_fixture_is_never_taken(face, monkeypatch):
+    """A command that moves the violated face row toward the face (a < 0: its ask's scale is 0) or
+    leaves it (a = 0) passes no rung of any ladder: alone, it is the stop; beside one that moves away,
+    that one is taken."""
+    rng = np.random.default_rng(1716)
+    dt = 0.002
+    good = _face_cmd(face, 1e-5, 0.2, dt, 4)
+    for away in (-1e-5, 0.0):
+        bad = _face_cmd(face, away, 0.2, dt, 5)
+        qd, rec = _face_tick(face, monkeypatch, [("barrier QP", bad)], dt, rng)
+        assert rec.path == "stop", (away, rec.path, rec.why)
+        qd, rec = _face_tick(face, monkeypatch, [("barrier QP", bad), ("move-away QP", good)], dt, rng)
+        assert rec.why.endswith("; move-away QP"), (away, rec.why)
+        np.testing.assert_array_equal(qd, good)
+
+
+def test_the_larger_proven_climb_counts_the_bound_against_the_move_away(face, monkeypatch):
+    """The proven climb of s·q̇ is a·s − e·s² (the move away less the bound, Progress.v): of a slow
+    command with a small bound (taken whole) and one that moves away faster with a large bound
+    (taken at s₀ = a/(2e), climb a²/(4e)), the larger climb is the command, whichever that is."""
+    rng = np.random.default_rng(1717)
+    dt = 0.002
+    fast = _face_cmd(face, 1e-5, 2.0, dt, 6)
+    a, e, s0 = _ask(face, fast, dt)
+    assert s0 < 1.0
+    climb_fast = a * a / (4 * e)
+    for share, winner in ((0.5, "fast"), (2.0, "slow")):
+        slow = _face_cmd(face, share * climb_fast, 0.0, dt, 7)
+        a2, e2, s2 = _ask(face, slow, dt)
+        assert s2 == 1.0 and a2 - e2 == pytest.approx(share * climb_fast, rel=1e-3)
+        for cands in ([("slow", slow), ("fast", fast)], [("fast", fast), ("slow", slow)]):
+            qd, rec = _face_tick(face, monkeypatch, cands, dt, rng)
+            assert rec.why.endswith(f"; {winner}"), (share, [c for c, _ in cands], rec.why)
+
+
+def test_when_no_candidate_meets_the_ask_the_best_away_motion_is_taken_and_said(face, monkeypatch):
+    """A command whose move away a is so small beside its bound that a·s₀ (s₀ = a/(2e)) is below the
+    monitor's eps fails every rung from s₀; then each such candidate is tried on the ladder from
+    s = 1, and the one whose violated row moves away the most is the command (on a tie the first),
+    its why ending ", short of the linearisation ask"."""
+    rng = np.random.default_rng(1718)
+    dt = 0.002
+    tiny = _face_cmd(face, 2e-9, 2.0, dt, 8)
+    more = _face_cmd(face, 4e-9, 2.0, dt, 9)
+    for v in (tiny, more):
+        a, e, s0 = _ask(face, v, dt)
+        assert a * s0 < CONSTANTS.eps and a > CONSTANTS.eps, (a, s0)
+    for cands, name in (([("tiny", tiny), ("more", more)], "more"), ([("more", more), ("tiny", tiny)], "more"),
+                        ([("tiny", tiny), ("tiny again", tiny.copy())], "tiny")):
+        qd, rec = _face_tick(face, monkeypatch, cands, dt, rng)
+        assert rec.path == "recovery" and rec.fallback_scale == 1.0, (rec.path, rec.fallback_scale, rec.why)
+        assert rec.why.endswith(f"; {name}, short of the linearisation ask"), rec.why
+        np.testing.assert_array_equal(qd, dict(cands)[name])
