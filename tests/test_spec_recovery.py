@@ -583,3 +583,158 @@ def test_when_no_candidate_meets_the_ask_the_best_away_motion_is_taken_and_said(
         assert rec.path == "recovery" and rec.fallback_scale == 1.0, (rec.path, rec.fallback_scale, rec.why)
         assert rec.why.endswith(f"; {name}, short of the linearisation ask"), rec.why
         np.testing.assert_array_equal(qd, dict(cands)[name])
+
+
+# -- recovery's candidates (QPMode._recovery_candidates), as problems handed to the solver -----------
+
+class Answers:
+    """A 'solver' for the candidates' QPs: returns the given answers in turn, records each problem."""
+
+    name = "answers"
+
+    def __init__(self, *answers):
+        self.answers = list(answers)
+        self.inputs: list[tuple] = []
+
+    def solve(self, H, g, C, u, lb, ub):
+        self.inputs.append(tuple(np.array(a, float) for a in (H, g, C, u, lb, ub)))
+        x, ok = self.answers[len(self.inputs) - 1]
+        return SolveResult(np.array(x, float), ok, "answer ok" if ok else "answer failed", 2, 0.0)
+
+
+def _candidates(ctl, q, dt, rng, solver, x=None, ok=True):
+    """Run one tick at q (so that the QP's rows and bounds are this tick's), then list recovery's
+    candidates for the barrier QP answer x (ok or not) with ``solver`` for their QPs."""
+    n = ctl.arm.nq
+    _step(ctl, Told(np.full(n, np.nan)), q, dt, rng)
+    qp = ctl.qp
+    zero_ok = qp._hm >= 0.0
+    x = np.full(n, np.nan) if x is None else np.asarray(x, float)
+    res = SolveResult(x.copy(), ok, "barrier", 5, 0.0)
+    qp.solver = solver
+    out = list(qp._recovery_candidates(x, bool(np.isfinite(x).all()), res, zero_ok, dt))
+    return qp, zero_ok, out
+
+
+def test_the_candidates_in_order_and_the_move_away_qps_problem(rig):
+    """Inside joint i's upper or lower margin: the barrier QP's answer first (only when finite and
+    solved), then the linearisation-ask QP, the push and the move-away QP. The move-away QP is the
+    barrier QP's problem (H, g, rows) with each violated joint row only asked to move away by δ:
+    upper bound max(−δ/dt, lb) above, lower bound min(δ/dt, ub) below, every other bound and row
+    unchanged; the push moves that joint alone away at its velocity limit."""
+    from qpsafe.laws.qp import TIGHTEN
+
+    ctl, truth = rig
+    rng = np.random.default_rng(1719)
+    n, dt = ctl.arm.nq, 0.01
+    vmax = ctl.qp.vmax
+    for i in range(n):
+        for up in (True, False):
+            q = _roomy(ctl, truth, rng, fix={i: _in_margin(ctl, i, up)})
+            x2, x3 = rng.normal(size=n) * 0.1, rng.normal(size=n) * 0.1
+            for x, ok in ((np.ones(n) * 0.01, True), (np.ones(n) * 0.01, False), (None, True)):
+                solver = Answers((x2, True), (x3, True))
+                qp, zero_ok, out = _candidates(ctl, q, dt, rng, solver, x, ok)
+                names = [c[0] for c in out]
+                first = ["barrier QP"] if x is not None and ok else []
+                assert names == first + ["linearisation-ask QP", "push away", "move-away QP"], (i, up, names)
+                if first:
+                    np.testing.assert_array_equal(out[0][1], x)
+                byname = {c[0]: c for c in out}
+                np.testing.assert_array_equal(byname["move-away QP"][1], x2)
+                np.testing.assert_array_equal(byname["linearisation-ask QP"][1], x3)
+                push = np.zeros(n)
+                push[i] = -vmax[i] if up else vmax[i]
+                np.testing.assert_allclose(byname["push away"][1], push, rtol=1e-12, atol=1e-12)
+                assert byname["push away"][2].status == "answer ok"          # the move-away QP's record
+                H, g, C, u, lb, ub = solver.inputs[0]
+                np.testing.assert_array_equal(H, qp.H)
+                np.testing.assert_array_equal(g, qp.g)
+                np.testing.assert_array_equal(C, qp.rows.G)
+                np.testing.assert_array_equal(u, qp.u)                       # no face row violated
+                want_ub, want_lb = qp.ub.copy(), qp.lb.copy()
+                if up:
+                    want_ub[i] = max(-TIGHTEN / dt, qp.lb[i])
+                else:
+                    want_lb[i] = min(TIGHTEN / dt, qp.ub[i])
+                np.testing.assert_array_equal(ub, want_ub)
+                np.testing.assert_array_equal(lb, want_lb)
+                np.testing.assert_array_equal(solver.inputs[1][4], want_lb)   # the ask QP: the same bounds
+                np.testing.assert_array_equal(solver.inputs[1][5], want_ub)
+
+
+def test_the_linearisation_ask_qp_asks_each_violated_face_row_for_twice_the_bound(face, rig):
+    """Inside a face's margin: the move-away QP asks the violated face row only to move away by δ
+    (bound −δ/dt), the linearisation-ask QP by δ + 2·K·|x₂·dt|²/2 with x₂ the move-away QP's answer
+    (bound −(δ + K·|x₂·dt|²)/dt); every healthy row keeps its barrier bound. The push is the
+    least-norm command moving that row away (along −g), scaled to the velocity limit at its fastest
+    joint. The ask QP is left out when the move-away QP's answer is not finite, and its own answer
+    when neither solved nor finite; an unsolved but finite answer is still a candidate."""
+    from qpsafe.laws.qp import TIGHTEN
+
+    ctl, q, g, K = face
+    rng = np.random.default_rng(1720)
+    n, dt = ctl.arm.nq, 0.002
+    x2, x3 = rng.normal(size=n) * 0.2, rng.normal(size=n) * 0.2
+    solver = Answers((x2, True), (x3, True))
+    qp, zero_ok, out = _candidates(ctl, q, dt, rng, solver)
+    assert [c[0] for c in out] == ["linearisation-ask QP", "push away", "move-away QP"]
+    assert not zero_ok[0] and zero_ok[1:].all()
+    u2, u3 = solver.inputs[0][3], solver.inputs[1][3]
+    np.testing.assert_array_equal(u2[1:], qp.u[1:])
+    np.testing.assert_array_equal(u3[1:], qp.u[1:])
+    assert u2[0] == -TIGHTEN / dt
+    h = float(np.linalg.norm(x2)) * dt
+    assert u3[0] == pytest.approx(-(TIGHTEN + K * h * h) / dt, rel=1e-12)
+    for k in (0, 1, 2, 4, 5):                   # H, g, rows, lb, ub: the move-away QP's
+        np.testing.assert_array_equal(solver.inputs[1][k], solver.inputs[0][k])
+    push = dict((c[0], c[1]) for c in out)["push away"]
+    want = -g / (g @ g)
+    want = want / np.max(np.abs(want) / qp.vmax)
+    np.testing.assert_allclose(push, want, rtol=1e-9, atol=1e-12)
+    assert np.max(np.abs(push) / qp.vmax) == pytest.approx(1.0, rel=1e-12)
+    # which candidates there are, by the answers' finiteness and status
+    nan = np.full(n, np.nan)
+    for a2, a3, names in (((nan, True), (x3, True), ["push away", "move-away QP"]),
+                          ((nan, False), (x3, True), ["push away"]),
+                          ((x2, False), (x3, True), ["linearisation-ask QP", "push away", "move-away QP"]),
+                          ((x2, True), (nan, True), ["linearisation-ask QP", "push away", "move-away QP"]),
+                          ((x2, True), (nan, False), ["push away", "move-away QP"]),
+                          ((x2, True), (x3, False), ["linearisation-ask QP", "push away", "move-away QP"])):
+        solver = Answers(a2, a3)
+        qp, zero_ok, out = _candidates(ctl, q, dt, rng, solver)
+        assert [c[0] for c in out] == names, (a2[1], a3[1], [c[0] for c in out])
+
+
+def test_the_push_of_the_last_joint_is_scaled_by_that_joints_limit(rig):
+    """The push's scale is the largest |push_i|/vmax_i over every joint, the last too: joint 7 alone
+    inside its margin gets a push at exactly its velocity limit."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1721)
+    n = ctl.arm.nq
+    for up in (True, False):
+        q = _roomy(ctl, truth, rng, fix={n - 1: _in_margin(ctl, n - 1, up)})
+        qp, zero_ok, out = _candidates(ctl, q, 0.01, rng, Answers((np.zeros(n), True), (np.zeros(n), True)))
+        push = dict((c[0], c[1]) for c in out)["push away"]
+        want = np.zeros(n)
+        want[n - 1] = -qp.vmax[n - 1] if up else qp.vmax[n - 1]
+        np.testing.assert_allclose(push, want, rtol=1e-12, atol=1e-12)
+
+
+def test_a_candidate_short_of_its_ask_at_a_scale_above_one_half_is_tried_from_one(face, monkeypatch):
+    """Every candidate whose ask's scale s₀ is below 1, however near, goes to the ladder from s = 1
+    when none meets the ask: here a command moving the face row away by 1.4e-12 m (above eps) with a
+    bound e of 0.9 of that (s₀ = a/(2e) ≈ 0.56): s₀·a is below eps, so every rung from s₀ fails, and
+    the whole command passes."""
+    ctl, q, g, K = face
+    rng = np.random.default_rng(1722)
+    dt = 0.002
+    a_want = 1.4e-12
+    spin = np.sqrt(2 * 0.9 * a_want / K) / dt          # |q̇|·dt for e = 0.9·a (the part along g is tiny)
+    v = _face_cmd(face, a_want, spin, dt, 10)
+    a, e, s0 = _ask(face, v, dt)
+    assert 0.5 <= s0 < CONSTANTS.eps / a and a > CONSTANTS.eps, (a, e, s0)
+    qd, rec = _face_tick(face, monkeypatch, [("move-away QP", v)], dt, rng)
+    assert rec.path == "recovery" and rec.fallback_scale == 1.0, (rec.path, rec.why)
+    assert rec.why.endswith("; move-away QP"), rec.why
+    np.testing.assert_array_equal(qd, v)
