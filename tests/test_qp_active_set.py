@@ -169,6 +169,15 @@ def test_dual_steps_stop_at_their_bound_and_on_an_infeasible_qp_a_nan_or_too_man
     C3, u3 = np.vstack((C, C[:1])), np.append(u, u[0])
     r = law.continue_active_set(H, g, C3, u3, lb, ub, ActiveSet(np.array([0, 2]), NONE, NONE), 64)
     assert r is not None and r.x.tolist() == [1.0, 1.0]
+    assert r.changes == 3 and r.active.rows.tolist() == [0, 1]     # the reset to ∅ is a change, then rows 0, 1 added
+
+
+def test_a_constraint_held_with_a_zero_multiplier_is_kept():
+    """Step 1 drops only negative multipliers: min ½‖x‖² − x₀ with x₀ ≤ 1 has its unconstrained optimum
+    exactly on the row, so from the set {row 0} the multiplier is exactly 0 and the set is kept as is."""
+    H, C, u, lb, ub = np.eye(2), np.array([[1.0, 0.0]]), np.array([1.0]), np.full(2, -5.0), np.full(2, 5.0)
+    r = law.continue_active_set(H, np.array([-1.0, 0.0]), C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [1.0, 0.0] and r.changes == 0 and r.active.rows.tolist() == [0]
 
 
 @pytest.fixture(scope="module")
