@@ -229,6 +229,7 @@ def test_the_native_tick_tries_the_last_set_too_with_the_same_status_and_answers
     src = (ROOT / "native" / "tick.cpp").read_text()            # the constant's one value, in both ticks
     tol = float(re.search(r"POLISH_DUAL_TOL = ([0-9.e+-]+);", src).group(1))
     assert tol == law.POLISH_DUAL_TOL
+    assert int(re.search(r"constexpr int SET_CHANGES = ([0-9]+);", src).group(1)) == law.SET_CHANGES
 
 
 def test_polish_keeps_the_exact_point_when_every_multiplier_is_above_minus_1e_10():
