@@ -673,3 +673,196 @@ def test_a_joint_inside_its_margin_is_recovery_whichever_joint(rig):  # noqa: F8
                 assert f"inside a margin: joint {i + 1} {'upper' if up else 'lower'}" in rec.why, (i, up, rec.why)
     finally:
         ctl.qp.solver = adv
+
+
+# -- the QP's problem and the unconstrained shortcut (QPMode.tick, _solve, _violation) ----------------
+
+class _Recording(_Fixed):
+    """A _Fixed 'solver' that also keeps each problem it is given (H, g, C, u, lb, ub), copied."""
+
+    def __init__(self):
+        super().__init__()
+        self.inputs = []
+
+    def solve(self, H, g, C, u, lb, ub):
+        self.inputs.append(tuple(np.array(a, float) for a in (H, g, C, u, lb, ub)))
+        return super().solve(H, g, C, u, lb, ub)
+
+
+def test_the_qps_velocity_box_is_just_inside_the_monitors_and_the_joint_rows_bound_it(rig):  # noqa: F811
+    """The solver's box: away from the joint limits ±vmax·(1 − 1e-7) on every joint (inside the
+    monitor's |q̇| ≤ vmax); near a limit the joint row's bound (γ(q_max − q − m_j) − δ)/dt above and
+    −(γ(q − q_min − m_j) − δ)/dt below, whichever joint it is."""
+    from qpsafe.laws.qp import TIGHTEN
+
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1630)
+    rec = _Recording()
+    n, p, arm = ctl.arm.nq, ctl.cfg.qp, ctl.arm
+    vbox = ctl.qp.vmax * (1.0 - 1e-7)
+    try:
+        ctl.qp.solver = rec
+        rec.x = np.zeros(n)
+        for q in _roomy_states(ctl, truth, rng, 3):
+            ctl.step(q, desired(rng), 0.01)
+            *_, lb, ub = rec.inputs[-1]
+            np.testing.assert_array_equal(ub, vbox)
+            np.testing.assert_array_equal(lb, -vbox)
+        dt = 0.1
+        for i in range(n):
+            for up in (True, False):
+                near = arm.q_max[i] - 0.05 if up else arm.q_min[i] + 0.05
+                q, = _roomy_states(ctl, truth, rng, 1, room=0.03, fix={i: near})
+                ctl.step(q, desired(rng), dt)
+                *_, lb, ub = rec.inputs[-1]
+                row_up = (p.gamma * ((arm.q_max - q) - p.joint_margin) - TIGHTEN) / dt
+                row_down = -(p.gamma * ((q - arm.q_min) - p.joint_margin) - TIGHTEN) / dt
+                np.testing.assert_allclose(ub, np.minimum(vbox, row_up), rtol=1e-14, atol=0)
+                np.testing.assert_allclose(lb, np.maximum(-vbox, row_down), rtol=1e-14, atol=0)
+                if up:
+                    assert row_up[i] < vbox[i] and ub[i] == pytest.approx(row_up[i], rel=1e-14), (i, ub[i])
+                else:
+                    assert row_down[i] > -vbox[i] and lb[i] == pytest.approx(row_down[i], rel=1e-14), (i, lb[i])
+    finally:
+        ctl.qp.solver = adv
+
+
+def test_the_unconstrained_optimum_is_taken_exactly_when_it_meets_every_bound(rig, monkeypatch):  # noqa: F811
+    """A joint-space intent's optimum is q̇* itself (H = I): it is the answer without the solver
+    (status 'unconstrained ...', 0 iterations) when it meets every row and bound — here a joint at
+    exactly ±vmax_i·(1 − 1e-7), the box's edge, on every joint and sign — and the solver is asked
+    when it is 1e-9 of that beyond (between the box and the monitor's limit). Either way the record's
+    solve_seconds is the clock's advance over the whole solve, eq. 9's attempt included."""
+    from qpsafe import qpmode
+
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1631)
+    rec = _Recording()
+    n = ctl.arm.nq
+    vbox = ctl.qp.vmax * (1.0 - 1e-7)
+    clock = {"t": 1000.0}
+
+    def tick_clock():
+        clock["t"] += 0.25
+        return clock["t"]
+
+    states = _roomy_states(ctl, truth, rng, 4)
+    try:
+        ctl.qp.solver = rec
+        monkeypatch.setattr(qpmode.time, "perf_counter", tick_clock)
+        for i in range(n):
+            for sign in (1.0, -1.0):
+                q = states[(2 * i + int(sign > 0)) % len(states)]
+                want = np.zeros(n)
+                want[i] = sign * vbox[i]
+                calls = len(rec.inputs)
+                qd = ctl.step_joint(q, want, 0.01)
+                last = ctl.last
+                assert len(rec.inputs) == calls, (i, sign, "the solver was asked")
+                assert last.solver_status == qpmode.UNCONSTRAINED and last.iterations == 0, (i, sign, last.solver_status)
+                assert last.path == "qp", (i, sign, last.path, last.why)
+                np.testing.assert_array_equal(qd, want)
+                assert last.solve_seconds == 0.25
+                want[i] = sign * vbox[i] * (1.0 + 1e-9)
+                rec.x = want.copy()
+                ctl.step_joint(q, want, 0.01)
+                assert len(rec.inputs) == calls + 1, (i, sign, "the solver was not asked")
+                assert ctl.last.solver_status == "adversary" and ctl.last.iterations == 1, (i, sign, ctl.last.solver_status)
+                assert ctl.last.solve_seconds == 0.25
+    finally:
+        monkeypatch.undo()
+        ctl.qp.solver = adv
+
+
+def test_a_six_dof_intents_angular_part_is_in_the_cost(rig):  # noqa: F811
+    """A 6-DoF intent (v, ω) adds w²·J_ωᵀJ_ω to the cost's H (w the orientation weight), and only the
+    linear part drives eq. 9's term: H = JᵀJ + λ²I + w²J_ωᵀJ_ω."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1632)
+    w, lam = ctl.cfg.qp.orientation_weight, ctl.qp.damping
+    assert w > 0 and w != 1.0
+    for q in _roomy_states(ctl, truth, rng, 2):
+        v6 = np.concatenate((desired(rng) * 0.01, [0.2, -0.1, 0.3]))
+        ctl.step(q, v6, DT)
+        J, Jw = ctl.arm.jacobian(q), ctl.arm.angular_jacobian(q)
+        want = J.T @ J + lam ** 2 * np.eye(ctl.arm.nq) + w * w * Jw.T @ Jw
+        np.testing.assert_allclose(ctl.qp.H, want, rtol=0, atol=1e-14)
+
+
+def _far_setup(margin, radius, joint_margin=None):
+    """The rig's arm with only its endpoint guarded, in a 6 m workspace and no keep-out (every face
+    more than 2 m away), the given QP margin, endpoint radius and joint margin (deg)."""
+    text = SETUP.split("[[keepout]]")[0].replace("min = [0.00, -0.40, -0.50]", "min = [-3.0, -3.0, -3.0]").replace(
+        "max = [0.60, 0.30, 0.25]", "max = [3.0, 3.0, 3.0]")
+    text += f"[qp]\ngamma = 1.0\nmargin = {margin!r}\n" + ("" if joint_margin is None else f"joint_margin = {joint_margin!r}\n")
+    text += f"[[control_point]]\nframe = \"endpoint\"\nradius = {radius!r}\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n"
+    return text
+
+
+def test_margins_at_the_ends_of_the_proven_range_are_accepted_and_beyond_them_nothing_passes(tmp_path):
+    """The monitor's theorems cover margins m ∈ [0, 1] m (rad for joints) and γ ∈ [0, 1]: a joint
+    margin of exactly 0 and a point's margin + radius of exactly 1 m are in range (a small QP answer
+    is the command as it stands, path "qp"); a QPMode built past the config's checks with a margin of
+    1.5 m, or a γ of 1.5, is not, and passes nothing but the zero command."""
+    import dataclasses
+
+    from qpsafe.qpmode import QPMode
+
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    fixed = _Fixed()
+    x = np.array([0.01, -0.02, 0.015, 0.01, -0.01, 0.02, 0.01])
+    for margin, radius, jm in ((0.0005, 0.0, 0.0), (0.5, 0.5, None)):
+        assert margin + radius <= 1.0
+        (tmp_path / "setup.toml").write_text(_far_setup(margin, radius, jm))
+        ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+        ctl.native = None
+        assert ctl.qp.M.min() >= 0.0 and ctl.qp.M.max() <= 1.0 and (ctl.qp.M.min() == 0.0 or ctl.qp.M.max() == 1.0)
+        ctl.qp.solver, fixed.x = fixed, x
+        qd = ctl.step(np.array(ctl.cfg.start_q), np.array([4.5, 0.0, 0.0]), DT)
+        assert ctl.last.path == "qp", (margin, radius, jm, ctl.last.path, ctl.last.why)
+        np.testing.assert_array_equal(qd, x)
+    (tmp_path / "setup.toml").write_text(_far_setup(0.5, 0.0))
+    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+    qp0 = ctl.qp
+    cfg = ctl.cfg
+    for change in ({"margin": 1.5}, {"gamma": 1.5}):        # (a γ above 1 is outside the range too)
+        qp = QPMode(ctl.arm, dataclasses.replace(qp0.p, **change), qp0.points, qp0.damping, qp0.vmax, cfg.workspace.lo,
+                    cfg.workspace.hi, [], body=cfg.body, workspace_name=cfg.workspace.name)
+        qp.solver, fixed.x = fixed, x
+        q = np.array(cfg.start_q)
+        pos, jac = ctl.arm.kinematics(q, qp.frames)
+        out = qp.tick(q, np.array([4.5, 0.0, 0.0]), DT, pos, jac)
+        assert out.path != "qp", (change, out.path, out.why)
+        np.testing.assert_array_equal(out.qdot, np.zeros(ctl.arm.nq))
+
+
+def test_a_tick_at_exactly_either_end_of_the_proven_dt_range_is_checked_as_any_other(rig):  # noqa: F811
+    """dt = 2⁻³ s (8 Hz) and dt = 2⁻¹² s (4096 Hz) are in the monitor's proven range: a small answer
+    in a roomy state is the command as it stands."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1633)
+    fixed = _Fixed()
+    try:
+        ctl.qp.solver = fixed
+        for dt in (CONSTANTS.dt_max, CONSTANTS.dt_min):
+            for q in _roomy_states(ctl, truth, rng, 3, room=0.1):
+                fixed.x = rng.normal(size=ctl.arm.nq) * 0.01
+                qd = ctl.step(q, desired(rng), dt)
+                assert ctl.last.path == "qp", (dt, ctl.last.path, ctl.last.why)
+                np.testing.assert_array_equal(qd, fixed.x)
+    finally:
+        ctl.qp.solver = adv
+
+
+def test_qp_modes_path_check_reaches_every_frame_the_face_barriers_read(seated):
+    """reach_w, the path check's weights, covers every frame a face barrier reads (the capsules'
+    ends included), not only the control points, whose weights are smaller."""
+    from qpsafe.qpmode import reach_weights
+
+    ctl = qpsafe.SafetyController(seated, mode="qp")
+    qp = ctl.qp
+    frames = [f for b in qp.barriers if not b.box for f in b.frame_ids]
+    np.testing.assert_array_equal(qp.reach_w, reach_weights(ctl.arm, frames))
+    points = reach_weights(ctl.arm, [c.frame_id for c in qp.points])
+    assert (qp.reach_w >= points).all() and (qp.reach_w > points).any()
