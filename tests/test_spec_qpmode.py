@@ -866,3 +866,86 @@ def test_qp_modes_path_check_reaches_every_frame_the_face_barriers_read(seated):
     np.testing.assert_array_equal(qp.reach_w, reach_weights(ctl.arm, frames))
     points = reach_weights(ctl.arm, [c.frame_id for c in qp.points])
     assert (qp.reach_w >= points).all() and (qp.reach_w > points).any()
+
+
+def test_a_non_finite_answer_on_any_joint_the_last_too_is_not_used(rig):  # noqa: F811
+    """A NaN or ±inf in any one joint of the solver's answer — whichever joint, the last included —
+    makes the tick fall back on the scaled eq. 9 command, and say so."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1634)
+    fixed = _Fixed()
+    n = ctl.arm.nq
+    try:
+        ctl.qp.solver = fixed
+        for i, q in zip(range(n), _roomy_states(ctl, truth, rng, n)):
+            for bad_value in (np.nan, np.inf, -np.inf):
+                bad = np.full(n, 0.01)
+                bad[i] = bad_value
+                fixed.x = bad
+                qd = ctl.step(q, desired(rng), DT)
+                assert ctl.last.path == "fallback", (i, bad_value, ctl.last.path)
+                assert ctl.last.why.endswith("non-finite answer, eq. 9 command scaled instead"), (i, ctl.last.why)
+                assert np.all(np.isfinite(qd))
+    finally:
+        ctl.qp.solver = adv
+
+
+def test_the_path_checks_starting_bound_is_the_least_face_distance_less_its_radius(rig):  # noqa: F811
+    """In a safe state the path check starts from the tick's least clearance bound: min over the face
+    rows of d − the row's radius (the endpoint's workspace faces, the max face of each keep-out for
+    the endpoint and for the wrist ball of radius 0.03), less ROUNDING — whichever pair is least,
+    the last (the wrist and the post) included."""
+    from qpsafe.barriers.segment_box import ROUNDING
+
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1635)
+    fixed = _Fixed()
+    seen = set()
+    q0, arm = np.array(ctl.cfg.start_q), ctl.arm
+    try:
+        ctl.qp.solver = fixed
+        fixed.x = np.zeros(arm.nq)
+        for _ in range(20000):
+            q = np.clip(q0 + rng.normal(scale=0.8, size=arm.nq), arm.q_min + 0.1, arm.q_max - 0.1)
+            c = truth.clearances(q)
+            k = int(np.argmin(c))
+            if k in seen or not truth.safe(q, ctl.cfg.qp.margin, ctl.cfg.qp.joint_margin):
+                continue
+            ctl.step(q, desired(rng), DT)
+            assert ctl.last.path == "qp", (k, ctl.last.path, ctl.last.why)
+            assert ctl.qp._low_now == pytest.approx(c.min() - ROUNDING, rel=0, abs=1e-15), (k, ctl.qp._low_now, c.min())
+            seen.add(k)
+            if len(seen) == len(c):
+                break
+    finally:
+        ctl.qp.solver = adv
+    assert len(c) - 1 in seen and len(seen) >= 4, seen
+
+
+def test_a_set_up_with_no_face_rows_has_only_the_joint_rows(tmp_path):
+    """With no face barrier at all (the only control point not kept in the workspace, no keep-out,
+    no capsule) QP mode has no face rows: a QP answer inside the joint rows and velocity limits is
+    the command as it stands."""
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    text = SETUP.split("[[keepout]]")[0] + """[qp]
+gamma = 1.0
+margin = 0.0005
+[[control_point]]
+frame = "endpoint"
+workspace = false
+[start]
+q_deg = [40, 0, 20, 100, 0, 0, 0]
+"""
+    (tmp_path / "setup.toml").write_text(text)
+    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+    ctl.native = None
+    assert ctl.qp.R == 0 and ctl.qp.pair_labels == []
+    fixed = _Fixed()
+    ctl.qp.solver = fixed
+    rng = np.random.default_rng(1636)
+    for _ in range(3):
+        fixed.x = rng.normal(size=ctl.arm.nq) * 0.05
+        qd = ctl.step(np.array(ctl.cfg.start_q), desired(rng), DT)
+        assert ctl.last.path == "qp", (ctl.last.path, ctl.last.why)
+        np.testing.assert_array_equal(qd, fixed.x)
