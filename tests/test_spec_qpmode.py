@@ -949,3 +949,68 @@ q_deg = [40, 0, 20, 100, 0, 0, 0]
         qd = ctl.step(np.array(ctl.cfg.start_q), desired(rng), DT)
         assert ctl.last.path == "qp", (ctl.last.path, ctl.last.why)
         np.testing.assert_array_equal(qd, fixed.x)
+
+
+def test_a_face_farther_than_d_abs_max_is_held_at_d_abs_max_in_the_qps_rows(tmp_path):
+    """Row distances are clamped to the monitor's proven |d| ≤ d_abs_max = 4 m: with the workspace's
+    faces 5 to 6 m from the endpoint, every workspace row's bound handed to the solver is
+    (γ(4 − m) − δ)/dt, and a small answer is still the command as it stands."""
+    from qpsafe.laws.qp import TIGHTEN
+
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    text = SETUP.split("[[keepout]]")[0].replace("min = [0.00, -0.40, -0.50]", "min = [-5.5, -5.5, -5.5]").replace(
+        "max = [0.60, 0.30, 0.25]", "max = [5.5, 5.5, 5.5]")
+    text += "[qp]\ngamma = 1.0\nmargin = 0.0005\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n"
+    (tmp_path / "setup.toml").write_text(text)
+    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+    ctl.native = None
+    rec = _Recording()
+    ctl.qp.solver = rec
+    q = np.array(ctl.cfg.start_q)
+    rec.x = np.full(ctl.arm.nq, 0.01)
+    qd = ctl.step(q, np.array([4.5, 0.0, 0.0]), DT)
+    assert ctl.last.path == "qp", (ctl.last.path, ctl.last.why)
+    np.testing.assert_array_equal(qd, rec.x)
+    p = ctl.arm.endpoint(q)
+    assert np.all(5.5 - np.abs(p) > CONSTANTS.d_abs_max)
+    labels = ctl.qp.rows.labels
+    ws = [k for k, lab in enumerate(labels) if lab.startswith("endpoint@workspace")]
+    assert len(ws) == 6
+    u = rec.inputs[-1][3]
+    m = ctl.qp.rows.m
+    for k in ws:
+        assert u[k] == pytest.approx((ctl.cfg.qp.gamma * (CONSTANTS.d_abs_max - m[k]) - TIGHTEN) / DT, rel=1e-14), labels[k]
+
+
+def test_a_row_gradient_beyond_g_abs_max_is_outside_the_proven_range(rig, monkeypatch):  # noqa: F811
+    """The monitor's theorems cover |g_i| ≤ g_abs_max = 2 m/rad: a tick whose rows hold an entry of
+    exactly ±2 (here put into the first or the last face row, either sign) checks its answer as any
+    other (q̇ = 0 passes whole in a safe state); one ulp beyond it refuses every command but zero."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1637)
+    fixed = _Fixed()
+    rows = ctl.qp.rows
+    build = rows.build
+    q, = _roomy_states(ctl, truth, rng, 1, room=0.1)
+    try:
+        ctl.qp.solver = fixed
+        fixed.x = np.zeros(ctl.arm.nq)
+        for r in (0, ctl.qp.R - 1):
+            for j in (0, ctl.arm.nq - 1):
+                for sign in (1.0, -1.0):
+                    for value, path in ((2.0, "qp"), (float(np.nextafter(2.0, 3.0)), "fallback")):
+
+                        def bent(kin, r=r, j=j, v=sign * value):
+                            build(kin)
+                            rows.G[r, j] = v
+
+                        monkeypatch.setattr(rows, "build", bent)
+                        qd = ctl.step(q, desired(rng), DT)
+                        monkeypatch.undo()
+                        assert ctl.last.path == path, (r, j, sign, value, ctl.last.path, ctl.last.why)
+                        if path == "fallback":
+                            assert ctl.last.why == "linear check: inputs outside the proven ranges", ctl.last.why
+                        np.testing.assert_array_equal(qd, np.zeros(ctl.arm.nq))
+    finally:
+        ctl.qp.solver = adv
