@@ -338,3 +338,38 @@ def test_a_problem_set_changes_away_is_continued_and_one_more_goes_to_proxsuite(
             assert r.status == LAST_ACTIVE_SET and r.iterations == n
         else:
             assert r.status == "PROXQP_SOLVED"
+
+
+def test_a_violation_up_to_1e_13_adds_nothing_and_the_certificate_takes_it():
+    """Step 2 adds a constraint only when it is violated by more than 1e-13, the certificate's own
+    primal tolerance: min ½‖x‖² − c·x₀ with x₀ ≤ 0 from the empty set, c = 1e-13 (exactly the
+    tolerance) and c = 0.75e-13, is the unconstrained point, no change; c = 2e-13 adds the row."""
+    H, C, u, lb, ub = np.eye(2), np.array([[1.0, 0.0]]), np.array([0.0]), np.full(2, -5.0), np.full(2, 5.0)
+    empty = ActiveSet(NONE, NONE, NONE)
+    for c, added in ((1e-13, False), (0.75e-13, False), (2e-13, True)):
+        r = law.continue_active_set(H, np.array([-c, 0.0]), C, u, lb, ub, empty, 64)
+        assert r is not None
+        if added:
+            assert r.changes == 1 and r.active.rows.tolist() == [0] and r.x.tolist() == [0.0, 0.0]
+        else:
+            assert r.changes == 0 and r.active.size == 0 and r.x.tolist() == [c, 0.0]
+
+
+def test_a_violated_row_parallel_to_an_active_one_replaces_it_by_a_dual_step():
+    """a_p in the span of the set (dx = 0, a_p·dx = 0: no primal step): a pure dual step drops the row
+    whose multiplier reaches 0 first, then p is added. min ½‖x‖² − 3x₀ with x₀ ≤ 1 active and the
+    tighter 2x₀ ≤ 1.5 violated: row 0 dropped (multiplier 2 → 0 at t = 1), row 1 added at x₀ = 0.75."""
+    H, lb, ub = np.eye(2), np.full(2, -5.0), np.full(2, 5.0)
+    C, u = np.array([[1.0, 0.0], [2.0, 0.0]]), np.array([1.0, 1.5])
+    r = law.continue_active_set(H, np.array([-3.0, 0.0]), C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [0.75, 0.0] and r.active.rows.tolist() == [1] and r.changes == 2
+
+
+def test_a_singular_step_system_gives_none_not_an_exception():
+    """H = diag(1, 0) (semidefinite: no QP of QP mode's, but continue_active_set's contract): from
+    {x₁ ≤ 1}, x₀ + x₁ ≤ 2.5 is violated; its step first drops x₁ ≤ 1 (multiplier 1 → 0 at t = 1), and
+    the next step system is H alone, singular: None (ProxSuite then decides), never an exception."""
+    H, lb, ub = np.diag([1.0, 0.0]), np.full(2, -5.0), np.full(2, 5.0)
+    C, u = np.array([[0.0, 1.0], [1.0, 1.0]]), np.array([1.0, 2.5])
+    assert law.continue_active_set(H, np.array([-3.0, -1.0]), C, u, lb, ub,
+                                   ActiveSet(np.array([0]), NONE, NONE), 64) is None
