@@ -1014,3 +1014,35 @@ def test_a_row_gradient_beyond_g_abs_max_is_outside_the_proven_range(rig, monkey
                         np.testing.assert_array_equal(qd, np.zeros(ctl.arm.nq))
     finally:
         ctl.qp.solver = adv
+
+
+def test_with_a_face_beyond_d_abs_max_only_a_distance_below_minus_d_abs_max_refuses_recovery(tmp_path):
+    """Clamping a far face (workspace faces 5 to 6 m away) is not a deep row: a joint inside its
+    margin, or exactly 4 m (rad) past its limit — a row distance of exactly −d_abs_max, in range —
+    still goes to recovery; only a distance below −d_abs_max refuses it."""
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    text = SETUP.split("[[keepout]]")[0].replace("min = [0.00, -0.40, -0.50]", "min = [-5.5, -5.5, -5.5]").replace(
+        "max = [0.60, 0.30, 0.25]", "max = [5.5, 5.5, 5.5]")
+    text += "[qp]\ngamma = 1.0\nmargin = 0.0005\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n"
+    (tmp_path / "setup.toml").write_text(text)
+    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+    ctl.native = None
+    arm, p = ctl.arm, ctl.cfg.qp
+    q0 = np.array(ctl.cfg.start_q)
+    exact = 0
+    for i in range(arm.nq):
+        q = q0.copy()
+        q[i] = arm.q_max[i] - 0.5 * p.joint_margin
+        ctl.step(q, np.array([0.1, 0.0, 0.0]), DT)
+        assert ctl.last.path != "stop" and "inside a margin" in (ctl.last.why or "inside a margin"), (i, ctl.last.why)
+        q[i] = arm.q_max[i] + 4.0
+        if arm.q_max[i] - q[i] != -CONSTANTS.d_abs_max:
+            continue
+        exact += 1
+        ctl.step(q, np.array([0.1, 0.0, 0.0]), DT)
+        assert "row distance below" not in (ctl.last.why or ""), (i, ctl.last.why)
+        q[i] = np.nextafter(q[i], np.inf)
+        ctl.step(q, np.array([0.1, 0.0, 0.0]), DT)
+        assert ctl.last.path == "stop" and "row distance below" in ctl.last.why, (i, ctl.last.why)
+    assert exact >= 2, exact

@@ -738,3 +738,31 @@ def test_a_candidate_short_of_its_ask_at_a_scale_above_one_half_is_tried_from_on
     assert rec.path == "recovery" and rec.fallback_scale == 1.0, (rec.path, rec.why)
     assert rec.why.endswith("; move-away QP"), rec.why
     np.testing.assert_array_equal(qd, v)
+
+
+def test_the_best_away_motion_is_judged_at_the_scale_each_candidate_passes(face, monkeypatch):
+    """On the ladder from s = 1 each candidate is judged by its violated row's move away at the
+    scale it passes: a command passing whole with a move away of 6e-9 m beats one moving away by
+    1e-8 m whole that passes only at s = 1/2 (over its velocity limit at 1), i.e. by 5e-9 m."""
+    ctl, q, g, K = face
+    rng = np.random.default_rng(1723)
+    dt = 0.002
+    vlim = np.minimum(ctl.qp.vmax, CONSTANTS.qdot_abs_max)
+
+    def cmd(away, peak, seed):
+        v = _face_cmd(face, away, 1.0, dt, seed)
+        u = v + (away / dt) * g / (g @ g)            # the part the row does not see
+        return -(away / dt) * g / (g @ g) + u * (peak / np.max(np.abs(u)))
+
+    whole, half = cmd(6e-9, 0.5 * vlim.min(), 11), cmd(1e-8, 1.5 * vlim.min(), 12)
+    assert np.all(np.abs(whole) <= vlim) and np.any(np.abs(half) > vlim) and np.all(np.abs(half) <= 2 * vlim)
+    for v in (whole, half):
+        a, e, s0 = _ask(face, v, dt)
+        assert a * s0 < CONSTANTS.eps < 0.5 * a, (a, s0)
+    for cands in ([("whole", whole), ("half", half)], [("half", half), ("whole", whole)]):
+        qd, rec = _face_tick(face, monkeypatch, cands, dt, rng)
+        assert rec.why.endswith("; whole, short of the linearisation ask"), ([c for c, _ in cands], rec.why)
+        assert rec.fallback_scale == 1.0
+        np.testing.assert_array_equal(qd, whole)
+        qd, rec = _face_tick(face, monkeypatch, cands[1:] if cands[0][0] == "whole" else cands[:1], dt, rng)
+        assert rec.why.endswith("; half, short of the linearisation ask") and rec.fallback_scale == 0.5, rec.why
