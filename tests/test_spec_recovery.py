@@ -366,9 +366,9 @@ def test_a_retreat_that_does_not_keep_the_proven_row_is_not_taken(rig):
 # retreat's are unusable (NaN), and the one violated row is joint i's upper row (inside its margin):
 # with no face row violated the ask's scale s₀ is 1, so every candidate's ladder is 1, 1/2, 1/4, ...
 
-def _weak(ctl, truth, rng, monkeypatch, cands, i=2, dt=0.01):
-    """One tick in joint i's upper margin with recovery's candidates ``cands`` [(name, q̇)]."""
-    q = _roomy(ctl, truth, rng, room=0.06, fix={i: _in_margin(ctl, i, True)})
+def _weak(ctl, truth, rng, monkeypatch, cands, i=2, dt=0.01, up=True):
+    """One tick in joint i's upper (or lower) margin with recovery's candidates ``cands`` [(name, q̇)]."""
+    q = _roomy(ctl, truth, rng, room=0.06, fix={i: _in_margin(ctl, i, up)})
     n = ctl.arm.nq
     given = [(name, np.array(v, float), SolveResult(np.array(v, float), True, f"status of {name}", 7 + k, 0.0))
              for k, (name, v) in enumerate(cands)]
@@ -766,3 +766,19 @@ def test_the_best_away_motion_is_judged_at_the_scale_each_candidate_passes(face,
         np.testing.assert_array_equal(qd, whole)
         qd, rec = _face_tick(face, monkeypatch, cands[1:] if cands[0][0] == "whole" else cands[:1], dt, rng)
         assert rec.why.endswith("; half, short of the linearisation ask") and rec.fallback_scale == 0.5, rec.why
+
+
+def test_a_recovery_record_holds_its_least_row_slack_the_last_row_too(rig, monkeypatch):
+    """The recovery command's record: min_slack is the least γ(d − m) − g·q̇·dt over every row — here
+    the violated joint's own row, still negative after a slow retreat of 0.01 rad/s (joint 7's lower
+    row, the last row of all, and joint 1's upper row)."""
+    ctl, truth = rig
+    rng = np.random.default_rng(1724)
+    p, dt, n = ctl.cfg.qp, 0.01, ctl.arm.nq
+    for i, up in ((n - 1, False), (0, True)):
+        v = np.zeros(n)
+        v[i] = -0.01 if up else 0.01
+        qd, rec = _weak(ctl, truth, rng, monkeypatch, [("move-away QP", v)], i=i, up=up)
+        assert rec.path == "recovery" and rec.fallback_scale == 1.0, (i, rec.path, rec.why)
+        want = p.gamma * (0.5 * p.joint_margin - p.joint_margin) + 0.01 * dt
+        assert rec.min_slack == pytest.approx(want, rel=1e-9), (i, up, rec.min_slack, want)
