@@ -694,7 +694,8 @@ def test_the_linearisation_ask_qp_asks_each_violated_face_row_for_twice_the_boun
     np.testing.assert_allclose(push, want, rtol=1e-9, atol=1e-12)
     assert np.max(np.abs(push) / qp.vmax) == pytest.approx(1.0, rel=1e-12)
     # which candidates there are, by the answers' finiteness and status
-    nan = np.full(n, np.nan)
+    nan = x2.copy()
+    nan[-1] = np.nan                            # (the last joint only: every entry counts)
     for a2, a3, names in (((nan, True), (x3, True), ["push away", "move-away QP"]),
                           ((nan, False), (x3, True), ["push away"]),
                           ((x2, False), (x3, True), ["linearisation-ask QP", "push away", "move-away QP"]),
@@ -782,3 +783,36 @@ def test_a_recovery_record_holds_its_least_row_slack_the_last_row_too(rig, monke
         assert rec.path == "recovery" and rec.fallback_scale == 1.0, (i, rec.path, rec.why)
         want = p.gamma * (0.5 * p.joint_margin - p.joint_margin) + 0.01 * dt
         assert rec.min_slack == pytest.approx(want, rel=1e-9), (i, up, rec.min_slack, want)
+
+
+def test_the_move_away_qps_joint_bounds_keep_the_box_non_empty_at_a_tiny_velocity_limit(tmp_path, rig):
+    """With velocity limits far below δ/dt (1e-6 °/s: the box ±1.7e-8 rad/s inside ±δ/dt = ±1e-7) the
+    move-away QP's bound on a violated joint is the box's own edge where that is nearer than δ/dt:
+    above (inside the upper margin), max(−δ/dt, lb) = lb = −vbox; below, for a joint 1e-13 rad
+    outside its lower margin (violated: γ(d − m) < eps), whose box the lower row raises to
+    [(δ − γ(d − m))/dt, the same], min(δ/dt, ub) = ub < δ/dt — never an empty box (every joint)."""
+    from qpsafe.laws.qp import TIGHTEN
+
+    _, truth = rig
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    (tmp_path / "setup.toml").write_text(SETUP.replace("max_joint_velocity = 229.0", "max_joint_velocity = 1e-6"))
+    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+    ctl.native = None
+    rng = np.random.default_rng(1725)
+    n, dt = ctl.arm.nq, 0.01
+    assert ctl.qp.vmax.max() < TIGHTEN / dt
+    p = ctl.cfg.qp
+    for i in range(n):
+        for up in (True, False):
+            edge = _in_margin(ctl, i, True) if up else ctl.arm.q_min[i] + p.joint_margin + 1e-13
+            q = _roomy(ctl, truth, rng, fix={i: edge})
+            solver = Answers((np.zeros(n), True), (np.zeros(n), True))
+            qp, zero_ok, out = _candidates(ctl, q, dt, rng, solver)
+            assert not zero_ok[qp.R + i + (0 if up else n)], (i, up)
+            H, g, C, u, lb, ub = solver.inputs[0]
+            if up:
+                assert ub[i] == qp.lb[i] == -qp.vbox[i], (i, ub[i], qp.lb[i])
+            else:
+                assert lb[i] == qp.ub[i] and qp.vbox[i] < lb[i] < TIGHTEN / dt, (i, lb[i], qp.ub[i])
+            assert (lb <= ub).all()
