@@ -72,6 +72,12 @@ static constexpr double POLISH_DUAL_TOL = 1e-10;  // qpsafe.laws.qp.POLISH_DUAL_
 static const std::string LAST_ACTIVE_SET =
     "optimum reached from the last solve's active set (KKT conditions checked), solver not called";
 static constexpr int SET_CHANGES = 32;  // qpsafe.laws.qp.SET_CHANGES
+static constexpr double PRIMAL_TOL = 1e-13;  // qpsafe.laws.qp.PRIMAL_TOL
+// the KKT systems' buffers hold at most 2·KKT_MAX_JOINTS rows (n + k, k ≤ n): fixed capacity, no
+// allocation per solve (qpsafe.native.unsupported refuses an arm with more joints)
+static constexpr int KKT_MAX_JOINTS = 16;
+using KMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 2 * KKT_MAX_JOINTS, 2 * KKT_MAX_JOINTS>;
+using KVec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 2 * KKT_MAX_JOINTS, 1>;
 
 // The stage profile (docs/bench.md "where the microseconds go"): wall ns per stage summed over the
 // ticks since it was turned on. A measurement only, off unless Tick.profile(True): no decision of
@@ -260,7 +266,10 @@ struct Barrier {
 
 class Tick {
  public:
-  Tick(int n, Constants c) : n_(n), c_(c) {}
+  Tick(int n, Constants c) : n_(n), c_(c) {
+    if (n < 1 || n > KKT_MAX_JOINTS)
+      throw std::invalid_argument("qpsafe._native: an arm of 1 to " + std::to_string(KKT_MAX_JOINTS) + " joints");
+  }
 
   // the stage profile (a measurement only): on/off, and per stage (name, calls, total ns)
   void set_profile(bool on) {
@@ -1023,13 +1032,7 @@ class Tick {
   // [−c; b_S] (with_b) or [−c; 0]; sol_ = [x; ν]. False when the system is singular.
   bool face_point(const std::vector<int>& S, const Vec& c, bool with_b) {
     int n = n_, m = R_, k = int(S.size());
-    if (k == 0) {
-      Eigen::FullPivLU<Mat> chk(H_);
-      if (!chk.isInvertible()) return false;
-      sol_ = H_.partialPivLu().solve(-c);
-      return true;
-    }
-    // (the buffers are resized only when k changes)
+    // (k = 0: K = H, numpy's solve(H, −c); fixed-capacity buffers: no allocation)
     K_.setZero(n + k, n + k);
     rhs_.resize(n + k);
     K_.topLeftCorner(n, n) = H_;
@@ -1053,17 +1056,17 @@ class Tick {
     return true;
   }
 
-  // qpsafe.laws.qp._certified: ν ≥ −dual_tol and x primal feasible to 1e-13 (NaN fails)
+  // qpsafe.laws.qp._certified: ν ≥ −dual_tol and x primal feasible to PRIMAL_TOL (NaN fails)
   bool certified(const Vec& x, const double* nu, int k, double dual_tol) {
     int n = n_, m = R_;
     for (int i = 0; i < k; ++i)
       if (!(nu[i] >= -dual_tol)) return false;
     for (int i = 0; i < n; ++i)
-      if (!(x[i] <= ub_[i] + 1e-13) || !(x[i] >= lb_[i] - 1e-13)) return false;
+      if (!(x[i] <= ub_[i] + PRIMAL_TOL) || !(x[i] >= lb_[i] - PRIMAL_TOL)) return false;
     if (m) {
       Cx_.noalias() = G_ * x;
       for (int r = 0; r < m; ++r)
-        if (!(Cx_[r] <= u_[r] + 1e-13)) return false;
+        if (!(Cx_[r] <= u_[r] + PRIMAL_TOL)) return false;
     }
     return true;
   }
@@ -1128,7 +1131,7 @@ class Tick {
       xg_ = sol_.head(n);
       lam_.assign(sol_.data() + n, sol_.data() + n + k);
       if (jmin >= 0) {
-        if (changes == max_changes) return -1;
+        if (changes >= max_changes) return -1;
         S_.erase(S_.begin() + jmin);
         ++changes;
         continue;
@@ -1141,6 +1144,7 @@ class Tick {
       double vmax = -Inf;
       bool nan = false;
       for (int j = 0; j < total; ++j) {  // numpy's argmax (a NaN: none violated, the certificate decides)
+        if (std::find(S_.begin(), S_.end(), j) != S_.end()) continue;  // (the set's own rows: −inf)
         double v = a_dot(j, xg_) - b_of(j);
         if (std::isnan(v)) {
           nan = true;
@@ -1152,10 +1156,10 @@ class Tick {
         }
       }
       if (nan) break;
-      if (!(vmax > 1e-13)) break;
+      if (!(vmax > PRIMAL_TOL)) break;
       double t_p = 0.0;
       for (;;) {
-        if (changes == max_changes) return -1;
+        if (changes >= max_changes) return -1;
         ++changes;
         dir_.setZero(n);
         if (p < R_) for (int i = 0; i < n; ++i) dir_[i] = G_(p, i);
@@ -1165,7 +1169,7 @@ class Tick {
         int k = int(S_.size());
         double slope = 0.0;
         for (int i = 0; i < n; ++i) slope += dir_[i] * sol_[i];
-        double t2 = slope < 0.0 ? (a_dot(p, xg_) - b_of(p)) / -slope : Inf;
+        double t2 = slope < 0.0 && k < n ? (a_dot(p, xg_) - b_of(p)) / -slope : Inf;  // (k = n: a point)
         double t1 = Inf;
         int jb = -1;
         for (int j = 0; j < k; ++j) {
@@ -1243,13 +1247,15 @@ class Tick {
   std::vector<char> have_;      // which of them this path check has computed
   Vec c0_;                      // recovery: the true clearances now
   std::vector<char> ok0_;       // recovery: which of them are ≥ 0
-  Vec qs_, x_, xs_, xp_, Cx_, rhs_, sol_;  // a path sample's q, the answer, a scaled answer, polish's
-  Mat Gc_, K_;
+  Vec qs_, x_, xs_, xp_, Cx_;  // a path sample's q, the answer, a scaled answer, polish's
+  Mat Gc_;
+  KMat K_;   // the KKT systems (face_point): fixed capacity
   std::vector<int> act_, up_, lo_, S_;  // an active set, and continue_set's stacked working set
   std::vector<double> lam_;              // continue_set's multipliers
   Vec dir_, xg_;                         // continue_set's a_p and its point
   Eigen::LLT<Mat> llt_;
-  Eigen::PartialPivLU<Mat> lu_;
+  Eigen::PartialPivLU<KMat> lu_;
+  KVec rhs_, sol_;
   std::unique_ptr<ProxSolver> solver_;
   bool prof_ = false;
   std::array<std::int64_t, ST_N> prof_ns_{}, prof_calls_{};

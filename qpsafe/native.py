@@ -68,6 +68,8 @@ def unsupported(qp: QPMode) -> str | None:
     for b in qp.barriers:
         if not isinstance(b, (WorkspaceBox, KeepOutBox, CapsuleKeepOut, JointLimits)):
             return f"barrier kind {type(b).__name__} has no native port"
+    if not 1 <= qp.n <= 16:
+        return f"an arm of {qp.n} joints: the native tick's KKT buffers hold 1 to 16 (native/tick.cpp KKT_MAX_JOINTS)"
     m = qp.arm.model
     for j in range(1, m.njoints):
         kind = m.joints[j].shortname().replace("JointModel", "")

@@ -218,18 +218,23 @@ def test_the_native_tick_tries_the_last_set_too_with_the_same_status_and_answers
     nat, py = SafetyController(cfg, mode="qp"), SafetyController(cfg, mode="qp")
     py.native = None
     assert nat.native is not None
-    both = close = 0
+    both = close = stepped = 0
     for q, v in zip(qs, vs):
         a, b = nat.step(q, v, 0.02), py.step(q, v, 0.02)
         d = np.abs(a - b).max()
         assert d <= native.CMD_LOOSE                  # the differential test's bounds (docs/native.md)
         close += d <= native.CMD_TOL
-        both += nat.last.solver_status == py.last.solver_status == LAST_ACTIVE_SET
-    assert both > 100 and close >= 0.95 * len(qs)
+        assert nat.last.solver_status == py.last.solver_status        # the same shortcut or solver, every tick
+        if py.last.solver_status == LAST_ACTIVE_SET:
+            assert nat.last.iterations == py.last.iterations          # the same changes from the same set
+            both += 1
+            stepped += py.last.iterations > 0
+    assert both > 100 and stepped > 50 and close >= 0.95 * len(qs)
     src = (ROOT / "native" / "tick.cpp").read_text()            # the constant's one value, in both ticks
     tol = float(re.search(r"POLISH_DUAL_TOL = ([0-9.e+-]+);", src).group(1))
     assert tol == law.POLISH_DUAL_TOL
     assert int(re.search(r"constexpr int SET_CHANGES = ([0-9]+);", src).group(1)) == law.SET_CHANGES
+    assert float(re.search(r"constexpr double PRIMAL_TOL = ([0-9.e+-]+);", src).group(1)) == law.PRIMAL_TOL == 1e-13
 
 
 def test_polish_keeps_the_exact_point_when_every_multiplier_is_above_minus_1e_10():
@@ -373,3 +378,46 @@ def test_a_singular_step_system_gives_none_not_an_exception():
     C, u = np.array([[0.0, 1.0], [1.0, 1.0]]), np.array([1.0, 2.5])
     assert law.continue_active_set(H, np.array([-3.0, -1.0]), C, u, lb, ub,
                                    ActiveSet(np.array([0]), NONE, NONE), 64) is None
+
+
+def test_only_a_certified_point_is_returned_whatever_the_steps_did(monkeypatch):
+    """docs/qp.md: the steps are a search, the certificate decides. With every step direction
+    corrupted (its sign flipped), continue_active_set returns the optimum (quadprog's) or None —
+    never the KKT point of a wrong set — and the corruption does send some to None."""
+    real = law.kkt_point
+
+    def wrong_way(H, g, M, b):
+        r = real(H, g, M, b)
+        if r is not None and len(b) and not b.any():          # a step direction (right-hand side 0)
+            return -r[0], -r[1]
+        return r
+
+    rng = np.random.default_rng(21)
+    cases = [(_random_qp(rng), rng) for _ in range(40)]
+    exact = [_exact(*qp) for qp, _ in cases]
+    monkeypatch.setattr(law, "kkt_point", wrong_way)
+    refused = 0
+    for (qp, _), x in zip(cases, exact):
+        r = law.continue_active_set(*qp, ActiveSet(NONE, NONE, NONE), 64)
+        if r is None:
+            refused += 1
+        else:
+            assert np.abs(r.x - x).max() <= 1e-7
+    assert refused >= 10
+
+
+def test_the_change_bound_counts_every_change_and_stops_past_it():
+    """max_changes bounds drops and additions alike: from {row 0, row 1} with the optimum at 0, two
+    drops (the most negative multiplier first, row 0); one allowed gives None. From a dependent start
+    the reset to the empty set is a change: with none allowed, None."""
+    H, C, u, lb, ub = np.eye(2), np.eye(2), np.ones(2), np.full(2, -5.0), np.full(2, 5.0)
+    both = ActiveSet(np.array([0, 1]), NONE, NONE)
+    r = law.continue_active_set(H, np.zeros(2), C, u, lb, ub, both, 2)
+    assert r is not None and r.changes == 2 and r.active.size == 0 and r.x.tolist() == [0.0, 0.0]
+    assert law.continue_active_set(H, np.zeros(2), C, u, lb, ub, both, 1) is None
+    # the most negative multiplier goes first: ν = (−1, 2) drops row 0 only
+    r = law.continue_active_set(H, np.array([0.0, -3.0]), C, u, lb, ub, both, 2)
+    assert r is not None and r.changes == 1 and r.active.rows.tolist() == [1] and r.x.tolist() == [0.0, 1.0]
+    C3, u3 = np.vstack((C, C[:1])), np.append(u, u[0])
+    dependent = ActiveSet(np.array([0, 2]), NONE, NONE)
+    assert law.continue_active_set(H, np.array([-3.0, -3.0]), C3, u3, lb, ub, dependent, 0) is None

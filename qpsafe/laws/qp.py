@@ -49,6 +49,7 @@ POLISH_DUAL_TOL = 1e-10   # polish keeps its exact answer when every multiplier 
 #: dual active-set steps from it, continue_active_set), ProxSuite not called
 LAST_ACTIVE_SET = "optimum reached from the last solve's active set (KKT conditions checked), solver not called"
 SET_CHANGES = 32      # continue_active_set: at most this many constraints added or dropped, then ProxSuite
+PRIMAL_TOL = 1e-13    # the KKT certificate's primal tolerance (_certified), and the dual steps' "violated"
 INNER_ITERATIONS = 10  # ProxSuite's inner iterations per outer one (max_iter_in; it defaults to 1500)
 #: ProxSuite's settings beyond eps_abs, eps_rel, max_iter and max_iter_in, by name: ProxQP applies
 #: them, and the native tick the same (qpsafe.native passes them to native/prox.cpp), so that both
@@ -294,9 +295,9 @@ def _face(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, A: Activ
 def _certified(xp: np.ndarray, nu: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
                dual_tol: float) -> bool:
     """The KKT conditions of a convex QP at a face's stationary point: ν ≥ −dual_tol and primal
-    feasible (every row and bound, to 1e-13). A NaN fails the comparisons."""
-    return bool((nu >= -dual_tol).all() and (xp <= ub + 1e-13).all() and (xp >= lb - 1e-13).all()
-                and (len(u) == 0 or (C @ xp <= u + 1e-13).all()))
+    feasible (every row and bound, to PRIMAL_TOL = 1e-13). A NaN fails the comparisons."""
+    return bool((nu >= -dual_tol).all() and (xp <= ub + PRIMAL_TOL).all() and (xp >= lb - PRIMAL_TOL).all()
+                and (len(u) == 0 or (C @ xp <= u + PRIMAL_TOL).all()))
 
 
 def kkt_optimum(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
@@ -335,10 +336,12 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
     1. a dual-feasible start: the KKT point of ``start``'s face (:func:`kkt_point`), dropping the
        constraint with the most negative multiplier until every ν ≥ 0 (the empty set is; a singular
        start begins from the empty set);
-    2. while a constraint p is violated (the most violated, a_p x − b_p > 1e-13): the step
+    2. while a constraint p outside the set is violated (the most violated, a_p x − b_p >
+       PRIMAL_TOL = 1e-13): the step
        (dx, dν) of [[H, Mᵀ], [M, 0]] [dx; dν] = [−a_p; 0] raises p's multiplier t from 0; a full
-       step t = (a_p x − b_p)/(−a_p dx) adds p, a partial one (a multiplier ν_j + t dν_j reaching
-       0 first) drops j and goes on with p; neither finite: the QP is infeasible;
+       step t = (a_p x − b_p)/(−a_p dx) adds p (none when a_p dx ≥ 0 or the set already holds n
+       constraints), a partial one (a multiplier ν_j + t dν_j reaching 0 first) drops j and goes on
+       with p; neither finite: the QP is infeasible;
     3. the set reached, in ActiveSet's order: its :func:`kkt_optimum` with ν ≥ 0 — the exact
        optimum polish would give on that set (step 1's own point when nothing was added).
 
@@ -363,7 +366,7 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
             continue
         x, lam = r
         if lam.size and lam.min() < 0.0:
-            if changes == max_changes:
+            if changes >= max_changes:
                 return None
             del S[int(np.argmin(lam))]
             changes += 1
@@ -372,12 +375,13 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
     added = False
     while True:                                        # 2. the most violated constraint, added
         viol = Ast @ x - bst
+        viol[S] = -np.inf                              # (the set's own rows hold with equality)
         p = int(np.argmax(viol))
-        if not viol[p] > 1e-13:
+        if not viol[p] > PRIMAL_TOL:
             break
         t_p = 0.0
         while True:
-            if changes == max_changes:
+            if changes >= max_changes:
                 return None
             changes += 1
             r = kkt_point(H, Ast[p], Ast[S], np.zeros(len(S)))
@@ -385,7 +389,8 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
                 return None
             dx, dl = r
             slope = float(Ast[p] @ dx)                 # −dxᵀH dx: < 0 unless a_p is in the face's span
-            t2 = (float(Ast[p] @ x) - bst[p]) / -slope if slope < 0.0 else np.inf
+            # (with n constraints in the set the face is a point: dx = 0, whatever its rounding)
+            t2 = (float(Ast[p] @ x) - bst[p]) / -slope if slope < 0.0 and len(S) < n else np.inf
             t1, jb = np.inf, -1
             for j in np.flatnonzero(dl < 0.0).tolist():
                 t = -lam[j] / dl[j]
