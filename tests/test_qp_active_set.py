@@ -421,3 +421,40 @@ def test_the_change_bound_counts_every_change_and_stops_past_it():
     C3, u3 = np.vstack((C, C[:1])), np.append(u, u[0])
     dependent = ActiveSet(np.array([0, 2]), NONE, NONE)
     assert law.continue_active_set(H, np.array([-3.0, -3.0]), C3, u3, lb, ub, dependent, 0) is None
+
+
+def test_a_start_set_of_velocity_bounds_is_continued_as_it_is():
+    """The start set's bounds stack after the rows (upper m + i, lower m + n + i): min ½‖x‖² − 3x₀ + 3x₁
+    with |x| ≤ 1 has x₀ at its upper and x₁ at its lower bound; from exactly that set, no change."""
+    H, C, u, lb, ub = np.eye(2), np.array([[1.0, 1.0]]), np.array([5.0]), np.full(2, -1.0), np.full(2, 1.0)
+    start = ActiveSet(NONE, np.array([0]), np.array([1]))
+    r = law.continue_active_set(H, np.array([-3.0, 3.0]), C, u, lb, ub, start, 64)
+    assert r is not None and r.changes == 0 and r.x.tolist() == [1.0, -1.0]
+    assert r.active.upper.tolist() == [0] and r.active.lower.tolist() == [1] and r.active.rows.size == 0
+
+
+def test_a_singular_hessian_from_the_empty_set_gives_none():
+    """H = 0 (no QP of QP mode's): the empty set's system is singular and there is nothing to drop: None."""
+    H, C, u, lb, ub = np.zeros((2, 2)), np.eye(2), np.ones(2), np.full(2, -5.0), np.full(2, 5.0)
+    assert law.continue_active_set(H, np.array([-1.0, 0.0]), C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64) is None
+
+
+def test_a_set_member_the_step_does_not_load_stays():
+    """A step direction with dν_j = 0 exactly (x₀ ≤ 1 added beside an orthogonal x₁ ≤ 1) never blocks:
+    the full step adds the row, one change, both rows active at (1, 1)."""
+    H, C, u, lb, ub = np.eye(2), np.eye(2), np.ones(2), np.full(2, -5.0), np.full(2, 5.0)
+    r = law.continue_active_set(H, np.array([-3.0, -3.0]), C, u, lb, ub, ActiveSet(np.array([1]), NONE, NONE), 64)
+    assert r is not None and r.changes == 1 and r.active.rows.tolist() == [0, 1] and r.x.tolist() == [1.0, 1.0]
+
+
+def test_polish_reads_rows_within_1e_4_of_their_bound_as_active():
+    """polish's default slack tolerance 1e-4: an answer 7e-5 inside x₀ ≤ 1 with the row's dual above
+    1e-9 is polished onto the row (exactly (1, 0)); with 1.3e-4 the row is not read, and the set's
+    point (3, 0) is infeasible: the answer comes back unchanged, no set."""
+    H, C, u, lb, ub = np.eye(2), np.array([[1.0, 0.0]]), np.array([1.0]), np.full(2, -5.0), np.full(2, 5.0)
+    g, z = np.array([-3.0, 0.0]), np.array([1e-8, 0.0, 0.0])
+    x, A = law.polish(H, g, C, u, lb, ub, np.array([1.0 - 7e-5, 0.0]), z)
+    assert x.tolist() == [1.0, 0.0] and A is not None and A.rows.tolist() == [0]
+    x0 = np.array([1.0 - 1.3e-4, 0.0])
+    x, A = law.polish(H, g, C, u, lb, ub, x0, z)
+    assert x is x0 and A is None

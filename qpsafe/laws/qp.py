@@ -405,7 +405,7 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
             x, lam, t_p = x + t1 * dx, np.delete(lam + t1 * dl, jb), t_p + t1
             del S[jb]
         added = True
-        if len(S) > n:
+        if len(S) > n:                                 # (a guard: a full step needs fewer than n)
             return None
     S.sort()                                           # 3. the set reached, certified
     A = ActiveSet(np.array([j for j in S if j < m], int), np.array([j - m for j in S if m <= j < m + n], int),
