@@ -1046,3 +1046,19 @@ def test_with_a_face_beyond_d_abs_max_only_a_distance_below_minus_d_abs_max_refu
         ctl.step(q, np.array([0.1, 0.0, 0.0]), DT)
         assert ctl.last.path == "stop" and "row distance below" in ctl.last.why, (i, ctl.last.why)
     assert exact >= 2, exact
+
+
+def test_a_qpmode_built_without_a_body_set_up_guards_the_default_body(seated):
+    """QPMode(..., body omitted) is QPMode(..., body=BodySetup()): the arm's capsules with their
+    default radii and no exemption — the same pairs and the same margins."""
+    from qpsafe.barriers import BodySetup
+    from qpsafe.qpmode import QPMode
+
+    ctl = qpsafe.SafetyController(seated, mode="qp")
+    qp0, cfg = ctl.qp, seated
+    args = (ctl.arm, qp0.p, qp0.points, qp0.damping, qp0.vmax, cfg.workspace.lo, cfg.workspace.hi,
+            [(k.name, k.lo, k.hi) for k in cfg.keepouts])
+    plain, default = QPMode(*args), QPMode(*args, body=BodySetup())
+    assert any(lab.startswith(c.name + "@") for c in ctl.arm.capsules for lab in plain.pair_labels)
+    assert plain.pair_labels == default.pair_labels and len(plain.pair_labels) > len(cfg.keepouts)
+    np.testing.assert_array_equal(plain.rows.m, default.rows.m)
