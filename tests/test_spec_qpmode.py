@@ -1062,3 +1062,35 @@ def test_a_qpmode_built_without_a_body_set_up_guards_the_default_body(seated):
     assert any(lab.startswith(c.name + "@") for c in ctl.arm.capsules for lab in plain.pair_labels)
     assert plain.pair_labels == default.pair_labels and len(plain.pair_labels) > len(cfg.keepouts)
     np.testing.assert_array_equal(plain.rows.m, default.rows.m)
+
+
+def test_a_row_exactly_at_the_rounding_allowance_accepts_standing_still(tmp_path):
+    """q̇ = 0 passes a row exactly when γ(d − m) ≥ eps (row_holds: 0 ≤ γ(d − m) − eps), closed: with a
+    joint margin of 0 and γ = 1, a joint exactly eps = 2⁻⁴⁰ rad inside its upper limit leaves the
+    state safe (a command toward the limit falls back to zero, as in any safe state), and beside
+    another joint past its range that row is not named among the violated ones (every joint)."""
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    (tmp_path / "setup.toml").write_text(_far_setup(0.0005, 0.0, 0.0))
+    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
+    ctl.native = None
+    arm, eps, n = ctl.arm, CONSTANTS.eps, ctl.arm.nq
+    assert ctl.cfg.qp.joint_margin == 0.0 and ctl.cfg.qp.gamma == 1.0
+    fixed = _Fixed()
+    ctl.qp.solver = fixed
+    q0 = np.array(ctl.cfg.start_q)
+    for i in range(n):
+        q = q0.copy()
+        q[i] = arm.q_max[i] - eps
+        assert arm.q_max[i] - q[i] == eps
+        x = np.zeros(n)
+        x[i] = 0.01
+        fixed.x = x
+        qd = ctl.step(q, np.array([4.5, 0.0, 0.0]), DT)
+        assert ctl.last.path == "fallback" and ctl.last.fallback_scale == 0.0, (i, ctl.last.path, ctl.last.why)
+        np.testing.assert_array_equal(qd, np.zeros(n))
+        k = (i + 1) % n
+        q[k] = arm.q_max[k] + 1e-3
+        fixed.x = np.zeros(n)
+        ctl.step(q, np.array([4.5, 0.0, 0.0]), DT)
+        assert ctl.last.why.startswith(f"inside a region: joint {k + 1} upper;"), (i, k, ctl.last.why)
