@@ -424,13 +424,13 @@ def test_the_change_bound_counts_every_change_and_stops_past_it():
 
 
 def test_a_start_set_of_velocity_bounds_is_continued_as_it_is():
-    """The start set's bounds stack after the rows (upper m + i, lower m + n + i): min ½‖x‖² − 3x₀ + 3x₁
-    with |x| ≤ 1 has x₀ at its upper and x₁ at its lower bound; from exactly that set, no change."""
-    H, C, u, lb, ub = np.eye(2), np.array([[1.0, 1.0]]), np.array([5.0]), np.full(2, -1.0), np.full(2, 1.0)
-    start = ActiveSet(NONE, np.array([0]), np.array([1]))
-    r = law.continue_active_set(H, np.array([-3.0, 3.0]), C, u, lb, ub, start, 64)
-    assert r is not None and r.changes == 0 and r.x.tolist() == [1.0, -1.0]
-    assert r.active.upper.tolist() == [0] and r.active.lower.tolist() == [1] and r.active.rows.size == 0
+    """The start set's bounds stack after the rows (upper m + i, lower m + n + i): min ½‖x‖² − 3x₁ + 3x₂
+    with |x| ≤ 1 has x₁ at its upper and x₂ at its lower bound; from exactly that set, no change."""
+    H, C, u, lb, ub = np.eye(3), np.array([[1.0, 1.0, 1.0]]), np.array([5.0]), np.full(3, -1.0), np.full(3, 1.0)
+    start = ActiveSet(NONE, np.array([1]), np.array([2]))
+    r = law.continue_active_set(H, np.array([0.0, -3.0, 3.0]), C, u, lb, ub, start, 64)
+    assert r is not None and r.changes == 0 and r.x.tolist() == [0.0, 1.0, -1.0]
+    assert r.active.upper.tolist() == [1] and r.active.lower.tolist() == [2] and r.active.rows.size == 0
 
 
 def test_a_singular_hessian_from_the_empty_set_gives_none():
