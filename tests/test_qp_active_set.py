@@ -458,3 +458,13 @@ def test_polish_reads_rows_within_1e_4_of_their_bound_as_active():
     x0 = np.array([1.0 - 1.3e-4, 0.0])
     x, A = law.polish(H, g, C, u, lb, ub, x0, z)
     assert x is x0 and A is None
+
+
+def test_a_bound_beside_an_orthogonal_one_is_added_without_a_block():
+    """Only a negative dν_j blocks a step: min ¼‖x‖² − 3x₀ + 3x₁ with |x| ≤ 5 and x₀ + 2x₁ ≤ 0.5 from
+    the empty set adds x₀ ≤ 5, then x₁ ≥ −5, whose step leaves the first bound's multiplier unchanged
+    (dν = +0 exactly): the optimum (5, −5) in two changes."""
+    H, C, u, lb, ub = 0.5 * np.eye(2), np.array([[1.0, 2.0]]), np.array([0.5]), np.full(2, -5.0), np.full(2, 5.0)
+    r = law.continue_active_set(H, np.array([-3.0, 3.0]), C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [5.0, -5.0] and r.changes == 2
+    assert r.active.upper.tolist() == [0] and r.active.lower.tolist() == [1] and r.active.rows.size == 0
