@@ -36,10 +36,13 @@ def _run(log_dir: Path, mode: str, seconds: float) -> Node:
     t0, k, released, rearmed = time.monotonic(), 0, False, False
     while (t := time.monotonic() - t0) < seconds:
         # Closed loop, so that a loaded machine that drains several sends in one tick still logs each
-        # state: the release goes out once the node is seen in ESTOP (from k 14), the re-arm's zero
-        # intent once it is seen waiting for it (REARM).
+        # state: the release goes out once the node is seen in ESTOP (from k 14), and no zero intent
+        # goes out before the node is seen waiting for one (REARM), so a tick that ends in REARM is
+        # logged whatever the timing. (The hold at the end used to be a zero intent by the clock alone:
+        # CI drained the release and such a zero intent in one tick, and REARM never appeared.)
         waiting = released and not rearmed and node.state.node_state is NodeState.REARM
-        inp.intent((0.0, 0.08, 0.03) if t < 0.6 * seconds and not waiting else (0.0, 0.0, 0.0))
+        zero = waiting or (rearmed and t >= 0.6 * seconds)
+        inp.intent((0.0, 0.0, 0.0) if zero else (0.0, 0.08, 0.03))
         rearmed |= waiting
         if k == 10:
             inp.estop(True)
