@@ -468,3 +468,48 @@ def test_a_bound_beside_an_orthogonal_one_is_added_without_a_block():
     r = law.continue_active_set(H, np.array([-3.0, 3.0]), C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64)
     assert r is not None and r.x.tolist() == [5.0, -5.0] and r.changes == 2
     assert r.active.upper.tolist() == [0] and r.active.lower.tolist() == [1] and r.active.rows.size == 0
+
+
+def test_two_multipliers_reaching_zero_together_drop_the_first_in_the_set():
+    """Ties go to the first: at the vertex of x₀ ≤ 1 and −x₀ + x₁ ≤ 1 (ν = 3, 1), the violated
+    2x₀ + x₁ ≤ 3 takes both multipliers to 0 at t = 1 (dν = −3, −1). Dropping the first (row 0)
+    leaves row 1 with a rising multiplier, and row 2 joins it in one more change: {1, 2} after 2
+    changes. Dropping row 1 instead would go through the empty set and add row 1 back (4 changes).
+    The compiled tick breaks the tie the same way (native/tick.cpp, `t < t1`), so both ticks go on
+    from the same set."""
+    H, lb, ub = np.eye(2), np.full(2, -5.0), np.full(2, 5.0)
+    C, u = np.array([[1.0, 0.0], [-1.0, 1.0], [2.0, 1.0]]), np.array([1.0, 1.0, 3.0])
+    r = law.continue_active_set(H, np.array([-3.0, -3.0]), C, u, lb, ub, ActiveSet(np.array([0, 1]), NONE, NONE), 64)
+    assert r is not None and r.active.rows.tolist() == [1, 2] and r.changes == 2
+    assert np.abs(r.x - [2 / 3, 5 / 3]).max() <= 1e-15
+
+
+def test_a_full_step_that_ties_with_a_drop_is_taken_whole():
+    """From x₁ ≤ 1 (x = (0, 1), ν = 1), the violated x₀ + x₁ ≤ 0 is met by a full step of t = 1
+    exactly when row 0's multiplier reaches 0: the full step wins the tie (`t2 <= t1`), row 1 joins
+    and row 0 stays with ν = 0 — one change. A drop first would take two changes and end on {1}."""
+    H, lb, ub = np.eye(2), np.full(2, -5.0), np.full(2, 5.0)
+    C, u = np.array([[0.0, 1.0], [1.0, 1.0]]), np.array([1.0, 0.0])
+    r = law.continue_active_set(H, np.array([0.0, -2.0]), C, u, lb, ub, ActiveSet(np.array([0]), NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [-1.0, 1.0] and r.active.rows.tolist() == [0, 1] and r.changes == 1
+
+
+def test_a_set_reached_from_a_wrong_point_is_refused_by_its_certificate(monkeypatch):
+    """The last step's certificate is exact (ν ≥ 0, no tolerance): min ½(x − 2.5)² with x ≤ 3 has its
+    optimum at 2.5, inside. A corrupted start point (3.5 for 2.5) makes step 2 add x ≤ 3, and that
+    set's KKT point x = 3 has ν = −0.5: not the optimum, so None (ProxSuite then answers), never
+    x = 3 and never a result without a point."""
+    real = law.kkt_point
+    g = np.array([-2.5])
+
+    def wrong_start(H, gg, M, b):
+        if gg is g and len(b) == 0:               # step 1's point of the empty set
+            return np.array([3.5]), np.zeros(0)
+        return real(H, gg, M, b)
+
+    monkeypatch.setattr(law, "kkt_point", wrong_start)
+    H, C, u, lb, ub = np.eye(1), np.eye(1), np.array([3.0]), np.array([-10.0]), np.array([10.0])
+    assert law.continue_active_set(H, g, C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64) is None
+    monkeypatch.setattr(law, "kkt_point", real)
+    r = law.continue_active_set(H, g, C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [2.5] and r.active.size == 0
