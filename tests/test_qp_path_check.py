@@ -197,8 +197,11 @@ def points_only_arm(text):
     return "\n".join(out) + "\n"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def rig(tmp_path_factory):
+    """A fresh controller and adversary for each test: the adversary's random stream is its own, so
+    a test's draws do not depend on which tests ran before it (in random order one test saw 13
+    rejections where it needs 20, the stream having been used by the other test first)."""
     path = tmp_path_factory.mktemp("pathcheck") / "setup.toml"
     mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
     (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
