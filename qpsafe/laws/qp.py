@@ -253,6 +253,10 @@ class ActiveSet(NamedTuple):
     def size(self) -> int:
         return len(self.rows) + len(self.upper) + len(self.lower)
 
+    def indices(self, m: int, n: int) -> np.ndarray:
+        """The set's rows of the stacked constraints (:func:`stacked`, m face rows, n joints), in its order."""
+        return np.concatenate((self.rows, m + self.upper, m + n + self.lower)).astype(np.intp, copy=False)
+
 
 def active_set(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, x: np.ndarray, z: np.ndarray,
                tol: float = 1e-4) -> ActiveSet:
@@ -264,32 +268,40 @@ def active_set(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, x: 
                      np.flatnonzero((zb < -1e-9) & (x - lb < tol)))
 
 
-def kkt_point(H: np.ndarray, g: np.ndarray, M: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+class KKTPoint(NamedTuple):
+    """:func:`kkt_point`'s answer: the face's stationary point x and its multipliers ν."""
+
+    x: np.ndarray
+    nu: np.ndarray
+
+
+def kkt_point(H: np.ndarray, g: np.ndarray, M: np.ndarray, b: np.ndarray) -> KKTPoint | None:
     """The stationary point of ½xᵀHx + gᵀx on the face M x = b and its multipliers ν:
     [[H, Mᵀ], [M, 0]] [x; ν] = [−g; b] (M empty: H x = −g, ν empty). None when the system is singular."""
     n, k = len(g), len(b)
     try:
         if k == 0:
-            return np.linalg.solve(H, -g), np.zeros(0)
+            return KKTPoint(np.linalg.solve(H, -g), np.zeros(0))
         K = np.zeros((n + k, n + k))
         K[:n, :n], K[:n, n:], K[n:, :n] = H, M.T, M
         sol = np.linalg.solve(K, np.concatenate((-g, b)))
     except np.linalg.LinAlgError:
         return None
-    return sol[:n], sol[n:]
+    return KKTPoint(sol[:n], sol[n:])
+
+
+def stacked(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every constraint of the QP as a row a_j·x ≤ b_j, in one order: C x ≤ u (m rows), then x ≤ ub,
+    then −x ≤ −lb (n each). A face (:func:`_face`) and the dual steps index these rows."""
+    m, n = len(u), len(ub)
+    return np.vstack((C.reshape(m, n), np.eye(n), -np.eye(n))), np.concatenate((u, ub, -lb))
 
 
 def _face(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, A: ActiveSet) -> tuple[np.ndarray, np.ndarray]:
-    """M, b of A's face: the active face rows, then x_i ≤ ub_i, −x_i ≤ −lb_i (in A's order)."""
-    n, na, nu_, k = len(ub), len(A.rows), len(A.upper), A.size
-    M = np.zeros((k, n))
-    b = np.zeros(k)
-    M[:na], b[:na] = C[A.rows], u[A.rows]
-    M[np.arange(na, na + nu_), A.upper] = 1.0
-    b[na:na + nu_] = ub[A.upper]
-    M[np.arange(na + nu_, k), A.lower] = -1.0
-    b[na + nu_:] = -lb[A.lower]
-    return M, b
+    """M, b of A's face: A's rows of the stacked constraints, in A's order (face rows, upper, lower)."""
+    Ast, bst = stacked(C, u, lb, ub)
+    i = A.indices(len(u), len(ub))
+    return Ast[i], bst[i]
 
 
 def _certified(xp: np.ndarray, nu: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
@@ -313,9 +325,10 @@ def kkt_optimum(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: 
     if A.size > len(g):
         return None
     r = kkt_point(H, g, *_face(C, u, lb, ub, A))
-    if r is None or not _certified(r[0], r[1], C, u, lb, ub, dual_tol):
+    if r is None:
         return None
-    return r[0]
+    x, nu = r
+    return x if _certified(x, nu, C, u, lb, ub, dual_tol) else None
 
 
 class Continued(NamedTuple):
@@ -351,9 +364,8 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
     a certified KKT point is returned.
     """
     n, m = len(g), len(u)
-    Ast = np.vstack((C.reshape(m, n), np.eye(n), -np.eye(n)))
-    bst = np.concatenate((u, ub, -lb))
-    S = [*start.rows.tolist(), *(m + start.upper).tolist(), *(m + n + start.lower).tolist()]
+    Ast, bst = stacked(C, u, lb, ub)
+    S = start.indices(m, n).tolist()
     changes = 0
     while True:                                        # 1. dual feasible
         if len(S) > n:
