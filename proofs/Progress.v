@@ -386,4 +386,80 @@ Proof.
   rewrite Hw in Hk. lra.
 Qed.
 
+(** Recovery's ask on a switching row (issue 15: the weak ticks' per-tick bounds composed with
+    switching).  Each tick's own error bound ee k on the chosen face's row (for the code's weak
+    ticks: that tick's linearisation bound e k plus E_grad + E_track, as [decision_tree_ask_progress]);
+    the proven ticks keep [error]'s uniform Ee and the budget.  A weak tick then loses only
+    max(0, ee k + 2Z - away k) ([switching_ask_decision_tree]); when every weak tick moves away by
+    at least ee k - A (A = E_grad + E_track where the ask e k <= away k is met), at most
+    W_k (A + 2Z) in all ([switching_ask_met]). *)
+Fixpoint switch_ask_loss (ee : nat -> R) (k : nat) : R :=
+  match k with
+  | O => 0
+  | S j => switch_ask_loss ee j + (if proven_b (br j) then 0 else Rmax 0 (ee j + 2 * Z - sw_away j))
+  end.
+
+Lemma switch_ask_loss_nonneg (ee : nat -> R) (k : nat) : 0 <= switch_ask_loss ee k.
+Proof.
+  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
+  pose proof (Rmax_0_nonneg (ee k + 2 * Z - sw_away k)). lra.
+Qed.
+
+Theorem switching_ask_decision_tree (ee : nat -> R) :
+  (forall k, Rabs (dist (c k) (S k) - (dist (c k) k - approach gf qd dt k)) <= ee k) ->
+  r <= X O -> forall k,
+  Rmin (X O - r) (switch_floor gamma margin Z Ee) - switch_ask_loss ee k <= X k - r.
+Proof.
+  intros Hee H0.
+  assert (HZ : 0 <= Z).
+  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  set (L := switch_floor gamma margin Z Ee).
+  assert (HL : 0 <= L).
+  { unfold L, switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
+    { apply Rmult_le_reg_l with gamma; [lra|].
+      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
+    lra. }
+  assert (HLg : gamma * L = gamma * margin - (Ee + (2 - gamma) * Z)) by (unfold L, switch_floor; field; lra).
+  intros k. induction k as [|k IH].
+  - simpl. pose proof (Rmin_l (X O - r) L). lra.
+  - simpl. set (B := Rmin (X O - r) L - switch_ask_loss ee k) in *.
+    assert (HBdef : B = Rmin (X O - r) L - switch_ask_loss ee k) by reflexivity.
+    assert (HB : B <= L)
+      by (pose proof (Rmin_r (X O - r) L); pose proof (switch_ask_loss_nonneg ee k); lra).
+    pose proof (max_bound (S k) (c k) (chosen_in k)) as Hnext.
+    pose proof (chosen_within k) as Hnear.
+    destruct (proven_b (br k)) eqn:Hb.
+    + pose proof (error k) as He. apply abs_le_inv in He.
+      pose proof (proven_branch_row choice gamma margin r gf qd (fun k => dhat (c k) k) dc dt dtr br rows xq cands
+                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow. simpl in Hrow.
+      pose proof (percept k (c k) (chosen_in k)) as Hp. apply abs_le_inv in Hp.
+      assert (gamma * (dhat (c k) k - dist (c k) k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+      assert ((1 - gamma) * (X k) <= (1 - gamma) * (dist (c k) k + 2 * Z)) by (apply Rmult_le_compat_l; lra).
+      assert (Step : X (S k) - r - L >= (1 - gamma) * (X k - r - L)) by nra.
+      assert ((1 - gamma) * (X k - r - L) >= (1 - gamma) * (B - L)) by nra.
+      assert (0 <= gamma * (L - B)) by (apply Rmult_le_pos; lra).
+      assert ((1 - gamma) * (B - L) >= B - L) by nra.
+      lra.
+    + pose proof (Hee k) as He. apply abs_le_inv in He.
+      pose proof (weak_branch_row choice gamma margin r gf qd dc dt dtr br rows xq cands
+                    recovery_dt tick k Hb) as W.
+      pose proof (Rmax_0_ge (ee k + 2 * Z - sw_away k)). unfold sw_away in *. lra.
+Qed.
+
+Corollary switching_ask_met (ee : nat -> R) (A : R) (k : nat) :
+  0 <= A -> (forall j, (j < k)%nat -> proven_b (br j) = false -> ee j - sw_away j <= A) ->
+  switch_ask_loss ee k <= weak_count br k * (A + 2 * Z).
+Proof.
+  intros HA.
+  assert (HZ : 0 <= Z).
+  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  induction k as [|k IH]; intros Hmet; simpl; [lra|].
+  assert (IH' : switch_ask_loss ee k <= weak_count br k * (A + 2 * Z))
+    by (apply IH; intros j Hj; apply Hmet; lia).
+  destruct (proven_b (br k)) eqn:Hb; [lra|].
+  pose proof (Hmet k ltac:(lia) Hb) as Hk.
+  assert (Rmax 0 (ee k + 2 * Z - sw_away k) <= A + 2 * Z) by (apply Rmax_lub; lra).
+  lra.
+Qed.
+
 End SwitchingTree.

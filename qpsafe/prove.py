@@ -176,6 +176,11 @@ THEOREMS: tuple[Theorem, ...] = (
             "recovery's scale s <= a/(2e): s v moves away by s a >= 2 s^2 e, twice its own linearisation bound"),
     Theorem("Progress", "ask_climb_mono", "the climb s a - s^2 e grows with s up to a/(2e): the ladder's first accepted s is its best"),
     Theorem("Progress", "ask_scale_best", "s = a/(2e) has the largest climb s a - s^2 e of any s"),
+    Theorem("Progress", "switching_ask_decision_tree",
+            "switching over the decision tree with per-tick error bounds ee_k (recovery's ask) => max-face clearance_k >= "
+            "min(c_0, margin - (Ee + (2 - gamma) Z)/gamma) - sum over weak ticks of max(0, ee_j + 2Z - away_j)"),
+    Theorem("Progress", "switching_ask_met",
+            "every weak tick moves away by >= ee_j - A => that loss is <= W_k (A + 2Z) (A = E_grad + E_track where the ask is met)"),
     Theorem("PathFloat", "path_D_float",
             "binary64: the path check's D = fl(fl(w.|qdot|) dt) (sum left to right) is within eD = 7c/8 + 57u/8 + h (1.3e-14 m) of the exact D"),
     Theorem("PathFloat", "paired_clear_float",

@@ -118,4 +118,5 @@ def test_recoverys_weak_tick_ask_is_in_the_theorem_list():
     built and their assumptions checked with the others."""
     names = {t.name for t in THEOREMS if t.module == "Progress"}
     assert {"weak_ask_progress", "weak_ask_met", "decision_tree_ask_progress", "ask_loss_met",
-            "ask_scale_meets_ask", "ask_climb_mono", "ask_scale_best", "decision_tree_progress"} <= names
+            "ask_scale_meets_ask", "ask_climb_mono", "ask_scale_best", "decision_tree_progress",
+            "switching_ask_decision_tree", "switching_ask_met"} <= names
