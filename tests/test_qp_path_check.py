@@ -197,16 +197,21 @@ def points_only_arm(text):
     return "\n".join(out) + "\n"
 
 
+def points_only_config(folder, text=SETUP):
+    """The set-up ``text`` written to ``folder``/setup.toml beside the MPL arm without its capsules
+    (:func:`points_only_arm`, which the set-up names), loaded."""
+    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
+    (folder / "arm_points_only.toml").write_text(points_only_arm(mpl))
+    (folder / "setup.toml").write_text(text)
+    return qpsafe.load_config(folder / "setup.toml")
+
+
 @pytest.fixture
 def rig(tmp_path_factory):
     """A fresh controller and adversary for each test: the adversary's random stream is its own, so
     a test's draws do not depend on which tests ran before it (in random order one test saw 13
     rejections where it needs 20, the stream having been used by the other test first)."""
-    path = tmp_path_factory.mktemp("pathcheck") / "setup.toml"
-    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
-    (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
-    path.write_text(SETUP)
-    cfg = qpsafe.load_config(path)
+    cfg = points_only_config(tmp_path_factory.mktemp("pathcheck"))
     ctl = qpsafe.SafetyController(cfg)
     adv = Adversary(np.random.default_rng(20261217))
     ctl.qp.solver = adv

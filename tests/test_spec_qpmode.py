@@ -20,7 +20,7 @@ from qpsafe.monitor import CONSTANTS
 import qpsafe
 
 from .conftest import CONFIGS
-from .test_qp_path_check import SETUP, DT, Truth, desired, points_only_arm, rig, safe_states  # noqa: F401  (rig is a fixture)
+from .test_qp_path_check import SETUP, DT, Truth, desired, points_only_arm, points_only_config, rig, safe_states  # noqa: F401  (rig is a fixture)
 
 S0 = 1.0 - 1e-12
 
@@ -951,20 +951,25 @@ q_deg = [40, 0, 20, 100, 0, 0, 0]
         np.testing.assert_array_equal(qd, fixed.x)
 
 
+def _beyond_d_abs_max(folder):
+    """The rig's arm with the default control points in an 11 m workspace and no keep-out (every
+    face 5 to 6 m from the endpoint, beyond d_abs_max = 4 m), γ = 1, margin 0.5 mm; its controller
+    on the Python tick."""
+    text = SETUP.split("[[keepout]]")[0].replace("min = [0.00, -0.40, -0.50]", "min = [-5.5, -5.5, -5.5]").replace(
+        "max = [0.60, 0.30, 0.25]", "max = [5.5, 5.5, 5.5]")
+    text += "[qp]\ngamma = 1.0\nmargin = 0.0005\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n"
+    ctl = qpsafe.SafetyController(points_only_config(folder, text))
+    ctl.native = None
+    return ctl
+
+
 def test_a_face_farther_than_d_abs_max_is_held_at_d_abs_max_in_the_qps_rows(tmp_path):
     """Row distances are clamped to the monitor's proven |d| ≤ d_abs_max = 4 m: with the workspace's
     faces 5 to 6 m from the endpoint, every workspace row's bound handed to the solver is
     (γ(4 − m) − δ)/dt, and a small answer is still the command as it stands."""
     from qpsafe.laws.qp import TIGHTEN
 
-    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
-    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
-    text = SETUP.split("[[keepout]]")[0].replace("min = [0.00, -0.40, -0.50]", "min = [-5.5, -5.5, -5.5]").replace(
-        "max = [0.60, 0.30, 0.25]", "max = [5.5, 5.5, 5.5]")
-    text += "[qp]\ngamma = 1.0\nmargin = 0.0005\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n"
-    (tmp_path / "setup.toml").write_text(text)
-    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
-    ctl.native = None
+    ctl = _beyond_d_abs_max(tmp_path)
     rec = _Recording()
     ctl.qp.solver = rec
     q = np.array(ctl.cfg.start_q)
@@ -1020,14 +1025,7 @@ def test_with_a_face_beyond_d_abs_max_only_a_distance_below_minus_d_abs_max_refu
     """Clamping a far face (workspace faces 5 to 6 m away) is not a deep row: a joint inside its
     margin, or exactly 4 m (rad) past its limit — a row distance of exactly −d_abs_max, in range —
     still goes to recovery; only a distance below −d_abs_max refuses it."""
-    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
-    (tmp_path / "arm_points_only.toml").write_text(points_only_arm(mpl))
-    text = SETUP.split("[[keepout]]")[0].replace("min = [0.00, -0.40, -0.50]", "min = [-5.5, -5.5, -5.5]").replace(
-        "max = [0.60, 0.30, 0.25]", "max = [5.5, 5.5, 5.5]")
-    text += "[qp]\ngamma = 1.0\nmargin = 0.0005\n[start]\nq_deg = [40, 0, 20, 100, 0, 0, 0]\n"
-    (tmp_path / "setup.toml").write_text(text)
-    ctl = qpsafe.SafetyController(qpsafe.load_config(tmp_path / "setup.toml"))
-    ctl.native = None
+    ctl = _beyond_d_abs_max(tmp_path)
     arm, p = ctl.arm, ctl.cfg.qp
     q0 = np.array(ctl.cfg.start_q)
     exact = 0

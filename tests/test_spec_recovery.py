@@ -26,16 +26,12 @@ from qpsafe.laws.qp import SolveResult
 from qpsafe.monitor import CONSTANTS
 
 from .conftest import CONFIGS
-from .test_qp_path_check import SETUP, Truth, desired, points_only_arm
+from .test_qp_path_check import SETUP, Truth, desired, points_only_arm, points_only_config
 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    path = tmp_path_factory.mktemp("recovery") / "setup.toml"
-    mpl = qpsafe.load_config(CONFIGS / "seated.toml").arm_file.read_text()
-    (path.parent / "arm_points_only.toml").write_text(points_only_arm(mpl))
-    path.write_text(SETUP)
-    cfg = qpsafe.load_config(path)
+    cfg = points_only_config(tmp_path_factory.mktemp("recovery"))
     ctl = qpsafe.SafetyController(cfg)
     ctl.native = None                    # the Python tick (its solver is the one handed to it)
     return ctl, Truth(cfg, ctl.arm)
