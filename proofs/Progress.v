@@ -81,18 +81,22 @@ Proof.
   pose proof (tick_error k) as T. apply abs_le_inv in T. unfold away. split; lra.
 Qed.
 
-(** L k: what the weak ticks before k may have cost, each max(0, Ee - its move away). *)
-Fixpoint weak_loss (k : nat) : R :=
+(** What the weak ticks before k may have cost, each max(0, e j + E_grad + E_track - its move
+    away), for per-tick linearisation bounds e ([decision_tree_ask_progress]); L k = [weak_loss] k is
+    it with the uniform E_lin, each weak tick max(0, Ee - its move away). *)
+Fixpoint ask_loss (e : nat -> R) (k : nat) : R :=
   match k with
   | O => 0
-  | S j => weak_loss j + (if proven_b (br j) then 0 else Rmax 0 (Ee - away j))
+  | S j => ask_loss e j + (if proven_b (br j) then 0 else Rmax 0 (e j + E_grad + E_track - away j))
   end.
 
-Lemma weak_loss_nonneg (k : nat) : 0 <= weak_loss k.
+Lemma ask_loss_nonneg (e : nat -> R) (k : nat) : 0 <= ask_loss e k.
 Proof.
   induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
-  pose proof (Rmax_0_nonneg (Ee - away k)). lra.
+  pose proof (Rmax_0_nonneg (e k + E_grad + E_track - away k)). lra.
 Qed.
+
+Definition weak_loss (k : nat) : R := ask_loss (fun _ => E_lin) k.
 
 Definition progress_floor : R := margin - Et / gamma.
 
@@ -103,35 +107,9 @@ Proof.
   lra.
 Qed.
 
-Theorem decision_tree_progress : r <= D O -> forall k,
-  Rmin (D O - r) progress_floor - weak_loss k <= D k - r.
-Proof.
-  intros H0 k. pose proof progress_floor_nonneg as HL.
-  induction k as [|k IH].
-  - simpl. pose proof (Rmin_l (D O - r) progress_floor). lra.
-  - simpl. set (B := Rmin (D O - r) progress_floor - weak_loss k) in *.
-    assert (HBdef : B = Rmin (D O - r) progress_floor - weak_loss k) by reflexivity.
-    assert (HB : B <= progress_floor).
-    { pose proof (Rmin_r (D O - r) progress_floor). pose proof (weak_loss_nonneg k). lra. }
-    pose proof (tick_error k) as T. apply abs_le_inv in T.
-    destruct (proven_b (br k)) eqn:Hb.
-    + pose proof (proven_branch_row choice gamma margin r g qd dhat dc dt dtr br rows xq cands
-                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow.
-      pose proof (percept k) as Hp. apply abs_le_inv in Hp.
-      assert (Hg : gamma * (dhat k - D k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
-      assert (HLg : gamma * progress_floor = gamma * margin - Et) by (unfold progress_floor; field; lra).
-      assert (Step : D (S k) - r - progress_floor >= (1 - gamma) * (D k - r - progress_floor)) by nra.
-      assert ((1 - gamma) * (D k - r - progress_floor) >= (1 - gamma) * (B - progress_floor)) by nra.
-      assert (0 <= gamma * (progress_floor - B)) by (apply Rmult_le_pos; lra).
-      assert ((1 - gamma) * (B - progress_floor) >= B - progress_floor) by nra.
-      lra.
-    + destruct (weak_tick_progress k Hb) as [_ P].
-      pose proof (Rmax_0_ge (Ee - away k)). lra.
-Qed.
-
 Lemma weak_loss_le_count (k : nat) : weak_loss k <= weak_count br k * Ee.
 Proof.
-  induction k as [|k IH]; simpl; [lra|].
+  unfold weak_loss. induction k as [|k IH]; simpl; [lra|].
   destruct (proven_b (br k)) eqn:Hb; [lra|].
   destruct (weak_tick_progress k Hb) as [Ha _].
   assert (HEe : 0 <= Ee).
@@ -181,18 +159,6 @@ Proof.
   pose proof (weak_ask_progress k e H1). split; lra.
 Qed.
 
-Fixpoint ask_loss (e : nat -> R) (k : nat) : R :=
-  match k with
-  | O => 0
-  | S j => ask_loss e j + (if proven_b (br j) then 0 else Rmax 0 (e j + E_grad + E_track - away j))
-  end.
-
-Lemma ask_loss_nonneg (e : nat -> R) (k : nat) : 0 <= ask_loss e k.
-Proof.
-  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
-  pose proof (Rmax_0_nonneg (e k + E_grad + E_track - away k)). lra.
-Qed.
-
 Theorem decision_tree_ask_progress (e : nat -> R) :
   (forall k, Rabs (Dpred k - (D k - a_true k)) <= e k) -> r <= D O -> forall k,
   Rmin (D O - r) progress_floor - ask_loss e k <= D k - r.
@@ -219,6 +185,11 @@ Proof.
     + pose proof (weak_ask_progress k (e k) (He k)) as P.
       pose proof (Rmax_0_ge (e k + E_grad + E_track - away k)). lra.
 Qed.
+
+(** The same with the uniform E_lin: a weak tick loses at most max(0, Ee - its move away). *)
+Theorem decision_tree_progress : r <= D O -> forall k,
+  Rmin (D O - r) progress_floor - weak_loss k <= D k - r.
+Proof. exact (decision_tree_ask_progress (fun _ => E_lin) linearisation). Qed.
 
 Corollary ask_loss_met (e : nat -> R) (k : nat) :
   (forall j, (j < k)%nat -> proven_b (br j) = false -> e j <= away j) ->
@@ -306,16 +277,17 @@ Hypothesis tick : forall k, code_tick choice gamma m gf qd dc dtr br rows xq can
 
 Definition sw_away (k : nat) : R := - approach gf qd dt k.
 
-Fixpoint switch_loss (k : nat) : R :=
-  match k with
-  | O => 0
-  | S j => switch_loss j + (if proven_b (br j) then 0 else Rmax 0 (Ee + 2 * Z - sw_away j))
-  end.
-
-Lemma switch_loss_nonneg (k : nat) : 0 <= switch_loss k.
+Lemma percept_nonneg : 0 <= Z.
 Proof.
-  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
-  pose proof (Rmax_0_nonneg (Ee + 2 * Z - sw_away k)). lra.
+  pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra.
+Qed.
+
+Lemma switch_floor_nonneg : 0 <= switch_floor gamma margin Z Ee.
+Proof.
+  pose proof percept_nonneg. unfold switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
+  { apply Rmult_le_reg_l with gamma; [lra|].
+    replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
+  lra.
 Qed.
 
 Lemma chosen_within (k : nat) : X k <= dist (c k) k + 2 * Z.
@@ -327,72 +299,13 @@ Proof.
   - apply chosen_max, Hf.
 Qed.
 
-Theorem switching_decision_tree : r <= X O -> forall k,
-  Rmin (X O - r) (switch_floor gamma margin Z Ee) - switch_loss k <= X k - r.
-Proof.
-  intros H0.
-  assert (HZ : 0 <= Z).
-  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
-  set (L := switch_floor gamma margin Z Ee).
-  assert (HL : 0 <= L).
-  { unfold L, switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
-    { apply Rmult_le_reg_l with gamma; [lra|].
-      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
-    lra. }
-  assert (HLg : gamma * L = gamma * margin - (Ee + (2 - gamma) * Z)) by (unfold L, switch_floor; field; lra).
-  intros k. induction k as [|k IH].
-  - simpl. pose proof (Rmin_l (X O - r) L). lra.
-  - simpl. set (B := Rmin (X O - r) L - switch_loss k) in *.
-    assert (HBdef : B = Rmin (X O - r) L - switch_loss k) by reflexivity.
-    assert (HB : B <= L) by (pose proof (Rmin_r (X O - r) L); pose proof (switch_loss_nonneg k); lra).
-    pose proof (max_bound (S k) (c k) (chosen_in k)) as Hnext.
-    pose proof (chosen_within k) as Hnear.
-    pose proof (error k) as He. apply abs_le_inv in He.
-    destruct (proven_b (br k)) eqn:Hb.
-    + pose proof (proven_branch_row choice gamma margin r gf qd (fun k => dhat (c k) k) dc dt dtr br rows xq cands
-                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow. simpl in Hrow.
-      pose proof (percept k (c k) (chosen_in k)) as Hp. apply abs_le_inv in Hp.
-      assert (gamma * (dhat (c k) k - dist (c k) k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
-      assert ((1 - gamma) * (X k) <= (1 - gamma) * (dist (c k) k + 2 * Z)) by (apply Rmult_le_compat_l; lra).
-      assert (Step : X (S k) - r - L >= (1 - gamma) * (X k - r - L)) by nra.
-      assert ((1 - gamma) * (X k - r - L) >= (1 - gamma) * (B - L)) by nra.
-      assert (0 <= gamma * (L - B)) by (apply Rmult_le_pos; lra).
-      assert ((1 - gamma) * (B - L) >= B - L) by nra.
-      lra.
-    + pose proof (weak_branch_row choice gamma margin r gf qd dc dt dtr br rows xq cands
-                    recovery_dt tick k Hb) as W.
-      pose proof (Rmax_0_ge (Ee + 2 * Z - sw_away k)). unfold sw_away in *. lra.
-Qed.
-
-(** No weak or stop tick: the true max-face clearance never falls below
-    min(X_0 - r, margin - (Ee + (2 - gamma) Z)/gamma) >= 0. *)
-Corollary switching_never_crosses :
-  r <= X O -> (forall k, proven_b (br k) = true) -> forall k,
-  0 <= Rmin (X O - r) (switch_floor gamma margin Z Ee) /\
-  Rmin (X O - r) (switch_floor gamma margin Z Ee) <= X k - r.
-Proof.
-  intros H0 Hall k.
-  assert (HZ : 0 <= Z).
-  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
-  assert (HL : 0 <= switch_floor gamma margin Z Ee).
-  { unfold switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
-    { apply Rmult_le_reg_l with gamma; [lra|].
-      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
-    lra. }
-  split; [apply Rmin_glb; lra|].
-  pose proof (switching_decision_tree H0 k) as Hk.
-  assert (Hw : switch_loss k = 0).
-  { clear Hk. induction k as [|k IH]; simpl; [reflexivity|]. rewrite (Hall k). lra. }
-  rewrite Hw in Hk. lra.
-Qed.
-
-(** Recovery's ask on a switching row (issue 15: the weak ticks' per-tick bounds composed with
-    switching).  Each tick's own error bound ee k on the chosen face's row (for the code's weak
-    ticks: that tick's linearisation bound e k plus E_grad + E_track, as [decision_tree_ask_progress]);
-    the proven ticks keep [error]'s uniform Ee and the budget.  A weak tick then loses only
-    max(0, ee k + 2Z - away k) ([switching_ask_decision_tree]); when every weak tick moves away by
-    at least ee k - A (A = E_grad + E_track where the ask e k <= away k is met), at most
-    W_k (A + 2Z) in all ([switching_ask_met]). *)
+(** Each tick's own error bound ee k on the chosen face's row (for the code's weak ticks: that
+    tick's linearisation bound e k plus E_grad + E_track, as [decision_tree_ask_progress], i.e.
+    recovery's ask); the proven ticks keep [error]'s uniform Ee and the budget.  A weak tick then
+    loses only max(0, ee k + 2Z - away k) ([switching_ask_decision_tree]); when every weak tick
+    moves away by at least ee k - A (A = E_grad + E_track where the ask e k <= away k is met), at
+    most W_k (A + 2Z) in all ([switching_ask_met]).  With ee = Ee on every tick this is
+    [switching_decision_tree]. *)
 Fixpoint switch_ask_loss (ee : nat -> R) (k : nat) : R :=
   match k with
   | O => 0
@@ -410,15 +323,9 @@ Theorem switching_ask_decision_tree (ee : nat -> R) :
   r <= X O -> forall k,
   Rmin (X O - r) (switch_floor gamma margin Z Ee) - switch_ask_loss ee k <= X k - r.
 Proof.
-  intros Hee H0.
-  assert (HZ : 0 <= Z).
-  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  intros Hee H0. pose proof percept_nonneg as HZ.
   set (L := switch_floor gamma margin Z Ee).
-  assert (HL : 0 <= L).
-  { unfold L, switch_floor. assert ((Ee + (2 - gamma) * Z) / gamma <= margin).
-    { apply Rmult_le_reg_l with gamma; [lra|].
-      replace (gamma * ((Ee + (2 - gamma) * Z) / gamma)) with (Ee + (2 - gamma) * Z) by (field; lra). lra. }
-    lra. }
+  assert (HL : 0 <= L) by apply switch_floor_nonneg.
   assert (HLg : gamma * L = gamma * margin - (Ee + (2 - gamma) * Z)) by (unfold L, switch_floor; field; lra).
   intros k. induction k as [|k IH].
   - simpl. pose proof (Rmin_l (X O - r) L). lra.
@@ -450,9 +357,7 @@ Corollary switching_ask_met (ee : nat -> R) (A : R) (k : nat) :
   0 <= A -> (forall j, (j < k)%nat -> proven_b (br j) = false -> ee j - sw_away j <= A) ->
   switch_ask_loss ee k <= weak_count br k * (A + 2 * Z).
 Proof.
-  intros HA.
-  assert (HZ : 0 <= Z).
-  { pose proof (percept O (c O) (chosen_in O)). pose proof (Rabs_pos (dhat (c O) O - dist (c O) O)). lra. }
+  intros HA. pose proof percept_nonneg as HZ.
   induction k as [|k IH]; intros Hmet; simpl; [lra|].
   assert (IH' : switch_ask_loss ee k <= weak_count br k * (A + 2 * Z))
     by (apply IH; intros j Hj; apply Hmet; lia).
@@ -460,6 +365,28 @@ Proof.
   pose proof (Hmet k ltac:(lia) Hb) as Hk.
   assert (Rmax 0 (ee k + 2 * Z - sw_away k) <= A + 2 * Z) by (apply Rmax_lub; lra).
   lra.
+Qed.
+
+(** The uniform error Ee on every tick: a weak tick loses at most max(0, Ee + 2Z - away k). *)
+Definition switch_loss (k : nat) : R := switch_ask_loss (fun _ => Ee) k.
+
+Theorem switching_decision_tree : r <= X O -> forall k,
+  Rmin (X O - r) (switch_floor gamma margin Z Ee) - switch_loss k <= X k - r.
+Proof. exact (switching_ask_decision_tree (fun _ => Ee) error). Qed.
+
+(** No weak or stop tick: the true max-face clearance never falls below
+    min(X_0 - r, margin - (Ee + (2 - gamma) Z)/gamma) >= 0. *)
+Corollary switching_never_crosses :
+  r <= X O -> (forall k, proven_b (br k) = true) -> forall k,
+  0 <= Rmin (X O - r) (switch_floor gamma margin Z Ee) /\
+  Rmin (X O - r) (switch_floor gamma margin Z Ee) <= X k - r.
+Proof.
+  intros H0 Hall k. pose proof switch_floor_nonneg as HL.
+  split; [apply Rmin_glb; lra|].
+  pose proof (switching_decision_tree H0 k) as Hk.
+  assert (Hw : switch_loss k = 0).
+  { clear Hk. unfold switch_loss. induction k as [|k IH]; simpl; [reflexivity|]. rewrite (Hall k). lra. }
+  rewrite Hw in Hk. lra.
 Qed.
 
 End SwitchingTree.
