@@ -257,6 +257,12 @@ class ActiveSet(NamedTuple):
         """The set's rows of the stacked constraints (:func:`stacked`, m face rows, n joints), in its order."""
         return np.concatenate((self.rows, m + self.upper, m + n + self.lower)).astype(np.intp, copy=False)
 
+    @classmethod
+    def from_indices(cls, S: list[int], m: int, n: int) -> "ActiveSet":
+        """The set of the stacked constraints' rows S (ascending): :meth:`indices`' inverse."""
+        a = np.asarray(S, dtype=np.intp)
+        return cls(a[a < m], a[(a >= m) & (a < m + n)] - m, a[a >= m + n] - (m + n))
+
 
 def active_set(C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray, x: np.ndarray, z: np.ndarray,
                tol: float = 1e-4) -> ActiveSet:
@@ -355,8 +361,9 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
        step t = (a_p x − b_p)/(−a_p dx) adds p (none when a_p dx ≥ 0 or the set already holds n
        constraints), a partial one (a multiplier ν_j + t dν_j reaching 0 first) drops j and goes on
        with p; neither finite: the QP is infeasible;
-    3. the set reached, in ActiveSet's order: its :func:`kkt_optimum` with ν ≥ 0 — the exact
-       optimum polish would give on that set (step 1's own point when nothing was added).
+    3. the set reached, in ActiveSet's order: its KKT point certified with ν ≥ 0 (as
+       :func:`kkt_optimum`) — the exact optimum polish would give on that set (step 1's own point
+       when nothing was added).
 
     None when the set does not certify itself, the system is singular, more than n constraints
     would be active, the QP looks infeasible, or after ``max_changes`` constraints added or dropped
@@ -420,12 +427,12 @@ def continue_active_set(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarr
         if len(S) > n:                                 # (a guard: a full step needs fewer than n)
             return None
     S.sort()                                           # 3. the set reached, certified
-    A = ActiveSet(np.array([j for j in S if j < m], int), np.array([j - m for j in S if m <= j < m + n], int),
-                  np.array([j - m - n for j in S if j >= m + n], int))
-    if not added:                                      # step 1's point is this set's KKT point
-        return Continued(x, A, changes) if _certified(x, lam, C, u, lb, ub, 0.0) else None
-    xp = kkt_optimum(H, g, C, u, lb, ub, A, 0.0)
-    return None if xp is None else Continued(xp, A, changes)
+    if added:                                          # its KKT point on its face in ActiveSet's order,
+        r = kkt_point(H, g, Ast[S], bst[S])            # as kkt_optimum (step 1's point otherwise)
+        if r is None:
+            return None
+        x, lam = r
+    return Continued(x, ActiveSet.from_indices(S, m, n), changes) if _certified(x, lam, C, u, lb, ub, 0.0) else None
 
 
 def polish(H: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray,
