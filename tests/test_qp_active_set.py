@@ -513,3 +513,20 @@ def test_a_set_reached_from_a_wrong_point_is_refused_by_its_certificate(monkeypa
     monkeypatch.setattr(law, "kkt_point", real)
     r = law.continue_active_set(H, g, C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64)
     assert r is not None and r.x.tolist() == [2.5] and r.active.size == 0
+
+
+def test_a_singular_system_for_the_set_reached_gives_none(monkeypatch):
+    """The set reached after a step is certified on its own KKT system; when that system is singular
+    (here made so: kkt_point answers None for it), the answer is None (ProxSuite then decides), never
+    an exception. Unpatched, min ½(x − 2.5)² with x ≤ 2 adds the row and answers x = 2."""
+    H, C, u, lb, ub = np.eye(1), np.eye(1), np.array([2.0]), np.array([-10.0]), np.array([10.0])
+    g = np.array([-2.5])
+    r = law.continue_active_set(H, g, C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64)
+    assert r is not None and r.x.tolist() == [2.0] and r.active.rows.tolist() == [0]
+    real = law.kkt_point
+
+    def singular_at_the_end(H, gg, M, b):
+        return None if gg is g and len(b) else real(H, gg, M, b)   # the set's own system, after the step
+
+    monkeypatch.setattr(law, "kkt_point", singular_at_the_end)
+    assert law.continue_active_set(H, g, C, u, lb, ub, ActiveSet(NONE, NONE, NONE), 64) is None
