@@ -397,33 +397,78 @@ class Tick {
     solver_->set(name, value);
   }
 
-  // -- one tick --------------------------------------------------------------------------------------
-  // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment). Also the
-  // endpoint p and J(q)·q̇ of the answer (the record's v_cmd; zero on a delegated tick).
-  std::tuple<int, double, std::string, int, double, std::string, double> tick(
-      Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in, bool six, Arr1 qdot_out,
-      Arr1 p_out, Arr1 vcmd_out) {
-    auto res = tick_body(q_in, v_in, dt, qdot_des, joint, omega_in, Jw_in, six, qdot_out, p_out);
-    const Mat& J = J_[end_];
-    const double* qd = qdot_out.data();
-    for (int r = 0; r < 3; ++r) {
-      double s = 0.0;
-      for (int j = 0; j < n_; ++j) s += J(r, j) * qd[j];
-      vcmd_out.data()[r] = s;
+  // the record's planar-element distances d_e(p) = b_e − v̂_e·p (qpsafe.fixtures.Planes.distance),
+  // appended to a tick's output. Every v̂_e of a box face is ± an axis unit vector, so v̂_e·p is
+  // exact in any summation order and d_e one rounding: numpy's value, bit for bit (refused otherwise)
+  void set_planes(Arr2 vhat, Arr1 b) {
+    int F = int(b.shape(0));
+    if (int(vhat.shape(0)) != F || vhat.shape(1) != 3) throw std::invalid_argument("set_planes: vhat (F, 3), b (F,)");
+    plane_axis_.assign(F, 0);
+    plane_sign_.assign(F, 0.0);
+    plane_b_.assign(b.data(), b.data() + F);
+    for (int e = 0; e < F; ++e) {
+      int nz = 0;
+      for (int c = 0; c < 3; ++c) {
+        double v = vhat.data()[3 * e + c];
+        if (v == 0.0) continue;
+        if (v != 1.0 && v != -1.0) throw std::invalid_argument("set_planes: a face normal that is not an axis");
+        plane_axis_[e] = c;
+        plane_sign_[e] = v;
+        ++nz;
+      }
+      if (nz != 1) throw std::invalid_argument("set_planes: a face normal that is not an axis");
     }
-    return res;
+  }
+  int out_size() const { return n_ + 9 + int(plane_b_.size()); }
+
+  // -- one tick --------------------------------------------------------------------------------------
+  // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment). ``out``
+  // (out_size()) gets, in order: q̇ (n), the endpoint p (3), J(q)·q̇ of the answer (3: the record's
+  // v_cmd; zero on a delegated tick), v (3: the record's own copy of the intent) and d_e(p) for
+  // every planar element of set_planes.
+  using Answer = std::tuple<int, double, std::string, int, double, std::string, double>;
+  // the common tick: a hand velocity v (3)
+  Answer tick(Arr1 q_in, Arr1 v_in, double dt, Arr1 out) {
+    check_out(out);
+    return tick_out(q_in.data(), v_in.data(), dt, nullptr, nullptr, nullptr, out.data());
+  }
+  // a joint-space intent (qdot_des, n) or a 6-DoF one (omega, 3 and its Jacobian J_w, 3 × n)
+  Answer tick_intent(Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in,
+                     bool six, Arr1 out) {
+    check_out(out);
+    return tick_out(q_in.data(), v_in.data(), dt, joint ? qdot_des.data() : nullptr,
+                    six ? omega_in.data() : nullptr, six ? Jw_in.data() : nullptr, out.data());
   }
 
  private:
-  std::tuple<int, double, std::string, int, double, std::string, double> tick_body(
-      Arr1 q_in, Arr1 v_in, double dt, Arr1 qdot_des, bool joint, Arr1 omega_in, Arr2 Jw_in, bool six, Arr1 qdot_out,
-      Arr1 p_out) {
+  void check_out(const Arr1& out) const {
+    if (int(out.shape(0)) != out_size()) throw std::invalid_argument("qpsafe._native: tick output of the wrong size");
+  }
+  Answer tick_out(const double* q, const double* v, double dt, const double* qdot_des, const double* omega,
+                  const double* Jw, double* out) {
+    int n = n_;
+    auto res = tick_body(q, v, dt, qdot_des, omega, Jw, out, out + n);
+    const Mat& J = J_[end_];
+    for (int r = 0; r < 3; ++r) {
+      double s = 0.0;
+      for (int j = 0; j < n; ++j) s += J(r, j) * out[j];
+      out[n + 3 + r] = s;
+    }
+    for (int c = 0; c < 3; ++c) out[n + 6 + c] = v[c];
+    const double* p = out + n;
+    double* d = out + n + 9;
+    for (size_t e = 0; e < plane_b_.size(); ++e) d[e] = plane_b_[e] - plane_sign_[e] * p[plane_axis_[e]];
+    return res;
+  }
+
+  Answer tick_body(const double* q_in, const double* v_in, double dt, const double* qdot_des, const double* omega_in,
+                   const double* Jw_in, double* qdot_out, double* p_out) {
     Span all(*this, ST_TICK);
     int n = n_;
-    Eigen::Map<const Vec> q(q_in.data(), n);
+    Eigen::Map<const Vec> q(q_in, n);
     evaluate(q, dt);
-    Eigen::Map<Vec> qd_out(qdot_out.data(), n);
-    for (int c = 0; c < 3; ++c) p_out.data()[c] = P_(end_, c);
+    Eigen::Map<Vec> qd_out(qdot_out, n);
+    for (int c = 0; c < 3; ++c) p_out[c] = P_(end_, c);
     // an unsafe state: recovery's first step is answered here (below); its refusals (dt below the
     // monitor's dt_min, a distance clamped up) and every later step are the Python tick's
     if (!dtr_ok_ || (!safe_ && (dt < c_.dt_min || deep_))) {
@@ -433,18 +478,18 @@ class Tick {
     {
       Span sp(*this, ST_COST);
       // the cost: eq. 9 (qpsafe.laws.qp.eq9_hessian) or the joint-space cost (joint_cost)
-      if (joint) {
+      if (qdot_des) {
         H_.setIdentity();
-        g_ = -Eigen::Map<const Vec>(qdot_des.data(), n);
+        g_ = -Eigen::Map<const Vec>(qdot_des, n);
       } else {
         const Mat& J = J_[end_];
-        Eigen::Map<const Vec> v(v_in.data(), 3);
+        Eigen::Map<const Vec> v(v_in, 3);
         H_.noalias() = J.transpose() * J;
         H_.diagonal().array() += damping_ * damping_;
         g_.noalias() = -(J.transpose() * v);
-        if (six) {  // a 6-DoF intent's angular part (qpsafe.laws.qp.orientation_cost): cost only
-          Eigen::Map<const RMat> Jw(Jw_in.data(), 3, n);
-          Eigen::Map<const Vec> w(omega_in.data(), 3);
+        if (omega_in) {  // a 6-DoF intent's angular part (qpsafe.laws.qp.orientation_cost): cost only
+          Eigen::Map<const RMat> Jw(Jw_in, 3, n);
+          Eigen::Map<const Vec> w(omega_in, 3);
           double w2 = orientation_weight_ * orientation_weight_;
           H_ += w2 * (Jw.transpose() * Jw);
           g_ -= w2 * (Jw.transpose() * w);
@@ -1226,6 +1271,8 @@ class Tick {
 
   int n_;
   Constants c_;
+  std::vector<int> plane_axis_;      // set_planes: per element, its normal's axis, sign and b
+  std::vector<double> plane_sign_, plane_b_;
   Kinematics kin_;
   std::vector<Barrier> bars_;
   int R_sum_ = 0, P_sum_ = 0, R_ = 0, end_ = 0;
@@ -1296,7 +1343,10 @@ NB_MODULE(_native, m) {
       .def("finish", &Tick::finish)
       .def_prop_ro("rows", &Tick::rows)
       .def_prop_ro("pairs", &Tick::pairs)
+      .def("set_planes", &Tick::set_planes)
+      .def_prop_ro("out_size", &Tick::out_size)
       .def("tick", &Tick::tick)
+      .def("tick_intent", &Tick::tick_intent)
       .def("solver_setting", &Tick::solver_setting)
       .def("set_profile", &Tick::set_profile)
       .def("profile", &Tick::profile)

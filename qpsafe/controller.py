@@ -115,6 +115,16 @@ def _own_record(**kw) -> TickRecord:
     return rec
 
 
+def _read_only_record(fields: dict) -> TickRecord:
+    """The native QP tick's record: ``fields`` names every field of TickRecord, and its arrays are
+    already read-only and the tick's own (views of its output buffer, or the shared constants), so
+    the record takes the dict as it is — the same record as ``TickRecord(**fields)``, without the
+    copies (tests/test_native.py)."""
+    rec = object.__new__(TickRecord)
+    object.__setattr__(rec, "__dict__", fields)
+    return rec
+
+
 class SafetyController:
     """The filter. ``mode`` selects the law and may change between ticks."""
 
@@ -147,7 +157,7 @@ class SafetyController:
         self.qp = QPMode(self.arm, qp_params_with_sensing(cfg, self.arm, points), points, self.damping, self.vmax, cfg.workspace.lo,
                          cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts],
                          body=cfg.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
-        self.native = _qp_engine(cfg, self.qp)   # [qp] engine: the compiled tick, or None (docs/native.md)
+        self.native = _qp_engine(cfg, self.qp, self.planes)   # [qp] engine: the compiled tick, or None (docs/native.md)
         self._mode = ""
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None
@@ -287,15 +297,17 @@ class SafetyController:
         if out.path == "stop" and fault is None:
             fault = out.why
         no_f, no_n = self._qp_no
-        # the native tick's own answer: q̇ and p are arrays it made this tick (qpsafe.native.NativeQP.step),
-        # so the record takes them read-only as the paper path's does; v_des, the caller's, is copied
+        # the native tick's own answer: q̇, p, J q̇, the intent's copy and the distances are read-only
+        # views of one buffer it made this tick (qpsafe.native.NativeStep), so the record takes them
+        # as they are; on a Python tick the record copies its arrays (TickRecord.__post_init__)
         own = self.native is not None and not st.delegated
-        self.last = (_own_record if own else TickRecord)(
-            mode=self._mode, path=out.path, p=p, v_des=v_des.copy() if own else v_des, v_cmd=v_cmd,
-            v_law=_NAN3, qdot=qdot, distance=self.planes.distance(p), slowing=no_f, pushing=no_f,
-            velocity_scale=1.0, position_clamped=no_n, fault=fault, why=out.why, fallback_scale=out.scale,
-            solver_status=out.status, iterations=out.iterations, min_slack=out.min_slack,
-            solve_seconds=out.solve_seconds)
+        fields = {"mode": self._mode, "path": out.path, "p": p, "v_des": st.v_des if own else v_des, "v_cmd": v_cmd,
+                  "v_law": _NAN3, "qdot": qdot,
+                  "distance": st.distance if own else self.planes.distance(p), "slowing": no_f,
+                  "pushing": no_f, "velocity_scale": 1.0, "position_clamped": no_n, "fault": fault,
+                  "bad_input": False, "why": out.why, "fallback_scale": out.scale, "solver_status": out.status,
+                  "iterations": out.iterations, "min_slack": out.min_slack, "solve_seconds": out.solve_seconds}
+        self.last = _read_only_record(fields) if own else TickRecord(**fields)
         return qdot.copy()        # the caller's copy; the record keeps its own
 
     def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str, bad_input: bool = False) -> np.ndarray:
@@ -309,12 +321,13 @@ class SafetyController:
         return np.zeros(n)
 
 
-def _qp_engine(cfg: Config, qp: QPMode):
-    """The QP tick's implementation: ``qpsafe.native.engine_for`` of ``[qp] engine`` (None: Python)."""
+def _qp_engine(cfg: Config, qp: QPMode, planes):
+    """The QP tick's implementation: ``qpsafe.native.engine_for`` of ``[qp] engine`` (None: Python);
+    the compiled tick also returns the record's distances to ``planes``."""
     from .native import engine_for
 
     try:
-        return engine_for(cfg.qp_engine, qp)
+        return engine_for(cfg.qp_engine, qp, planes)
     except RuntimeError as exc:
         raise ConfigError(f"{cfg.path}: qp.engine: {exc}") from None
 

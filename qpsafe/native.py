@@ -27,6 +27,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from .fixtures import Planes
 from .qpmode import QPMode, QPOutcome
 
 try:                                   # the extension is optional (docs/native.md)
@@ -80,11 +81,19 @@ def unsupported(qp: QPMode) -> str | None:
 
 class NativeStep(NamedTuple):
     """One tick of :meth:`NativeQP.step`: the outcome, the endpoint velocity of its command
-    J(q)·q̇ (3,) for the record's v_cmd, and whether the Python tick answered it (a delegated tick)."""
+    J(q)·q̇ (3,) for the record's v_cmd, and whether the Python tick answered it (a delegated tick).
+
+    On a tick the C++ tick answered, ``outcome.qdot``, ``outcome.p_end``, ``v_cmd``, ``v_des`` (a
+    copy of the intent's linear part) and ``distance`` (the planes' d_e at p, when the engine was
+    given ``planes``) are read-only views of one buffer made this tick and held nowhere else: a
+    record may take them as they are. On a delegated tick they are the Python tick's (writable,
+    ``v_des`` and ``distance`` None)."""
 
     outcome: QPOutcome
     v_cmd: np.ndarray
     delegated: bool
+    v_des: np.ndarray | None = None
+    distance: np.ndarray | None = None
 
 
 class NativeQP:
@@ -93,7 +102,9 @@ class NativeQP:
     ``ticks`` and ``delegated`` count the ticks answered and those handed to the Python tick.
     """
 
-    def __init__(self, qp: QPMode):
+    def __init__(self, qp: QPMode, planes: Planes | None = None):
+        """``planes``: the controller's planar elements, whose distances d_e(p) each answered tick
+        also returns (:class:`NativeStep`'s ``distance``; the record's, computed in C++)."""
         why = unsupported(qp)
         if why is not None:
             raise RuntimeError(why)
@@ -147,7 +158,11 @@ class NativeQP:
         if t.rows != qp.R or t.pairs != len(qp.pair_labels):
             raise RuntimeError(f"qpsafe._native: {t.rows} rows / {t.pairs} pairs, QPMode has {qp.R} / "
                                f"{len(qp.pair_labels)}")
+        if planes is not None:
+            t.set_planes(np.ascontiguousarray(planes.vhat, float), np.ascontiguousarray(planes.b, float))
         self._t = t
+        self._out = t.out_size       # one tick's output buffer: q̇ | p | J q̇ | v | d_e (Tick.tick)
+        self._F = 0 if planes is None else planes.count
         # what the C++ tick was built from: a QPMode changed after (a solver or a method replaced, a
         # parameter re-set: tests inject them) is no longer what it runs, so its ticks are delegated
         self._watched = tuple(vars(qp)[k] for k in _WATCHED)
@@ -164,26 +179,28 @@ class NativeQP:
         self.ticks += 1
         q = np.ascontiguousarray(q, dtype=float)
         if self._intact():
-            n = self.n
-            qdot, p, vc = np.empty(n), np.empty(3), np.empty(3)
+            out = np.empty(self._out)
             v = np.ascontiguousarray(v_des, dtype=float)
             if qdot_des is None and omega is None:          # a hand velocity (the common tick)
-                code, s, status, iters, slack, why, secs = self._t.tick(
-                    q, v, float(dt), self._zero, False, self._zero3, self._zero3n, False, qdot, p, vc)
+                code, s, status, iters, slack, why, secs = self._t.tick(q, v, float(dt), out)
             else:
                 joint = qdot_des is not None
                 qd = np.ascontiguousarray(qdot_des, dtype=float) if joint else self._zero
                 six = omega is not None and not joint
                 w = np.ascontiguousarray(omega, dtype=float) if six else self._zero3
                 Jw = np.ascontiguousarray(J_w, dtype=float) if six else self._zero3n
-                code, s, status, iters, slack, why, secs = self._t.tick(
-                    q, v, float(dt), qd, joint, w, Jw, six, qdot, p, vc)
-            if code == _native.QP:
-                return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False)
+                code, s, status, iters, slack, why, secs = self._t.tick_intent(q, v, float(dt), qd, joint, w, Jw, six,
+                                                                              out)
             if code != _native.DELEGATE:
+                out.setflags(write=False)                   # its views below are read-only too
+                n = self.n
+                qdot, p, vc, vd = out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9]
+                d = out[n + 9:] if self._F else None
+                if code == _native.QP:
+                    return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False, vd, d)
                 logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
                 return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), vc,
-                                  False)
+                                  False, vd, d)
         # handed to the Python tick, the reference (docs/native.md)
         self.delegated += 1
         qp = self.qp
@@ -254,7 +271,7 @@ class NativeQP:
         return bool(self._t.clear(np.ascontiguousarray(q, float), np.ascontiguousarray(x, float), float(dt)))
 
 
-def engine_for(engine: str, qp: QPMode) -> NativeQP | None:
+def engine_for(engine: str, qp: QPMode, planes: Planes | None = None) -> NativeQP | None:
     """The controller's QP engine: a NativeQP, or None for the Python tick.
 
     ``QPSAFE_NATIVE=0`` in the environment forces the Python tick whatever ``engine`` says.
@@ -270,7 +287,7 @@ def engine_for(engine: str, qp: QPMode) -> NativeQP | None:
         if engine == "native":
             raise RuntimeError(f"[qp] engine = \"native\": {why}")
         return None
-    return NativeQP(qp)
+    return NativeQP(qp, planes)
 
 
 def bench_tick(qp: QPMode) -> Callable[[np.ndarray, np.ndarray, float], QPOutcome]:

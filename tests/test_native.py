@@ -119,6 +119,53 @@ def test_the_native_record_owns_its_arrays():
         assert np.array_equal(getattr(rec, f), a), f
 
 
+@needs_native
+def test_the_native_record_is_the_record_the_fields_make():
+    """The native tick's record (the dict taken as it is, no copies) names every TickRecord field
+    and equals ``TickRecord(**its fields)``; its distances are the planes' d_e(p) bit for bit, from
+    points inside, outside and on every box over random poses (the C++ twin of Planes.distance)."""
+    import dataclasses
+
+    from qpsafe.controller import TickRecord
+
+    cfg = load_config("seated")
+    ctl = SafetyController(cfg, mode="qp")
+    rng = np.random.default_rng(3)
+    lo, hi = ctl.arm.q_min, ctl.arm.q_max
+    seen = 0
+    for _ in range(300):
+        q = lo + (hi - lo) * rng.uniform(0.05, 0.95, ctl.arm.nq)
+        st = ctl.native.step(q, np.array([0.05, -0.02, 0.01]), 0.02)
+        if st.delegated:
+            assert st.distance is None and st.v_des is None
+            continue
+        seen += 1
+        assert np.array_equal(st.distance, ctl.planes.distance(st.outcome.p_end))
+        assert np.array_equal(st.v_des, [0.05, -0.02, 0.01])
+    assert seen >= 20          # (most random poses are unsafe: delegated)
+    q = np.array(ctl.arm.home, float)
+    before = ctl.native.delegated
+    ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+    rec = ctl.last
+    assert ctl.native.delegated == before
+    assert set(vars(rec)) == {f.name for f in dataclasses.fields(TickRecord)}
+    ref = TickRecord(**vars(rec))
+    for f in dataclasses.fields(TickRecord):
+        a, b = getattr(rec, f.name), getattr(ref, f.name)
+        assert (np.array_equal(a, b, equal_nan=a.dtype.kind == "f") if isinstance(a, np.ndarray) else a == b), f.name
+
+
+@needs_native
+def test_the_native_planes_must_be_box_faces():
+    """The C++ distances are exact only for axis normals (module comment of set_planes): any other
+    normal is refused at set-up, never evaluated differently."""
+    nat = SafetyController(load_config("seated"), mode="qp").native
+    with pytest.raises(ValueError, match="not an axis"):
+        nat._t.set_planes(np.array([[0.6, 0.8, 0.0]]), np.array([0.1]))
+    with pytest.raises(ValueError, match="not an axis"):
+        nat._t.set_planes(np.array([[0.0, 0.0, 0.0]]), np.array([0.1]))
+
+
 def _reference_outcome(cfg, q, v):
     ref = SafetyController(cfg, mode="qp").qp
     pos, jac = ref.arm.kinematics(q, ref.frames)
