@@ -829,7 +829,7 @@ class Tick {
   bool clear(const Eigen::Ref<const Vec>& q, const Eigen::Ref<const Vec>& x, double dt, const double* c0 = nullptr) {
     Span sp(*this, ST_CLEAR);
     double w = 0.0;
-    for (int i = 0; i < n_; ++i) w = w + reach_w_[i] * std::fabs(x[i]);  // reach_w @ |x| (ddot's order)
+    for (int i = 0; i < n_; ++i) w = w + reach_w_[i] * std::fabs(x[i]);  // monitor.path_bound: left to right (PathFloat.v D_fl)
     double D = dt * w;
     if (!c0 && low_now_ >= D) return true;
     if (!(D < Inf)) return false;

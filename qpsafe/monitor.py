@@ -52,6 +52,17 @@ def row_holds(g: list[float], qdot: list[float], dt: float, d: float, m: float, 
     return lhs <= rhs - eps
 
 
+def path_bound(w: list[float], qdot: list[float], dt: float) -> float:
+    """D = fl(fl(Σ w_i |q̇_i|) · dt), the sum from 0.0 left to right: proofs/PathFloat.v ``D_fl``
+    (``path_D_float``: within eD ≈ 1.3e-14 m of the exact D over its ranges) — the path check's
+    bound on how far any guarded point moves in one tick (qpsafe.qpmode.QPMode._clear). Written out,
+    not ``w @ |q̇|``: numpy hands a dot to BLAS, whose order and FMA use are not the proven ones."""
+    s = 0.0
+    for i in range(len(w)):
+        s = s + w[i] * abs(qdot[i])
+    return s * dt
+
+
 def in_range(g: list[float], qdot: list[float], dt: float, d: float, m: float, gamma: float,
              c: MonitorConstants = CONSTANTS) -> bool:
     """Whether a row's inputs lie in the ranges the proof covers (outside: the monitor rejects)."""

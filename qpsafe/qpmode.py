@@ -33,7 +33,7 @@ from .arm import Arm
 from .barriers import BarrierRows, BodySetup, Kinematics, qp_barriers
 from .barriers.segment_box import ROUNDING
 from .laws.qp import TIGHTEN, ControlPoint, QPParams, SolveResult, eq9_hessian, joint_cost, make_solver, orientation_cost
-from .monitor import CONSTANTS, RowCheck, TickRows, first_failing_row, row_dt
+from .monitor import CONSTANTS, RowCheck, TickRows, first_failing_row, path_bound, row_dt
 
 log = logging.getLogger("qpsafe")
 
@@ -220,7 +220,7 @@ class QPMode:
         If it is ≥ D the whole path is clear with no FK at all: a point of the path is within
         τ·D ≤ D of its start, so each clearance stays ≥ low − D ≥ 0 (proofs/Sampling.v).
         """
-        D = dt * float(self.reach_w @ np.abs(x))
+        D = path_bound(self.reach_w.tolist(), x.tolist(), dt)     # proofs/PathFloat.v D_fl, in its order
         measure = self.clearances                   # the barriers' true clearances (points, capsules)
         if c0 is None:
             if self._low_now >= D:         # also False on NaN
