@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import weakref
 from dataclasses import MISSING, dataclass, fields
 
@@ -143,8 +144,9 @@ class SafetyController:
         self.damping = cfg.controller.damping
         self._v_in_max = cfg.controller.max_input_speed
         self._frames = [self.arm.named["endpoint"]]
-        # Arm.within_limits' bounds (tol 1e-9) as Python floats: 7 comparisons cost less than 4 numpy calls
-        self._q_lims = tuple(zip((self.arm.q_min - 1e-9).tolist(), (self.arm.q_max + 1e-9).tolist()))
+        # Arm.within_limits' bounds (tol 1e-9) as Python floats: 2n comparisons in C (map) cost less
+        # than 4 numpy calls
+        self._q_lo, self._q_hi = (self.arm.q_min - 1e-9).tolist(), (self.arm.q_max + 1e-9).tolist()
         points = []
         for cp in cfg.control_points:
             try:
@@ -229,7 +231,7 @@ class SafetyController:
         if dtf is None:
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
         ql, vl = q.tolist(), v_des.tolist()
-        in_limits = all(lo <= x <= hi for (lo, hi), x in zip(self._q_lims, ql))    # Arm.within_limits
+        in_limits = all(map(operator.le, self._q_lo, ql)) and all(map(operator.le, ql, self._q_hi))  # Arm.within_limits
         if not ((in_limits or all(map(math.isfinite, ql))) and all(map(math.isfinite, vl))):  # (in limits: finite)
             return self._stop(q, v_des, "non-finite q or v_des", bad_input=True)
         if omega is not None:

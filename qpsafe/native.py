@@ -167,6 +167,8 @@ class NativeQP:
         # parameter re-set: tests inject them) is no longer what it runs, so its ticks are delegated
         self._watched = tuple(vars(qp)[k] for k in _WATCHED)
         self._watch_get = operator.itemgetter(*_WATCHED)
+        # (a QPMode whose method was already replaced on the instance is never intact: -1)
+        self._attrs = len(vars(qp)) if vars(qp).keys().isdisjoint(_METHODS) else -1
         self.n = n
         self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
         self.ticks = 0
@@ -209,16 +211,18 @@ class NativeQP:
         return NativeStep(out, jac[qp.end_index] @ out.qdot, True)
 
     def _intact(self) -> bool:
-        """Whether ``qp`` is still what the C++ tick was made from (no attribute re-set, no method or
-        row builder replaced on the instance)."""
+        """Whether ``qp`` is still what the C++ tick was made from: every watched attribute the same
+        object, and no attribute added or removed — QPMode.__init__ sets every attribute its ticks
+        use (tests/test_native.py), so a method or row builder replaced on the instance is a new key."""
         qp = self.qp
         d = qp.__dict__
+        if len(d) != self._attrs or "build" in qp.rows.__dict__:
+            return False
         try:
             now = self._watch_get(d)
-        except KeyError:                 # a watched attribute deleted
+        except KeyError:                 # a watched attribute deleted (and another added)
             return False
-        return (all(map(operator.is_, now, self._watched)) and d.keys().isdisjoint(_METHODS)
-                and "build" not in qp.rows.__dict__)
+        return all(map(operator.is_, now, self._watched))
 
     def tick(self, q: np.ndarray, v_des: np.ndarray, dt: float, pos: np.ndarray | None = None,
              jac: np.ndarray | None = None, omega: np.ndarray | None = None, J_w: np.ndarray | None = None,

@@ -340,6 +340,40 @@ def test_a_changed_qpmode_is_run_by_the_python_tick():
     assert ctl.native.delegated == 2
 
 
+@needs_native
+def test_every_qpmode_attribute_is_set_at_start_up():
+    """NativeQP._intact counts QPMode's attributes: it relies on __init__ setting every attribute a
+    tick uses, so that only a change (a method or builder replaced, an attribute added) alters the
+    count. Python ticks down every branch (qp, fallback, recovery inside a region, a stop on a dt
+    above the monitor's range) add none, and the native tick stays in charge after them; an added
+    attribute, and a row builder replaced, hand the tick to the Python tick."""
+    cfg = load_config("seated")
+    ctl = SafetyController(cfg, mode="qp")
+    before = set(vars(ctl.qp))
+    py = ctl.qp
+    q0 = np.array(ctl.arm.home, float)
+    deep = np.zeros(ctl.arm.nq)
+    deep[3] = 1.0                                   # the hand inside the wheelchair box: recovery
+    paths = set()
+    for q, v, dt in ((q0, np.array([0.05, 0.0, 0.0]), 0.02), (q0, np.array([0.0, 0.0, -2.0]), 0.02),
+                     (deep, np.zeros(3), 0.02), (q0, np.zeros(3), 5.0)):
+        pos, jac = py.arm.kinematics(q, py.frames)
+        paths.add(py.tick(q, v, dt, pos, jac).path)
+    assert {"qp", "recovery", "stop"} <= paths, paths
+    assert set(vars(ctl.qp)) == before
+    ctl.step(q0, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 0
+    ctl.qp.extra = 1                                # an attribute added
+    ctl.step(q0, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 1
+    del ctl.qp.extra
+    ctl.step(q0, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 1
+    ctl.qp.rows.build = ctl.qp.rows.build           # a row builder replaced on the instance
+    ctl.step(q0, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.native.delegated == 2
+
+
 def test_without_the_extension_auto_is_python_and_native_is_refused(monkeypatch):
     """The extension absent (not built, or failed to build): auto runs the Python tick, engine =
     "native" is a ConfigError naming why."""
