@@ -484,6 +484,108 @@ Proof.
       replace ((weak_count br k + 1) * Es) with (weak_count br k * Es + Es) by ring. lra.
 Qed.
 
+(** ** The capsule with recovery's ask (as Progress.v's [switching_ask_decision_tree])
+
+    Each tick's own bound ee k on the witness point's motion error (for the code's weak ticks:
+    that tick's linearisation bound plus gradient and tracking errors, recovery's ask); the proven
+    ticks keep [motion_error]'s uniform Ee and the budget.  The witness plane is re-chosen every
+    tick (n k, hp k, t k: the capsule's own switching, carried by [capsule_plane_bound]).  A weak
+    tick then loses only max(0, ee k + St - away k) ([capsule_ask_closed_loop]); when every weak
+    tick moves away by at least ee k - A, at most W_k (A + St) in all ([capsule_ask_met]). *)
+Definition capsule_away (k : nat) : R := - approach g qd dt k.
+
+Lemma capsule_tick_at (k : nat) (e : R) :
+  Rabs (dot (n k) (vsub (lerp (a (S k)) (c (S k)) (t k))
+                        (vadd (lerp (a k) (c k) (t k))
+                              (vscale (dt k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)))))) <= e ->
+  sig k + capsule_away k - e - St <= sig (S k).
+Proof.
+  intros E. unfold capsule_away.
+  destruct (plane k) as [Hn Hp]. destruct (witness k) as [Ht Hw].
+  pose proof (capsule_plane_bound bx (n k) (hp k) (a (S k)) (c (S k)) (sig (S k)) box_valid Hn Hp (sig_min (S k))) as P.
+  pose proof (witness_rotation_bound (n k) (a k) (c k) (a (S k)) (c (S k)) (t k) (rho k) Ht (witness_opt k)) as W.
+  apply abs_le_inv in E.
+  pose proof (turn k) as T.
+  assert (Hap : approach g qd dt k = - dot (n k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)) * dt k).
+  { unfold approach. rewrite capsule_g_approach by apply jac_len. reflexivity. }
+  assert (Hsplit : dot (n k) (vsub (lerp (a (S k)) (c (S k)) (t k))
+                        (vadd (lerp (a k) (c k) (t k))
+                              (vscale (dt k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)))))
+                   = dot (n k) (lerp (a (S k)) (c (S k)) (t k)) - dot (n k) (lerp (a k) (c k) (t k))
+                     - dt k * dot (n k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)))
+    by (unfold dot, vsub, vadd, vscale; simpl; ring).
+  assert (Hmin : Rmin (dot (n k) (a (S k)) - hp k) (dot (n k) (c (S k)) - hp k)
+                 = Rmin (dot (n k) (a (S k))) (dot (n k) (c (S k))) - hp k).
+  { unfold Rmin. destruct (Rle_dec _ _), (Rle_dec _ _); lra. }
+  lra.
+Qed.
+
+Fixpoint capsule_ask_loss (ee : nat -> R) (k : nat) : R :=
+  match k with
+  | O => 0
+  | S j => capsule_ask_loss ee j + (if proven_b (br j) then 0 else Rmax 0 (ee j + St - capsule_away j))
+  end.
+
+Lemma capsule_ask_loss_nonneg (ee : nat -> R) (k : nat) : 0 <= capsule_ask_loss ee k.
+Proof.
+  induction k as [|k IH]; simpl; [lra|]. destruct (proven_b (br k)); [lra|].
+  assert (0 <= Rmax 0 (ee k + St - capsule_away k)) by apply Rmax_l. lra.
+Qed.
+
+Theorem capsule_ask_closed_loop (ee : nat -> R) :
+  (forall k, Rabs (dot (n k) (vsub (lerp (a (S k)) (c (S k)) (t k))
+                        (vadd (lerp (a k) (c k) (t k))
+                              (vscale (dt k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)))))) <= ee k) ->
+  r <= sig O -> forall k,
+  Rmin (sig O - r) capsule_floor - capsule_ask_loss ee k <= sig k - r.
+Proof.
+  intros Hee H0 k. pose proof capsule_floor_nonneg as HL.
+  induction k as [|k IH].
+  - simpl. pose proof (Rmin_l (sig O - r) capsule_floor). lra.
+  - simpl. set (B := Rmin (sig O - r) capsule_floor - capsule_ask_loss ee k) in *.
+    assert (HB : B <= capsule_floor).
+    { unfold B. pose proof (Rmin_r (sig O - r) capsule_floor). pose proof (capsule_ask_loss_nonneg ee k). lra. }
+    assert (HBdef : B = Rmin (sig O - r) capsule_floor - capsule_ask_loss ee k) by reflexivity.
+    destruct (proven_b (br k)) eqn:Hb; cbv beta iota.
+    + pose proof (capsule_tick k) as T.
+      pose proof (proven_branch_row choice gamma margin r g qd dhat dc dt dtr br rows xq cands
+                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow.
+      pose proof (percept k) as Hp. apply abs_le_inv in Hp.
+      assert (Hg : gamma * (dhat k - sig k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
+      assert (HLg : gamma * capsule_floor = gamma * margin - (Ee + St + gamma * Z))
+        by (unfold capsule_floor; field; lra).
+      assert (Step : sig (S k) - r - capsule_floor >= (1 - gamma) * (sig k - r - capsule_floor)) by nra.
+      assert ((1 - gamma) * (sig k - r - capsule_floor) >= (1 - gamma) * (B - capsule_floor)) by nra.
+      assert (0 <= gamma * (capsule_floor - B)) by (apply Rmult_le_pos; lra).
+      assert ((1 - gamma) * (B - capsule_floor) >= B - capsule_floor) by nra.
+      lra.
+    + pose proof (capsule_tick_at k (ee k) (Hee k)) as T.
+      pose proof (Rmax_r 0 (ee k + St - capsule_away k)). lra.
+Qed.
+
+Corollary capsule_ask_met (ee : nat -> R) (A : R) (k : nat) :
+  0 <= A -> (forall j, (j < k)%nat -> proven_b (br j) = false -> ee j - capsule_away j <= A) ->
+  capsule_ask_loss ee k <= weak_count br k * (A + St).
+Proof.
+  intros HA. pose proof capsule_errors_nonneg as HE.
+  assert (HS : 0 <= St).
+  { pose proof (turn O) as T. destruct (witness O) as [Ht _].
+    pose proof (witness_opt O (t O) Ht) as R0.
+    replace ((t O - t O) * dot (n O) (vsub (c O) (a O))) with 0 in R0 by ring.
+    pose proof (Rmax_l (t O) (1 - t O)).
+    pose proof (Rabs_pos (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O))))).
+    assert (0 <= Rmax (t O) (1 - t O) * Rabs (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O)))))
+      by (apply Rmult_le_pos; lra).
+    lra. }
+  induction k as [|k IH]; intros Hmet; simpl; [lra|].
+  assert (IH' : capsule_ask_loss ee k <= weak_count br k * (A + St))
+    by (apply IH; intros j Hj; apply Hmet; lia).
+  destruct (proven_b (br k)) eqn:Hb; [lra|].
+  pose proof (Hmet k ltac:(lia) Hb) as Hk.
+  assert (Rmax 0 (ee k + St - capsule_away k) <= A + St) by (apply Rmax_lub; lra).
+  lra.
+Qed.
+
 (** No weak or stop tick for the pair: its clearance never falls below
     min(sigma_0 - r, margin - (Ee + St + gamma Z)/gamma) >= 0, and the capsule misses the box. *)
 Corollary capsule_never_crosses :

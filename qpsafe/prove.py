@@ -146,6 +146,12 @@ THEOREMS: tuple[Theorem, ...] = (
     Theorem("Capsule", "capsule_closed_loop",
             "capsule pair, decision tree (Loop.v), named errors, turn S, Ee + S + gamma Z <= gamma margin => "
             "sigma_k - r >= min(sigma_0 - r, margin - (Ee + S + gamma Z)/gamma) - W_k (Ee + S)"),
+    Theorem("Capsule", "capsule_tick_at", "one tick with its own witness-motion bound e: sigma' >= sigma + away - e - S"),
+    Theorem("Capsule", "capsule_ask_closed_loop",
+            "capsule pair, decision tree, per-tick witness-motion bounds ee_k (proven ticks Ee) => sigma_k - r >= "
+            "min(sigma_0 - r, margin - (Ee + S + gamma Z)/gamma) - sum over weak ticks of max(0, ee_j + S - away_j)"),
+    Theorem("Capsule", "capsule_ask_met",
+            "every weak tick moving away by >= ee_j - A (A >= 0; the ask met: A = E_grad + E_track) => that loss <= W_k (A + S)"),
     Theorem("Capsule", "capsule_never_crosses",
             "no weak or stop tick for the pair => sigma_k - r >= min(sigma_0 - r, margin - (Ee + S + gamma Z)/gamma) >= 0"),
     Theorem("Capsule", "chain_diff", "two points of one link: their difference is the chain without translations applied to their offset"),

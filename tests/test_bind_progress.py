@@ -169,9 +169,14 @@ def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisati
     plant E_e is Curvature.v's E_lin = K·H²/2): QPMode._recovery asks it of every weak tick, and its
     ``ask_scale`` meets it twice over. Before the ask (δ = 1e-9 m of away per violated row) the hand
     capsule's rows against the torso fell short on 47 of 1500 weak ticks at 1 kHz, 82 at 2 kHz, and
-    the arm had not left the torso after 1.5 s at 1 kHz; now it is clear (a safe state) in < 0.7 s."""
+    the arm had not left the torso after 1.5 s at 1 kHz; now it is clear (a safe state) in < 0.7 s.
+    The hand capsule's witness row (``hand@torso``, not an end row ``hand.a``/``hand.b``) is the
+    slowest violated row on many of them: Capsule.v's ``capsule_ask_met`` premise (each weak tick
+    moves the witness row away by ≥ ee_j − A, with ee_j = e_j + A, A = E_grad + E_track) holds on
+    the code's own weak ticks, so ``capsule_ask_closed_loop`` charges each at most A + S."""
     weak, first_safe = _weak_ticks(rate, ticks, until_safe=True)
     assert len(weak) > 100, len(weak)
+    assert sum(label == "hand@torso" for _, _, label, _ in weak) > 10
     short = [(a, e, label, why) for a, e, label, why in weak if a < 2.0 * e * (1 - 1e-9)]
     assert not short, short[:3]
     assert all("short of the linearisation ask" not in why for *_, why in weak)
