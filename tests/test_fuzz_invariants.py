@@ -218,3 +218,73 @@ def test_an_exhausted_bisection_budget_is_reported_as_unproven(monkeypatch):
                  and v.point == b["point"]]
         assert found and all(v.key.endswith("between-ticks/unproven") and v.detail["unproven"]
                              for v in found), (path.name, [v.key for v in found])
+
+
+def _closed_loop_ticks(setup: str, mode: str, per: int):
+    """The fuzz bench's fixed cases (aim, slide, dash at every fixture) run through the plant."""
+    from qpsafe.fuzz.bench import bench_cases
+    from qpsafe.fuzz.plant import make_plant
+
+    for case in bench_cases(str(CONFIGS / setup), mode, per):
+        plant = make_plant(case)
+        yield plant, [t for i, seg in enumerate(case.segments) for t in plant.run(seg, i)]
+
+
+def _same_state(a: Checker, b: Checker) -> bool:
+    return (a.least_body == b.least_body and a.bisections == b.bisections and a.unproven == b.unproven
+            and all(np.array_equal(x, y) for x, y in zip(a._prev, b._prev)))
+
+
+@pytest.mark.parametrize("setup, mode", [("seated.toml", "paper"), ("seated.toml", "qp"), ("lying.toml", "paper"),
+                                         ("lying.toml", "qp")])
+def test_check_many_is_check_tick_by_tick(setup, mode):
+    """Checker.check_many (the campaigns' and the bench's: a vectorised screen, then check() on the
+    ticks it cannot clear) finds what check() finds tick by tick — the same violations in the same
+    order, their amounts and classes to the bit (JSON), the same least_body, bisection counts and
+    state after — in paper mode (breaches on most fixtures) and QP mode (none); with ``first`` only
+    the first violating tick, the checker then as check() leaves it there; in chunks of a run (the
+    state carried from one call to the next) as in one call."""
+    import json
+
+    violating = 0
+    for plant, ticks in _closed_loop_ticks(setup, mode, 1000):
+        ref, many, chunks, once = (Checker(plant.cfg, plant.arm) for _ in range(4))
+        want = [(i, found) for i, t in enumerate(ticks) if (found := ref.check(t))]
+        got = many.check_many(ticks)
+        assert json.dumps([(i, [v.to_json() for v in f]) for i, f in got], default=str) == \
+            json.dumps([(i, [v.to_json() for v in f]) for i, f in want], default=str)
+        assert _same_state(ref, many)
+        parts = []
+        for k in range(0, len(ticks), 37):
+            parts += [(k + i, [v.to_json() for v in f]) for i, f in chunks.check_many(ticks[k:k + 37])]
+        assert parts == [(i, [v.to_json() for v in f]) for i, f in want] and _same_state(ref, chunks)
+        violating += len(want)
+        first = once.check_many(ticks, first=True)
+        if want:
+            head = Checker(plant.cfg, plant.arm)
+            for t in ticks[:want[0][0] + 1]:
+                head.check(t)
+            assert len(first) == 1 and first[0][0] == want[0][0] and _same_state(head, once)
+        else:
+            assert first == []
+    assert (violating > 0) == (mode == "paper")
+
+
+def test_check_many_on_ticks_that_do_not_chain_checks_them_one_by_one(cfg):
+    """A list whose ticks are not one chain (a tick's q not the one before's q_next) is checked
+    tick by tick: each tick against its own start, as check() does."""
+    arm = qpsafe.mpl_arm()
+    q0 = np.array(arm.home, float)
+    far = q0.copy()
+    far[0] += 0.5
+    rec = None
+
+    def tick(qa, qb, k):
+        return Tick(k, 0.0, 0, "qp", qa, qb, qa, np.zeros(3), (qb - qa) / 0.02, 0.02, 0.02, rec)
+
+    ticks = [tick(q0, q0, 0), tick(far, far, 1)]
+    a, b = Checker(cfg, arm), Checker(cfg, arm)
+    want = [(i, f) for i, t in enumerate(ticks) if (f := a.check(t))]
+    got = b.check_many(ticks)
+    assert [(i, [v.to_json() for v in f]) for i, f in got] == [(i, [v.to_json() for v in f]) for i, f in want]
+    assert _same_state(a, b)

@@ -59,10 +59,10 @@ def closed_loop_rate(config: str, mode: str, ticks: int) -> tuple[float, float, 
 
         plant.ctl.step = timed  # type: ignore[method-assign]
         t0 = time.perf_counter()
-        for i, seg in enumerate(case.segments):
-            for tick in plant.run(seg, i):
-                checker.check(tick)
-                total += 1
+        for i, seg in enumerate(case.segments):        # as a campaign runs a segment (FuzzMachine.run)
+            ticks = list(plant.run(seg, i))
+            checker.check_many(ticks)
+            total += len(ticks)
         t_loop += time.perf_counter() - t0
         t_step += spent[0]
     return total / t_loop, total / t_step, total

@@ -91,6 +91,7 @@ MAX_BISECTIONS = 4096     # per tick and fixture; reached only by a path grazing
 BODY_BISECTIONS = 256     # per tick and body pair (each costs an FK and a capsule distance)
 SEGMENT_SAMPLES = 33      # samples along a capsule's axis (module docstring, "Capsules")
 ZOOM_LEVELS = 9           # zooms on a capsule's minimum, 1/16 each: a bracket of 16^-10 < 1e-12 of the axis
+SCREEN_SLACK = 1e-12      # m: check_many's screen sends a tick to check() this much before check() would bisect
 
 
 @dataclass(frozen=True)
@@ -478,8 +479,109 @@ class Checker:
             stack.append((ta, tm, c0, cm, f0, fm))
         return None
 
+    # -- many ticks at once ---------------------------------------------------------------------------
+    def check_many(self, ticks: list[Tick], first: bool = False) -> list[tuple[int, list[Violation]]]:
+        """:meth:`check` on consecutive ticks of one closed loop (each tick's q the one before's
+        q_next): (index, violations) of every violating tick, or with ``first`` of the first one
+        only, the ticks after it not checked (a campaign's example ends there). The same findings,
+        ``least_body`` and state after as :meth:`check` tick by tick
+        (tests/test_fuzz_invariants.py), faster: a screen computes, for all the ticks at once and
+        with this module's own functions, what :meth:`check` tests before it bisects — finite
+        outputs, velocity and joint limits, the monitor, every pair's clearance at each tick's end
+        and its Lipschitz path bound, every body pair's bounds — with a margin ``SCREEN_SLACK``
+        against rounding; a tick that passes all of them has no violation (:meth:`check` would
+        find none: it would not even bisect), every other tick goes through :meth:`check` itself."""
+        T = len(ticks)
+        hits: list[tuple[int, list[Violation]]] = []
+        if T == 0:
+            return hits
+        if any(not np.array_equal(a.q_next, b.q) for a, b in zip(ticks, ticks[1:])):
+            for i, tick in enumerate(ticks):              # (not one chain: tick by tick)
+                found = self.check(tick)
+                if found:
+                    hits.append((i, found))
+                    if first:
+                        break
+            return hits
+        if self._prev is None or not np.array_equal(self._prev[0], ticks[0].q):   # (as check() does)
+            self._prev = (ticks[0].q, self.pair_clearances(ticks[0].q), self.body_bounds(ticks[0].q)[0])
+        Q0 = np.array([t.q for t in ticks])
+        Q1 = np.array([t.q_next for t in ticks])
+        QD = np.array([t.qdot for t in ticks])
+        # every frame once per tick: the points', then the capsule ends' (positions, body_ends)
+        m, d = self.arm.model, self.arm.data
+        frames = self._frames + self._body_frames
+        X = np.empty((T, len(frames), 3))
+        for i in range(T):
+            pin.forwardKinematics(m, d, Q1[i])
+            for j, f in enumerate(frames):
+                X[i, j] = pin.updateFramePlacement(m, d, f).translation
+        npt = len(self._frames)
+        # the points: pair_clearances, vectorised over the ticks
+        p = X[:, :npt][:, self._pt]                                         # (T, pairs, 3)
+        centre, half = (self._lo + self._hi) * 0.5, (self._hi - self._lo) * 0.5
+        e = np.abs(p - centre) - half
+        sd = np.sqrt(np.sum(np.maximum(e, 0.0) ** 2, axis=-1)) + np.minimum(np.max(e, axis=-1), 0.0)
+        c_after = self._sign * sd - self._rad
+        c_before = np.concatenate((self._prev[1][None, :], c_after[:-1]))
+        adq = np.abs(Q1 - Q0)
+        bad = (c_after < SCREEN_SLACK - TOLERANCE).any(axis=1)
+        bad |= (0.5 * (c_before + c_after - adq @ self._reach.T) < SCREEN_SLACK - TOLERANCE).any(axis=1)
+        # the body: body_bounds, vectorised over the ticks (the pairs of all ticks stacked)
+        B = len(self.body)
+        if B:
+            E = X[:, npt:]
+            a, b = E[:, self._ia].reshape(-1, 3), E[:, self._ib].reshape(-1, 3)
+            lo, hi = np.tile(self._body_lo, (T, 1)), np.tile(self._body_hi, (T, 1))
+            r, inside = np.tile(self._body_r, T), np.tile(self._body_in, T)
+            fl = self.body_floor
+            lower, upper = np.empty(T * B), np.empty(T * B)
+            if inside.any():
+                cc = np.minimum(-box_sd(a[inside], lo[inside], hi[inside]), -box_sd(b[inside], lo[inside], hi[inside]))
+                lower[inside] = upper[inside] = cc - r[inside]
+            out = ~inside
+            if out.any():
+                lw, up = segment_minimum(a[out], b[out], lo[out], hi[out], r[out] + np.tile(fl, T)[out] + self.zoom_below)
+                lower[out], upper[out] = lw - r[out], up - r[out]
+            b_after, b_sample = lower.reshape(T, B), upper.reshape(T, B)
+            b_before = np.concatenate((self._prev[2][None, :], b_after[:-1]))
+            bad |= (b_sample - fl < SCREEN_SLACK - TOLERANCE).any(axis=1)
+            path = (0.5 * (b_before + b_after - adq @ self._body_reach.T) - fl < SCREEN_SLACK - TOLERANCE) & (fl == 0.0)
+            bad |= path.any(axis=1)
+        else:
+            b_after = b_before = b_sample = np.zeros((T, 0))
+        # outputs, limits and the monitor, as check() tests them
+        bad |= ~np.isfinite(QD).all(axis=1)
+        bad |= ((np.abs(QD) - self.vmax * (1.0 + VELOCITY_RTOL)) > 0).any(axis=1)
+        bad |= (np.maximum(self.arm.q_min - JOINT_TOLERANCE - Q1, Q1 - self.arm.q_max - JOINT_TOLERANCE) > 0).any(axis=1)
+        for i, tick in enumerate(ticks):
+            rec = tick.record
+            v_cmd = getattr(rec, "v_cmd", None)
+            if (v_cmd is not None and not np.all(np.isfinite(v_cmd)) and not getattr(rec, "fault", None)) \
+                    or monitor_bypassed(rec, tick.mode):
+                bad[i] = True
+        # the ticks in order: clean ones counted, the others checked by check() itself
+        for i in np.flatnonzero(bad):
+            self._prev = (ticks[i].q, c_before[i], b_before[i])
+            found = self.check(ticks[i], (c_after[i], b_after[i], b_sample[i]))
+            if found:
+                hits.append((int(i), found))
+                if first:
+                    break
+        stop = hits[0][0] + 1 if first and hits else T
+        finite = np.isfinite(QD[:stop]).all(axis=1)          # (check() counts no body on a non-finite tick)
+        least = b_after[:stop][finite].min(axis=0, initial=np.inf) if B else ()
+        for bp, c in zip(self.body, least):
+            if c < self.least_body.get(bp.capsule, np.inf):
+                self.least_body[bp.capsule] = float(c)
+        if stop == T and not bad[-1]:       # (a checked last tick left check()'s own state)
+            self._prev = (ticks[-1].q_next, c_after[-1], b_after[-1])
+        return hits
+
     # -- one tick ------------------------------------------------------------------------------------
-    def check(self, tick: Tick) -> list[Violation]:
+    def check(self, tick: Tick, after: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[Violation]:
+        """The tick's violations (classified). ``after``: (pair_clearances, *body_bounds) at the
+        tick's q_next when the caller has them already (check_many: the same functions' values)."""
         out: list[Violation] = []
 
         def add(kind, what, point, amount, tau=1.0, **detail):
@@ -511,8 +613,11 @@ class Checker:
             c_before, b_before = self._prev[1], self._prev[2]
         else:
             c_before, b_before = self.pair_clearances(tick.q), self.body_bounds(tick.q)[0]
-        c_after = self.pair_clearances(tick.q_next)
-        b_after, b_sample = self.body_bounds(tick.q_next)
+        if after is None:
+            c_after = self.pair_clearances(tick.q_next)
+            b_after, b_sample = self.body_bounds(tick.q_next)
+        else:
+            c_after, b_after, b_sample = after
         self._prev = (tick.q_next, c_after, b_after)
         for bp, c in zip(self.body, b_after):
             if c < self.least_body.get(bp.capsule, np.inf):

@@ -127,27 +127,28 @@ class FuzzMachine(RuleBasedStateMachine):
                        self.jitter, self.hold_error, self.tracking, self.noise, self.seeds, note)
 
     def run(self, seg: Segment, until=None) -> None:
-        """Run seg tick by tick; stop early when ``until(clearance)`` holds; raise on a breach."""
+        """Run seg; stop early when ``until(endpoint)`` holds after a tick; raise on a breach. The
+        plant runs the segment first, then the checker checks its ticks together (check_many:
+        check()'s findings, up to the first violating tick, which ends the example there)."""
         if self.done or self.plant is None:
             return
         index = len(self.segments)
-        ran = 0
+        ticks = []
         for tick in self.plant.run(seg, index):
-            ran += 1
-            STATS.ticks += 1
-            found = self.checker.check(tick)
-            if tick.mode == self.spec.mode:
-                for cap, c in self.checker.least_body.items():
-                    if c < STATS.least_body.get(cap, np.inf):
-                        STATS.least_body[cap] = c
-                self.checker.least_body.clear()
-            if found:
-                self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}))
-                self._found(found)
-                return
+            ticks.append(tick)
             if until is not None and until(self.endpoint()):
                 break
+        hits = self.checker.check_many(ticks, first=True)
+        ran = hits[0][0] + 1 if hits else len(ticks)
+        STATS.ticks += ran
+        if seg.mode == self.spec.mode:                   # (every tick of a segment has its mode)
+            for cap, c in self.checker.least_body.items():
+                if c < STATS.least_body.get(cap, np.inf):
+                    STATS.least_body[cap] = c
+            self.checker.least_body.clear()
         self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
+        if hits:
+            self._found(hits[0][1])
 
     def _found(self, found: list[Violation]) -> None:
         """The example ends at its first violating tick; the deepest violation there is its class
