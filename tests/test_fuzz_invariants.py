@@ -288,3 +288,35 @@ def test_check_many_on_ticks_that_do_not_chain_checks_them_one_by_one(cfg):
     got = b.check_many(ticks)
     assert [(i, [v.to_json() for v in f]) for i, f in got] == [(i, [v.to_json() for v in f]) for i, f in want]
     assert _same_state(a, b)
+
+
+def test_check_many_hands_check_only_the_ticks_its_screen_cannot_clear(monkeypatch):
+    """The screen is what makes check_many fast: on QP mode's closed loop (no violation) it clears
+    most ticks itself (about four in five on the seated bench cases: the rest ride a capsule margin
+    at speed, where check() bisects), a run far from every fixture entirely; an empty run is
+    nothing, the state unchanged."""
+    calls = []
+    orig = Checker.check
+
+    def counted(self, tick, after=None):
+        calls.append(tick.k)
+        return orig(self, tick, after)
+
+    monkeypatch.setattr(Checker, "check", counted)
+    total = 0
+    for plant, ticks in _closed_loop_ticks("seated.toml", "qp", 1000):
+        c = Checker(plant.cfg, plant.arm)
+        assert c.check_many(ticks) == []
+        total += len(ticks)
+    assert 0 < len(calls) < 0.4 * total, (len(calls), total)
+    cfg = qpsafe.load_config(SEATED)
+    arm = qpsafe.mpl_arm()
+    q = np.array(cfg.start_q if cfg.start_q is not None else arm.home, float)
+    still = [Tick(k, 0.02 * k, 0, "paper", q, q, q, np.zeros(3), np.zeros(arm.nq), 0.02, 0.02, None)
+             for k in range(20)]
+    c = Checker(cfg, arm)
+    assert not c.start_violations(q)
+    del calls[:]
+    assert c.check_many(still) == [] and calls == []
+    before = (c._prev, dict(c.least_body))
+    assert c.check_many([]) == [] and (c._prev, c.least_body) == before
