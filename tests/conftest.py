@@ -117,3 +117,27 @@ def unhurried(cfg):
     import dataclasses
 
     return dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, time_budget=10.0))
+
+
+@pytest.fixture(params=["check", "check_many"])
+def through_check_many(request, monkeypatch):
+    """Run a test's ``Checker.check`` calls as written, or each through ``Checker.check_many([tick])``
+    (the campaigns' path: its vectorised screen, then check() on what it cannot clear), so that
+    every known answer of the checker is the screen's too (modules use it as ``pytestmark``)."""
+    if request.param == "check_many":
+        from qpsafe.fuzz.invariants import Checker
+
+        inner = Checker.check
+
+        def via_many(self, tick, after=None):
+            if after is not None or self.__dict__.get("_in_many"):      # check_many's own calls
+                return inner(self, tick, after)
+            self._in_many = True
+            try:
+                hits = self.check_many([tick])
+            finally:
+                self._in_many = False
+            return hits[0][1] if hits else []
+
+        monkeypatch.setattr(Checker, "check", via_many)
+    return request.param

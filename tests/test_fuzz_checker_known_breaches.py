@@ -25,6 +25,9 @@ from qpsafe.fuzz.plant import Tick
 
 from .conftest import CONFIGS
 
+# every test twice: Checker.check as written, and through check_many (conftest.through_check_many)
+pytestmark = pytest.mark.usefixtures("through_check_many")
+
 DEPTHS = [2e-9, 5e-7, 1e-3, 1e-2]          # beyond the tolerance: each must be reported, as deep as it is
 SHALLOW = [0.0, 0.5e-9, 0.75e-9]           # within it (rounding): never reported
 

@@ -27,6 +27,9 @@ from qpsafe.fuzz.plant import Tick
 
 from .conftest import CONFIGS
 
+# every test twice: Checker.check as written, and through check_many (conftest.through_check_many)
+pytestmark = pytest.mark.usefixtures("through_check_many")
+
 
 @pytest.fixture(scope="module")
 def seated():
@@ -672,10 +675,11 @@ def test_a_findings_tau_is_the_ticks_end_unless_it_lies_between_ticks_and_a_moni
     assert found["joint-position"].amount == pytest.approx(1e-3 - 1e-9, rel=1e-9)
 
 
-def test_a_tick_that_starts_where_the_last_ended_reuses_that_poses_clearances(seated, mpl):
+def test_a_tick_that_starts_where_the_last_ended_reuses_that_poses_clearances(seated, mpl, through_check_many):
     """The checker keeps the clearances of the last true pose: a tick that starts where the last one
     ended gives the findings (and bisections) of a fresh checker, and that pose's clearances are not
-    computed again: one set per tick, at its end (the first tick: at both ends)."""
+    computed again: one set per tick, at its end (the first tick: at both ends). Through check_many
+    the ends' come from its screen (no call), the first start's from these two methods."""
     axis, sign = 0, 1.0
     qa, qb, pa, s, ends, mid = _wrist_arc(mpl, "endpoint", [0, 0, 20, 120, 90, 30, 0], axis, sign)
     cfg = only(seated, _face_box(pa, axis, sign, ends + 0.6 * s), exempt=[(c, "wall") for c in CAPSULES])
@@ -697,7 +701,8 @@ def test_a_tick_that_starts_where_the_last_ended_reuses_that_poses_clearances(se
         del calls[:]
         got, want = ck.check(tick(a, b)), fresh.check(tick(a, b))
         assert key(got) == key(want) and ck.bisections - before == fresh.bisections, k
-        assert sorted(calls) == sorted([("pair_clearances", tuple(b)), ("body_bounds", tuple(b))] * (1 + (k == 0))), k
+        one = [("pair_clearances", tuple(b)), ("body_bounds", tuple(b))]
+        assert sorted(calls) == sorted(one * (1 + (k == 0)) if through_check_many == "check" else one * (k == 0)), k
         assert bool(want) == (k in (1, 2))                              # (the arc dips into the wall both ways)
 
 
