@@ -1186,3 +1186,29 @@ def test_a_joint_speed_exactly_at_its_tolerated_limit_and_a_joint_exactly_at_its
         q1 = q0.copy()
         q1[joint] = qj
         assert ("joint-position" in [v.kind for v in checker.check(tick(q1, q1))]) == reported, qj
+
+
+def test_a_point_crossing_a_plate_between_ticks_is_found_with_no_capsule_watching_it(seated, mpl):
+    """Every capsule exempted from a 2 mm plate: only the endpoint's own Lipschitz path bound sees the
+    tunnel (both ends 5 cm clear), so a screen that weakened it (check_many) would miss it."""
+    from .test_fuzz_checker_known_breaches import _arc
+
+    qa, qm, qb = _arc(mpl, 0.25)
+    pm = mpl.endpoint(qm)
+    plate = Box("plate", pm - np.array([0.02, 0.001, 0.05]), pm + np.array([0.02, 0.001, 0.05]))
+    ck = Checker(only(seated, plate, exempt=[(c, "plate") for c in CAPSULES]), mpl)
+    assert not [bp for bp in ck.body if bp.fixture.name == "plate"]
+    found = [v for v in ck.check(tick(qa, qb)) if v.what == "plate"]
+    assert found and found[0].point == "endpoint" and found[0].key == "keepout/between-ticks/tunnel"
+    assert ck.pair_clearances(qa).min() > 0.0 and ck.pair_clearances(qb).min() > 0.0
+
+
+def test_a_run_that_does_not_chain_reports_each_breach_or_the_first(seated, mpl):
+    """check_many on ticks that are not one chain goes tick by tick: every violating tick, or with
+    ``first`` the first only (the campaigns' call)."""
+    qa, qb = np.array(seated.start_q, float), np.array(seated.start_q, float)
+    qb[0] = mpl.q_max[0] + 1e-3                        # past joint 1's range: a joint-position breach
+    ticks = [tick(qa, qb), tick(qa, qa), tick(qa, qb)]
+    every = Checker(only(seated), mpl).check_many(ticks)
+    assert [i for i, _ in every] == [0, 2] and all(f[0].kind == "joint-position" for _, f in every)
+    assert [i for i, _ in Checker(only(seated), mpl).check_many(ticks, first=True)] == [0]
