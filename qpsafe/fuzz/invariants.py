@@ -62,6 +62,10 @@ the lesser end's, a keep-in's the lesser end's own bound); a path neither settle
 ``BODY_BISECTIONS`` is reported as unproven. Paper mode guards the hand point only: its body breaches are a class of their own
 (mechanism ``body``).
 
+**Many ticks at once.** :meth:`Checker.check_many` gives :meth:`Checker.check`'s findings on a run
+of ticks: a vectorised screen clears the ticks on which check() would not bisect (every test
+above before its bisection, with a ``SCREEN_SLACK`` margin), check() itself takes the rest.
+
 **Tolerance.** ``TOLERANCE`` = 1e-9 m is the only allowance on the fixtures. QP mode's guarantee
 (the margin argument of the proofs, issue 5) is c ≥ 0 in exact arithmetic for the true state, its
 margin m absorbing linearisation and the stated disturbances; the monitor's row check is proven
