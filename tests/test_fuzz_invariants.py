@@ -320,3 +320,108 @@ def test_check_many_hands_check_only_the_ticks_its_screen_cannot_clear(monkeypat
     assert c.check_many(still) == [] and calls == []
     before = (c._prev, dict(c.least_body))
     assert c.check_many([]) == [] and (c._prev, c.least_body) == before
+
+
+def _only(cfg, *boxes, exempt=()):
+    import dataclasses
+
+    from qpsafe.barriers import BodySetup, Exemption
+    from qpsafe.fixtures import Box
+
+    ws = Box(cfg.workspace.name, np.full(3, -1.5), np.full(3, 1.5))
+    body = BodySetup(exemptions=tuple(Exemption(c, f, "test") for c, f in exempt))
+    return dataclasses.replace(cfg, keepouts=tuple(boxes), workspace=ws, body=body)
+
+
+def _chain(qs, mode="paper", dt=0.02):
+    return [Tick(k, dt * k, 0, mode, np.asarray(a, float), np.asarray(b, float), np.asarray(a, float), np.zeros(3),
+                 (np.asarray(b, float) - np.asarray(a, float)) / dt, dt, dt, None)
+            for k, (a, b) in enumerate(zip(qs, qs[1:]))]
+
+
+def _per_tick(checker, ticks, first=False):
+    out = []
+    for i, t in enumerate(ticks):
+        found = checker.check(t)
+        if found:
+            out.append((i, [v.to_json() for v in found]))
+            if first:
+                break
+    return out
+
+
+def test_check_many_counts_the_least_body_clearance_up_to_the_first_breach(cfg):
+    """The least body clearance at a clean tick's end just before the first breaching tick counts
+    (first=True: the ticks up to and including the breach, as check() tick by tick)."""
+    from qpsafe.fixtures import Box
+
+    arm = qpsafe.mpl_arm()
+    q0 = np.array(cfg.start_q, float)
+    q1 = q0.copy()
+    q1[3] += 0.02
+    tip = arm.position(q1, "hand.b")
+    box = Box("near", tip + np.array([0.06, -0.05, -0.05]), tip + np.array([0.2, 0.05, 0.05]))
+    q2 = q0.copy()
+    q2[3] -= 0.3                                    # away from the box ...
+    q2[6] = arm.q_max[6] + 1e-3                     # ... and past joint 7's range
+    c = _only(cfg, box)
+    ticks = _chain([q0, q1, q2])
+    ref, many = Checker(c, arm), Checker(c, arm)
+    want = _per_tick(ref, ticks, first=True)
+    got = [(i, [v.to_json() for v in f]) for i, f in many.check_many(ticks, first=True)]
+    assert want == got and [i for i, _ in got] == [1]
+    assert ref.least_body == many.least_body
+    assert many.least_body["hand"] < float(Checker(c, arm).body_bounds(q2)[0].min())   # the least: q1's
+
+
+def test_check_many_with_no_body_pair_and_with_a_zoom(cfg):
+    """Every capsule pair exempted (no body pair at all), and a checker that zooms below 5 cm: the
+    same findings, least_body and state as check() tick by tick."""
+    from qpsafe.fixtures import Box
+
+    arm = qpsafe.mpl_arm()
+    q0 = np.array(cfg.start_q, float)
+    qs = [q0 + np.array([0.0, 0.0, 0.0, 0.01 * k, 0.0, 0.0, 0.0]) for k in range(8)]
+    tip = arm.position(qs[4], "hand.b")
+    box = Box("near", tip + np.array([0.01, -0.05, -0.05]), tip + np.array([0.2, 0.05, 0.05]))
+    ticks = _chain(qs)
+    none = _only(cfg, box, exempt=[(cap.name, f) for cap in arm.capsules for f in ("near", cfg.workspace.name)])
+    for c, zoom in ((none, 0.0), (_only(cfg, box), 0.05)):
+        ref, many = Checker(c, arm, zoom_below=zoom), Checker(c, arm, zoom_below=zoom)
+        assert (len(ref.body) == 0) == (c is none)
+        want = _per_tick(ref, ticks)
+        got = [(i, [v.to_json() for v in f]) for i, f in many.check_many(ticks)]
+        assert want == got and ref.least_body == many.least_body
+        assert all(np.array_equal(x, y) and x.shape == y.shape for x, y in zip(ref._prev, many._prev))
+
+
+def test_check_many_sees_a_capsule_dip_no_point_is_near(cfg):
+    """The elbow's capsules dip into a box at the middle of a shoulder arc, both tick ends clear, the
+    hand folded back far from it: only the body pairs' path bound sees it, and check_many reports
+    what check() reports."""
+    from qpsafe.fixtures import Box
+
+    arm = qpsafe.mpl_arm()
+    base = np.deg2rad([40.0, 0, 20, 120, 0, 0, 0])
+    grid = np.linspace(-0.5, 2.5, 601)
+    xs = []
+    for g in grid:
+        q = base.copy()
+        q[0] = g
+        xs.append(arm.position(q, "upper_arm.b")[0])
+    qm = base.copy()
+    qm[0] = grid[int(np.argmax(xs))]
+    qa, qb = qm.copy(), qm.copy()
+    qa[0] -= 0.25
+    qb[0] += 0.25
+    elbow = arm.position(qm, "upper_arm.b")
+    r = max(cap.radius for cap in arm.capsules if cap.name in ("upper_arm", "forearm"))
+    lo = np.array([elbow[0] + r - 1e-3, elbow[1] - 0.01, elbow[2] - 0.05])
+    box = Box("bump", lo, lo + np.array([0.1, 0.02, 0.1]))
+    c = _only(cfg, box)
+    ref, many = Checker(c, arm), Checker(c, arm)
+    assert ref.pair_clearances(qm).min() > 0.1                    # the endpoint is far from the box
+    t = _chain([qa, qb], dt=0.5)                                  # (1 rad/s: within joint 1's limit)
+    want = _per_tick(ref, t)
+    assert want and {v["class"] for v in want[0][1]} == {"keepout/body/between-ticks"}
+    assert [(i, [v.to_json() for v in f]) for i, f in many.check_many(t)] == want
