@@ -375,7 +375,8 @@ def test_check_many_counts_the_least_body_clearance_up_to_the_first_breach(cfg):
 
 
 def test_check_many_with_no_body_pair_and_with_a_zoom(cfg):
-    """Every capsule pair exempted (no body pair at all), and a checker that zooms below 5 cm: the
+    """Every capsule pair exempted (no body pair at all), a checker that zooms below 5 cm, and a
+    start with the fingertips inside a box (allow_start: that pair held to its start depth): the
     same findings, least_body and state as check() tick by tick."""
     from qpsafe.fixtures import Box
 
@@ -386,11 +387,17 @@ def test_check_many_with_no_body_pair_and_with_a_zoom(cfg):
     box = Box("near", tip + np.array([0.01, -0.05, -0.05]), tip + np.array([0.2, 0.05, 0.05]))
     ticks = _chain(qs)
     none = _only(cfg, box, exempt=[(cap.name, f) for cap in arm.capsules for f in ("near", cfg.workspace.name)])
-    for c, zoom in ((none, 0.0), (_only(cfg, box), 0.05)):
+    inside = Box("inside", tip - 0.03, tip + 0.03)          # the fingertips in it from the start ...
+    out = _chain([q0 - np.array([0.0, 0.0, 0.0, 0.04 * k, 0.0, 0.0, 0.0]) for k in range(8)], dt=0.05)  # ... leaving
+    for c, zoom, run in ((none, 0.0, ticks), (_only(cfg, box), 0.05, ticks), (_only(cfg, inside), 0.0, out)):
         ref, many = Checker(c, arm, zoom_below=zoom), Checker(c, arm, zoom_below=zoom)
         assert (len(ref.body) == 0) == (c is none)
-        want = _per_tick(ref, ticks)
-        got = [(i, [v.to_json() for v in f]) for i, f in many.check_many(ticks)]
+        if run is out:                                     # a start's depth held (allow_start: floor < 0)
+            assert ref.allow_start(run[0].q) and many.allow_start(run[0].q) and (many.body_floor < 0).any()
+            fl = many.body_floor.min()
+            assert fl < float(ref.body_bounds(run[-1].q_next)[0].min()) < -fl   # out of its start depth
+        want = _per_tick(ref, run)
+        got = [(i, [v.to_json() for v in f]) for i, f in many.check_many(run)]
         assert want == got and ref.least_body == many.least_body
         assert all(np.array_equal(x, y) and x.shape == y.shape for x, y in zip(ref._prev, many._prev))
 
