@@ -19,6 +19,7 @@ from ..config import MODES
 from .campaign import run_campaign
 from .case import Case, Segment, relative_config_path
 from .invariants import Checker
+from .machine import CHECK_EVERY
 from .plant import make_plant
 
 
@@ -59,9 +60,10 @@ def closed_loop_rate(config: str, mode: str, ticks: int) -> tuple[float, float, 
 
         plant.ctl.step = timed  # type: ignore[method-assign]
         t0 = time.perf_counter()
-        for i, seg in enumerate(case.segments):        # as a campaign runs a segment (FuzzMachine.run)
+        for i, seg in enumerate(case.segments):        # as a campaign checks them (FuzzMachine.run)
             ticks = list(plant.run(seg, i))
-            checker.check_many(ticks)
+            for k in range(0, len(ticks), CHECK_EVERY):
+                checker.check_many(ticks[k:k + CHECK_EVERY])
             total += len(ticks)
         t_loop += time.perf_counter() - t0
         t_step += spent[0]

@@ -69,6 +69,7 @@ class Stats:
 
 
 STATS = Stats()
+CHECK_EVERY = 32        # ticks the checker takes at once (Checker.check_many): a breach ends the run within as many
 LEAST_EXACT = 0.0       # m: the campaign's body clearances are exact below this (Checker zoom_below);
 # above it least_body is the samples' proven lower bound (within L/64 of the truth). 0: zoom only where a
 # breach is possible — a zoom on every pair near a fixture doubled a QP round's time (the oracle's
@@ -128,27 +129,38 @@ class FuzzMachine(RuleBasedStateMachine):
 
     def run(self, seg: Segment, until=None) -> None:
         """Run seg; stop early when ``until(endpoint)`` holds after a tick; raise on a breach. The
-        plant runs the segment first, then the checker checks its ticks together (check_many:
-        check()'s findings, up to the first violating tick, which ends the example there)."""
+        checker takes the ticks ``CHECK_EVERY`` at a time (check_many: check()'s findings, up to the
+        first violating tick, which ends the example there), so a breach stops the plant soon."""
         if self.done or self.plant is None:
             return
         index = len(self.segments)
-        ticks = []
+        ran, hits, chunk = 0, [], []
         for tick in self.plant.run(seg, index):
-            ticks.append(tick)
-            if until is not None and until(self.endpoint()):
-                break
+            chunk.append(tick)
+            last = until is not None and until(self.endpoint())
+            if len(chunk) == CHECK_EVERY or last:
+                hits = self._check(chunk, seg)
+                ran += hits[0][0] + 1 if hits else len(chunk)
+                chunk = []
+                if hits or last:
+                    break
+        if chunk:
+            hits = self._check(chunk, seg)
+            ran += hits[0][0] + 1 if hits else len(chunk)
+        self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
+        if hits:
+            self._found(hits[0][1])
+
+    def _check(self, ticks: list, seg: Segment) -> list:
+        """check_many on consecutive ticks of seg, up to the first violating one; the statistics."""
         hits = self.checker.check_many(ticks, first=True)
-        ran = hits[0][0] + 1 if hits else len(ticks)
-        STATS.ticks += ran
+        STATS.ticks += hits[0][0] + 1 if hits else len(ticks)
         if seg.mode == self.spec.mode:                   # (every tick of a segment has its mode)
             for cap, c in self.checker.least_body.items():
                 if c < STATS.least_body.get(cap, np.inf):
                     STATS.least_body[cap] = c
             self.checker.least_body.clear()
-        self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
-        if hits:
-            self._found(hits[0][1])
+        return hits
 
     def _found(self, found: list[Violation]) -> None:
         """The example ends at its first violating tick; the deepest violation there is its class
