@@ -408,92 +408,11 @@ Hypothesis percept : forall k, Rabs (dhat k - sig k) <= Z.
 (** The budget against the margin alone, with the turn: *)
 Hypothesis budget : Ee + St + gamma * Z <= gamma * margin.
 
-(** One tick: sigma' >= sigma - (the carrying row's exact approach) - Ee - S. *)
-Lemma capsule_tick (k : nat) : sig k - approach g qd dt k - Ee - St <= sig (S k).
-Proof.
-  destruct (plane k) as [Hn Hp]. destruct (witness k) as [Ht Hw].
-  pose proof (capsule_plane_bound bx (n k) (hp k) (a (S k)) (c (S k)) (sig (S k)) box_valid Hn Hp (sig_min (S k))) as P.
-  pose proof (witness_rotation_bound (n k) (a k) (c k) (a (S k)) (c (S k)) (t k) (rho k) Ht (witness_opt k)) as W.
-  pose proof (motion_error k) as E. apply abs_le_inv in E.
-  pose proof (turn k) as T.
-  assert (Hap : approach g qd dt k = - dot (n k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)) * dt k).
-  { unfold approach. rewrite capsule_g_approach by apply jac_len. reflexivity. }
-  assert (Hsplit : dot (n k) (vsub (lerp (a (S k)) (c (S k)) (t k))
-                        (vadd (lerp (a k) (c k) (t k))
-                              (vscale (dt k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)))))
-                   = dot (n k) (lerp (a (S k)) (c (S k)) (t k)) - dot (n k) (lerp (a k) (c k) (t k))
-                     - dt k * dot (n k) (lerp (jv (Ja k) (qd k)) (jv (Jb k) (qd k)) (t k)))
-    by (unfold dot, vsub, vadd, vscale; simpl; ring).
-  assert (Hmin : Rmin (dot (n k) (a (S k)) - hp k) (dot (n k) (c (S k)) - hp k)
-                 = Rmin (dot (n k) (a (S k))) (dot (n k) (c (S k))) - hp k).
-  { unfold Rmin. destruct (Rle_dec _ _), (Rle_dec _ _); lra. }
-  lra.
-Qed.
-
-Local Notation Es := (Ee + St).
-Definition capsule_floor : R := margin - (Ee + St + gamma * Z) / gamma.
-
-Lemma capsule_floor_nonneg : 0 <= capsule_floor.
-Proof.
-  unfold capsule_floor. assert ((Ee + St + gamma * Z) / gamma <= margin).
-  { apply Rmult_le_reg_l with gamma; [lra|].
-    replace (gamma * ((Ee + St + gamma * Z) / gamma)) with (Ee + St + gamma * Z) by (field; lra). lra. }
-  lra.
-Qed.
-
-Lemma capsule_errors_nonneg : 0 <= Es.
-Proof.
-  pose proof (motion_error O) as E. pose proof (turn O) as T.
-  pose proof (Rabs_pos (dot (n O) (vsub (lerp (a 1%nat) (c 1%nat) (t O))
-                        (vadd (lerp (a O) (c O) (t O))
-                              (vscale (dt O) (lerp (jv (Ja O) (qd O)) (jv (Jb O) (qd O)) (t O))))))).
-  destruct (witness O) as [Ht _].
-  pose proof (witness_opt O (t O) Ht) as R0. replace ((t O - t O) * dot (n O) (vsub (c O) (a O))) with 0 in R0 by ring.
-  pose proof (Rmax_l (t O) (1 - t O)).
-  pose proof (Rabs_pos (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O))))).
-  assert (0 <= Rmax (t O) (1 - t O) * Rabs (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O)))))
-    by (apply Rmult_le_pos; lra).
-  lra.
-Qed.
-
-Theorem capsule_closed_loop : r <= sig O -> forall k,
-  Rmin (sig O - r) capsule_floor - weak_count br k * Es <= sig k - r.
-Proof.
-  intros H0 k. pose proof capsule_floor_nonneg as HL. pose proof capsule_errors_nonneg as HE.
-  induction k as [|k IH].
-  - simpl. pose proof (Rmin_l (sig O - r) capsule_floor). lra.
-  - simpl. set (B := Rmin (sig O - r) capsule_floor - weak_count br k * Es) in *.
-    assert (HB : B <= capsule_floor).
-    { unfold B. pose proof (Rmin_r (sig O - r) capsule_floor). pose proof (weak_count_nonneg br k). nra. }
-    assert (HBdef : B = Rmin (sig O - r) capsule_floor - weak_count br k * Es) by reflexivity.
-    pose proof (capsule_tick k) as T.
-    destruct (proven_b (br k)) eqn:Hb; cbv beta iota.
-    + pose proof (proven_branch_row choice gamma margin r g qd dhat dc dt dtr br rows xq cands
-                    gamma_pos dt_rule recovery_dt clamp tick k Hb) as Hrow.
-      pose proof (percept k) as Hp. apply abs_le_inv in Hp.
-      assert (Hg : gamma * (dhat k - sig k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
-      assert (HLg : gamma * capsule_floor = gamma * margin - (Ee + St + gamma * Z))
-        by (unfold capsule_floor; field; lra).
-      assert (Step : sig (S k) - r - capsule_floor >= (1 - gamma) * (sig k - r - capsule_floor)) by nra.
-      assert ((1 - gamma) * (sig k - r - capsule_floor) >= (1 - gamma) * (B - capsule_floor)) by nra.
-      assert (0 <= gamma * (capsule_floor - B)) by (apply Rmult_le_pos; lra).
-      assert ((1 - gamma) * (B - capsule_floor) >= B - capsule_floor) by nra.
-      replace ((weak_count br k + 0) * Es) with (weak_count br k * Es) by ring. lra.
-    + pose proof (weak_branch_row choice gamma margin r g qd dc dt dtr br rows xq cands
-                    recovery_dt tick k Hb).
-      replace ((weak_count br k + 1) * Es) with (weak_count br k * Es + Es) by ring. lra.
-Qed.
-
-(** ** The capsule with recovery's ask (as Progress.v's [switching_ask_decision_tree])
-
-    Each tick's own bound ee k on the witness point's motion error (for the code's weak ticks:
-    that tick's linearisation bound plus gradient and tracking errors, recovery's ask); the proven
-    ticks keep [motion_error]'s uniform Ee and the budget.  The witness plane is re-chosen every
-    tick (n k, hp k, t k: the capsule's own switching, carried by [capsule_plane_bound]).  A weak
-    tick then loses only max(0, ee k + St - away k) ([capsule_ask_closed_loop]); when every weak
-    tick moves away by at least ee k - A, at most W_k (A + St) in all ([capsule_ask_met]). *)
+(** The carrying row's move away on tick k (the negated exact approach). *)
 Definition capsule_away (k : nat) : R := - approach g qd dt k.
 
+(** One tick with its own bound e on the witness point's motion error:
+    sigma' >= sigma + away - e - S. *)
 Lemma capsule_tick_at (k : nat) (e : R) :
   Rabs (dot (n k) (vsub (lerp (a (S k)) (c (S k)) (t k))
                         (vadd (lerp (a k) (c k) (t k))
@@ -520,6 +439,50 @@ Proof.
   lra.
 Qed.
 
+(** One tick: sigma' >= sigma - (the carrying row's exact approach) - Ee - S. *)
+Lemma capsule_tick (k : nat) : sig k - approach g qd dt k - Ee - St <= sig (S k).
+Proof. pose proof (capsule_tick_at k Ee (motion_error k)) as T. unfold capsule_away in T. lra. Qed.
+
+Local Notation Es := (Ee + St).
+Definition capsule_floor : R := margin - (Ee + St + gamma * Z) / gamma.
+
+Lemma capsule_floor_nonneg : 0 <= capsule_floor.
+Proof.
+  unfold capsule_floor. assert ((Ee + St + gamma * Z) / gamma <= margin).
+  { apply Rmult_le_reg_l with gamma; [lra|].
+    replace (gamma * ((Ee + St + gamma * Z) / gamma)) with (Ee + St + gamma * Z) by (field; lra). lra. }
+  lra.
+Qed.
+
+Lemma capsule_turn_nonneg : 0 <= St.
+Proof.
+  pose proof (turn O) as T. destruct (witness O) as [Ht _].
+  pose proof (witness_opt O (t O) Ht) as R0. replace ((t O - t O) * dot (n O) (vsub (c O) (a O))) with 0 in R0 by ring.
+  pose proof (Rmax_l (t O) (1 - t O)).
+  pose proof (Rabs_pos (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O))))).
+  assert (0 <= Rmax (t O) (1 - t O) * Rabs (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O)))))
+    by (apply Rmult_le_pos; lra).
+  lra.
+Qed.
+
+Lemma capsule_errors_nonneg : 0 <= Es.
+Proof.
+  pose proof (motion_error O) as E. pose proof capsule_turn_nonneg.
+  pose proof (Rabs_pos (dot (n O) (vsub (lerp (a 1%nat) (c 1%nat) (t O))
+                        (vadd (lerp (a O) (c O) (t O))
+                              (vscale (dt O) (lerp (jv (Ja O) (qd O)) (jv (Jb O) (qd O)) (t O))))))).
+  lra.
+Qed.
+
+(** ** The capsule in closed loop, with recovery's ask (as Progress.v's [switching_ask_decision_tree])
+
+    Each tick's own bound ee k on the witness point's motion error (for the code's weak ticks:
+    that tick's linearisation bound plus gradient and tracking errors, recovery's ask); the proven
+    ticks keep [motion_error]'s uniform Ee and the budget.  The witness plane is re-chosen every
+    tick (n k, hp k, t k: the capsule's own switching, carried by [capsule_plane_bound]).  A weak
+    tick then loses only max(0, ee k + St - away k) ([capsule_ask_closed_loop]); when every weak
+    tick moves away by at least ee k - A, at most W_k (A + St) in all ([capsule_ask_met]); with
+    ee = Ee on every tick, at most W_k (Ee + St) ([capsule_closed_loop]). *)
 Fixpoint capsule_ask_loss (ee : nat -> R) (k : nat) : R :=
   match k with
   | O => 0
@@ -567,22 +530,29 @@ Corollary capsule_ask_met (ee : nat -> R) (A : R) (k : nat) :
   0 <= A -> (forall j, (j < k)%nat -> proven_b (br j) = false -> ee j - capsule_away j <= A) ->
   capsule_ask_loss ee k <= weak_count br k * (A + St).
 Proof.
-  intros HA. pose proof capsule_errors_nonneg as HE.
-  assert (HS : 0 <= St).
-  { pose proof (turn O) as T. destruct (witness O) as [Ht _].
-    pose proof (witness_opt O (t O) Ht) as R0.
-    replace ((t O - t O) * dot (n O) (vsub (c O) (a O))) with 0 in R0 by ring.
-    pose proof (Rmax_l (t O) (1 - t O)).
-    pose proof (Rabs_pos (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O))))).
-    assert (0 <= Rmax (t O) (1 - t O) * Rabs (dot (n O) (vsub (vsub (c 1%nat) (a 1%nat)) (vsub (c O) (a O)))))
-      by (apply Rmult_le_pos; lra).
-    lra. }
+  intros HA. pose proof capsule_turn_nonneg as HS.
   induction k as [|k IH]; intros Hmet; simpl; [lra|].
   assert (IH' : capsule_ask_loss ee k <= weak_count br k * (A + St))
     by (apply IH; intros j Hj; apply Hmet; lia).
   destruct (proven_b (br k)) eqn:Hb; [lra|].
   pose proof (Hmet k ltac:(lia) Hb) as Hk.
   assert (Rmax 0 (ee k + St - capsule_away k) <= A + St) by (apply Rmax_lub; lra).
+  lra.
+Qed.
+
+(** The uniform Ee on every tick: a weak tick moves away (Loop.v [weak_branch_row]), so it loses
+    at most Ee + St. *)
+Theorem capsule_closed_loop : r <= sig O -> forall k,
+  Rmin (sig O - r) capsule_floor - weak_count br k * Es <= sig k - r.
+Proof.
+  intros H0 k. pose proof (capsule_ask_closed_loop (fun _ => Ee) motion_error H0 k) as L.
+  assert (capsule_ask_loss (fun _ => Ee) k <= weak_count br k * Es).
+  { clear L. pose proof capsule_errors_nonneg as HE.
+    induction k as [|k IH]; simpl; [lra|].
+    destruct (proven_b (br k)) eqn:Hb; [lra|].
+    pose proof (weak_branch_row choice gamma margin r g qd dc dt dtr br rows xq cands recovery_dt tick k Hb).
+    assert (Rmax 0 (Ee + St - capsule_away k) <= Es) by (unfold capsule_away; apply Rmax_lub; lra).
+    lra. }
   lra.
 Qed.
 
