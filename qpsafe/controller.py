@@ -99,28 +99,23 @@ _RECORD_FIELDS = len(fields(TickRecord))
 
 
 def _own_record(**kw) -> TickRecord:
-    """The paper path's record, and the native QP tick's: its arrays are the tick's own (made this
-    tick, held nowhere else), so each is made read-only in place where ``__post_init__`` would copy
-    it — the same record, without the copies (tests/test_paper_speed.py). Every field of TickRecord
-    without a default must be given."""
-    rec = object.__new__(TickRecord)
-    d = rec.__dict__
-    d.update(_RECORD_DEFAULTS)
-    d.update(kw)
+    """The paper path's record: its arrays are the tick's own (made this tick, held nowhere else), so
+    each is made read-only in place where ``__post_init__`` would copy it — the same record, without
+    the copies (tests/test_paper_speed.py). Every field of TickRecord without a default must be given."""
+    d = {**_RECORD_DEFAULTS, **kw}
     if len(d) != _RECORD_FIELDS:
         raise TypeError(f"_own_record: fields {sorted(set(d) ^ {f.name for f in fields(TickRecord)})} missing or unknown")
     for f in _ARRAY_FIELDS:
         a = d[f]
         if a.flags.writeable:              # (the shared read-only constants are already)
             a.setflags(write=False)
-    return rec
+    return _read_only_record(d)
 
 
 def _read_only_record(fields: dict) -> TickRecord:
-    """The native QP tick's record: ``fields`` names every field of TickRecord, and its arrays are
-    already read-only and the tick's own (views of its output buffer, or the shared constants), so
-    the record takes the dict as it is — the same record as ``TickRecord(**fields)``, without the
-    copies (tests/test_native.py)."""
+    """A record of ``fields`` — every field of TickRecord, its arrays already read-only and the
+    tick's own (the native QP tick's: views of its output buffer, or the shared constants) — taken
+    as it is: the same record as ``TickRecord(**fields)``, without the copies (tests/test_native.py)."""
     rec = object.__new__(TickRecord)
     object.__setattr__(rec, "__dict__", fields)
     return rec

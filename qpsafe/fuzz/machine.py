@@ -17,6 +17,8 @@ mode's doing.
 
 from __future__ import annotations
 
+import itertools
+
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,18 +135,15 @@ class FuzzMachine(RuleBasedStateMachine):
         first violating tick, which ends the example there), so a breach stops the plant soon."""
         if self.done or self.plant is None:
             return
-        index = len(self.segments)
-        ran, hits, chunk = 0, [], []
-        for tick in self.plant.run(seg, index):
-            chunk.append(tick)
-            last = until is not None and until(self.endpoint())
-            if len(chunk) == CHECK_EVERY or last:
-                hits = self._check(chunk, seg)
-                ran += hits[0][0] + 1 if hits else len(chunk)
-                chunk = []
-                if hits or last:
-                    break
-        if chunk:
+
+        def ticks():
+            for tick in self.plant.run(seg, len(self.segments)):
+                yield tick
+                if until is not None and until(self.endpoint()):
+                    return
+
+        ran, hits, run = 0, [], ticks()
+        while not hits and (chunk := list(itertools.islice(run, CHECK_EVERY))):
             hits = self._check(chunk, seg)
             ran += hits[0][0] + 1 if hits else len(chunk)
         self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
