@@ -256,15 +256,16 @@ def test_the_setups_radius_and_exemption_are_obeyed(seated, mpl):
     assert fixture_findings(Checker(exempt, mpl).check(tick(q, q)), "probe", body=True) == []
 
 
-def _hand_arc(mpl, span):
-    """A joint-1 rotation of ``span`` rad centred where the hand's fingertips are farthest along +x."""
-    q0 = np.deg2rad([40.0, 0, 20, 30, 0, 0, 0])
+def farthest_arc(mpl, span, frame="hand.b", q_deg=(40.0, 0, 20, 30, 0, 0, 0)):
+    """A joint-1 rotation of ``span`` rad from ``q_deg`` centred where ``frame`` is farthest along +x:
+    (start, middle, end) of the tick."""
+    q0 = np.deg2rad(q_deg)
     grid = np.linspace(-0.5, 2.5, 601)
     xs = []
     for g in grid:
         q = q0.copy()
         q[0] = g
-        xs.append(mpl.position(q, "hand.b")[0])
+        xs.append(mpl.position(q, frame)[0])
     q_mid = q0.copy()
     q_mid[0] = grid[int(np.argmax(xs))]
     qa, qb = q_mid.copy(), q_mid.copy()
@@ -277,7 +278,7 @@ def _hand_arc(mpl, span):
 def test_a_capsule_dipping_into_a_box_only_mid_arc_is_reported(seated, mpl, depth):
     """Both tick ends clear, the fingertips' ball `depth` inside a box at the middle of the arc:
     a between-ticks body breach, no deeper than it is; the box moved out by twice that: nothing."""
-    qa, qm, qb = _hand_arc(mpl, 0.5)
+    qa, qm, qb = farthest_arc(mpl, 0.5)            # the fingertips farthest along +x mid-tick
     tip = mpl.position(qm, "hand.b")                               # the capsule's farthest +x point
     r = next(c.radius for c in mpl.capsules if c.name == "hand")
     lo = np.array([tip[0] + r - depth, tip[1] - 0.01, tip[2] - 0.05])

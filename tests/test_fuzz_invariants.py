@@ -15,6 +15,8 @@ from qpsafe.fuzz.plant import Tick
 from qpsafe.fuzz.replay import run_case
 
 from .conftest import CONFIGS
+from .test_fuzz_checker_known_breaches import farthest_arc
+from .test_spec_invariants import only as _only
 
 SEATED = CONFIGS / "seated.toml"
 TEXT = SEATED.read_text()
@@ -322,17 +324,6 @@ def test_check_many_hands_check_only_the_ticks_its_screen_cannot_clear(monkeypat
     assert c.check_many([]) == [] and (c._prev, c.least_body) == before
 
 
-def _only(cfg, *boxes, exempt=()):
-    import dataclasses
-
-    from qpsafe.barriers import BodySetup, Exemption
-    from qpsafe.fixtures import Box
-
-    ws = Box(cfg.workspace.name, np.full(3, -1.5), np.full(3, 1.5))
-    body = BodySetup(exemptions=tuple(Exemption(c, f, "test") for c, f in exempt))
-    return dataclasses.replace(cfg, keepouts=tuple(boxes), workspace=ws, body=body)
-
-
 def _chain(qs, mode="paper", dt=0.02):
     return [Tick(k, dt * k, 0, mode, np.asarray(a, float), np.asarray(b, float), np.asarray(a, float), np.zeros(3),
                  (np.asarray(b, float) - np.asarray(a, float)) / dt, dt, dt, None)
@@ -409,18 +400,7 @@ def test_check_many_sees_a_capsule_dip_no_point_is_near(cfg):
     from qpsafe.fixtures import Box
 
     arm = qpsafe.mpl_arm()
-    base = np.deg2rad([40.0, 0, 20, 120, 0, 0, 0])
-    grid = np.linspace(-0.5, 2.5, 601)
-    xs = []
-    for g in grid:
-        q = base.copy()
-        q[0] = g
-        xs.append(arm.position(q, "upper_arm.b")[0])
-    qm = base.copy()
-    qm[0] = grid[int(np.argmax(xs))]
-    qa, qb = qm.copy(), qm.copy()
-    qa[0] -= 0.25
-    qb[0] += 0.25
+    qa, qm, qb = farthest_arc(arm, 0.5, "upper_arm.b", (40.0, 0, 20, 120, 0, 0, 0))
     elbow = arm.position(qm, "upper_arm.b")
     r = max(cap.radius for cap in arm.capsules if cap.name in ("upper_arm", "forearm"))
     lo = np.array([elbow[0] + r - 1e-3, elbow[1] - 0.01, elbow[2] - 0.05])
