@@ -162,7 +162,6 @@ class NativeQP:
             t.set_planes(np.ascontiguousarray(planes.vhat, float), np.ascontiguousarray(planes.b, float))
         self._t = t
         self._out = t.out_size       # one tick's output buffer: q̇ | p | J q̇ | v | d_e (Tick.tick)
-        self._F = 0 if planes is None else planes.count
         # what the C++ tick was built from: a QPMode changed after (a solver or a method replaced, a
         # parameter re-set: tests inject them) is no longer what it runs, so its ticks are delegated
         self._watched = tuple(vars(qp)[k] for k in _WATCHED)
@@ -197,7 +196,7 @@ class NativeQP:
                 out.setflags(write=False)                   # its views below are read-only too
                 n = self.n
                 qdot, p, vc, vd = out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9]
-                d = out[n + 9:] if self._F else None
+                d = out[n + 9:] if self._out > n + 9 else None         # (no planes: no distances)
                 if code == _native.QP:
                     return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False, vd, d)
                 logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
