@@ -33,7 +33,7 @@ from .laws.qp import ControlPoint
 from .laws.resolved_rate import joint_velocity
 from .limits import scale_to_velocity_limits, stop_at_position_limits
 from .qpmode import QPMode
-from .sensing import qp_params_with_sensing   # [sensing] raises the QP margin (issue 11)
+from .sensing import sensed_elements   # [sensing] grows each guarded element by its β (issue 11)
 
 log = logging.getLogger("qpsafe")
 
@@ -151,9 +151,10 @@ class SafetyController:
             points.append(ControlPoint(cp.frame, fid, cp.radius, cp.workspace))
         # QP mode's records share read-only all-false arrays for the paper-only flags
         self._qp_no = (_shared(np.zeros(self.planes.count, bool)), _shared(np.zeros(self.arm.nq, bool)))
-        self.qp = QPMode(self.arm, qp_params_with_sensing(cfg, self.arm, points), points, self.damping, self.vmax, cfg.workspace.lo,
+        sensed = sensed_elements(cfg, self.arm, points)
+        self.qp = QPMode(self.arm, cfg.qp, sensed.points, self.damping, self.vmax, cfg.workspace.lo,
                          cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts],
-                         body=cfg.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
+                         body=sensed.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
         self.native = _qp_engine(cfg, self.qp, self.planes)   # [qp] engine: the compiled tick, or None (docs/native.md)
         self._mode = ""
         self.mode = mode or cfg.controller.mode

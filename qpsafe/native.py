@@ -358,7 +358,8 @@ def random_inputs(cfg, arm, ticks: int, seed: int) -> list[Inputs]:
 def corpus_inputs(setup: str, ticks: int) -> list[Inputs]:
     """The fuzz corpus's cases on this set-up (tests/corpus/*.json, run in QP mode by the Python
     tick): each tick's measured q, v_des and dt. The corpus is the checkout's test data: an installed
-    wheel has none, and then there are no corpus inputs (``diff`` counts them: ``corpus_ticks``)."""
+    wheel has none, and then there are no corpus inputs (``diff`` counts them: ``corpus_ticks``).
+    ``setup`` is a shipped set-up's name or a set-up file; the corpus is chosen by its stem."""
     import dataclasses
     import pathlib
 
@@ -369,7 +370,7 @@ def corpus_inputs(setup: str, ticks: int) -> list[Inputs]:
     out: list[Inputs] = []
     if not root.is_dir():
         return out
-    for f in sorted(root.glob(f"*-{setup}-*.json")):
+    for f in sorted(root.glob(f"*-{pathlib.Path(setup).stem}-*.json")):
         case = Case.load(f)
         try:
             plant = make_plant(case)

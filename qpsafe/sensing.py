@@ -7,8 +7,8 @@ i, and let w_i ≥ |∂p_c/∂q_i| at every q for a guarded point c (:func:`qpsa
 Then |p_c(q_true) − p_c(q̂)| ≤ Σ_i w_i δ_i =: β. Proof: along the straight joint-space segment from
 q̂ to q_true, p_c(q_true) − p_c(q̂) = ∫₀¹ J_c(q̂ + s Δ) Δ ds with Δ = q_true − q̂, and
 |J_c Δ| ≤ Σ_i |∂p_c/∂q_i| |Δ_i| ≤ Σ_i w_i δ_i. A box clearance is 1-Lipschitz in the point, so a
-clearance of at least m + β by the percepts is a clearance of at least m by the truth: QP mode
-keeps ``[qp] margin + β``.
+ball of radius r + β clear by the percepts is a ball of radius r clear by the truth: QP mode grows
+each element it guards by the β of its own frames (:func:`sensed_elements`).
 
 δ_i = backlash_i + calibration_i + encoder_i. The backlash counts whole (not b/2): the fused percept
 follows the motor, within b/2 of the output, but the fusion's correction toward the encoder can
@@ -19,10 +19,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from .errors import ConfigError
+
+if TYPE_CHECKING:
+    from .barriers.setup import BodySetup
 
 
 @dataclass(frozen=True)
@@ -45,16 +49,6 @@ def sensing_bound(w: np.ndarray, delta: np.ndarray) -> float:
     if w.shape != delta.shape:
         raise ValueError(f"reach weights {w.shape} and sensing bounds {delta.shape} differ in length")
     return float(np.dot(w, delta))
-
-
-def sensing_margin(arm, frame_ids: list[int], sensing: SensingConfig | None) -> float:
-    """β for the guarded frames of ``arm`` (0 without a ``[sensing]`` section), through the reach
-    weights of :func:`qpsafe.qpmode.reach_weights`."""
-    if sensing is None:
-        return 0.0
-    from .qpmode import reach_weights
-
-    return sensing_bound(reach_weights(arm, frame_ids), sensing.per_joint)
 
 
 _KEYS = {"backlash_deg": "backlash", "calibration_deg": "calibration", "encoder_deg": "encoder"}
@@ -115,21 +109,35 @@ def setup_sections(path: Path | str, raw: dict) -> SensingConfig | None:
     return parse_sensing(raw.get("sensing"), path)
 
 
-def qp_params_with_sensing(cfg, arm, points) -> object:
-    """``cfg.qp`` with its margin raised by β of the lemma for QP mode's control points and the arm's
-    capsules (``cfg.qp``
-    itself without a ``[sensing]`` section). ConfigError when margin + β + a radius leaves the
-    monitor's proven range (≤ 1 m)."""
+class Sensed(NamedTuple):
+    """QP mode's guarded elements with the lemma's β folded into their radii."""
+
+    points: list            # the control points, each radius + β of its frame
+    body: "BodySetup"       # the set-up's capsule radii, each + β of the capsule's two ends
+    beta: dict[str, float]  # β (m) of every element, by name (0 without a ``[sensing]`` section)
+
+
+def sensed_elements(cfg, arm, points: list) -> Sensed:
+    """Each element QP mode guards grown by its own β (the lemma with the element's own weights):
+    a control point's radius by β of its frame, a capsule's by β of its two ends (a point of the
+    segment moves no faster than its faster end: ∂p/∂q = (1 − s)·∂a/∂q + s·∂b/∂q). A percept
+    clearance ≥ 0 of the grown element is then a true clearance ≥ 0 of the element itself, and the
+    tick's budget (γ·margin) stays whole for the tracking error. Unchanged without ``[sensing]``;
+    ConfigError when margin + a grown radius leaves the monitor's proven range (≤ 1 m)."""
     from dataclasses import replace
 
+    from .barriers.setup import M_MAX, BodySetup
+    from .qpmode import reach_weights
+
     if cfg.sensing is None:
-        return cfg.qp
-    # the control points and both ends of every capsule (a point of a segment moves no faster than its
-    # faster end: ∂p/∂q = (1 − s)·∂a/∂q + s·∂b/∂q), so β covers the whole arm QP mode guards
-    frames = [c.frame_id for c in points] + [f for cap in arm.capsules for f in (cap.frame_a, cap.frame_b)]
-    beta = sensing_margin(arm, frames, for_arm(cfg.sensing, arm.nq, cfg.path))
-    worst = cfg.qp.margin + beta + max((c.radius for c in points), default=0.0)
-    if worst > 1.0:
-        raise ConfigError(f"{cfg.path}: sensing: the sensing margin {beta:.3f} m makes margin + radius "
-                          f"{worst:.3f} m, beyond the monitor's proven 1 m")
-    return replace(cfg.qp, margin=cfg.qp.margin + beta)
+        return Sensed(points, cfg.body, {**{p.name: 0.0 for p in points}, **{c.name: 0.0 for c in arm.capsules}})
+    delta = for_arm(cfg.sensing, arm.nq, cfg.path).per_joint
+    beta = {p.name: sensing_bound(reach_weights(arm, [p.frame_id]), delta) for p in points}
+    beta |= {c.name: sensing_bound(reach_weights(arm, [c.frame_a, c.frame_b]), delta) for c in arm.capsules}
+    grown = [replace(p, radius=p.radius + beta[p.name]) for p in points]
+    body = BodySetup(tuple((c.name, cfg.body.radius_of(c) + beta[c.name]) for c in arm.capsules), cfg.body.exemptions)
+    worst = max([(p.radius, p.name) for p in grown] + [(r, n) for n, r in body.radius])
+    if cfg.qp.margin + worst[0] > M_MAX:
+        raise ConfigError(f"{cfg.path}: sensing: {worst[1]}'s sensing bound {beta[worst[1]]:.3f} m makes margin + "
+                          f"radius {cfg.qp.margin + worst[0]:.3f} m, beyond the monitor's proven {M_MAX:g} m")
+    return Sensed(grown, body, beta)

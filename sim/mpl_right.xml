@@ -9,37 +9,37 @@
   <worldbody>
     <body name="shoulder_fe_link" pos="0 0 0" quat="1.0 0 0 0">
       <joint name="shoulder_fe" type="hinge" axis="0 0 1.0" range="-0.6981317007977318 3.0543261909900767" armature="0.25" damping="0.5"/>
-      <joint name="shoulder_fe_lash" type="hinge" axis="0 0 1.0" range="-0.017453292519943295 0.017453292519943295" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+      <joint name="shoulder_fe_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
       <geom name="shoulder_fe_motor" type="sphere" size="0.03" mass="0.35" rgba="0.3 0.3 0.35 1"/>
       <body name="shoulder_ab_ad_link" pos="0 0 0" quat="0.5 -0.5 0.5 -0.5">
         <joint name="shoulder_ab_ad" type="hinge" axis="0 0 1.0" range="-2.792526803190927 0.3490658503988659" armature="0.25" damping="0.5"/>
-        <joint name="shoulder_ab_ad_lash" type="hinge" axis="0 0 1.0" range="-0.017453292519943295 0.017453292519943295" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+        <joint name="shoulder_ab_ad_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
         <geom name="shoulder_ab_ad_motor" type="sphere" size="0.03" mass="0.35" rgba="0.3 0.3 0.35 1"/>
         <site name="upper_arm_mid" pos="0.14435 -0.01389000000000001 -8.838888272846022e-18" quat="0.5 -0.5 -0.5 0.5"/>
         <body name="humeral_rot_link" pos="-8.505172020078369e-19 -0.013890000000000001 0" quat="0.5 -0.5 -0.5 0.5">
           <joint name="humeral_rot" type="hinge" axis="0 0 1.0" range="-0.7853981633974483 1.5707963267948966" armature="0.12" damping="0.5"/>
-          <joint name="humeral_rot_lash" type="hinge" axis="0 0 1.0" range="-0.017453292519943295 0.017453292519943295" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+          <joint name="humeral_rot_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
           <geom name="humeral_rot_motor" type="sphere" size="0.03" mass="0.3" rgba="0.3 0.3 0.35 1"/>
           <geom name="upper_arm" type="capsule" fromto="-1.3589693860505093e-18 1.0408340855860843e-17 0 -6.123233995736766e-19 0.01 -0.2887" size="0.045" mass="1.2"/>
           <site name="elbow" pos="-6.123233995736766e-19 0.01 -0.2887" quat="0.5 0.5 -0.5 -0.5"/>
           <body name="elbow_link" pos="-6.123233995736766e-19 0.01 -0.2887" quat="0.5 0.5 -0.5 -0.5">
             <joint name="elbow" type="hinge" axis="0 0 1.0" range="0 2.6179938779914944" armature="0.12" damping="0.5"/>
-            <joint name="elbow_lash" type="hinge" axis="0 0 1.0" range="-0.017453292519943295 0.017453292519943295" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+            <joint name="elbow_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
             <geom name="elbow_motor" type="sphere" size="0.03" mass="0.25" rgba="0.3 0.3 0.35 1"/>
             <site name="forearm_mid" pos="0 -0.13435 -0.0031200000000000086" quat="0.7071067811865476 -0.7071067811865475 0 0"/>
             <body name="wrist_rot_link" pos="0 0 -0.0031200000000000004" quat="0.7071067811865476 -0.7071067811865475 0 0">
               <joint name="wrist_rot" type="hinge" axis="0 0 1.0" range="-1.5707963267948966 1.5707963267948966" armature="0.02" damping="0.5"/>
-              <joint name="wrist_rot_lash" type="hinge" axis="0 0 1.0" range="-0.008726646259971648 0.008726646259971648" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+              <joint name="wrist_rot_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
               <geom name="wrist_rot_motor" type="sphere" size="0.03" mass="0.1" rgba="0.3 0.3 0.35 1"/>
               <geom name="forearm" type="capsule" fromto="5.511256926527047e-17 1.3508642500763211e-17 0 0 0 -0.2687" size="0.04" mass="1.0"/>
               <site name="wrist" pos="0 0 -0.2687" quat="0.7071067811865476 -0.7071067811865475 0 0"/>
               <body name="wrist_ab_ad_link" pos="0 0 -0.2687" quat="0.7071067811865476 -0.7071067811865475 0 0">
                 <joint name="wrist_ab_ad" type="hinge" axis="0 0 1.0" range="-0.7853981633974483 0.7853981633974483" armature="0.02" damping="0.5"/>
-                <joint name="wrist_ab_ad_lash" type="hinge" axis="0 0 1.0" range="-0.008726646259971648 0.008726646259971648" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+                <joint name="wrist_ab_ad_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
                 <geom name="wrist_ab_ad_motor" type="sphere" size="0.03" mass="0.1" rgba="0.3 0.3 0.35 1"/>
                 <body name="wrist_fe_link" pos="4.2862637970157364e-19 0.007 0" quat="0.5 0.5 0.5 0.5">
                   <joint name="wrist_fe" type="hinge" axis="0 0 1.0" range="-1.0471975511965976 1.0471975511965976" armature="0.02" damping="0.5"/>
-                  <joint name="wrist_fe_lash" type="hinge" axis="0 0 1.0" range="-0.008726646259971648 0.008726646259971648" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
+                  <joint name="wrist_fe_lash" type="hinge" axis="0 0 1.0" range="-0.002181661564992912 0.002181661564992912" armature="0.001" damping="0.02" frictionloss="0.01" solreflimit="0.002 1" solimplimit="0.95 0.99 0.0001"/>
                   <geom name="wrist_fe_motor" type="sphere" size="0.03" mass="0.1" rgba="0.3 0.3 0.35 1"/>
                   <geom name="hand" type="capsule" fromto="0 -2.0397640712884575e-18 1.2426793559583412e-17 0.1846 2.411068642184938e-18 -1.4688881276103323e-17" size="0.05" mass="1.1"/>
                   <site name="endpoint" pos="0.0846 0.04612 0.010000000000000004" quat="0.7071067811865476 0.7071067811865475 -4.329780281177465e-17 -4.329780281177466e-17"/>

@@ -9,6 +9,34 @@ import qpsafe
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 
+
+def law_config(name: str) -> "qpsafe.Config":
+    """A shipped set-up as the law's tests take it: without its ``[sensing]`` section, so that every
+    guarded element has the arm file's size and the tests' own oracles (which size the elements so)
+    agree with the controller. What ``[sensing]`` adds — each element grown by its β — is tested in
+    tests/test_sim_sensing.py and, against the simulated MPL's truth, in tests/test_validate.py."""
+    import dataclasses
+
+    cfg = qpsafe.load_config(CONFIGS / (name if name.endswith(".toml") else f"{name}.toml"))
+    return dataclasses.replace(cfg, sensing=None)
+
+
+def law_config_file(tmp_path: Path, name: str) -> Path:
+    """:func:`law_config` as a file (for what reads a set-up by path: fuzz cases, the CLI)."""
+    src = CONFIGS / (name if name.endswith(".toml") else f"{name}.toml")
+    out = tmp_path / src.name
+    out.write_text(without_table(src.read_text(), "sensing"))
+    return out
+
+
+def without_table(text: str, name: str) -> str:
+    """A set-up file's text with its ``[name]`` table (header to the next table) taken out, so that a
+    test can declare its own."""
+    head = f"\n[{name}]"
+    i = text.index(head)
+    j = text.find("\n[", i + len(head))
+    return text[:i] + (text[j:] if j >= 0 else "\n")
+
 BASE_TOML = """
 [controller]
 mode = "paper"

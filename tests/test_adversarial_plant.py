@@ -26,6 +26,7 @@ import qpsafe
 from qpsafe.monitor import CONSTANTS, TickRows, first_failing_row, row_holds
 
 from .conftest import CONFIGS
+from .conftest import law_config
 
 FRACTION = 0.99
 
@@ -146,7 +147,7 @@ def run(scn: Scenario, rate: float, seconds: float, E: float, branches: dict | N
     proofs/Loop.v branch, its hypothesis checked (:func:`loop_branch`) — on the Python tick, whose
     internals it reads (``ctl.native = None``; the compiled tick, when built, is the default
     otherwise and hands recovery to the Python tick: docs/native.md)."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / scn.setup), mode="qp")
+    ctl = qpsafe.SafetyController(law_config(scn.setup), mode="qp")
     if branches is not None:
         ctl.native = None
     arm, cfg = ctl.arm, ctl.cfg
@@ -253,14 +254,14 @@ def retreat_speed(ctl, scn: Scenario, q: np.ndarray) -> float:
 def rate_budget(scn: Scenario, rate: float) -> tuple[float, float, float, float]:
     """(γ, margin, v_r, E): E = 99 % of the stated budget min(γ·margin, dt·v_r), v_r at the
     approach pose (docs/safety-case.md, "The budget")."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / scn.setup), mode="qp")
+    ctl = qpsafe.SafetyController(law_config(scn.setup), mode="qp")
     gamma, margin = ctl.cfg.qp.gamma, ctl.cfg.qp.margin
     vr = retreat_speed(ctl, scn, approach(ctl, scn))
     return gamma, margin, vr, FRACTION * min(gamma * margin, vr / rate)
 
 
 def budget(setup: str) -> tuple[float, float, float]:
-    qp = qpsafe.load_config(CONFIGS / setup).qp
+    qp = law_config(setup).qp
     return qp.gamma, qp.margin, FRACTION * qp.gamma * qp.margin
 
 

@@ -34,6 +34,7 @@ from qpsafe.prove import PROOFS
 from qpsafe.qpmode import reach_weights
 
 from .conftest import CONFIGS
+from .conftest import law_config
 from .test_adversarial_plant import loop_branch
 from .test_qp_liveness import Q_IN_TORSO
 
@@ -47,7 +48,7 @@ def _quiet():
 
 @pytest.mark.parametrize("rate, seconds", [(1000, 0.3), (2000, 0.15)])
 def test_weak_ticks_move_away_and_keep_their_progress_bound(rate, seconds):
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     ctl.native = None            # loop_branch reads the Python tick's rows after each step (docs/native.md)
     qp = ctl.qp
     witness_rows = {p for b in qp.barriers if isinstance(b, CapsuleKeepOut) for p in b.pairs}
@@ -133,7 +134,7 @@ def _weak_ticks(rate: int, ticks: int, until_safe: bool = False):
     BWeak tick, (least away over its violated rows, the tick's proven linearisation bound K·H²/2
     (Curvature.v, H = |q̇|·dt), the slowest violated row's label, why); and the first tick index in a
     safe state (BQP) or None. ``until_safe`` stops 10 ticks after it."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     ctl.native = None
     qp = ctl.qp
     labels = list(qp.rows.labels)
@@ -227,7 +228,7 @@ def test_ask_scale_is_progress_v_s_scale(a, e, t):
 def test_linearisation_bound_is_curvature_v_s():
     """E_lin = K·|Δ|²/2, Δ = q̇·dt, Euclidean norm (Curvature.v ``geometric_linearisation``); quadratic in
     q̇ (the s² of ``ask_scale_meets_ask``); QPMode's K is Σ_i w_i of the weights its path check uses."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     qp = ctl.qp
     v = np.array([0.3, -1.2, 0.5, 2.0, -0.1, 0.0, 0.7])
     K = float(qp.reach_w.sum())

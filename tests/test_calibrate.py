@@ -86,7 +86,7 @@ def test_bad_csv_exits_2_on_one_line(tmp_path, capsys):
 
 def test_sim_recovers_the_plants_offsets_to_5_hundredths_of_a_degree():
     """Measure → fit → update on the simulated MPL (backlash, sensor noise and quantisation included)."""
-    res = calibrate_sim(load_config("seated"), poses=40, threshold=0.001)
+    res = calibrate_sim(load_config("seated"), poses=60, threshold=0.001)
     err = np.rad2deg(res.offsets - res.injected)
     assert np.abs(err).max() <= 0.05, err
     assert res.rms_before > 0.02 and res.rms_after < 0.001

@@ -14,7 +14,7 @@ from qpsafe.fuzz.invariants import TOLERANCE, Checker, monitor_bypassed, reach_b
 from qpsafe.fuzz.plant import Tick
 from qpsafe.fuzz.replay import run_case
 
-from .conftest import CONFIGS
+from .conftest import CONFIGS, law_config_file
 from .test_fuzz_checker_known_breaches import farthest_arc
 from .test_spec_invariants import only as _only
 
@@ -222,7 +222,7 @@ def test_an_exhausted_bisection_budget_is_reported_as_unproven(monkeypatch):
                              for v in found), (path.name, [v.key for v in found])
 
 
-def _closed_loop_ticks(setup: str, mode: str, per: int):
+def _closed_loop_ticks(setup: str | Path, mode: str, per: int):
     """The fuzz bench's fixed cases (aim, slide, dash at every fixture) run through the plant."""
     from qpsafe.fuzz.bench import bench_cases
     from qpsafe.fuzz.plant import make_plant
@@ -292,11 +292,12 @@ def test_check_many_on_ticks_that_do_not_chain_checks_them_one_by_one(cfg):
     assert _same_state(a, b)
 
 
-def test_check_many_hands_check_only_the_ticks_its_screen_cannot_clear(monkeypatch):
+def test_check_many_hands_check_only_the_ticks_its_screen_cannot_clear(monkeypatch, tmp_path):
     """The screen is what makes check_many fast: on QP mode's closed loop (no violation) it clears
-    most ticks itself (about four in five on the seated bench cases: the rest ride a capsule margin
-    at speed, where check() bisects), a run far from every fixture entirely; an empty run is
-    nothing, the state unchanged."""
+    most ticks itself (about four in five on the seated bench cases without [sensing]: the rest ride
+    a capsule margin at speed, where check() bisects; with the shipped [sensing] the grown capsules
+    keep the real ones so far off that it clears them all), a run far from every fixture entirely;
+    an empty run is nothing, the state unchanged."""
     calls = []
     orig = Checker.check
 
@@ -306,7 +307,7 @@ def test_check_many_hands_check_only_the_ticks_its_screen_cannot_clear(monkeypat
 
     monkeypatch.setattr(Checker, "check", counted)
     total = 0
-    for plant, ticks in _closed_loop_ticks("seated.toml", "qp", 1000):
+    for plant, ticks in _closed_loop_ticks(law_config_file(tmp_path, "seated.toml"), "qp", 1000):
         c = Checker(plant.cfg, plant.arm)
         assert c.check_many(ticks) == []
         total += len(ticks)

@@ -11,6 +11,8 @@ from qpsafe.cli import main
 from qpsafe.errors import ConfigError
 from qpsafe.loop import load_commands, run_closed_loop
 
+from .conftest import law_config
+
 SCRIPT = "t,q1,q2,q3,q4,q5,q6,q7\n0,40,0,20,100,0,0,0\n0.5,50,5,20,80,10,0,0\n1.5,50,5,20,80,10,0,0\n"
 
 
@@ -28,7 +30,7 @@ def test_joint_script_is_read_in_degrees(tmp_path):
 def test_the_loop_tracks_the_joint_targets(tmp_path, mode):
     p = tmp_path / "j.csv"
     p.write_text(SCRIPT)
-    cfg = qpsafe.load_config("configs/seated.toml")
+    cfg = law_config("seated.toml")
     ctl = qpsafe.SafetyController(cfg, mode=mode)
     tr = run_closed_loop(ctl, cfg.start_q, load_commands(p), 0.02)
     err0 = np.abs(np.deg2rad([50, 5, 20, 80, 10, 0, 0]) - tr.q[25])

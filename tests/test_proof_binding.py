@@ -340,19 +340,27 @@ def test_the_budget_is_against_the_margin_alone(setup):
     conclusion needs is γ·margin (hypothesis ``budget``), not γ·(margin + r). Bound here: every
     face row's m is the QP's margin plus the radius of the element the row guards (the set-up's
     control point or the arm's capsule, by the row's label), and the margin the budget uses is that
-    same number, ``[qp] margin`` (plus the ``[sensing]`` bound β when a set-up has one: the percept
-    error Z ≤ β is then inside γ·(margin + β)); the theorems state exactly these shapes."""
+    same number, ``[qp] margin``. A ``[sensing]`` section grows r, never the margin: each
+    element's r is its radius plus its own bound β (qpsafe.sensing.sensed_elements), so the theorems'
+    percept error Z is 0 for the sensing part — a grown element clear by the percepts is the element
+    clear by the truth (the lemma) — and the budget stays whole for the tick's own errors; the
+    theorems state exactly these shapes."""
     import qpsafe
+    from qpsafe.sensing import sensed_elements
 
     from .conftest import CONFIGS
 
     ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / setup), mode="qp")
     cfg, qp = ctl.cfg, ctl.qp
-    radius = {cp.frame: cp.radius for cp in cfg.control_points}
-    radius |= {c.name: c.radius for c in ctl.arm.capsules}
-    radius |= {f"{c.name}.{e}": c.radius for c in ctl.arm.capsules for e in "ab"}
+    own = [qpsafe.laws.qp.ControlPoint(cp.frame, ctl.arm.frame_id(cp.frame), cp.radius, cp.workspace)
+           for cp in cfg.control_points]
+    beta = sensed_elements(cfg, ctl.arm, own).beta
+    assert cfg.sensing is not None and min(beta.values()) > 0      # the shipped set-ups state their sensors
+    radius = {cp.frame: cp.radius + beta[cp.frame] for cp in cfg.control_points}
+    radius |= {c.name: c.radius + beta[c.name] for c in ctl.arm.capsules}
+    radius |= {f"{c.name}.{e}": c.radius + beta[c.name] for c in ctl.arm.capsules for e in "ab"}
     margin = qp.p.margin
-    assert margin >= cfg.qp.margin and (cfg.sensing is not None or margin == cfg.qp.margin)
+    assert margin == cfg.qp.margin
     rows = 0
     for b in qp.barriers:
         if b.box:

@@ -60,7 +60,8 @@ def test_shipped_setups_guard_the_whole_arm_and_start_clear(name, arm):
     pairs = ctl.qp.pair_labels
     assert len(clear) == len(pairs) and {f"{c}@{b.name}" for c in ("upper_arm", "forearm", "hand")
                                          for b in cfg.keepouts} <= set(pairs)
-    assert np.all(clear >= cfg.qp.margin + 0.025)     # every point and capsule well clear of every fixture
+    assert cfg.sensing is not None                    # clearances of the elements grown by [sensing]'s β
+    assert np.all(clear >= cfg.qp.margin + 0.01)      # every point and capsule clear of every fixture, 1 cm to spare
     ctl.step(cfg.start_q, np.zeros(3), 0.02)
     assert ctl.last.path == "qp"
 

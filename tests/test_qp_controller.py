@@ -15,6 +15,7 @@ from qpsafe.monitor import CONSTANTS as C
 from . import qp_record
 from .body_check import capsule_clearances
 from .conftest import CONFIGS, unhurried
+from .conftest import law_config
 
 PATHS = {"qp", "fallback", "recovery", "stop"}
 
@@ -136,7 +137,7 @@ def workspace_states(ctl, rng, n):
 
 @pytest.fixture(scope="module")
 def seated_qp():
-    return qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    return qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
 
 
 def test_no_row_violated_after_any_tick_on_random_states(seated_qp, rng):
@@ -154,7 +155,7 @@ def test_no_row_violated_after_any_tick_on_random_states(seated_qp, rng):
 @pytest.mark.parametrize("setup", ["seated", "lying"])
 @pytest.mark.parametrize("rate", [10.0, 50.0, 500.0])
 def test_closed_loop_random_walk_never_breaches(setup, rate, rng):
-    cfg = unhurried(qpsafe.load_config(CONFIGS / f"{setup}.toml"))
+    cfg = unhurried(law_config(setup))
     ctl = qpsafe.SafetyController(cfg, mode="qp")
     q, dt = cfg.start_q.copy(), 1.0 / rate
     v = np.zeros(3)
@@ -465,7 +466,7 @@ def test_random_setups_rows_hold_and_nothing_breaches(arm, rng):
     from qpsafe.config import ControlPointConfig
     from qpsafe.laws.qp import QPParams
 
-    base = qpsafe.load_config(CONFIGS / "seated.toml")
+    base = law_config("seated.toml")
     frames = ["endpoint", "wrist", "elbow", "frame4", "frame7"]
     checked = 0
     for trial in range(12):
@@ -559,7 +560,7 @@ def test_the_ticks_row_decision_is_first_failing_row(rng):
 
     agree = rejected = 0
     for setup in ("seated", "lying"):
-        ctl = qpsafe.SafetyController(unhurried(qpsafe.load_config(CONFIGS / f"{setup}.toml")), mode="qp")
+        ctl = qpsafe.SafetyController(unhurried(law_config(setup)), mode="qp")
         m = ctl.qp
         for _ in range(150):
             q = rng.uniform(ctl.arm.q_min, ctl.arm.q_max)

@@ -12,6 +12,7 @@ import qpsafe
 from qpsafe.monitor import CONSTANTS as C
 
 from .conftest import CONFIGS
+from .conftest import law_config
 
 # the seated start 21 mm inside the torso (the issue's witness of the recovery deadlock)
 Q_IN_TORSO = np.array([0.9532459044465148, -0.38772115143411856, 1.2694730451536291, 2.3245235250842624,
@@ -70,7 +71,7 @@ def test_accepted_rate_range_is_the_proven_dt_range():
 def test_move_away_after_resting_on_a_margin_is_live(rate):
     """Seated, 1 s toward the torso then 1 s away: no tick holds still (at 1.1–4 kHz every
     move-away tick used to stop: recovery refused every dt below 2^-10 s)."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     torso = next(b for b in ctl.cfg.keepouts if b.name == "torso")
     q0 = ctl.cfg.start_q.copy()
     p0 = ctl.arm.endpoint(q0)
@@ -89,7 +90,7 @@ def test_move_away_after_resting_on_a_margin_is_live(rate):
 def test_start_inside_the_torso_gets_out(rate):
     """The issue's witness: 21 mm inside the torso, 0.1 m/s straight out (+z). It used to stop for
     good 0.3 mm outside at 50 Hz (the path check could not certify any motion that close)."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     torso = next(b for b in ctl.cfg.keepouts if b.name == "torso")
     assert box_clearance(ctl.arm.endpoint(Q_IN_TORSO), torso.lo, torso.hi) == pytest.approx(-0.021, abs=1e-3)
     m = ctl.cfg.qp.margin
@@ -101,7 +102,7 @@ def test_start_inside_the_torso_gets_out(rate):
 def test_on_the_margin_is_not_recovery():
     """Pushing against a face, the QP parks the hand on its margin (a hair inside, from the
     linearisation): those ticks keep the proven row and are labelled "qp", not "recovery"."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     q = ctl.cfg.start_q.copy()
     ws = ctl.cfg.workspace
     rate = 50
@@ -123,7 +124,7 @@ def test_ticks_do_not_depend_on_the_wall_clock(monkeypatch):
     import time as _time
 
     def run():
-        ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+        ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
         q = ctl.cfg.start_q.copy()
         out = []
         for k in range(300):
@@ -180,7 +181,7 @@ def test_commanded_away_gets_clear_by_the_margin(setup, rate, seed):
     """From a start inside a keep-out (up to 3 cm) or its margin, the user commanding the hand
     straight out of the nearest face at 0.1 m/s: clear by the margin within 4 s, never more than
     a few consecutive stop ticks."""
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / f"{setup}.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config(setup), mode="qp")
     rng = np.random.default_rng(seed)
     q0, box = _start_in_band(ctl, rng, 0.03, 1.0)
     v = 0.1 * outward(ctl.arm.endpoint(q0), box.lo, box.hi)
@@ -203,7 +204,7 @@ def test_every_tick_out_of_the_torso_keeps_its_loop_v_branch(rate, seconds):
     the hypothesis is checked, over 0.5 s."""
     from .test_adversarial_plant import loop_branch
 
-    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     ctl.native = None            # loop_branch reads the Python tick's rows after each step (docs/native.md)
     q, dt, seen, after = Q_IN_TORSO.copy(), 1.0 / rate, {}, 0
     for _ in range(int(seconds * rate)):

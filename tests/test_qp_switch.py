@@ -6,12 +6,13 @@ import pytest
 import qpsafe
 
 from .conftest import CONFIGS
+from .conftest import law_config
 from .test_qp_controller import face_distance_max, independent_check
 
 
 @pytest.fixture
 def seated_cfg():
-    return qpsafe.load_config(CONFIGS / "seated.toml")
+    return law_config("seated.toml")
 
 
 def test_switch_gives_exactly_the_new_laws_command(seated_cfg, rng):

@@ -11,10 +11,14 @@ from qpsafe.config import load_config
 from qpsafe.controller import SafetyController
 from qpsafe.errors import ConfigError
 from qpsafe.qpmode import reach_weights
-from qpsafe.sensing import SensingConfig, parse_sensing, sensing_bound, sensing_margin
+from qpsafe.sensing import SensingConfig, parse_sensing, sensed_elements, sensing_bound
+
+LASH_STOP_AT_DEFAULT = float(np.deg2rad(0.15))   # the stop's overshoot at the default 0.25° gap (measured 0.125°)
+
+from .conftest import without_table
 
 ROOT = Path(__file__).resolve().parent.parent
-SEATED = (ROOT / "configs" / "seated.toml").read_text()
+SEATED = without_table((ROOT / "configs" / "seated.toml").read_text(), "sensing")
 
 
 def with_sensing(tmp_path, text: str, name="s.toml") -> Path:
@@ -24,50 +28,104 @@ def with_sensing(tmp_path, text: str, name="s.toml") -> Path:
 
 
 def test_the_bound_holds_for_every_guarded_point_and_any_error_within_the_per_joint_bounds():
-    """|p_c(q + Δ) − p_c(q)| ≤ Σ w_i δ_i whenever |Δ_i| ≤ δ_i: random poses, worst-corner errors."""
+    """|p_c(q + Δ) − p_c(q)| ≤ Σ w_i δ_i whenever |Δ_i| ≤ δ_i: random poses, worst-corner errors, for
+    the control points and for each capsule's ends on the capsule's own weights."""
     cfg = load_config(ROOT / "configs" / "seated.toml")
     ctl = SafetyController(cfg, mode="qp")
     arm = ctl.arm
-    ids = [arm.frame_id(c.frame) for c in cfg.control_points]
+    groups = [[arm.frame_id(c.frame) for c in cfg.control_points]] + [[c.frame_a, c.frame_b] for c in arm.capsules]
     rng = np.random.default_rng(0)
     delta = np.deg2rad([3.0, 2.0, 2.0, 2.5, 1.0, 1.0, 1.0])
-    beta = sensing_bound(reach_weights(arm, ids), delta)
-    worst = 0.0
-    for _ in range(400):
-        q = rng.uniform(arm.q_min, arm.q_max)
-        d = delta * rng.choice([-1.0, 1.0], 7) * rng.uniform(0.8, 1.0, 7)
-        a, _ = arm.kinematics(q, ids)
-        b, _ = arm.kinematics(q + d, ids)
-        worst = max(worst, float(np.linalg.norm(b - a, axis=1).max()))
-    assert worst <= beta
-    assert worst > 0.3 * beta            # not vacuous: the bound is within a few times the worst case
+    for ids in groups:
+        beta = sensing_bound(reach_weights(arm, ids), delta)
+        worst = 0.0
+        for _ in range(300):
+            q = rng.uniform(arm.q_min, arm.q_max)
+            d = delta * rng.choice([-1.0, 1.0], 7) * rng.uniform(0.8, 1.0, 7)
+            a, _ = arm.kinematics(q, ids)
+            b, _ = arm.kinematics(q + d, ids)
+            worst = max(worst, float(np.linalg.norm(b - a, axis=1).max()))
+        assert worst <= beta, ids
+        assert worst > 0.3 * beta, ids        # not vacuous: the bound is within a few times the worst case
 
 
-def test_sensing_raises_qp_modes_margin_by_the_bound(tmp_path):
-    base = load_config(ROOT / "configs" / "seated.toml")
+def test_sensing_grows_each_guarded_element_by_its_own_bound(tmp_path):
+    (tmp_path / "none.toml").write_text(SEATED)
+    base = load_config(tmp_path / "none.toml")
+    assert base.sensing is None
     cfg = load_config(with_sensing(tmp_path, "backlash_deg = 0.3\ncalibration_deg = 0.05\nencoder_deg = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]"))
-    ctl = SafetyController(cfg, mode="qp")
-    ids = [c.frame_id for c in ctl.qp.points] + [f for c in ctl.arm.capsules for f in (c.frame_a, c.frame_b)]
-    assert ctl.arm.capsules                       # the whole arm: control points and both ends of every capsule
-    beta = float(reach_weights(ctl.arm, ids) @ np.deg2rad(np.full(7, 0.45)))
-    assert beta > float(reach_weights(ctl.arm, ids[:len(ctl.qp.points)]) @ np.deg2rad(np.full(7, 0.45)))
-    assert beta == pytest.approx(sensing_margin(ctl.arm, ids, cfg.sensing))
-    assert ctl.qp.p.margin == pytest.approx(base.qp.margin + beta)
-    assert SafetyController(base, mode="qp").qp.p.margin == base.qp.margin     # no [sensing]: unchanged
-    # the QP keeps the larger margin: from the start pose, driving at a face stops farther from it
-    q = cfg.start_q.copy()
+    ctl, plain = SafetyController(cfg, mode="qp"), SafetyController(base, mode="qp")
+    arm, delta = ctl.arm, np.deg2rad(np.full(7, 0.45))
+    assert arm.capsules and ctl.qp.p.margin == base.qp.margin      # the tick's budget γ·margin is untouched
+    sensed = sensed_elements(cfg, arm, plain.qp.points)
+    for p, grown in zip(plain.qp.points, ctl.qp.points):
+        beta = float(reach_weights(arm, [p.frame_id]) @ delta)
+        assert grown.radius == pytest.approx(p.radius + beta) and sensed.beta[p.name] == pytest.approx(beta)
+    for c in arm.capsules:
+        beta = float(reach_weights(arm, [c.frame_a, c.frame_b]) @ delta)
+        assert ctl.qp.body.radius_of(c) == pytest.approx(base.body.radius_of(c) + beta)
+        assert sensed.beta[c.name] == pytest.approx(beta)
+    # each its own: the upper arm's ends move less than the hand's, so it grows less
+    assert sensed.beta["upper_arm"] < 0.4 * sensed.beta["hand"]
+    # every face row's m is margin + the grown radius of the element it guards
+    grown_r = {p.name: p.radius for p in ctl.qp.points} | {c.name: ctl.qp.body.radius_of(c) for c in arm.capsules}
+    rows = 0
+    for b in ctl.qp.barriers:
+        for label, m in zip(getattr(b, "labels", ()), getattr(b, "margins", ())):
+            if b.box:
+                continue
+            el = label.split("@")[0].split(".")[0]
+            assert m == pytest.approx(cfg.qp.margin + grown_r[el]), label
+            rows += 1
+    assert rows > 20
+    # without [sensing] nothing changes
+    assert sensed_elements(base, arm, plain.qp.points).points == plain.qp.points
+    # the QP keeps the grown endpoint: from the start pose, driving at a face stops farther from it
+    gaps = []
     for c in (base, cfg):
         ctl = SafetyController(c, mode="qp")
         q = c.start_q.copy()
         for _ in range(400):
             q = q + ctl.step(q, np.array([0.0, 0.0, 0.2]), 0.02) * 0.02      # outward, +z
-        end = ctl.arm.endpoint(q)
-        if c is base:
-            gap_base = c.workspace.hi[2] - end[2]
-        else:
-            gap_sense = c.workspace.hi[2] - end[2]
-    assert gap_sense >= base.qp.margin + beta - 1e-3
-    assert gap_sense > gap_base + 0.5 * beta
+        gaps.append(c.workspace.hi[2] - ctl.arm.endpoint(q)[2])
+    beta_end = sensed.beta["endpoint"]
+    assert gaps[1] >= base.qp.margin + beta_end - 1e-3
+    assert gaps[1] > gaps[0] + 0.5 * beta_end
+
+
+def test_the_shipped_sensing_covers_the_simulated_mpl_once_calibrated():
+    """The set-ups' [sensing] states bounds the default simulated MPL meets: the whole lash gap, its
+    stop's overshoot each side and the Hall slip; the encoder's error bound; the calibration loop's
+    residual (tests/test_sim_calibrate.py recovers the offsets far inside it)."""
+    from qpsafe.sim.params import SensorParams, SimParams
+    from qpsafe.sim.plant import Plant
+
+    for name in ("seated", "lying"):
+        cfg = load_config(ROOT / "configs" / f"{name}.toml")
+        s = cfg.sensing
+        sim, sens = SimParams(), SensorParams()
+        assert np.all(s.backlash >= sim.backlash + 2 * LASH_STOP_AT_DEFAULT + sens.slip)
+        assert np.all(s.encoder >= Plant(cfg).sensors.error_bound())
+        assert np.all(s.calibration >= np.deg2rad(0.1))
+
+
+def test_at_the_default_backlash_the_lash_stop_overshoots_by_less_than_its_stated_bound():
+    from dataclasses import replace
+
+    from qpsafe.sim.params import SimParams
+    from qpsafe.sim.plant import Plant
+
+    cfg = load_config(ROOT / "configs" / "seated.toml")
+    b = SimParams().backlash
+    for gravity in (False, True):
+        p = Plant(cfg, sim=replace(SimParams(), gravity=gravity, settle=0.0))
+        p.reset(cfg.start_q)
+        worst = 0.0
+        for amp in (0.3, 1.0, np.deg2rad(120)):
+            for k in range(60):
+                s = p.step(np.full(7, amp * np.sign(np.sin(2 * np.pi * k * 0.02 / 0.6) + 1e-12)), 0.02)
+                worst = max(worst, float((np.abs(s.q - s.q_motor) - b / 2).max()))
+        assert 0 < worst <= LASH_STOP_AT_DEFAULT, gravity
 
 
 def test_sensing_section_errors(tmp_path):

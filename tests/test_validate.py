@@ -14,8 +14,10 @@ from qpsafe.config import load_config
 from qpsafe.loop import load_commands
 from qpsafe.sim.validate import point_clearances, run_series, speed_zones, GuardedPoint
 
+from .conftest import without_table
+
 ROOT = Path(__file__).resolve().parent.parent
-SEATED = (ROOT / "configs" / "seated.toml").read_text()
+SEATED = without_table((ROOT / "configs" / "seated.toml").read_text(), "sensing")   # tests add their own
 KEYS = {"series", "ticks", "truth_breaches", "percept_breaches", "truth_min_clearance_m",
         "percept_min_clearance_m", "endpoint_error_m", "speed_m_s"}
 
@@ -37,9 +39,10 @@ def miscalibrated(tmp_path, extra: str = "") -> Path:
 def test_validate_writes_the_summary_and_a_self_contained_report(tmp_path, capsys):
     out = tmp_path / "v"
     rc = main(["validate", "--config", "seated", "--mode", "paper", "--series", "series3_circumvent",
-               "--duration", "1", "--out", str(out), "--quiet"])
+               "--duration", "1", "--out", str(out), "--quiet", "--uncalibrated"])
     doc = json.loads((out / "summary.json").read_text())
-    assert set(doc) == {"config", "mode", "runs"} and doc["mode"] == "paper"
+    assert set(doc) == {"config", "mode", "calibration", "runs"} and doc["mode"] == "paper"
+    assert doc["calibration"] is None and not (out / "calibrated_arm.toml").exists()
     assert [r["series"] for r in doc["runs"]] == ["series3_circumvent"]
     for r in doc["runs"]:
         assert set(r) == KEYS
@@ -55,6 +58,44 @@ def test_validate_writes_the_summary_and_a_self_contained_report(tmp_path, capsy
     for fig in ("Fig. 7", "Fig. 8", "Fig. 9", "Closest approach", "open space"):
         assert fig in page
     assert "series3_circumvent" in capsys.readouterr().out
+
+
+def test_by_default_validate_calibrates_first_and_checks_the_sensing_hypothesis(tmp_path, capsys):
+    """The protocol's first step is qpsafe calibrate --sim's loop: its arm file is what the controller
+    believes, the summary says how well it recovered the plant's offsets and whether that meets the
+    set-up's [sensing] calibration_deg; the endpoint error falls from centimetres to millimetres."""
+    out = tmp_path / "v"
+    main(["validate", "--config", "seated", "--mode", "paper", "--series", "series1_boundary",
+          "--duration", "1", "--out", str(out), "--quiet"])
+    doc = json.loads((out / "summary.json").read_text())
+    c = doc["calibration"]
+    assert (out / "calibrated_arm.toml").exists()
+    assert c["rms_before_m"] > 0.02 and c["rms_after_m"] < 0.002 and c["rounds"] >= 2
+    assert c["sensing_calibration_deg"] == pytest.approx([0.1] * 7)
+    assert c["within_sensing"] is True and max(c["offset_error_deg"]) == c["worst_offset_error_deg"] <= 0.1
+    assert doc["runs"][0]["endpoint_error_m"]["mean"] < 0.005
+    assert "calibrated first" in capsys.readouterr().out
+    # an offset error beyond the stated bound is reported as such
+    cfg = tmp_path / "tight.toml"
+    cfg.write_text(SEATED + "\n[sensing]\ncalibration_deg = 0.0001\n")
+    main(["validate", "--config", str(cfg), "--mode", "paper", "--series", "series1_boundary",
+          "--duration", "0.2", "--out", str(tmp_path / "t"), "--quiet"])
+    assert json.loads((tmp_path / "t" / "summary.json").read_text())["calibration"]["within_sensing"] is False
+    assert "NOT within" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("setup", ["seated", "lying"])
+def test_with_the_defaults_qp_mode_keeps_the_truth_clear(tmp_path, setup):
+    """Issue 11 §4: the shipped set-up and its [sensing], the default simulated MPL, the default
+    protocol (calibrate, then the series): no truth breach, every guarded element clear by truth —
+    on the series that dashes at the fixtures (the full protocol: docs/validation.md)."""
+    out = tmp_path / "v"
+    rc = main(["validate", "--config", setup, "--mode", "qp", "--series", "series3_circumvent", "--out", str(out),
+               "--quiet"])
+    r = json.loads((out / "summary.json").read_text())["runs"][0]
+    assert rc == 0 and r["truth_breaches"] == 0
+    assert min(r["truth_min_clearance_m"].values()) > 0.0
+    assert r["speed_m_s"]["open_space"]["mean"] > 0.05          # not held still: the hand goes where it may
 
 
 def test_a_qp_summary_names_its_engine_and_is_reproduced_byte_for_byte(tmp_path, monkeypatch):
@@ -77,7 +118,7 @@ def test_a_qp_summary_names_its_engine_and_is_reproduced_byte_for_byte(tmp_path,
 def test_truth_breach_exits_1_while_the_percepts_stay_clear(tmp_path, push_down):
     out = tmp_path / "v"
     rc = main(["validate", "--config", str(miscalibrated(tmp_path)), "--mode", "paper", "--series", str(push_down),
-               "--duration", "3", "--out", str(out), "--quiet"])
+               "--duration", "3", "--out", str(out), "--quiet", "--uncalibrated"])
     r = json.loads((out / "summary.json").read_text())["runs"][0]
     assert rc == 1
     assert r["truth_breaches"] > 0 and r["percept_breaches"] == 0
@@ -89,7 +130,7 @@ def test_qp_mode_with_a_sensing_margin_that_covers_the_error_keeps_the_truth_cle
                                   "backlash_deg = [2.6, 2.6, 2.6, 2.6, 1.6, 1.6, 1.6]\nencoder_deg = 0.1\n")
     out = tmp_path / "v"
     rc = main(["validate", "--config", str(cfg), "--mode", "qp", "--series", str(push_down),
-               "--duration", "3", "--out", str(out), "--quiet"])
+               "--duration", "3", "--out", str(out), "--quiet", "--uncalibrated"])
     r = json.loads((out / "summary.json").read_text())["runs"][0]
     assert rc == 0 and r["truth_breaches"] == 0
     assert min(r["truth_min_clearance_m"].values()) >= 0

@@ -194,7 +194,7 @@ def measure_sim(plant, poses: np.ndarray, correction: np.ndarray, marker_noise: 
     return TrackingData(np.arange(len(poses), dtype=float), np.array(qs), {p: np.array(v) for p, v in pts.items()})
 
 
-def calibrate_sim(cfg, *, threshold: float = 0.002, poses: int = 40, seed: int = 0, rounds: int = 5,
+def calibrate_sim(cfg, *, threshold: float = 0.002, poses: int = 60, seed: int = 0, rounds: int = 5,
                   marker_noise: float = 0.0002) -> CalibrationResult:
     """Measure → fit → update on the simulated MPL until the endpoint RMS is under ``threshold`` (m)."""
     from .plant import Plant

@@ -25,8 +25,11 @@ def add_parsers(sub) -> None:
     v.add_argument("--series", nargs="+", help="command scripts (default: the paper's three series and series4_teleop)")
     v.add_argument("--out", help="output folder (default out/validate-CONFIG-MODE)")
     v.add_argument("--duration", type=_positive, help="seconds of each series (default: the whole script)")
-    v.add_argument("--arm", help="the arm file the controller believes, e.g. one written by qpsafe calibrate "
-                                 "(the simulated MPL keeps the set-up's, the true arm)")
+    who = v.add_mutually_exclusive_group()
+    who.add_argument("--arm", help="the arm file the controller believes, e.g. one written by qpsafe calibrate "
+                                   "(the simulated MPL keeps the set-up's, the true arm); default: calibrate first")
+    who.add_argument("--uncalibrated", action="store_true",
+                     help="skip the calibration: the controller believes the set-up's arm file, as the paper's MPL did")
     v.add_argument("--quiet", action="store_true", help="no progress display")
     v.set_defaults(fn=_validate)
 
@@ -39,7 +42,7 @@ def add_parsers(sub) -> None:
     c.add_argument("--out", help="write the calibrated arm file here")
     c.add_argument("--lengths", action="store_true", help="also fit the arm file's named lengths")
     c.add_argument("--threshold", type=_positive, default=0.002, help="--sim: stop when the endpoint RMS is below (m)")
-    c.add_argument("--poses", type=int, default=40, help="--sim: poses measured per round")
+    c.add_argument("--poses", type=int, default=60, help="--sim: poses measured per round")
     c.add_argument("--seed", type=int, default=0, help="--sim: pose and marker-noise seed")
     c.set_defaults(fn=_calibrate)
 
@@ -60,7 +63,7 @@ def _validate(args: argparse.Namespace) -> int:
     from ..loop import load_commands
     from .plant import Plant
     from .report import render
-    from .validate import SERIES, run_details, run_series, summary_document
+    from .validate import SERIES, calibration_summary, run_details, run_series, summary_document
 
     cfg = load_config(args.config)
     scripts = [load_commands(s) for s in (args.series or SERIES)]   # every script read before any work
@@ -72,6 +75,15 @@ def _validate(args: argparse.Namespace) -> int:
     out = Path(args.out or Path("out") / f"validate-{cfg.path.stem}-{args.mode}")
     logging.getLogger("qpsafe").setLevel(logging.CRITICAL)          # faults are counted in the summary
     console = Console(width=140, stderr=True)
+    calibration = None
+    if not (args.arm or args.uncalibrated):     # the protocol's first step: qpsafe calibrate --sim's loop
+        from . import calibrate as cal
+
+        res = cal.calibrate_sim(cfg)
+        out.mkdir(parents=True, exist_ok=True)
+        args.arm = str(out / "calibrated_arm.toml")
+        cal.write_calibrated_arm(cfg.arm_file, Path(args.arm), res)
+        calibration = calibration_summary(cfg, res)
     runs = []
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
                   TimeElapsedColumn(), console=console, disable=args.quiet) as prog:
@@ -83,14 +95,15 @@ def _validate(args: argparse.Namespace) -> int:
                                    controller_arm=args.arm,
                                    progress=lambda k, n, task=task: prog.update(task, completed=k, total=n)))
     out.mkdir(parents=True, exist_ok=True)
-    doc = summary_document(cfg, args.mode, runs)
+    doc = summary_document(cfg, args.mode, runs, calibration)
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     note = (f"Plant: MuJoCo at {1 / plant.sim.timestep:g} Hz, fusion at {plant.sensor_params.fusion_rate:g} Hz, "
             f"controller at {cfg.controller.rate:g} Hz; backlash {', '.join(f'{x:.2g}' for x in plant.sim.backlash * 57.29577951308232)}°; "
             f"calibration offsets {', '.join(f'{x:.2g}' for x in plant.sensor_params.calibration * 57.29577951308232)}° "
             f"(true − percept, unknown to the controller); the controller's arm file: "
-            f"{Path(args.arm).name if args.arm else 'the set-up' + chr(39) + 's'}; sensing margin added to QP mode: "
-            f"{'none' if cfg.sensing is None else 'yes ([sensing])'}.")
+            f"{Path(args.arm).name if args.arm else 'the set-up' + chr(39) + 's'}"
+            f"{' (calibrated first by the automated loop of qpsafe calibrate --sim)' if calibration else ''}; "
+            f"[sensing] grows QP mode's guarded elements: {'no' if cfg.sensing is None else 'yes'}.")
     (out / "report.html").write_text(render(cfg, args.mode, runs, note))
     t = Table(title=f"{cfg.path.name} · {args.mode} mode · simulated MPL")
     for col in ("series", "ticks", "truth breaches", "percept breaches", "closest by truth (cm)",
@@ -106,6 +119,11 @@ def _validate(args: argparse.Namespace) -> int:
                   f"{100 * e['mean']:.2f} ± {100 * e['std']:.2f}", f"{100 * e['max']:.2f}",
                   f"{run_details(r)['real_time_factor']:.1f} / {run_details(r)['real_time_factor_cpu']:.1f}")
     Console(width=160).print(t)
+    if calibration:
+        c, ok = calibration, calibration["within_sensing"]
+        print(f"calibrated first: endpoint RMS {1000 * c['rms_before_m']:.1f} → {1000 * c['rms_after_m']:.2f} mm, "
+              f"worst offset error {c['worst_offset_error_deg']:.3f}°"
+              + ("" if ok is None else f" ({'within' if ok else 'NOT within'} [sensing] calibration_deg)"))
     print(f"wrote {out / 'summary.json'} and {out / 'report.html'}")
     breached = [r.series for r in runs if r.summary["truth_breaches"]]
     if breached:

@@ -83,8 +83,9 @@ class SimParams:
     """``[sim]``: the plant."""
 
     timestep: float = 0.001                 # s, MuJoCo step (1 kHz; the fusion samples every 2nd step)
-    #: per-joint gear-train backlash b (rad): the output may sit anywhere in ±b/2 about the motor.
-    backlash: np.ndarray = field(default_factory=lambda: _deg(2.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0))
+    #: per-joint gear-train backlash b (rad): the output may sit anywhere in ±b/2 about the motor
+    #: (an estimate: the paper gives no figure; docs/sim.md)
+    backlash: np.ndarray = field(default_factory=lambda: _deg(0.25, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25))
     torque_limit: np.ndarray = field(default_factory=lambda: np.array([60.0, 60, 60, 60, 4, 8, 8]))  # N·m
     max_velocity: float = float(np.deg2rad(120.0))   # rad/s, the motor controllers' command limit
     gravity: bool = True
@@ -110,7 +111,7 @@ class SensorParams:
     slip: float = float(np.deg2rad(0.02))   # rad lost by the Hall path on a fast reversal (the paper's "very slight")
     slip_speed: float = float(np.deg2rad(60.0))   # rad/s: a reversal from at least this speed slips
     #: joint calibration offsets, true minus percept (rad), unknown to the controller: the
-    #: uncalibrated MPL (chosen, with the backlash, for the paper's 3.3 ± 1.0 cm)
+    #: uncalibrated MPL (chosen for the paper's 3.3 ± 1.0 cm; the backlash adds little)
     calibration: np.ndarray = field(default_factory=lambda: _deg(5.0, -3.5, 3.5, -4.5, 2.0, -2.0, 2.0))
     seed: int = 0
 

@@ -305,13 +305,30 @@ def run_details(r: RunResult) -> dict:
     }
 
 
-def summary_document(cfg: Config, mode: str, runs: list[RunResult]) -> dict:
-    """summary.json: ``{"config", "mode", ["qp_engine",] "runs": [...]}``. QP mode names the tick that
-    ran: the compiled and the Python tick agree to about 1e-12 (docs/native.md), so two summaries
-    compare bit for bit only on the same engine."""
+def calibration_summary(cfg: Config, res) -> dict:
+    """summary.json's ``calibration``: the automated loop's result (qpsafe.sim.calibrate.calibrate_sim)
+    and whether it meets the hypothesis the controller's ``[sensing]`` states, |δ̂ − δ| ≤
+    calibration_deg per joint (None without a ``[sensing]`` section)."""
+    from ..sensing import for_arm
+
+    err = np.abs(np.rad2deg(res.offsets - res.injected))
+    bound = None if cfg.sensing is None else np.rad2deg(for_arm(cfg.sensing, err.size, cfg.path).calibration)
+    return {"offsets_deg": np.rad2deg(res.offsets).tolist(), "offset_error_deg": err.tolist(),
+            "worst_offset_error_deg": float(err.max()), "rms_before_m": res.rms_before, "rms_after_m": res.rms_after,
+            "rounds": len(res.rounds),
+            "sensing_calibration_deg": None if bound is None else bound.tolist(),
+            "within_sensing": None if bound is None else bool((err <= bound).all())}
+
+
+def summary_document(cfg: Config, mode: str, runs: list[RunResult], calibration: dict | None = None) -> dict:
+    """summary.json: ``{"config", "mode", ["qp_engine",] "calibration", "runs": [...]}``. QP mode names
+    the tick that ran: the compiled and the Python tick agree to about 1e-12 (docs/native.md), so two
+    summaries compare bit for bit only on the same engine. ``calibration``: :func:`calibration_summary`
+    when validate calibrated first, else null (``--arm`` or ``--uncalibrated``)."""
     doc: dict = {"config": str(cfg.path), "mode": mode}
     engines = sorted({r.qp_engine for r in runs if r.qp_engine})
     if engines:
         doc["qp_engine"] = engines[0] if len(engines) == 1 else engines
+    doc["calibration"] = calibration
     doc["runs"] = [r.summary for r in runs]
     return doc
