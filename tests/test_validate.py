@@ -169,6 +169,16 @@ def test_speed_zones_split_near_fixtures_from_open_space():
     assert z["near_fixtures"]["mean"] == pytest.approx(0.05) and z["open_space"]["seconds"] == 0
 
 
+def test_a_start_pose_in_breach_is_refused_before_any_work(tmp_path, capsys):
+    """Hanging straight down the hand is 40 cm below the workspace: exit 2, one line, no output."""
+    bad = tmp_path / "hanging.toml"
+    bad.write_text(re.sub(r"q_deg = \[[^\]]*\]", "q_deg = [0, 0, 0, 0, 0, 0, 0]", SEATED))
+    assert main(["validate", "--config", str(bad), "--mode", "qp", "--out", str(tmp_path / "v"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "start pose leaves endpoint in workspace" in err[0], err
+    assert not (tmp_path / "v").exists()
+
+
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["validate", "--config", "seated", "--mode", "paper", "--series", str(tmp_path / "none.csv"),
                  "--out", str(tmp_path / "v"), "--quiet"]) == 2
