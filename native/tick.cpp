@@ -421,6 +421,123 @@ class Tick {
   }
   int out_size() const { return n_ + 9 + int(plane_b_.size()); }
 
+  // -- paper mode: SafetyController's paper branch (qpsafe/controller.py) --------------------------
+  // eq. 10-12 over the planar elements (qpsafe.laws.paper.paper_velocity), eq. 8 with eq. 9
+  // (qpsafe.laws.resolved_rate.joint_velocity, λ > 0), the joint limits (qpsafe.limits). The same
+  // operations in the same order as the Python; the 3×3 solve (LU with partial pivoting, LAPACK's
+  // gesv in numpy) and the BLAS products may round differently: commands agree to ~1e-15, the
+  // distances, α and the flags bit for bit (tests/test_native_paper.py). ``lo``/``hi``: each
+  // element's footprint (Planes.lo, Planes.hi), after set_planes.
+  void set_paper(Arr2 lo, Arr2 hi, double d_star, double d_c, double speed, double damping, Arr1 vmax) {
+    int F = int(plane_b_.size());
+    if (int(lo.shape(0)) != F || int(hi.shape(0)) != F || lo.shape(1) != 3 || hi.shape(1) != 3)
+      throw std::invalid_argument("set_paper: footprints (F, 3) after set_planes");
+    if (!(damping > 0.0)) throw std::invalid_argument("set_paper: λ > 0 (eq. 5's pseudo-inverse is the Python tick's)");
+    if (int(vmax.shape(0)) != n_) throw std::invalid_argument("set_paper: vmax (n,)");
+    foot_lo_.assign(lo.data(), lo.data() + 3 * F);
+    foot_hi_.assign(hi.data(), hi.data() + 3 * F);
+    d_star_ = d_star;
+    d_c_ = d_c;
+    push_speed_ = speed;
+    paper_damping_ = damping;
+    paper_vmax_ = Vec(Eigen::Map<const Vec>(vmax.data(), n_));
+    gain_.assign(F, 0.0);
+    paper_ready_ = true;
+  }
+  // ``out``: q̇ (n) | p (3) | J q̇ (3) | V_cmd of eq. 12 (3) | a copy of v (3) | d_e (F);
+  // ``flags``: slowing (F) | pushing (F) | position-clamped (n). Returns (code, velocity scale):
+  // code 0, or DELEGATE where the Python tick answers (a non-finite command: it stops there)
+  std::tuple<int, double> paper(Arr1 q_in, Arr1 v_in, double dt, Arr1 out_a, Bool1 flags_a) {
+    int n = n_, F = int(plane_b_.size());
+    if (!paper_ready_ || !ready_) throw std::logic_error("qpsafe._native: paper before set_paper");
+    if (int(out_a.shape(0)) != n + 12 + F || int(flags_a.shape(0)) != 2 * F + n)
+      throw std::invalid_argument("qpsafe._native: paper output of the wrong size");
+    const double* q = q_in.data();
+    const double* v = v_in.data();
+    double* out = out_a.data();
+    bool* flags = flags_a.data();
+    kin_.full(Eigen::Map<const Vec>(q, n), P_, J_);          // Arm.kinematics
+    const Mat& J = J_[end_];
+    double p[3] = {P_(end_, 0), P_(end_, 1), P_(end_, 2)};
+    double* d = out + n + 12;
+    double vcmd[3] = {0.0, 0.0, 0.0};                       // gain @ vhat, in element order
+    for (int e = 0; e < F; ++e) {
+      int ax = plane_axis_[e];
+      double sg = plane_sign_[e];
+      double de = plane_b_[e] - sg * p[ax];                  // Planes.distance
+      d[e] = de;
+      double ae = sg * v[ax];                                // α_e = v̂_e · V_des (exact: v̂_e = ± an axis)
+      bool s = false, u = false;
+      double g = 0.0;
+      if (de >= 0.0 && (de < d_star_ || de < d_c_)) {
+        const double* lo = &foot_lo_[3 * e];
+        const double* hi = &foot_hi_[3 * e];
+        if (lo[0] <= p[0] && p[0] <= hi[0] && lo[1] <= p[1] && p[1] <= hi[1] && lo[2] <= p[2] && p[2] <= hi[2]) {
+          s = de < d_star_ && ae >= 0.0;
+          u = de < d_c_;
+          double gs = 0.0, gu = 0.0;
+          if (s) gs = -ae * (1.0 - std::sqrt(std::max(de, 0.0) / d_star_));    // eq. 10 (slowdown_gain)
+          if (u) {                                                             // eq. 11 (pushback_gain)
+            double r = (d_c_ - de) / d_c_;
+            gu = -push_speed_ * r * r;
+          }
+          g = gs + gu;
+        }
+      }
+      gain_[e] = g;
+      flags[e] = s;
+      flags[F + e] = u;
+    }
+    for (int c = 0; c < 3; ++c) {
+      double acc = 0.0;
+      for (int e = 0; e < F; ++e) acc += gain_[e] * (plane_axis_[e] == c ? plane_sign_[e] : 0.0);
+      vcmd[c] = v[c] + acc;                                  // eq. 12: V_des + Σ_e reductions
+      out[n + 6 + c] = vcmd[c];
+      out[n + 9 + c] = v[c];
+      out[n + c] = p[c];
+    }
+    // eq. 9: q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ V
+    Eigen::Matrix3d A;
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) {
+        double acc = 0.0;
+        for (int j = 0; j < n; ++j) acc += J(r, j) * J(c, j);
+        A(r, c) = acc;
+      }
+    for (int r = 0; r < 3; ++r) A(r, r) += paper_damping_ * paper_damping_;
+    Eigen::Vector3d x = A.partialPivLu().solve(Eigen::Vector3d(vcmd[0], vcmd[1], vcmd[2]));
+    double* qd = out;
+    double peak = 0.0;                                       // scale_to_velocity_limits
+    bool finite = std::isfinite(x[0]) && std::isfinite(x[1]) && std::isfinite(x[2]);
+    for (int j = 0; j < n; ++j) {
+      double acc = 0.0;
+      for (int r = 0; r < 3; ++r) acc += J(r, j) * x[r];
+      qd[j] = acc;
+      finite = finite && std::isfinite(acc);
+      double a = std::abs(acc) / paper_vmax_[j];
+      if (j == 0 || a > peak) peak = a;
+    }
+    if (!finite) return {DELEGATE, 0.0};
+    double scale = 1.0;
+    if (!(peak <= 1.0)) {
+      scale = 1.0 / peak;
+      for (int j = 0; j < n; ++j) qd[j] = qd[j] * scale;
+    }
+    for (int j = 0; j < n; ++j) {                           // stop_at_position_limits
+      double lo = std::min((qmin_[j] - q[j]) / dt, 0.0);
+      double hi = std::max((qmax_[j] - q[j]) / dt, 0.0);
+      double c = std::min(std::max(qd[j], lo), hi);
+      flags[2 * F + j] = c != qd[j];
+      qd[j] = c;
+    }
+    for (int r = 0; r < 3; ++r) {                           // the record's v_cmd = J q̇
+      double acc = 0.0;
+      for (int j = 0; j < n; ++j) acc += J(r, j) * qd[j];
+      out[n + 3 + r] = acc;
+    }
+    return {0, scale};
+  }
+
   // -- one tick --------------------------------------------------------------------------------------
   // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment). ``out``
   // (out_size()) gets, in order: q̇ (n), the endpoint p (3), J(q)·q̇ of the answer (3: the record's
@@ -1274,6 +1391,10 @@ class Tick {
   std::vector<int> plane_axis_;      // set_planes: per element, its normal's axis, sign and b
   std::vector<double> plane_sign_, plane_b_;
   Kinematics kin_;
+  std::vector<double> foot_lo_, foot_hi_, gain_;   // set_paper: footprints; per tick, eq. 10 + 11's gains
+  double d_star_ = 0, d_c_ = 0, push_speed_ = 0, paper_damping_ = 0;
+  Vec paper_vmax_;
+  bool paper_ready_ = false;
   std::vector<Barrier> bars_;
   int R_sum_ = 0, P_sum_ = 0, R_ = 0, end_ = 0;
   Vec qmin_, qmax_, M_, radius_, reach_w_, vmax_, vbox_, vlim_;
@@ -1347,6 +1468,8 @@ NB_MODULE(_native, m) {
       .def_prop_ro("out_size", &Tick::out_size)
       .def("tick", &Tick::tick)
       .def("tick_intent", &Tick::tick_intent)
+      .def("set_paper", &Tick::set_paper)
+      .def("paper", &Tick::paper)
       .def("solver_setting", &Tick::solver_setting)
       .def("set_profile", &Tick::set_profile)
       .def("profile", &Tick::profile)

@@ -5,7 +5,7 @@ velocity changes every half second, half of the time toward a random point of th
 of the time a random push of up to 0.5 m/s, often into a fixture). Then every law is timed on the
 same (q, V_des) states, interleaved tick by tick so that machine noise falls on all alike:
 
-* paper mode (eq. 10-12, eq. 9, limits), and its Pinocchio kinematics alone;
+* paper mode (eq. 10-12, eq. 9, limits) on the Python tick and on the compiled one, and its Pinocchio kinematics alone;
 * QP mode with the persistent ProxSuite object (rows, solve, monitor, fallback), and its kinematics;
 * QP mode with the same problem through qpsolvers' daqp, quadprog and proxqp when installed (osqp
   is left out: on the whole-arm problems it stops at its iteration limit after seconds per solve);
@@ -127,7 +127,8 @@ def time_ticks(fns: dict[str, Callable[[np.ndarray, np.ndarray], object]], qs: n
 
 
 #: the rows timed again each on its own (time_alone): the laws a reader compares (run_bench's row names)
-ALONE = ("paper mode (FK, J, eq. 10-12, eq. 9, limits)", "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)",
+ALONE = ("paper mode, Python tick (FK, J, eq. 10-12, eq. 9, limits)", "paper mode, native tick (qpsafe._native; same record)",
+         "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)",
          "qp mode, native tick (qpsafe._native; same checks and record)", "pink daqp (PositionBarrier box + limits)")
 
 
@@ -334,9 +335,13 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     dt = 1.0 / cfg.controller.rate
     qs, vs = trajectory(cfg, ticks, seed, dt)
     paper = SafetyController(cfg, mode="paper")
+    paper_nat = paper.native is not None and paper._native_paper
+    if paper_nat:
+        native_paper = SafetyController(cfg, mode="paper")       # the controller's default: the compiled tick
+        paper.attach_engine(None)                                # the Python tick, the reference
     qp = python_qp(cfg)
     fns: dict[str, Callable[[np.ndarray, np.ndarray], object]] = {
-        "paper mode (FK, J, eq. 10-12, eq. 9, limits)": lambda q, v: paper.step(q, v, dt),
+        "paper mode, Python tick (FK, J, eq. 10-12, eq. 9, limits)": lambda q, v: paper.step(q, v, dt),
         "  of which kinematics (Pinocchio FK + J, endpoint)": lambda q, v: paper.arm.kinematics(q, paper._frames),
         "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)": lambda q, v: qp.step(q, v, dt),
         f"  of which kinematics ({len(qp.qp.frames)} points)": lambda q, v: qp.arm.kinematics(q, qp.qp.frames),
@@ -357,6 +362,8 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
             c = python_qp(dataclasses.replace(cfg, qp=dataclasses.replace(cfg.qp, solver=name)))
             fns[f"qp mode, qpsolvers {name}"] = lambda q, v, c=c: c.step(q, v, dt)
     missing: list[str] = []
+    if paper_nat:
+        fns["paper mode, native tick (qpsafe._native; same record)"] = lambda q, v: native_paper.step(q, v, dt)
     nat, why = native_tick(cfg, dt)
     if nat is not None:
         fns["qp mode, native tick (qpsafe._native; same checks and record)"] = nat

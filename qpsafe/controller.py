@@ -155,10 +155,20 @@ class SafetyController:
         self.qp = QPMode(self.arm, cfg.qp, sensed.points, self.damping, self.vmax, cfg.workspace.lo,
                          cfg.workspace.hi, [(k.name, k.lo, k.hi) for k in cfg.keepouts],
                          body=sensed.body, workspace_name=cfg.workspace.name)   # the arm's capsules (issue 10)
-        self.native = _qp_engine(cfg, self.qp, self.planes)   # [qp] engine: the compiled tick, or None (docs/native.md)
+        self.attach_engine(_qp_engine(cfg, self.qp, self.planes))   # [qp] engine (docs/native.md)
         self._mode = ""
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None
+
+    def attach_engine(self, nat) -> None:
+        """The ticks' implementation: ``nat``, a :class:`qpsafe.native.NativeQP` made from this
+        controller's ``qp`` and ``planes``, answers QP mode and paper mode (eq. 9 with λ > 0; eq. 5's
+        SVD stays Python's); None: the Python ticks, the reference. ``native = None`` afterwards
+        also turns both off."""
+        self.native = nat
+        self._native_paper = nat is not None and self.damping > 0.0
+        if self._native_paper:
+            nat.set_paper(self.planes, self.paper, self.damping, self.vmax)
 
     @property
     def mode(self) -> str:
@@ -248,6 +258,14 @@ class SafetyController:
         if self._mode == "qp":
             return self._step_qp(q, v_des, dtf, fault, omega, qdot_des)
         try:
+            if omega is None and self._native_paper and self.native is not None:
+                st = self.native.paper(q, v_des, dtf)        # the same tick in C++ (docs/native.md)
+                if st is not None:
+                    self.last = _own_record(mode=self._mode, path="paper", p=st.p, v_des=st.v_des, v_cmd=st.v_cmd,
+                                            v_law=st.v_law, qdot=st.qdot, distance=st.distance, slowing=st.slowing,
+                                            pushing=st.pushing, velocity_scale=st.velocity_scale,
+                                            position_clamped=st.position_clamped, fault=fault)
+                    return st.qdot.copy()
             pos, jac = self.arm.kinematics(q, self._frames)
             p, J = pos[0], jac[0]
             res = paper_velocity(p, v_des, self.planes, self.paper)

@@ -224,7 +224,7 @@ def _joint_script(header, path) -> Commands | None:
 
 
 def use_engine(ctl: SafetyController, engine: str | None, where: object) -> None:
-    """Put ``ctl`` on the QP tick a logged run used (``"native"`` | ``"python"``; None: as configured),
+    """Put ``ctl`` on the tick a logged run used (``"native"`` | ``"python"``, both laws; None: as configured),
     so that a replay compares the same tick's bits; ConfigError when the run's native tick cannot run
     here (the Python tick's commands differ from it in the last bits)."""
     if engine == "python":
@@ -232,13 +232,13 @@ def use_engine(ctl: SafetyController, engine: str | None, where: object) -> None
     elif engine == "native" and ctl.native is None:
         from .native import engine_for
         try:
-            nat, why = engine_for("native", ctl.qp), "QPSAFE_NATIVE=0 is set"
+            nat, why = engine_for("native", ctl.qp, ctl.planes), "QPSAFE_NATIVE=0 is set"
         except RuntimeError as exc:
             nat, why = None, str(exc)
         if nat is None:
             raise ConfigError(f"{where}: the run used the native QP tick, which cannot run here ({why}); "
                               "the Python tick's commands differ from it in the last bits")
-        ctl.native = nat
+        ctl.attach_engine(nat)
     elif engine not in (None, "native"):
         raise ConfigError(f"{where}: qp_engine {engine!r}: expected native or python")
 

@@ -96,6 +96,22 @@ class NativeStep(NamedTuple):
     distance: np.ndarray | None = None
 
 
+class PaperStep(NamedTuple):
+    """One paper-mode tick of the C++ tick (:meth:`NativeQP.paper`): the fields of the controller's
+    record, every array a read-only view of one of two buffers made this tick (held nowhere else)."""
+
+    qdot: np.ndarray              # the joint command (eq. 8, eq. 9, the joint limits)
+    p: np.ndarray                 # the endpoint h(q)
+    v_cmd: np.ndarray             # J(q)·q̇
+    v_law: np.ndarray             # eq. 12's V_cmd
+    v_des: np.ndarray             # a copy of the intent
+    distance: np.ndarray          # d_e(p) per planar element
+    slowing: np.ndarray           # eq. 10 applied, per element
+    pushing: np.ndarray           # eq. 11 applied, per element
+    position_clamped: np.ndarray  # per joint
+    velocity_scale: float
+
+
 class NativeQP:
     """The C++ tick made from ``qp`` (a :class:`QPMode`, which it keeps for delegated ticks).
 
@@ -172,6 +188,32 @@ class NativeQP:
         self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
         self.ticks = 0
         self.delegated = 0
+
+    # -- paper mode -------------------------------------------------------------------------------
+    def set_paper(self, planes: Planes, params, damping: float, vmax: np.ndarray) -> None:
+        """Make :meth:`paper` the controller's paper tick: eq. 10-12 over ``planes`` (the same the
+        engine was given) with ``params`` (qpsafe.laws.paper.PaperParams), eq. 9 with λ = ``damping``
+        (> 0), the joint speed limits ``vmax`` (the controller's) and the arm's Table I range."""
+        a = np.ascontiguousarray
+        self._t.set_paper(a(planes.lo, float), a(planes.hi, float), float(params.slowdown_distance),
+                          float(params.pushback_distance), float(params.pushback_speed), float(damping), a(vmax, float))
+        F = planes.count
+        self._paper = (self.n + 12 + F, 2 * F + self.n, F)
+
+    def paper(self, q: np.ndarray, v_des: np.ndarray, dt: float) -> PaperStep | None:
+        """The controller's paper branch at (q, v_des (3,), dt) in C++ (native/tick.cpp ``paper``);
+        None where the Python tick must answer (a non-finite command: it stops there)."""
+        size, nflags, F = self._paper
+        n = self.n
+        out, flags = np.empty(size), np.empty(nflags, bool)
+        code, scale = self._t.paper(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(v_des, dtype=float),
+                                    float(dt), out, flags)
+        if code != 0:
+            return None
+        out.setflags(write=False)
+        flags.setflags(write=False)
+        return PaperStep(out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9], out[n + 9:n + 12], out[n + 12:],
+                         flags[:F], flags[F:2 * F], flags[2 * F:], scale)
 
     # -- the tick ---------------------------------------------------------------------------------
     def step(self, q: np.ndarray, v_des: np.ndarray, dt: float, omega: np.ndarray | None = None,

@@ -198,13 +198,13 @@ def test_time_alone_runs_each_law_over_every_state_and_reverses_the_order_each_r
     assert all(calls[i][1] == i % 4 for i in range(len(calls)))
 
 
-def test_the_alone_table_has_the_five_compared_laws():
+def test_the_alone_table_has_the_six_compared_laws():
     from qpsafe.bench import alone_rows
 
-    names = ["paper mode (FK, J, eq. 10-12, eq. 9, limits)", "  of which kinematics (Pinocchio FK + J, endpoint)",
+    names = ["paper mode, Python tick (FK, J, eq. 10-12, eq. 9, limits)", "paper mode, native tick (qpsafe._native; same record)", "  of which kinematics (Pinocchio FK + J, endpoint)",
              "qp mode, Python tick, ProxSuite (FK, J, rows, solve, monitor)",
              "qp mode, native tick (qpsafe._native; same checks and record)", "qp mode, native tick, three balls",
              "pink daqp (PositionBarrier box + limits)", "pink proxqp (PositionBarrier box + limits)",
              "mink daqp (12 capsule–box pairs + limits)",
              "mink daqp (18 capsule–box pairs, workspace as 6 slabs + limits)"]
-    assert alone_rows(names) == [names[0], names[2], names[3], names[5], names[7]]
+    assert alone_rows(names) == [names[0], names[1], names[3], names[4], names[6], names[8]]

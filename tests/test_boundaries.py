@@ -244,9 +244,11 @@ def test_a_desired_speed_exactly_at_the_bound_is_accepted(base_config, mode):
         assert "max_input_speed" in ctl.last.fault
 
 
+@pytest.mark.parametrize("engine", ["python", "native"])
 @pytest.mark.parametrize("joint", [0, 6])
-def test_a_non_finite_joint_command_from_the_law_is_the_zero_command(base_config, monkeypatch, joint):
-    """Should the law ever return NaN on any joint (first or last), the tick is the zero command."""
+def test_a_non_finite_joint_command_from_the_law_is_the_zero_command(base_config, monkeypatch, joint, engine):
+    """Should the law ever return NaN on any joint (first or last), the tick is the zero command —
+    on the Python tick, and where the compiled paper tick hands a non-finite command back to it."""
     import qpsafe.controller as controller
 
     real = controller.joint_velocity
@@ -258,6 +260,12 @@ def test_a_non_finite_joint_command_from_the_law_is_the_zero_command(base_config
 
     monkeypatch.setattr(controller, "joint_velocity", broken)
     ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
+    if engine == "python":
+        ctl._native_paper = False
+    elif ctl.native is None:
+        pytest.skip("the compiled tick is not in use (QPSAFE_NATIVE=0: the Python-only pass)")
+    else:
+        monkeypatch.setattr(ctl.native, "paper", lambda *a: None)    # the C++ tick's "not mine" (native/tick.cpp)
     qd = ctl.step(HOME, np.array([0.05, 0.0, 0.0]), 0.02)
     np.testing.assert_array_equal(qd, np.zeros(7))
     assert ctl.last.fault == "non-finite joint command" and ctl.last.path == "stop"

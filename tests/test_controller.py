@@ -175,13 +175,20 @@ def test_numpy_integer_dt_is_accepted(base_config):
     assert np.all(np.isfinite(ctl.step(HOME, np.zeros(3), np.int64(1))))
 
 
-def test_internal_error_in_paper_mode_gives_zero_command(base_config, monkeypatch, caplog):
+@pytest.mark.parametrize("engine", ["python", "native"])
+def test_internal_error_in_paper_mode_gives_zero_command(base_config, monkeypatch, caplog, engine):
     ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
 
-    def broken(q, ids):
+    def broken(*args):
         raise RuntimeError("kinematics failed")
 
-    monkeypatch.setattr(ctl.arm, "kinematics", broken)
+    if engine == "python":
+        ctl._native_paper = False                  # the Python tick (the reference) as it runs without the extension
+        monkeypatch.setattr(ctl.arm, "kinematics", broken)
+    elif ctl.native is None:
+        pytest.skip("the compiled tick is not in use (QPSAFE_NATIVE=0: the Python-only pass)")
+    else:
+        monkeypatch.setattr(ctl.native, "paper", broken)
     with caplog.at_level(logging.WARNING, logger="qpsafe"):
         qd = ctl.step(HOME, np.array([0.1, 0, 0]), 0.02)
     np.testing.assert_array_equal(qd, np.zeros(7))

@@ -445,3 +445,92 @@ def test_the_python_ticks_prox_settings_reach_the_native_solver():
         t.solver_setting("eps_refact", "1e-6")
     with pytest.raises(ValueError):
         t.solver_setting("nb_iterative_refinement", "0")
+
+
+# -- paper mode in C++ (native/tick.cpp ``paper``) -----------------------------------------------------
+def _paper_pair(setup: str):
+    from qpsafe import SafetyController, load_config
+
+    cfg = load_config(setup)
+    nat, py = SafetyController(cfg, mode="paper"), SafetyController(cfg, mode="paper")
+    py._native_paper = False                   # the Python tick, the reference
+    return cfg, nat, py
+
+
+@needs_native
+@pytest.mark.parametrize("setup", ["seated", "lying"])
+def test_native_paper_tick_matches_the_python_tick(setup):
+    """20 000 ticks, random poses and poses about the start (near the fixtures, where eq. 10-12 act),
+    random intents and rates: d_e, p and the flags of eq. 10-12 and the joint limits bit for bit, the
+    command and its scale to 1e-12 (the 3×3 solve and BLAS products round their own way)."""
+    cfg, nat, py = _paper_pair(setup)
+    assert nat._native_paper and not py._native_paper
+    arm = nat.arm
+    rng = np.random.default_rng(11)
+    worst, acting, clamped, scaled = 0.0, 0, 0, 0
+    for k in range(20000):
+        q = rng.uniform(arm.q_min, arm.q_max) if k % 2 else np.clip(cfg.start_q + rng.normal(0, 0.5, 7),
+                                                                     arm.q_min, arm.q_max)
+        v = rng.normal(0, 0.3, 3)
+        dt = float(rng.choice([0.002, 0.02, 0.1]))
+        a, b = nat.step(q, v, dt), py.step(q, v, dt)
+        ra, rb = nat.last, py.last
+        assert ra.path == rb.path == "paper"
+        for f in ("p", "distance", "slowing", "pushing", "position_clamped", "v_des"):
+            assert np.array_equal(getattr(ra, f), getattr(rb, f)), (k, f)
+        assert abs(ra.velocity_scale - rb.velocity_scale) <= 1e-12
+        for f in ("v_law", "v_cmd"):
+            assert np.abs(getattr(ra, f) - getattr(rb, f)).max() <= 1e-12, (k, f)
+        worst = max(worst, float(np.abs(a - b).max()))
+        acting += bool(ra.slowing.any() or ra.pushing.any())
+        clamped += bool(ra.position_clamped.any())
+        scaled += ra.velocity_scale < 1.0
+    assert worst <= 1e-12, worst
+    assert acting > 1000 and clamped > 100 and scaled > 1000, (acting, clamped, scaled)   # every branch taken
+    assert nat.native.delegated == 0            # (the QP engine's count: paper ticks never touch it)
+
+
+@needs_native
+def test_native_paper_record_is_the_record_its_fields_make_and_stays_read_only():
+    import dataclasses
+
+    from qpsafe.controller import TickRecord
+
+    cfg, nat, _ = _paper_pair("seated")
+    q = np.array(cfg.start_q, float)
+    out = nat.step(q, np.array([0.1, 0.0, 0.0]), 0.02)
+    rec = nat.last
+    made = TickRecord(**{f.name: getattr(rec, f.name) for f in dataclasses.fields(TickRecord)})
+    for f in dataclasses.fields(TickRecord):
+        a, b = getattr(rec, f.name), getattr(made, f.name)
+        assert (np.array_equal(a, b) and a.dtype == b.dtype and a.shape == b.shape) if isinstance(a, np.ndarray) \
+            else (a == b or a != a and b != b), f.name          # (min_slack: NaN in paper mode)
+    for f in ("p", "v_des", "v_cmd", "v_law", "qdot", "distance", "slowing", "pushing", "position_clamped"):
+        assert not getattr(rec, f).flags.writeable, f
+    out[0] = 99.0                               # the caller's copy: the record keeps its own
+    assert rec.qdot[0] != 99.0
+
+
+@needs_native
+def test_native_paper_hands_back_a_non_finite_command_and_eq_5_stays_python(write_config):
+    """A non-finite Jacobian (NaN q reaching the C++ tick directly) is handed back (None): the
+    controller's Python tick answers it, with its zero command. λ = 0 (eq. 5, SVD) is never compiled."""
+    import qpsafe
+
+    cfg, nat, _ = _paper_pair("seated")
+    assert nat.native.paper(np.full(7, np.nan), np.array([0.1, 0.0, 0.0]), 0.02) is None
+    from .conftest import BASE_TOML
+
+    zero = qpsafe.SafetyController(qpsafe.load_config(write_config(BASE_TOML.replace("damping = 0.005", "damping = 0"))))
+    assert zero.native is None or not zero._native_paper
+
+
+def test_paper_mode_on_the_python_tick_when_the_engine_is_off(monkeypatch):
+    """QPSAFE_NATIVE=0 (and [qp] engine = "python"): paper mode's Python tick, the reference."""
+    from qpsafe import SafetyController, load_config
+
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    ctl = SafetyController(load_config("seated"), mode="paper")
+    assert ctl.native is None and not ctl._native_paper
+    ctl.step(np.array(ctl.cfg.start_q, float), np.array([0.1, 0.0, 0.0]), 0.02)
+    assert ctl.last.path == "paper"

@@ -191,6 +191,7 @@ def test_run_fails_when_the_arm_held_still_on_over_1_percent_of_moving_ticks(tmp
         return real(*a, **k)
 
     monkeypatch.setattr(controller, "paper_velocity", flaky)
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")      # the Python paper tick, where the fault is injected
     assert run(tmp_path, "--duration", "10") == rc
     out = capsys.readouterr().out
     held = 501 // every

@@ -39,7 +39,7 @@ class ReplayResult:
     qdot: np.ndarray                       # (T, 7) the command
     state: np.ndarray                      # (T,) NodeState values
     path: list[str]
-    qp_engine: str = ""                    # QP mode: the tick re-run, "native" | "python"
+    qp_engine: str = ""                    # the tick re-run (both laws), "native" | "python"
 
     @property
     def ok(self) -> bool:
@@ -107,7 +107,7 @@ def replay(path: str | Path, cfg: Config, mode: str | None = None) -> ReplayResu
             q[k] = s.q
         v[k], qd[k], st[k] = out.v_des, out.qdot, int(s.node_state)
         paths.append(out.path)
-    engine = ("native" if ctx.controller.native is not None else "python") if mode == "qp" else ""
+    engine = "native" if ctx.controller.native is not None else "python"     # both laws' tick
     return ReplayResult(T, mismatches, mode, q, v, qd, st, paths, engine)
 
 
