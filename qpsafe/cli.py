@@ -105,6 +105,17 @@ def output_folder(path: str | Path, what: str, owned: frozenset[str] = frozenset
     return p
 
 
+def refuse_breached_start(cfg, arm, q0) -> None:
+    """ConfigError (one line, exit 2) when the start pose leaves a guarded point or capsule in breach
+    or a joint out of range (``Checker.start_violations``, the fuzz campaigns' own test): the arm
+    would begin where no law can be judged. ``qpsafe run`` and ``qpsafe validate`` ask it first."""
+    from .fuzz.invariants import Checker
+
+    bad = Checker(cfg, arm).start_violations(np.asarray(q0, float))
+    if bad:
+        raise ConfigError(f"{cfg.path}: start: the start pose leaves {', '.join(bad)}")
+
+
 def _run(args: argparse.Namespace) -> int:
     """qpsafe run: every input and output checked first, then the loop with the log streamed.
 
@@ -128,6 +139,7 @@ def _run(args: argparse.Namespace) -> int:
     tick_count(duration, 1.0 / rate)                       # the tick cap, before any work
     ctl = SafetyController(cfg, mode=args.mode)
     q0 = ctl.arm.home if cfg.start_q is None else cfg.start_q
+    refuse_breached_start(cfg, ctl.arm, q0)
     out = Path(args.out or Path("out") / f"{Path(args.config).stem}-{ctl.mode}-{Path(args.commands).stem}")
     log_path = out / "log.csv"
     previous = out.is_dir() and is_run_log(log_path)

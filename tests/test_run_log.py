@@ -328,3 +328,17 @@ def test_replay_re_runs_the_qp_engine_the_run_used(tmp_path, capsys, monkeypatch
     assert main(["replay", str(nat)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "native QP tick" in err[0]
+
+
+@pytest.mark.parametrize("mode", ["paper", "qp"])
+def test_a_start_pose_in_breach_is_refused_before_any_work(tmp_path, capsys, mode):
+    """The arm hanging straight down (the hand 40 cm below the workspace): exit 2, one line, no log —
+    as validate and the fuzz campaigns refuse it."""
+    import re
+
+    bad = tmp_path / "hanging.toml"
+    bad.write_text(re.sub(r"q_deg = \[[^\]]*\]", "q_deg = [0, 0, 0, 0, 0, 0, 0]", SEATED.read_text()))
+    assert run(tmp_path, "--mode", mode, config=bad) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "start pose leaves endpoint in workspace" in err[0], err
+    assert not (tmp_path / "o").exists()

@@ -68,12 +68,10 @@ def _validate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     scripts = [load_commands(s) for s in (args.series or SERIES)]   # every script read before any work
     from ..arm import load_arm as _load_arm
-    from ..fuzz.invariants import Checker
+    from ..cli import refuse_breached_start
 
     true_arm = _load_arm(cfg.arm_file)
-    bad = Checker(cfg, true_arm).start_violations(true_arm.home if cfg.start_q is None else cfg.start_q)
-    if bad:                          # the arm would begin in breach: nothing to validate (as fuzz refuses it)
-        raise ConfigError(f"{cfg.path}: start: the start pose leaves {', '.join(bad)}")
+    refuse_breached_start(cfg, true_arm, true_arm.home if cfg.start_q is None else cfg.start_q)
     if args.arm:
         from ..arm import load_arm
 
