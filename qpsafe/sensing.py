@@ -19,14 +19,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
+from .barriers.setup import M_MAX, BodySetup
 from .errors import ConfigError
-
-if TYPE_CHECKING:
-    from .barriers.setup import BodySetup
 
 
 @dataclass(frozen=True)
@@ -99,13 +97,12 @@ def for_arm(sensing: SensingConfig, n: int, where: object = "") -> SensingConfig
 
 def setup_sections(path: Path | str, raw: dict) -> SensingConfig | None:
     """Validate a set-up file's ``[sim]`` and ``[sensors]`` (the simulator's, :mod:`qpsafe.sim.params`)
-    at load, and return its ``[sensing]`` (the controller's)."""
-    if "sim" in raw or "sensors" in raw:
-        from .sim.params import Section, parse_sensors, parse_sim
+    at load (absent: their defaults), and return its ``[sensing]`` (the controller's)."""
+    from .sim.params import Section, parse_sensors, parse_sim     # (numpy only: MuJoCo is not loaded)
 
-        top = Section(Path(path), "", raw)
-        parse_sim(top.sub("sim"))
-        parse_sensors(top.sub("sensors"))
+    top = Section(Path(path), "", raw)
+    parse_sim(top.sub("sim"))
+    parse_sensors(top.sub("sensors"))
     return parse_sensing(raw.get("sensing"), path)
 
 
@@ -113,7 +110,7 @@ class Sensed(NamedTuple):
     """QP mode's guarded elements with the lemma's β folded into their radii."""
 
     points: list            # the control points, each radius + β of its frame
-    body: "BodySetup"       # the set-up's capsule radii, each + β of the capsule's two ends
+    body: BodySetup         # the set-up's capsule radii, each + β of the capsule's two ends
     beta: dict[str, float]  # β (m) of every element, by name (0 without a ``[sensing]`` section)
 
 
@@ -126,7 +123,6 @@ def sensed_elements(cfg, arm, points: list) -> Sensed:
     ConfigError when margin + a grown radius leaves the monitor's proven range (≤ 1 m)."""
     from dataclasses import replace
 
-    from .barriers.setup import M_MAX, BodySetup
     from .qpmode import reach_weights
 
     if cfg.sensing is None:

@@ -143,3 +143,60 @@ def test_sensing_section_errors(tmp_path):
     assert parse_sensing(None, "x") is None
     s = parse_sensing({"backlash_deg": 1.0}, "x")
     assert isinstance(s, SensingConfig) and np.allclose(s.per_joint, np.deg2rad(1.0))
+
+
+def test_sensing_values_edges_and_spreading(tmp_path):
+    """[0, 30]° each, both ends included; a scalar key beside a per-joint list is spread to the list's
+    length, each value its own; all scalars stay one value each (spread over the arm later)."""
+    assert np.allclose(parse_sensing({"backlash_deg": 30}, "x").backlash, np.deg2rad([30.0]))
+    assert np.allclose(parse_sensing({"backlash_deg": 0}, "x").backlash, [0.0])
+    for bad in (30.0001, 31, -0.0001):
+        with pytest.raises(ConfigError, match="backlash_deg"):
+            parse_sensing({"backlash_deg": bad}, "x")
+    s = parse_sensing({"backlash_deg": [1, 2, 3, 4, 5, 6, 7], "calibration_deg": 0.5}, "x")
+    assert np.allclose(s.backlash, np.deg2rad([1, 2, 3, 4, 5, 6, 7]))
+    assert s.calibration.shape == (7,) and np.allclose(s.calibration, np.deg2rad(0.5))
+    assert s.encoder.shape == (7,) and not s.encoder.any()
+    assert np.allclose(s.per_joint, np.deg2rad([1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.5]))
+    s = parse_sensing({"backlash_deg": 1.0, "encoder_deg": 0.25}, "x")
+    assert s.backlash.shape == s.calibration.shape == s.encoder.shape == (1,)
+    s.backlash[0] = 9.0                          # each key its own array (no shared broadcast view)
+    assert s.calibration[0] == 0.0 and s.encoder[0] == np.deg2rad(0.25)
+    with pytest.raises(ConfigError, match="must be a table"):
+        parse_sensing(3, "x")
+    (tmp_path / "n.toml").write_text("sensing = 3\n" + SEATED)      # (a top-level key, before any table)
+    with pytest.raises(ConfigError, match="must be a table"):
+        load_config(tmp_path / "n.toml")
+
+
+def test_the_bound_needs_one_weight_per_joint():
+    assert sensing_bound(np.array([0.5, 0.25]), np.array([2.0, 4.0])) == 2.0
+    with pytest.raises(ValueError, match="differ in length"):
+        sensing_bound(np.ones(3), np.ones(2))
+
+
+def test_a_grown_element_beyond_the_monitors_range_is_named(tmp_path):
+    """17° per joint: the hand capsule (r 5 cm, weights Σ 3.6 m/rad) leaves the proven 1 m while
+    the endpoint and the forearm stay inside: the refusal names the hand; without [sensing] every
+    β is 0 and nothing grows."""
+    cfg = load_config(with_sensing(tmp_path, "backlash_deg = 17"))
+    with pytest.raises(ConfigError, match="hand's sensing bound"):
+        SafetyController(cfg, mode="qp")
+    (tmp_path / "none.toml").write_text(SEATED)
+    base = load_config(tmp_path / "none.toml")
+    ctl = SafetyController(base, mode="qp")
+    s = sensed_elements(base, ctl.arm, ctl.qp.points)
+    assert set(s.beta) == {"endpoint", "upper_arm", "forearm", "hand"} and not any(s.beta.values())
+    assert s.body is base.body and s.points == ctl.qp.points
+
+
+def test_a_setups_sim_and_sensors_sections_are_checked_at_load(tmp_path):
+    """[sim] and [sensors] (the simulator's) are validated when the set-up loads, each on its own."""
+    for extra, what in (("[sim]\nbacklash_deg = 20\n", "backlash_deg"), ("[sensors]\nencoder_bits = 2\n", "encoder_bits"),
+                        ("[sim]\nbogus = 1\n", "bogus"), ("[sensors]\nbogus = 1\n", "bogus")):
+        p = tmp_path / "s.toml"
+        p.write_text(SEATED + "\n" + extra)
+        with pytest.raises(ConfigError, match=what):
+            load_config(p)
+    p.write_text(SEATED + "\n[sim]\nbacklash_deg = 0.5\n[sensors]\nencoder_bits = 14\n")
+    assert load_config(p).sensing is None
