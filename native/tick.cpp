@@ -515,9 +515,9 @@ class Tick {
       qd[j] = acc;
       finite = finite && std::isfinite(acc);
       double a = std::abs(acc) / paper_vmax_[j];
-      if (j == 0 || a > peak) peak = a;
+      if (j == 0 || std::isnan(a) || a > peak) peak = std::isnan(peak) ? peak : a;   // np.max: NaN wins
     }
-    if (!finite) return {DELEGATE, 0.0};
+    if (!finite || !std::isfinite(peak)) return {DELEGATE, 0.0};
     double scale = 1.0;
     if (!(peak <= 1.0)) {
       scale = 1.0 / peak;
@@ -529,6 +529,7 @@ class Tick {
       double c = std::min(std::max(qd[j], lo), hi);
       flags[2 * F + j] = c != qd[j];
       qd[j] = c;
+      if (!std::isfinite(c)) return {DELEGATE, 0.0};     // the controller's last check (its zero command)
     }
     for (int r = 0; r < 3; ++r) {                           // the record's v_cmd = J q̇
       double acc = 0.0;

@@ -332,6 +332,9 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a whole number ≥ 0, got {seed!r}")
 
+    # every law guards the arm file's elements: pink and mink know no [sensing], so QP mode's grown
+    # elements (qpsafe.sensing) would be a larger problem than theirs
+    cfg = dataclasses.replace(cfg, sensing=None)
     dt = 1.0 / cfg.controller.rate
     qs, vs = trajectory(cfg, ticks, seed, dt)
     paper = SafetyController(cfg, mode="paper")

@@ -153,7 +153,7 @@ def _run(args: argparse.Namespace) -> int:
               ("commands_sha256", sha256_of(commands.source)), ("mode", ctl.mode), ("rate_hz", repr(float(rate))),
               ("dt", repr(1.0 / rate)), ("duration_s", repr(float(duration))),
               ("start_q", " ".join(map(repr, np.asarray(q0, float).tolist()))), ("qpsafe", _version()),
-              ("qp_engine", "native" if ctl.native is not None else "python")]   # replay re-runs the same tick
+              ("qp_engine", ctl.qp_engine), ("paper_engine", ctl.paper_engine)]   # replay re-runs the same ticks
     try:
         log = RunLog(log_path, header, logger.columns)
     except OSError as exc:

@@ -66,7 +66,7 @@ class Config:
     )
     node: "NodeConfig" = field(default_factory=lambda: NodeConfig())   # [node]: qpsafe serve (docs/deploy.md)
     body: BodySetup = field(default_factory=BodySetup)   # [[capsule]] radii, [[exemption]]s (qpsafe.barriers.setup)
-    sensing: "SensingConfig | None" = None   # [sensing]: the percept's error bound, added to QP mode's margin (qpsafe.sensing)
+    sensing: "SensingConfig | None" = None   # [sensing]: the percept's error bound, growing each element QP mode guards (qpsafe.sensing)
     qp_engine: str = "auto"   # [qp] engine: "auto" | "python" | "native", the QP tick's implementation (docs/native.md)
 
 

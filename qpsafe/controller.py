@@ -160,15 +160,25 @@ class SafetyController:
         self.mode = mode or cfg.controller.mode
         self.last: TickRecord | None = None
 
-    def attach_engine(self, nat) -> None:
+    def attach_engine(self, nat, paper: bool = True) -> None:
         """The ticks' implementation: ``nat``, a :class:`qpsafe.native.NativeQP` made from this
-        controller's ``qp`` and ``planes``, answers QP mode and paper mode (eq. 9 with λ > 0; eq. 5's
-        SVD stays Python's); None: the Python ticks, the reference. ``native = None`` afterwards
-        also turns both off."""
+        controller's ``qp`` and ``planes``, answers QP mode and, with ``paper``, paper mode (eq. 9
+        with λ > 0; eq. 5's SVD and a 6-DoF intent stay Python's); None: the Python ticks, the
+        reference. ``native = None`` afterwards also turns both off."""
         self.native = nat
-        self._native_paper = nat is not None and self.damping > 0.0
+        self._native_paper = paper and nat is not None and self.damping > 0.0
         if self._native_paper:
             nat.set_paper(self.planes, self.paper, self.damping, self.vmax)
+
+    @property
+    def qp_engine(self) -> str:
+        """Which tick answers QP mode now: "native" | "python" (a log's ``qp_engine``)."""
+        return "native" if self.native is not None else "python"
+
+    @property
+    def paper_engine(self) -> str:
+        """Which tick answers paper mode now: "native" | "python" (a log's ``paper_engine``)."""
+        return "native" if self.native is not None and self._native_paper else "python"
 
     @property
     def mode(self) -> str:
@@ -258,7 +268,7 @@ class SafetyController:
         if self._mode == "qp":
             return self._step_qp(q, v_des, dtf, fault, omega, qdot_des)
         try:
-            if omega is None and self._native_paper and self.native is not None:
+            if omega is None and self._native_paper and self.native is not None:   # (paper_engine)
                 st = self.native.paper(q, v_des, dtf)        # the same tick in C++ (docs/native.md)
                 if st is not None:
                     self.last = _own_record(mode=self._mode, path="paper", p=st.p, v_des=st.v_des, v_cmd=st.v_cmd,

@@ -223,24 +223,34 @@ def _joint_script(header, path) -> Commands | None:
     return load_commands(src)
 
 
-def use_engine(ctl: SafetyController, engine: str | None, where: object) -> None:
-    """Put ``ctl`` on the tick a logged run used (``"native"`` | ``"python"``, both laws; None: as configured),
-    so that a replay compares the same tick's bits; ConfigError when the run's native tick cannot run
+def use_engine(ctl: SafetyController, engine: str | None, where: object, paper_engine: str | None = None,
+               mode: str = "qp") -> None:
+    """Put ``ctl`` on the tick a logged run of ``mode`` used, so that a replay compares the same
+    tick's bits: ``engine`` the QP tick (``"native"`` | ``"python"``; None: as configured),
+    ``paper_engine`` the paper tick (None: a log from before paper mode was compiled, i.e. the Python
+    one); only the log's own mode's is held to. ConfigError when the run's native tick cannot run
     here (the Python tick's commands differ from it in the last bits)."""
-    if engine == "python":
-        ctl.native = None
-    elif engine == "native" and ctl.native is None:
-        from .native import engine_for
-        try:
-            nat, why = engine_for("native", ctl.qp, ctl.planes), "QPSAFE_NATIVE=0 is set"
-        except RuntimeError as exc:
-            nat, why = None, str(exc)
+    want, law = (engine, "QP") if mode == "qp" else (paper_engine or "python", "paper")
+    if want not in (None, "native", "python"):
+        key = "qp_engine" if mode == "qp" else "paper_engine"
+        raise ConfigError(f"{where}: {key} {want!r}: expected native or python")
+    if want == "python":
+        ctl.attach_engine(None if mode == "qp" else ctl.native, paper=False)
+    elif want == "native":
+        nat, why = ctl.native, ""
         if nat is None:
-            raise ConfigError(f"{where}: the run used the native QP tick, which cannot run here ({why}); "
+            from .native import engine_for
+            try:
+                nat, why = engine_for("native", ctl.qp, ctl.planes), "QPSAFE_NATIVE=0 is set"
+            except RuntimeError as exc:
+                nat, why = None, str(exc)
+        if nat is not None:
+            ctl.attach_engine(nat)
+        if nat is None or (mode != "qp" and ctl.paper_engine != "native"):
+            why = why or "the set-up's paper mode is not compiled (λ = 0)"
+            raise ConfigError(f"{where}: the run used the native {law} tick, which cannot run here ({why}); "
                               "the Python tick's commands differ from it in the last bits")
-        ctl.attach_engine(nat)
-    elif engine not in (None, "native"):
-        raise ConfigError(f"{where}: qp_engine {engine!r}: expected native or python")
+
 
 def replay_log(log, path: str | Path) -> LogReplay:
     """Re-run a run log (qpsafe.report.read_log) tick by tick: the set-up its header names (refused
@@ -261,7 +271,7 @@ def replay_log(log, path: str | Path) -> LogReplay:
     except ValueError:
         raise ConfigError(f"{path}: dt: not a number: {h['dt']!r}") from None
     ctl = SafetyController(load_config(setup), mode=h["mode"])
-    use_engine(ctl, h.get("qp_engine"), path)   # the QP tick the run used: the same one again (docs/native.md)
+    use_engine(ctl, h.get("qp_engine"), path, h.get("paper_engine"), ctl.mode)   # the tick the run used (docs/native.md)
     n = ctl.arm.nq
     try:
         Q, QD = log.matrix("q", n), log.matrix("qdot", n)

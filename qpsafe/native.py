@@ -185,6 +185,7 @@ class NativeQP:
         # (a QPMode whose method was already replaced on the instance is never intact: -1)
         self._attrs = len(vars(qp)) if vars(qp).keys().isdisjoint(_METHODS) else -1
         self.n = n
+        self._paper: tuple[int, int, int] | None = None     # set_paper's buffer sizes
         self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
         self.ticks = 0
         self.delegated = 0
@@ -202,7 +203,9 @@ class NativeQP:
 
     def paper(self, q: np.ndarray, v_des: np.ndarray, dt: float) -> PaperStep | None:
         """The controller's paper branch at (q, v_des (3,), dt) in C++ (native/tick.cpp ``paper``);
-        None where the Python tick must answer (a non-finite command: it stops there)."""
+        None where the Python tick must answer (a non-finite command: it stops there; no set_paper)."""
+        if self._paper is None:
+            return None
         size, nflags, F = self._paper
         n = self.n
         out, flags = np.empty(size), np.empty(nflags, bool)

@@ -138,7 +138,7 @@ def test_replay_in_qp_mode_re_runs_the_qp_tick_the_node_ran(tmp_path, monkeypatc
     node = _run(tmp_path, "qp", 0.8)
     run = json.loads((tmp_path / "run.json").read_text())
     ran = "native" if node.ctx.controller.native is not None else "python"
-    assert run == {"mode": "qp", "rate_hz": 50.0, "qp_engine": ran}
+    assert run == {"mode": "qp", "rate_hz": 50.0, "qp_engine": ran, "paper_engine": ran}
     r = replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
     assert r.mode == "qp" and r.ok, r.mismatches[:3]
     assert r.ticks == node.stats.ticks and "qp" in r.path and r.qp_engine == ran

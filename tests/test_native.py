@@ -55,9 +55,10 @@ def test_corpus_inputs_are_empty_without_a_checkout(monkeypatch, tmp_path):
 @needs_native
 @pytest.mark.parametrize("setup", ["seated", "lying"])
 def test_native_tick_matches_the_python_tick(setup, tmp_path):
-    """On the law's set-up (law_config: the arm file's element sizes; the shipped [sensing] grows
-    them, and there one recovery tick in 900 at seed 3 differs by 2.7e-9: an ill-conditioned
-    linearisation-ask QP, both answers checked by the monitor, docs/native.md)."""
+    """On the law's set-up (law_config: the arm file's element sizes). On the shipped set-ups, whose
+    [sensing] grows them, one tick in 900 at seed 3 differs by 2.7e-9: a recovery tick both engines
+    hand to the Python tick, whose ProxSuite objects then differ only by their warm-start history
+    (each answer checked by the monitor): not the C++ port."""
     c = native.diff(str(law_config_file(tmp_path, setup)), ticks=900, seed=3)
     t = c["ticks"]
     assert t == 900 and c["corpus_ticks"] > 0         # the checkout's fuzz corpus is among the inputs

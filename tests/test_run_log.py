@@ -330,6 +330,30 @@ def test_replay_re_runs_the_qp_engine_the_run_used(tmp_path, capsys, monkeypatch
     assert len(err) == 1 and "native QP tick" in err[0]
 
 
+def test_replay_re_runs_the_paper_tick_the_run_used(tmp_path, capsys, monkeypatch):
+    """Paper mode's tick is named too (``paper_engine``): a native paper run replays on the native
+    paper tick and is refused where it cannot run; a log without the line (written before paper mode
+    was compiled) replays on the Python paper tick, the one that wrote it."""
+    from qpsafe import native
+    assert native.available(), native.why_unavailable()
+    assert run(tmp_path, "--mode", "paper", "--duration", "1", out="nat") == 0
+    nat = tmp_path / "nat" / "log.csv"
+    assert "native" in nat.read_text().split("paper_engine", 1)[1].splitlines()[0]
+    assert main(["replay", str(nat)]) == 0
+    capsys.readouterr()
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    assert main(["replay", str(nat)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "native paper tick" in err[0], err
+    assert run(tmp_path, "--mode", "paper", "--duration", "1", out="py") == 0     # the Python paper tick
+    monkeypatch.delenv("QPSAFE_NATIVE")
+    old = tmp_path / "py" / "log.csv"
+    lines = old.read_text().splitlines(keepends=True)
+    assert any("paper_engine" in ln and "python" in ln for ln in lines)
+    old.write_text("".join(ln for ln in lines if "paper_engine" not in ln))
+    assert main(["replay", str(old)]) == 0            # (on the native paper tick its last bits would differ)
+
+
 @pytest.mark.parametrize("mode", ["paper", "qp"])
 def test_a_start_pose_in_breach_is_refused_before_any_work(tmp_path, capsys, mode):
     """The arm hanging straight down (the hand 40 cm below the workspace): exit 2, one line, no log —

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from qpsafe import native
 from qpsafe.cli import main
 from qpsafe.config import load_config
 from qpsafe.loop import load_commands
@@ -41,7 +43,8 @@ def test_validate_writes_the_summary_and_a_self_contained_report(tmp_path, capsy
     rc = main(["validate", "--config", "seated", "--mode", "paper", "--series", "series3_circumvent",
                "--duration", "1", "--out", str(out), "--quiet", "--uncalibrated"])
     doc = json.loads((out / "summary.json").read_text())
-    assert set(doc) == {"config", "mode", "calibration", "runs"} and doc["mode"] == "paper"
+    assert set(doc) == {"config", "mode", "paper_engine", "calibration", "runs"} and doc["mode"] == "paper"
+    assert doc["paper_engine"] == ("native" if native.available() and os.environ.get("QPSAFE_NATIVE") != "0" else "python")
     assert doc["calibration"] is None and not (out / "calibrated_arm.toml").exists()
     assert [r["series"] for r in doc["runs"]] == ["series3_circumvent"]
     for r in doc["runs"]:

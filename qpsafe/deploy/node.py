@@ -470,7 +470,7 @@ class _Logs:
         ctl = node.ctx.controller
         (folder / RUN_FILE).write_text(json.dumps({
             "mode": node.params.mode, "rate_hz": 1.0 / node.params.dt,
-            "qp_engine": "native" if ctl.native is not None else "python"},     # both laws' tick (docs/native.md)
+            "qp_engine": ctl.qp_engine, "paper_engine": ctl.paper_engine},     # the ticks that ran (docs/native.md)
             indent=1) + "\n")
         self.handler = logging.FileHandler(folder / "node.log")
         self.handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))

@@ -23,9 +23,10 @@ from .sensors import Sensors
 
 
 #: The lash hinge's stop is MuJoCo's soft joint limit (time constant 2 ms at the default 1 ms step):
-#: a reversal drives the output past the gap's edge by a little. Measured at the defaults for
-#: reversals up to the MPL’s 120°/s: under 0.3° (tests/test_sim_plant.py); a [sensing] backlash
-#: bound should count the gap plus twice this.
+#: a reversal drives the output past the gap's edge by a little. Measured for reversals up to the
+#: MPL's 120°/s: under 0.3° with a 2° gap (tests/test_sim_plant.py), under 0.15° at the default
+#: 0.25° gap (tests/test_sim_sensing.py); a [sensing] backlash bound counts the gap plus twice the
+#: overshoot (the shipped 0.6° = 0.25 + 2 × 0.15 + the Hall slip).
 LASH_STOP = float(np.deg2rad(0.3))
 
 

@@ -62,7 +62,7 @@ class RunResult:
     body_truth: dict = field(default_factory=dict)     # fixture → (M,) capsules by truth (500 Hz)
     body_percept: dict = field(default_factory=dict)   # fixture → (T,) capsules by percepts
     body_guarded: bool = False                         # QP mode guards the capsules; paper mode does not
-    qp_engine: str = ""                                # QP mode: "native" | "python" (docs/native.md)
+    qp_engine: str = ""                                # the tick that ran, "native" | "python" (docs/native.md)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -244,8 +244,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         res.body_truth = body_clearances(cfg, true_arm, np.concatenate(q_tr))
         res.body_percept = body_clearances(cfg, arm, q_hats)
         res.body_guarded = mode == "qp"
-    if mode == "qp":
-        res.qp_engine = "native" if ctl.native is not None else "python"
+    res.qp_engine = ctl.qp_engine if mode == "qp" else ctl.paper_engine     # the tick that ran
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -323,12 +322,13 @@ def calibration_summary(cfg: Config, res) -> dict:
 def summary_document(cfg: Config, mode: str, runs: list[RunResult], calibration: dict | None = None) -> dict:
     """summary.json: ``{"config", "mode", ["qp_engine",] "calibration", "runs": [...]}``. QP mode names
     the tick that ran: the compiled and the Python tick agree to about 1e-12 (docs/native.md), so two
-    summaries compare bit for bit only on the same engine. ``calibration``: :func:`calibration_summary`
+    summaries compare bit for bit only on the same engine; paper mode names its tick as ``paper_engine``.
+    ``calibration``: :func:`calibration_summary`
     when validate calibrated first, else null (``--arm`` or ``--uncalibrated``)."""
     doc: dict = {"config": str(cfg.path), "mode": mode}
     engines = sorted({r.qp_engine for r in runs if r.qp_engine})
     if engines:
-        doc["qp_engine"] = engines[0] if len(engines) == 1 else engines
+        doc["qp_engine" if mode == "qp" else "paper_engine"] = engines[0] if len(engines) == 1 else engines
     doc["calibration"] = calibration
     doc["runs"] = [r.summary for r in runs]
     return doc
