@@ -401,6 +401,23 @@ def snapshot(dest: Path, rev: str | None) -> str:
     return head + ("+working-tree-changes" if dirty else "")
 
 
+def carry_native(dest: Path) -> str:
+    """The compiled tick (qpsafe._native, a build product git does not hold) copied into the snapshot
+    when the checkout has one built from the snapshot's own C++ (native/ byte for byte), so that the
+    tests of the compiled paths run on the mutated Python around them; else nothing (those tests then
+    fail on the clean tree and the target is skipped, as it says)."""
+    built = sorted((ROOT / "qpsafe").glob("_native.*.so"))
+    if not built:
+        return "no compiled tick in the checkout"
+    here = {p.relative_to(ROOT): p.read_bytes() for p in (ROOT / "native").glob("*") if p.is_file()}
+    there = {p.relative_to(dest): p.read_bytes() for p in (dest / "native").glob("*") if p.is_file()}
+    if here != there:
+        return "the checkout's compiled tick is from other C++ than the snapshot's: not copied"
+    for so in built:
+        shutil.copy2(so, dest / "qpsafe" / so.name)
+    return f"the checkout's compiled tick copied ({built[0].name})"
+
+
 def _env(copy_root: Path) -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(copy_root)
@@ -713,8 +730,8 @@ def main(argv: list[str] | None = None) -> int:
     workers: list[Path] = []
     try:
         commit = snapshot(base, None if args.worktree else args.rev)
-        print(f"mutation testing of the tree at {commit} (a private copy; the working tree is not touched)",
-              flush=True)
+        print(f"mutation testing of the tree at {commit} (a private copy; the working tree is not touched); "
+              f"{carry_native(base)}", flush=True)
         all_mutants: list[Mutant] = []
         per_target: list[tuple[dict, list[Mutant]]] = []
         prior = json.loads(args.resume.read_text()) if args.resume else {}
