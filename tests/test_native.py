@@ -477,6 +477,9 @@ def test_native_paper_tick_matches_the_python_tick(setup):
         a, b = nat.step(q, v, dt), py.step(q, v, dt)
         ra, rb = nat.last, py.last
         assert ra.path == rb.path == "paper"
+        # the C++ tick answered (its record is views of the one buffer it wrote), the reference did not
+        assert ra.qdot.base is not None and ra.qdot.base is ra.distance.base is ra.p.base, k
+        assert rb.qdot.base is None or rb.qdot.base is not rb.distance.base
         for f in ("p", "distance", "slowing", "pushing", "position_clamped", "v_des"):
             assert np.array_equal(getattr(ra, f), getattr(rb, f)), (k, f)
         assert abs(ra.velocity_scale - rb.velocity_scale) <= 1e-12
@@ -520,10 +523,15 @@ def test_native_paper_hands_back_a_non_finite_command_and_eq_5_stays_python(writ
 
     cfg, nat, _ = _paper_pair("seated")
     assert nat.native.paper(np.full(7, np.nan), np.array([0.1, 0.0, 0.0]), 0.02) is None
+    assert nat.paper_engine == nat.qp_engine == "native"
     from .conftest import BASE_TOML
 
     zero = qpsafe.SafetyController(qpsafe.load_config(write_config(BASE_TOML.replace("damping = 0.005", "damping = 0"))))
-    assert zero.native is None or not zero._native_paper
+    assert zero.qp_engine == "native" and zero.paper_engine == "python" and not zero._native_paper
+    nat.attach_engine(nat.native, paper=False)          # (replay of a log the Python paper tick wrote)
+    assert (nat.qp_engine, nat.paper_engine) == ("native", "python")
+    nat.attach_engine(None)
+    assert (nat.qp_engine, nat.paper_engine) == ("python", "python")
 
 
 def test_paper_mode_on_the_python_tick_when_the_engine_is_off(monkeypatch):
