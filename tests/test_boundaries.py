@@ -244,7 +244,7 @@ def test_a_desired_speed_exactly_at_the_bound_is_accepted(base_config, mode):
         assert "max_input_speed" in ctl.last.fault
 
 
-@pytest.mark.parametrize("engine", ["python", "native"])
+@pytest.mark.parametrize("engine", ["python", pytest.param("native", marks=pytest.mark.native)])
 @pytest.mark.parametrize("joint", [0, 6])
 def test_a_non_finite_joint_command_from_the_law_is_the_zero_command(base_config, monkeypatch, joint, engine):
     """Should the law ever return NaN on any joint (first or last), the tick is the zero command —

@@ -175,7 +175,7 @@ def test_numpy_integer_dt_is_accepted(base_config):
     assert np.all(np.isfinite(ctl.step(HOME, np.zeros(3), np.int64(1))))
 
 
-@pytest.mark.parametrize("engine", ["python", "native"])
+@pytest.mark.parametrize("engine", ["python", pytest.param("native", marks=pytest.mark.native)])
 def test_internal_error_in_paper_mode_gives_zero_command(base_config, monkeypatch, caplog, engine):
     ctl = qpsafe.SafetyController(qpsafe.load_config(base_config))
 
