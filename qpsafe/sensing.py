@@ -125,6 +125,10 @@ def sensed_elements(cfg, arm, points: list) -> Sensed:
 
     from .qpmode import reach_weights
 
+    clash = sorted({p.name for p in points} & {c.name for c in arm.capsules})
+    if clash:                        # (β is keyed by name, as the rows' labels are)
+        raise ConfigError(f"{cfg.path}: control_point {clash[0]!r}: the arm has a capsule of that name; "
+                          "rename the point's frame")
     if cfg.sensing is None:
         return Sensed(points, cfg.body, {**{p.name: 0.0 for p in points}, **{c.name: 0.0 for c in arm.capsules}})
     delta = for_arm(cfg.sensing, arm.nq, cfg.path).per_joint

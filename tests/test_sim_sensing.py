@@ -200,3 +200,14 @@ def test_a_setups_sim_and_sensors_sections_are_checked_at_load(tmp_path):
             load_config(p)
     p.write_text(SEATED + "\n[sim]\nbacklash_deg = 0.5\n[sensors]\nencoder_bits = 14\n")
     assert load_config(p).sensing is None
+
+
+def test_a_control_point_named_like_a_capsule_is_refused(tmp_path):
+    """β (and every row label) is keyed by the element's name: a point and a capsule may not share one."""
+    import dataclasses
+
+    cfg = load_config(with_sensing(tmp_path, "backlash_deg = 0.3"))
+    ctl = SafetyController(cfg, mode="qp")
+    twin = [dataclasses.replace(ctl.qp.points[0], name="hand")]
+    with pytest.raises(ConfigError, match="control_point 'hand': the arm has a capsule of that name"):
+        sensed_elements(cfg, ctl.arm, twin)
