@@ -60,17 +60,25 @@ void Kinematics::finish() {
 int Kinematics::nq() const { return p_->model.nq == p_->model.nv ? p_->model.nq : -1; }
 int Kinematics::frames() const { return int(p_->fid.size()); }
 
-void Kinematics::full(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J) {
+void Kinematics::frame_at(size_t i, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J) {
   auto& m = p_->model;
   auto& d = *p_->data;
-  pin::computeJointJacobians(m, d, q);
-  for (size_t i = 0; i < p_->fid.size(); ++i) {
-    const pin::SE3& M = pin::updateFramePlacement(m, d, p_->fid[i]);
-    P.row(i) = M.translation().transpose();
-    p_->J6.setZero();
-    pin::getFrameJacobian(m, d, p_->fid[i], pin::LOCAL_WORLD_ALIGNED, p_->J6);
-    J[i] = p_->J6.topRows(3);
-  }
+  const pin::SE3& M = pin::updateFramePlacement(m, d, p_->fid[i]);
+  P.row(i) = M.translation().transpose();
+  p_->J6.setZero();
+  pin::getFrameJacobian(m, d, p_->fid[i], pin::LOCAL_WORLD_ALIGNED, p_->J6);
+  J[i] = p_->J6.topRows(3);
+}
+
+void Kinematics::full(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J) {
+  pin::computeJointJacobians(p_->model, *p_->data, q);
+  for (size_t i = 0; i < p_->fid.size(); ++i) frame_at(i, P, J);
+}
+
+void Kinematics::one(const Eigen::Ref<const Eigen::VectorXd>& q, int i, Eigen::MatrixX3d& P,
+                     std::vector<Eigen::MatrixXd>& J) {
+  pin::computeJointJacobians(p_->model, *p_->data, q);
+  frame_at(size_t(i), P, J);
 }
 
 void Kinematics::positions(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::MatrixX3d& P) {

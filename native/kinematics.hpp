@@ -23,12 +23,15 @@ class Kinematics {
   // qpsafe.arm.Arm.kinematics: computeJointJacobians, per frame its placement and the top three
   // rows of its LOCAL_WORLD_ALIGNED Jacobian
   void full(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J);
+  // the same for row i alone (paper mode reads the endpoint only): the other rows are left as they were
+  void one(const Eigen::Ref<const Eigen::VectorXd>& q, int i, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J);
   // qpsafe.qpmode.QPMode.positions: forwardKinematics with the monitor's own data
   void positions(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::MatrixX3d& P);
 
  private:
   struct Impl;
   std::unique_ptr<Impl> p_;
+  void frame_at(size_t i, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J);  // after computeJointJacobians
 };
 
 }  // namespace qpsafe_native

@@ -456,7 +456,7 @@ class Tick {
     const double* v = v_in.data();
     double* out = out_a.data();
     bool* flags = flags_a.data();
-    kin_.full(Eigen::Map<const Vec>(q, n), P_, J_);          // Arm.kinematics
+    kin_.one(Eigen::Map<const Vec>(q, n), end_, P_, J_);     // Arm.kinematics(q, [endpoint])
     const Mat& J = J_[end_];
     double p[3] = {P_(end_, 0), P_(end_, 1), P_(end_, 2)};
     double* d = out + n + 12;

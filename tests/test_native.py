@@ -543,3 +543,24 @@ def test_paper_mode_on_the_python_tick_when_the_engine_is_off(monkeypatch):
     assert ctl.native is None and not ctl._native_paper
     ctl.step(np.array(ctl.cfg.start_q, float), np.array([0.1, 0.0, 0.0]), 0.02)
     assert ctl.last.path == "paper"
+
+
+@needs_native
+def test_a_paper_tick_between_qp_ticks_changes_no_qp_answer():
+    """The compiled paper tick evaluates the endpoint alone in the engine's shared kinematics buffers;
+    a QP tick after it evaluates its own: switching modes every tick gives the QP ticks of a controller
+    that never switched, bit for bit."""
+    from qpsafe import SafetyController, load_config
+
+    cfg = law_config("seated")
+    a, b = SafetyController(cfg, mode="qp"), SafetyController(cfg, mode="qp")
+    rng = np.random.default_rng(1)
+    for k in range(300):
+        q = np.clip(cfg.start_q + rng.normal(0, 0.3, 7), a.arm.q_min, a.arm.q_max)
+        v = rng.normal(0, 0.2, 3)
+        a.mode = "paper"
+        a.step(rng.uniform(a.arm.q_min, a.arm.q_max), v, 0.02)
+        assert a.last.path == "paper" and a.paper_engine == "native"
+        a.mode = "qp"
+        assert np.array_equal(a.step(q, v, 0.02), b.step(q, v, 0.02)), k
+        assert a.last.path == b.last.path and a.last.why == b.last.why
