@@ -338,7 +338,7 @@ def run_bench(cfg: Config, ticks: int = 5000, seed: int = 0) -> dict[str, np.nda
     dt = 1.0 / cfg.controller.rate
     qs, vs = trajectory(cfg, ticks, seed, dt)
     paper = SafetyController(cfg, mode="paper")
-    paper_nat = paper.native is not None and paper._native_paper
+    paper_nat = paper.paper_engine == "native"
     if paper_nat:
         native_paper = SafetyController(cfg, mode="paper")       # the controller's default: the compiled tick
         paper.attach_engine(None)                                # the Python tick, the reference

@@ -181,6 +181,11 @@ class SafetyController:
         return "native" if self.native is not None and self._native_paper else "python"
 
     @property
+    def engine(self) -> str:
+        """Which tick answers the current mode: ``qp_engine`` or ``paper_engine``."""
+        return self.qp_engine if self._mode == "qp" else self.paper_engine
+
+    @property
     def mode(self) -> str:
         return self._mode
 

@@ -141,7 +141,7 @@ def test_replay_in_qp_mode_re_runs_the_qp_tick_the_node_ran(tmp_path, monkeypatc
     assert run == {"mode": "qp", "rate_hz": 50.0, "qp_engine": ran, "paper_engine": ran}
     r = replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
     assert r.mode == "qp" and r.ok, r.mismatches[:3]
-    assert r.ticks == node.stats.ticks and "qp" in r.path and r.qp_engine == ran
+    assert r.ticks == node.stats.ticks and "qp" in r.path and r.engine == ran
     if ran == "native":
         monkeypatch.setenv("QPSAFE_NATIVE", "0")      # a machine without the compiled tick
         with pytest.raises(ConfigError, match="native QP tick, which cannot run here"):
@@ -150,7 +150,7 @@ def test_replay_in_qp_mode_re_runs_the_qp_tick_the_node_ran(tmp_path, monkeypatc
     # a run made on the Python tick is re-run on it, whatever the set-up's engine picks
     (tmp_path / "run.json").write_text(json.dumps({**run, "qp_engine": "python"}))
     r = replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))
-    assert r.qp_engine == "python"
+    assert r.engine == "python"
     (tmp_path / "run.json").write_text("{not json")
     with pytest.raises(ConfigError, match="run.json: not the node's run record"):
         replay(tmp_path / "frames.blf", qpsafe.load_config(CONFIG))

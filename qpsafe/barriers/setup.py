@@ -10,8 +10,9 @@ Nothing else. With nothing named, every capsule is kept out of every keep-out bo
 capsule the arm file marks ``workspace = true`` (the hand) is kept inside the workspace box
 (docs/config.md). :func:`parse_body` reads the raw TOML (the structure, the fixture names: at
 load); :func:`resolve_body` checks the names against the arm (when the arm is loaded);
-:func:`qp_barriers` builds the whole list; :func:`start_breaches` is the load-time check that a
-start pose leaves every guarded capsule clear of every fixture.
+:func:`qp_barriers` builds the whole list; :func:`start_breaches` lists the pairs of a barrier list a
+pose leaves below a clearance (the commands' own start check is ``qpsafe.cli.refuse_breached_start``,
+through the fuzz checker's ``start_violations``, for both modes).
 """
 
 from __future__ import annotations

@@ -216,6 +216,6 @@ def _replay(args: argparse.Namespace) -> int:
         for line in r.mismatches[:5]:
             print("  " + line)
         return 1
-    print(f"{r.ticks} ticks reproduced bit for bit ({r.mode} mode" + (f", {r.qp_engine} tick)" if r.qp_engine else ")")
+    print(f"{r.ticks} ticks reproduced bit for bit ({r.mode} mode" + (f", {r.engine} tick)" if r.engine else ")")
           + ("" if args.no_plot else f"; wrote {out / 'replay.png'} and {out / 'path.png'}"))
     return 0

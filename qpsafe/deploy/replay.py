@@ -39,7 +39,7 @@ class ReplayResult:
     qdot: np.ndarray                       # (T, 7) the command
     state: np.ndarray                      # (T,) NodeState values
     path: list[str]
-    qp_engine: str = ""                    # the tick re-run for the log's mode, "native" | "python"
+    engine: str = ""                       # the tick re-run for the log's mode, "native" | "python"
 
     @property
     def ok(self) -> bool:
@@ -88,7 +88,7 @@ def replay(path: str | Path, cfg: Config, mode: str | None = None) -> ReplayResu
         except (OSError, ValueError) as exc:
             raise ConfigError(f"{run}: not the node's run record: {exc}") from None
         d = doc if isinstance(doc, dict) else {}
-        use_engine(ctx.controller, d.get("qp_engine"), run, d.get("paper_engine"), ctx.controller.mode)
+        use_engine(ctx.controller, d.get("qp_engine"), run, d.get("paper_engine"), mode)
     s = State()
     mismatches: list[str] = []
     T = len(ticks)
@@ -108,9 +108,7 @@ def replay(path: str | Path, cfg: Config, mode: str | None = None) -> ReplayResu
             q[k] = s.q
         v[k], qd[k], st[k] = out.v_des, out.qdot, int(s.node_state)
         paths.append(out.path)
-    c = ctx.controller
-    engine = c.qp_engine if mode == "qp" else c.paper_engine
-    return ReplayResult(T, mismatches, mode, q, v, qd, st, paths, engine)
+    return ReplayResult(T, mismatches, mode, q, v, qd, st, paths, ctx.controller.engine)
 
 
 def _diff(k: int, protocol: Protocol, got, logged) -> str:

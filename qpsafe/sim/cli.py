@@ -58,6 +58,8 @@ def _validate(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
+    from ..arm import load_arm
+    from ..cli import refuse_breached_start
     from ..config import load_config
     from ..errors import ConfigError
     from ..loop import load_commands
@@ -67,15 +69,10 @@ def _validate(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     scripts = [load_commands(s) for s in (args.series or SERIES)]   # every script read before any work
-    from ..arm import load_arm as _load_arm
-    from ..cli import refuse_breached_start
-
-    true_arm = _load_arm(cfg.arm_file)
+    true_arm = load_arm(cfg.arm_file)
     refuse_breached_start(cfg, true_arm, true_arm.home if cfg.start_q is None else cfg.start_q)
     if args.arm:
-        from ..arm import load_arm
-
-        if load_arm(args.arm).nq != load_arm(cfg.arm_file).nq:
+        if load_arm(args.arm).nq != true_arm.nq:
             raise ConfigError(f"{args.arm}: not the set-up's arm (joint count)")
     out = Path(args.out or Path("out") / f"validate-{cfg.path.stem}-{args.mode}")
     logging.getLogger("qpsafe").setLevel(logging.CRITICAL)          # faults are counted in the summary

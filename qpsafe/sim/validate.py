@@ -62,7 +62,7 @@ class RunResult:
     body_truth: dict = field(default_factory=dict)     # fixture → (M,) capsules by truth (500 Hz)
     body_percept: dict = field(default_factory=dict)   # fixture → (T,) capsules by percepts
     body_guarded: bool = False                         # QP mode guards the capsules; paper mode does not
-    qp_engine: str = ""                                # the tick that ran, "native" | "python" (docs/native.md)
+    engine: str = ""                                   # the tick that ran, "native" | "python" (docs/native.md)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -244,7 +244,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         res.body_truth = body_clearances(cfg, true_arm, np.concatenate(q_tr))
         res.body_percept = body_clearances(cfg, arm, q_hats)
         res.body_guarded = mode == "qp"
-    res.qp_engine = ctl.qp_engine if mode == "qp" else ctl.paper_engine     # the tick that ran
+    res.engine = ctl.engine                                             # the tick that ran
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -326,7 +326,7 @@ def summary_document(cfg: Config, mode: str, runs: list[RunResult], calibration:
     ``calibration``: :func:`calibration_summary`
     when validate calibrated first, else null (``--arm`` or ``--uncalibrated``)."""
     doc: dict = {"config": str(cfg.path), "mode": mode}
-    engines = sorted({r.qp_engine for r in runs if r.qp_engine})
+    engines = sorted({r.engine for r in runs if r.engine})
     if engines:
         doc["qp_engine" if mode == "qp" else "paper_engine"] = engines[0] if len(engines) == 1 else engines
     doc["calibration"] = calibration
