@@ -22,6 +22,7 @@ docs/qp.md has the argument; the tick record (``path``, ``why``) says which bran
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from dataclasses import dataclass
 
@@ -96,12 +97,15 @@ def ask_scale(away: float, e: float) -> float:
     """Recovery's weak-tick scale: of s·v, s ∈ [0, 1], the s of largest proven climb s·a − s²·e
     (a = away, v's slowest violated face row's move away, e = its linearisation_bound):
     min(1, a/(2e)), where s·v moves every such row away by ≥ 2 s²·e, twice its own bound
-    (proofs/Progress.v `ask_scale_meets_ask`). 0 when a ≤ 0 (no s moves that row away), 1 when e = 0."""
+    (proofs/Progress.v `ask_scale_meets_ask`). 0 when a ≤ 0 (no s moves that row away), 1 when e = 0,
+    and 0 when a/(2e) is below the smallest normal float: there one rounding is no longer within a
+    relative 2⁻⁵³, so the lemma's premise 2·s·e ≤ a could fail (a scale under 2.2e-308 moves nothing)."""
     if not away > 0.0:          # NaN too
         return 0.0
     if not e > 0.0:
         return 1.0
-    return min(1.0, away / (2.0 * e))
+    s = away / (2.0 * e)
+    return min(1.0, s) if s >= sys.float_info.min else 0.0
 
 
 @dataclass(slots=True)

@@ -22,7 +22,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import qpsafe
@@ -209,6 +209,7 @@ def test_a_weak_tick_that_cannot_meet_the_ask_still_moves_away(monkeypatch):
 
 @settings(max_examples=200, deadline=None)
 @given(a=st.floats(-1e-3, 1e-2), e=st.floats(0.0, 1e-3), t=st.floats(0.0, 1.0))
+@example(a=5e-324, e=0.00016496530496992227, t=0.0)     # a subnormal quotient (found by Hypothesis in CI)
 def test_ask_scale_is_progress_v_s_scale(a, e, t):
     """``ask_scale_meets_ask`` (2·s·e ≤ a ⇒ s·v moves away by ≥ 2·s²·e, twice its own bound),
     ``ask_climb_mono`` and ``ask_scale_best`` (no t ∈ [0, 1] climbs more than s), in exact rationals."""
