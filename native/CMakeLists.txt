@@ -28,7 +28,7 @@ if(NOT CMEEL_PREFIX)
 endif()
 message(STATUS "headers from ${CMEEL_PREFIX}/include")
 
-nanobind_add_module(_native NB_STATIC tick.cpp kinematics.cpp prox.cpp)
+nanobind_add_module(_native NB_STATIC tick.cpp kinematics.cpp prox.cpp check.cpp)
 target_include_directories(_native SYSTEM PRIVATE "${CMEEL_PREFIX}/include" "${CMEEL_PREFIX}/include/eigen3")
 target_compile_features(_native PRIVATE cxx_std_17)
 # -ffp-contract=off: no fused multiply-add, every product and sum rounded as written, so that the

@@ -88,4 +88,11 @@ void Kinematics::positions(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Ma
   for (size_t i = 0; i < p_->fid.size(); ++i) P.row(i) = pin::updateFramePlacement(m, d, p_->fid[i]).translation().transpose();
 }
 
+void Kinematics::position_one(const Eigen::Ref<const Eigen::VectorXd>& q, int i, Eigen::MatrixX3d& P) {
+  auto& m = p_->model;
+  auto& d = *p_->mdata;
+  pin::forwardKinematics(m, d, q);
+  P.row(i) = pin::updateFramePlacement(m, d, p_->fid[size_t(i)]).translation().transpose();
+}
+
 }  // namespace qpsafe_native

@@ -27,6 +27,8 @@ class Kinematics {
   void one(const Eigen::Ref<const Eigen::VectorXd>& q, int i, Eigen::MatrixX3d& P, std::vector<Eigen::MatrixXd>& J);
   // qpsafe.qpmode.QPMode.positions: forwardKinematics with the monitor's own data
   void positions(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::MatrixX3d& P);
+  // the same for row i alone (the fuzz plant's measured endpoint): the other rows are left as they were
+  void position_one(const Eigen::Ref<const Eigen::VectorXd>& q, int i, Eigen::MatrixX3d& P);
 
  private:
   struct Impl;

@@ -452,10 +452,117 @@ class Tick {
     if (!paper_ready_ || !ready_) throw std::logic_error("qpsafe._native: paper before set_paper");
     if (int(out_a.shape(0)) != n + 12 + F || int(flags_a.shape(0)) != 2 * F + n)
       throw std::invalid_argument("qpsafe._native: paper output of the wrong size");
-    const double* q = q_in.data();
-    const double* v = v_in.data();
-    double* out = out_a.data();
-    bool* flags = flags_a.data();
+    return paper_body(q_in.data(), v_in.data(), dt, out_a.data(), flags_a.data());
+  }
+
+  // -- the fuzz plant's closed loop (qpsafe.fuzz.plant.Plant.tick; qpsafe/fuzz/rollout.py) ----------
+  // Up to T ticks from the true pose Q[0], each from row k of ``draws`` (rng.random(2 + 2n), drawn
+  // in Plant.tick's order): u = 2·draws[0] − 1, w = 2·draws[1] − 1, r = draws[2 : 2 + n],
+  // e = 2·draws[2 + n :] − 1 (numpy's uniform(−1, 1) is −1 + 2·next_double), then, the same
+  // operations in the same order as the Python,
+  //   dt = (1 + jitter·u)/rate,  hold = dt·(1 + hold_error·w),  q̂ = q + noise·e,
+  //   v = Segment.command(h(q̂)),  q̇ = this tick (QP: tick_body; paper: paper_body) at (q̂, v, dt),
+  //   q ← q + (hold·(1 − tracking·r))·q̇.
+  // ``seg``: rate, jitter, hold_error, tracking, noise, v (3), target (3), gain, cap, has_target.
+  // ``lim``: the controller's joint range for its input check (SafetyController._q_lo, _q_hi:
+  // n each) and its max_input_speed. Per tick: QM (q̂), V (v), DT, HOLD, Q[k + 1]; OUT the tick's
+  // buffer (tick_out's, or paper's q̇ | p | J q̇ | V_cmd | v | d_e) and FL paper's flags; SC: the
+  // fallback scale s (paper: the velocity scale), iterations, min slack, solve seconds, path code.
+  // Returns (ticks done, why it stopped, solver statuses, whys): 0 all T done; 1 tick k is not run
+  // here — the controller's input check would not pass it as is (out of range, non-finite, a speed
+  // at or above its limit within 1e-12) or paper mode handed it back: the caller runs it through
+  // SafetyController.step; 2 tick k ran and was handed to the Python tick (DELEGATE: the caller
+  // answers it from the Python tick without calling this tick again); 3 tick k ran and its q̇ is
+  // not finite (the controller's stop). On 2 and 3, QM, V, DT and HOLD of tick k are filled.
+  using Rolled = std::tuple<int, int, std::vector<std::string>, std::vector<std::string>>;
+  Rolled rollout(bool paper_mode, Arr2 draws, Arr1 seg, Arr1 lim, Arr2 Q, Arr2 QM, Arr2 V, Arr1 DT, Arr1 HOLD,
+                 Arr2 OUT, nb::ndarray<bool, nb::ndim<2>, nb::c_contig, nb::device::cpu> FL, Arr2 SC) {
+    int n = n_, F = int(plane_b_.size());
+    int T = int(draws.shape(0));
+    if (!ready_ || (paper_mode && !paper_ready_)) throw std::logic_error("qpsafe._native: rollout before finish/set_paper");
+    int W = std::max(out_size(), n + 12 + F);
+    if (int(draws.shape(1)) != 2 + 2 * n || seg.shape(0) != 14 || int(lim.shape(0)) != 2 * n + 1 ||
+        int(Q.shape(0)) != T + 1 || int(Q.shape(1)) != n || int(QM.shape(0)) != T || int(QM.shape(1)) != n ||
+        int(V.shape(0)) != T || V.shape(1) != 3 || int(DT.shape(0)) != T || int(HOLD.shape(0)) != T ||
+        int(OUT.shape(0)) != T || int(OUT.shape(1)) != W || int(FL.shape(0)) != T || int(FL.shape(1)) != 2 * F + n ||
+        int(SC.shape(0)) != T || SC.shape(1) != 5)
+      throw std::invalid_argument("qpsafe._native: rollout buffers of the wrong shape");
+    const double* sg = seg.data();
+    const double rate = sg[0], jitter = sg[1], hold_error = sg[2], tracking = sg[3], noise = sg[4];
+    const double* v0 = sg + 5;
+    const double* target = sg + 8;
+    const double gain = sg[11], cap = sg[12];
+    const bool has_target = sg[13] != 0.0;
+    const double* q_lo = lim.data();
+    const double* q_hi = lim.data() + n;
+    const double v_in_max = lim.data()[2 * n];
+    std::vector<std::string> statuses, whys;
+    statuses.reserve(T);
+    whys.reserve(T);
+    for (int k = 0; k < T; ++k) {
+      const double* dr = draws.data() + size_t(k) * (2 + 2 * n);
+      const double* q = Q.data() + size_t(k) * n;
+      double* qm = QM.data() + size_t(k) * n;
+      double* v = V.data() + size_t(k) * 3;
+      double u = -1.0 + 2.0 * dr[0], w = -1.0 + 2.0 * dr[1];
+      double dt = (1.0 + jitter * u) / rate;
+      double hold = dt * (1.0 + hold_error * w);
+      DT.data()[k] = dt;
+      HOLD.data()[k] = hold;
+      bool ok = true;
+      for (int j = 0; j < n; ++j) {
+        qm[j] = q[j] + noise * (-1.0 + 2.0 * dr[2 + n + j]);
+        ok = ok && q_lo[j] <= qm[j] && qm[j] <= q_hi[j];       // in range (and so finite)
+      }
+      if (!ok) return {k, 1, statuses, whys};
+      Eigen::Map<const Vec> qmv(qm, n);
+      kin_.position_one(qmv, end_, Pm_);                         // the plant's h(q̂): forwardKinematics
+      double p[3] = {Pm_(end_, 0), Pm_(end_, 1), Pm_(end_, 2)};
+      for (int c = 0; c < 3; ++c) v[c] = has_target ? v0[c] + gain * (target[c] - p[c]) : v0[c];
+      if (cap > 0.0) {                                           // Segment.command's cap (np.linalg.norm)
+        double nv = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+        if (nv > cap)
+          for (int c = 0; c < 3; ++c) v[c] = v[c] * (cap / nv);
+      }
+      bool vfin = std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]);
+      double speed = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+      if (!vfin || !(speed < v_in_max * (1.0 - 1e-12))) return {k, 1, statuses, whys};   // (the controller decides)
+      double* out = OUT.data() + size_t(k) * W;
+      double* sc = SC.data() + size_t(k) * 5;
+      if (paper_mode) {
+        auto [code, scale] = paper_body(qm, v, dt, out, FL.data() + size_t(k) * (2 * F + n));
+        if (code != 0) return {k, 1, statuses, whys};
+        sc[0] = scale;
+        sc[1] = 0.0;
+        sc[2] = NaN;
+        sc[3] = 0.0;
+        sc[4] = 0.0;
+        statuses.emplace_back();
+        whys.emplace_back();
+      } else {
+        Answer a = tick_out(qm, v, dt, nullptr, nullptr, nullptr, out);
+        int code = std::get<0>(a);
+        if (code == DELEGATE) return {k, 2, statuses, whys};
+        bool fin = true;
+        for (int j = 0; j < n; ++j) fin = fin && std::isfinite(out[j]);
+        if (!fin) return {k, 3, statuses, whys};
+        sc[0] = std::get<1>(a);
+        sc[1] = double(std::get<3>(a));
+        sc[2] = std::get<4>(a);
+        sc[3] = std::get<6>(a);
+        sc[4] = double(code);
+        statuses.push_back(std::get<2>(a));
+        whys.push_back(std::get<5>(a));
+      }
+      double* qn = Q.data() + size_t(k + 1) * n;
+      for (int j = 0; j < n; ++j) qn[j] = q[j] + (hold * (1.0 - tracking * dr[2 + j])) * out[j];
+    }
+    return {T, 0, statuses, whys};
+  }
+
+ private:
+  std::tuple<int, double> paper_body(const double* q, const double* v, double dt, double* out, bool* flags) {
+    int n = n_, F = int(plane_b_.size());
     kin_.one(Eigen::Map<const Vec>(q, n), end_, P_, J_);     // Arm.kinematics(q, [endpoint])
     const Mat& J = J_[end_];
     double p[3] = {P_(end_, 0), P_(end_, 1), P_(end_, 2)};
@@ -538,6 +645,8 @@ class Tick {
     }
     return {0, scale};
   }
+
+ public:
 
   // -- one tick --------------------------------------------------------------------------------------
   // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment). ``out``
@@ -1436,10 +1545,13 @@ static bool row_holds_py(std::vector<double> g, std::vector<double> qdot, double
   return row_holds(g.data(), qdot.data(), int(g.size()), dt, d, m, gamma, eps);
 }
 
+void bind_check(nb::module_& m);   // check.cpp: the fuzz checker's helpers
+
 NB_MODULE(_native, m) {
   m.doc() = "qpsafe's compiled QP tick (docs/native.md): qpsafe.native wraps it";
   m.def("row_holds", &row_holds_py, "qpsafe.monitor.row_holds in C++ (the same operations, in order)");
   m.attr("DELEGATE") = int(DELEGATE);
+  bind_check(m);
   m.attr("QP") = int(QP);
   m.attr("FALLBACK") = int(FALLBACK);
   nb::class_<Constants>(m, "Constants")
@@ -1471,6 +1583,7 @@ NB_MODULE(_native, m) {
       .def("tick_intent", &Tick::tick_intent)
       .def("set_paper", &Tick::set_paper)
       .def("paper", &Tick::paper)
+      .def("rollout", &Tick::rollout)
       .def("solver_setting", &Tick::solver_setting)
       .def("set_profile", &Tick::set_profile)
       .def("profile", &Tick::profile)

@@ -276,10 +276,7 @@ class SafetyController:
             if omega is None and self._native_paper and self.native is not None:   # (paper_engine)
                 st = self.native.paper(q, v_des, dtf)        # the same tick in C++ (docs/native.md)
                 if st is not None:
-                    self.last = _own_record(mode=self._mode, path="paper", p=st.p, v_des=st.v_des, v_cmd=st.v_cmd,
-                                            v_law=st.v_law, qdot=st.qdot, distance=st.distance, slowing=st.slowing,
-                                            pushing=st.pushing, velocity_scale=st.velocity_scale,
-                                            position_clamped=st.position_clamped, fault=fault)
+                    self.last = self.paper_record(st, fault)
                     return st.qdot.copy()
             pos, jac = self.arm.kinematics(q, self._frames)
             p, J = pos[0], jac[0]
@@ -324,6 +321,12 @@ class SafetyController:
         qdot = out.qdot
         if not all(map(math.isfinite, qdot.tolist())):      # cannot happen (the monitor rejects NaN); a guard
             return self._stop(q, v_des, "non-finite joint command")
+        self.last = self.qp_record(out, v_cmd, v_des, fault, st if self.native is not None else None)
+        return qdot.copy()        # the caller's copy; the record keeps its own
+
+    def qp_record(self, out, v_cmd: np.ndarray, v_des: np.ndarray, fault: str | None, st=None) -> TickRecord:
+        """QP mode's record of a tick's outcome ``out`` (QPOutcome) with J q̇ = ``v_cmd``; ``st``:
+        the compiled tick's NativeStep (None on the Python tick). Also the fuzz rollout's."""
         p = out.p_end
         if out.path == "stop" and fault is None:
             fault = out.why
@@ -331,15 +334,20 @@ class SafetyController:
         # the native tick's own answer: q̇, p, J q̇, the intent's copy and the distances are read-only
         # views of one buffer it made this tick (qpsafe.native.NativeStep), so the record takes them
         # as they are; on a Python tick the record copies its arrays (TickRecord.__post_init__)
-        own = self.native is not None and not st.delegated
+        own = st is not None and not st.delegated
         fields = {"mode": self._mode, "path": out.path, "p": p, "v_des": st.v_des if own else v_des, "v_cmd": v_cmd,
-                  "v_law": _NAN3, "qdot": qdot,
+                  "v_law": _NAN3, "qdot": out.qdot,
                   "distance": st.distance if own else self.planes.distance(p), "slowing": no_f,
                   "pushing": no_f, "velocity_scale": 1.0, "position_clamped": no_n, "fault": fault,
                   "bad_input": False, "why": out.why, "fallback_scale": out.scale, "solver_status": out.status,
                   "iterations": out.iterations, "min_slack": out.min_slack, "solve_seconds": out.solve_seconds}
-        self.last = _read_only_record(fields) if own else TickRecord(**fields)
-        return qdot.copy()        # the caller's copy; the record keeps its own
+        return _read_only_record(fields) if own else TickRecord(**fields)
+
+    def paper_record(self, st, fault: str | None) -> TickRecord:
+        """Paper mode's record of a compiled paper tick ``st`` (qpsafe.native.PaperStep). Also the fuzz rollout's."""
+        return _own_record(mode=self._mode, path="paper", p=st.p, v_des=st.v_des, v_cmd=st.v_cmd, v_law=st.v_law,
+                           qdot=st.qdot, distance=st.distance, slowing=st.slowing, pushing=st.pushing,
+                           velocity_scale=st.velocity_scale, position_clamped=st.position_clamped, fault=fault)
 
     def _stop(self, q: np.ndarray, v_des: np.ndarray, why: str, bad_input: bool = False) -> np.ndarray:
         log.warning("qpsafe: %s: zero command", why)

@@ -79,6 +79,52 @@ def unsupported(qp: QPMode) -> str | None:
     return None
 
 
+def _add_model(t, m, frames) -> None:
+    """Give a C++ kinematics (a ``_native.Tick`` or ``_native.Frames``) the Pinocchio model m's
+    joints, as they are, and the frames ``frames`` (ids of m) as its rows 0, 1, ..."""
+    for j in range(1, m.njoints):
+        jm = m.joints[j]
+        kind = jm.shortname().replace("JointModel", "")
+        axis = np.zeros(3)
+        if kind.endswith("Unaligned"):
+            axis = np.ascontiguousarray(jm.extract().axis, float)
+        pl = m.jointPlacements[j]
+        got = t.add_joint(int(m.parents[j]), kind, axis, np.ascontiguousarray(pl.rotation),
+                          np.ascontiguousarray(pl.translation))
+        if got != j:
+            raise RuntimeError(f"qpsafe._native: joint {j} became {got}")
+    for f in frames:
+        fr = m.frames[f]
+        t.add_frame(int(fr.parentJoint), np.ascontiguousarray(fr.placement.rotation),
+                    np.ascontiguousarray(fr.placement.translation))
+
+
+def forced_off() -> bool:
+    """Whether ``QPSAFE_NATIVE=0`` in the environment turns every compiled path off (the Python ones run)."""
+    return os.environ.get("QPSAFE_NATIVE", "") == "0"
+
+
+def frame_positions(model, frames):
+    """A compiled ``positions_many(Q (T, nq), X (T, len(frames), 3))``: each frame's position at
+    each pose (Pinocchio's forwardKinematics from C++; native/check.cpp), or None when the extension
+    is absent, forced off or cannot take the model (the caller evaluates them in Python)."""
+    if _native is None or forced_off():
+        return None
+    for j in range(1, model.njoints):
+        if model.joints[j].shortname().replace("JointModel", "") not in _JOINTS:
+            return None
+    f = _native.Frames()
+    _add_model(f, model, frames)
+    f.finish()
+    return f.positions_many
+
+
+def segment_minimum_kernel():
+    """The compiled ``qpsafe.fuzz.invariants.segment_minimum`` kernel (native/check.cpp), or None
+    (no extension, or forced off)."""
+    return None if _native is None or forced_off() else _native.segment_minimum
+
+
 class NativeStep(NamedTuple):
     """One tick of :meth:`NativeQP.step`: the outcome, the endpoint velocity of its command
     J(q)·q̇ (3,) for the record's v_cmd, and whether the Python tick answered it (a delegated tick).
@@ -134,22 +180,7 @@ class NativeQP:
             setattr(c, k, getattr(CONSTANTS, k))
         n = qp.n
         t = _native.Tick(n, c)
-        m = qp.arm.model
-        for j in range(1, m.njoints):
-            jm = m.joints[j]
-            kind = jm.shortname().replace("JointModel", "")
-            axis = np.zeros(3)
-            if kind.endswith("Unaligned"):
-                axis = np.ascontiguousarray(jm.extract().axis, float)
-            pl = m.jointPlacements[j]
-            got = t.add_joint(int(m.parents[j]), kind, axis, np.ascontiguousarray(pl.rotation),
-                              np.ascontiguousarray(pl.translation))
-            if got != j:
-                raise RuntimeError(f"qpsafe._native: joint {j} became {got}")
-        for f in qp.frames:                              # row i of P, J: QPMode.frames[i]
-            fr = m.frames[f]
-            t.add_frame(int(fr.parentJoint), np.ascontiguousarray(fr.placement.rotation),
-                        np.ascontiguousarray(fr.placement.translation))
+        _add_model(t, qp.arm.model, qp.frames)           # row i of P, J: QPMode.frames[i]
         ix = qp._index
         for b in qp.rows.barriers:                      # the face barriers, in row order
             if isinstance(b, WorkspaceBox):
@@ -189,6 +220,9 @@ class NativeQP:
         self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
         self.ticks = 0
         self.delegated = 0
+        # set by the fuzz rollout (qpsafe/fuzz/rollout.py) when the C++ tick it ran handed this tick
+        # back: the next step() goes to the Python tick without calling the C++ tick a second time
+        self.handed = False
 
     # -- paper mode -------------------------------------------------------------------------------
     def set_paper(self, planes: Planes, params, damping: float, vmax: np.ndarray) -> None:
@@ -207,12 +241,16 @@ class NativeQP:
         if self._paper is None:
             return None
         size, nflags, F = self._paper
-        n = self.n
         out, flags = np.empty(size), np.empty(nflags, bool)
         code, scale = self._t.paper(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(v_des, dtype=float),
                                     float(dt), out, flags)
         if code != 0:
             return None
+        return self.paper_step(out, flags, scale)
+
+    def paper_step(self, out: np.ndarray, flags: np.ndarray, scale: float) -> PaperStep:
+        """The PaperStep of one paper buffer (made read-only here; :meth:`paper`, the fuzz rollout)."""
+        n, F = self.n, self._paper[2]
         out.setflags(write=False)
         flags.setflags(write=False)
         return PaperStep(out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9], out[n + 9:n + 12], out[n + 12:],
@@ -224,7 +262,8 @@ class NativeQP:
         """QPMode.tick's answer at (q, v_des, dt) (kinematics included), with J(q)·q̇ of the endpoint."""
         self.ticks += 1
         q = np.ascontiguousarray(q, dtype=float)
-        if self._intact():
+        handed, self.handed = self.handed, False
+        if not handed and self._intact():
             out = np.empty(self._out)
             v = np.ascontiguousarray(v_des, dtype=float)
             if qdot_des is None and omega is None:          # a hand velocity (the common tick)
@@ -238,21 +277,28 @@ class NativeQP:
                 code, s, status, iters, slack, why, secs = self._t.tick_intent(q, v, float(dt), qd, joint, w, Jw, six,
                                                                               out)
             if code != _native.DELEGATE:
-                out.setflags(write=False)                   # its views below are read-only too
-                n = self.n
-                qdot, p, vc, vd = out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9]
-                d = out[n + 9:] if self._out > n + 9 else None         # (no planes: no distances)
-                if code == _native.QP:
-                    return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False, vd, d)
-                logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
-                return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), vc,
-                                  False, vd, d)
+                return self.answer(out, code, s, status, iters, slack, why, secs)
         # handed to the Python tick, the reference (docs/native.md)
         self.delegated += 1
         qp = self.qp
         pos, jac = qp.arm.kinematics(q, qp.frames)
         out = qp.tick(q, v_des, dt, pos, jac, omega, J_w, qdot_des)
         return NativeStep(out, jac[qp.end_index] @ out.qdot, True)
+
+    def answer(self, out: np.ndarray, code: int, s: float, status: str, iters: int, slack: float, why: str,
+               secs: float, quiet: bool = False) -> NativeStep:
+        """The NativeStep of a tick the C++ tick answered: its buffer ``out`` (made read-only here)
+        and its scalars (:meth:`step`; the fuzz rollout, ``quiet``: its fallback was logged when it ran)."""
+        out.setflags(write=False)                   # its views below are read-only too
+        n = self.n
+        qdot, p, vc, vd = out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9]
+        d = out[n + 9:] if self._out > n + 9 else None         # (no planes: no distances)
+        if code == _native.QP:
+            return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False, vd, d)
+        if not quiet:
+            logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
+        return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), vc,
+                          False, vd, d)
 
     def _intact(self) -> bool:
         """Whether ``qp`` is still what the C++ tick was made from: every watched attribute the same
@@ -328,7 +374,7 @@ def engine_for(engine: str, qp: QPMode, planes: Planes | None = None) -> NativeQ
     """
     if engine not in ENGINES:
         raise ValueError(f"unknown QP engine {engine!r}; known: {', '.join(ENGINES)}")
-    if os.environ.get("QPSAFE_NATIVE", "") == "0" or engine == "python":
+    if forced_off() or engine == "python":
         return None
     why = unsupported(qp)
     if why is not None:

@@ -2,7 +2,9 @@
 
 1. Closed-loop ticks per second on one core, per mode and set-up: the same fixed cases (approach,
    slide, dash and aim segments at 50 Hz, from the set-up's start pose) run through the plant, the
-   controller and every invariant; and the controller's ``step`` alone on the same ticks.
+   controller and every invariant, as campaigns run them (the compiled closed loop of
+   :mod:`.rollout` where the controller's tick is compiled) and with the plant in Python tick by
+   tick; and the controller's ``step`` alone within the latter.
 2. Time to the first paper-mode breach: fresh campaigns (no database, one worker, seeds 0..k-1)
    on each set-up, timed from the start to the first breach being hit (before shrinking), with a
    budget after which the campaign gives up.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,6 +24,7 @@ from .case import Case, Segment, relative_config_path
 from .invariants import Checker
 from .machine import CHECK_EVERY
 from .plant import make_plant
+from .rollout import Batch
 
 
 def bench_cases(config: str, mode: str, ticks: int) -> list[Case]:
@@ -43,10 +47,31 @@ def bench_cases(config: str, mode: str, ticks: int) -> list[Case]:
     return cases
 
 
-def closed_loop_rate(config: str, mode: str, ticks: int) -> tuple[float, float, int]:
-    """(closed-loop ticks/s with every invariant, controller.step calls/s, ticks) on this core."""
-    total, t_loop, t_step = 0, 0.0, 0.0
+class Rates(NamedTuple):
+    """Closed-loop throughput on one core over the same ticks (:func:`closed_loop_rate`)."""
+
+    loop: float           # ticks/s as a campaign runs them: Plant.chunks (the compiled closed loop where there is one)
+    python_plant: float   # ticks/s with the plant in Python (Plant.run, controller.step each tick)
+    step: float           # controller.step calls/s within python_plant's loop
+    ticks: int
+    compiled: bool        # whether ``loop`` ran the compiled closed loop (qpsafe/fuzz/rollout.py)
+
+
+def closed_loop_rate(config: str, mode: str, ticks: int) -> Rates:
+    """The bench cases' ticks through the plant, the controller and every invariant, twice: as a
+    campaign runs them (:meth:`.plant.Plant.chunks`) and with the plant in Python tick by tick
+    (:meth:`.plant.Plant.run`, the controller's ``step`` timed alone)."""
+    total, t_loop, t_py, t_step, compiled = 0, 0.0, 0.0, 0.0, False
     for case in bench_cases(config, mode, ticks):
+        plant = make_plant(case)
+        checker = Checker(plant.cfg, plant.arm)
+        t0 = time.perf_counter()
+        for i, seg in enumerate(case.segments):        # as a campaign checks them (FuzzMachine.run)
+            for chunk in plant.chunks(seg, i, CHECK_EVERY):
+                checker.check_many(chunk)
+                total += len(chunk)
+                compiled = compiled or isinstance(chunk, Batch)
+        t_loop += time.perf_counter() - t0
         plant = make_plant(case)
         checker = Checker(plant.cfg, plant.arm)
         step = plant.ctl.step
@@ -60,14 +85,13 @@ def closed_loop_rate(config: str, mode: str, ticks: int) -> tuple[float, float, 
 
         plant.ctl.step = timed  # type: ignore[method-assign]
         t0 = time.perf_counter()
-        for i, seg in enumerate(case.segments):        # as a campaign checks them (FuzzMachine.run)
-            ticks = list(plant.run(seg, i))
-            for k in range(0, len(ticks), CHECK_EVERY):
-                checker.check_many(ticks[k:k + CHECK_EVERY])
-            total += len(ticks)
-        t_loop += time.perf_counter() - t0
+        for i, seg in enumerate(case.segments):
+            ticks_ = list(plant.run(seg, i))
+            for k in range(0, len(ticks_), CHECK_EVERY):
+                checker.check_many(ticks_[k:k + CHECK_EVERY])
+        t_py += time.perf_counter() - t0
         t_step += spent[0]
-    return total / t_loop, total / t_step, total
+    return Rates(total / t_loop, total / t_py, total / t_step, total, compiled)
 
 
 def run_bench(configs: list[str], ticks: int = 3000, budget: float = 60.0, seeds: int = 3) -> dict:
@@ -95,10 +119,12 @@ def print_bench(r: dict) -> None:
 
     con = Console(width=140)
     t = Table(title="closed-loop ticks per second on one core (plant + controller + every invariant)")
-    for col in ("config", "mode", "ticks", "closed loop (ticks/s)", "controller.step alone (calls/s)"):
+    for col in ("config", "mode", "ticks", "closed loop, as campaigns run it (ticks/s)", "its plant",
+                "plant in Python (ticks/s)", "controller.step alone (calls/s)"):
         t.add_column(col)
-    for (cfg, mode), (loop, step, n) in r["rates"].items():
-        t.add_row(cfg, mode, str(n), f"{loop:.0f}", f"{step:.0f}")
+    for (cfg, mode), x in r["rates"].items():
+        t.add_row(cfg, mode, str(x.ticks), f"{x.loop:.0f}", "compiled" if x.compiled else "Python",
+                  f"{x.python_plant:.0f}", f"{x.step:.0f}")
     con.print(t)
     t = Table(title=f"fresh paper-mode campaign: time to the first breach (one worker, budget {r['budget']:g} s)")
     for col in ("config", "seed", "first breach hit (s)", "first shrunk case (s)", "classes found"):

@@ -85,7 +85,8 @@ import pinocchio as pin
 from ..arm import Arm
 from ..config import Config
 from ..fixtures import box_signed_distance, compile_planes
-from .plant import Tick
+from ..native import frame_positions, segment_minimum_kernel
+from .plant import Tick, TickList, Ticks
 
 TOLERANCE = 1e-9          # m, on every clearance (see the module docstring)
 JOINT_TOLERANCE = 1e-9    # rad, on the Table I joint ranges
@@ -96,6 +97,7 @@ BODY_BISECTIONS = 256     # per tick and body pair (each costs an FK and a capsu
 SEGMENT_SAMPLES = 33      # samples along a capsule's axis (module docstring, "Capsules")
 ZOOM_LEVELS = 9           # zooms on a capsule's minimum, 1/16 each: a bracket of 16^-10 < 1e-12 of the axis
 SCREEN_SLACK = 1e-12      # m: check_many's screen sends a tick to check() this much before check() would bisect
+_SAMPLES_T = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)   # the samples' parameters (segment_minimum)
 
 
 @dataclass(frozen=True)
@@ -156,13 +158,31 @@ def box_sd(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 def segment_minimum(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                     refine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) bounds on min over t ∈ [0, 1] of sd(a + t(b − a)) for P segments and boxes
-    (P, 3): dense samples with their Lipschitz bound, then, on the pairs whose lower bound is below
-    ``refine`` (P,), a zoom on the convex minimum (module docstring, "Capsules"). ``upper`` is a
-    sample: a point of the segment at that signed distance exists."""
+    (P, 3; lo, hi and refine broadcast): dense samples with their Lipschitz bound, then, on the
+    pairs whose lower bound is below ``refine`` (P,), a zoom on the convex minimum (module
+    docstring, "Capsules"). ``upper`` is a sample: a point of the segment at that signed distance
+    exists. Compiled (native/check.cpp: :func:`segment_minimum_numpy`'s operations in order, bit
+    for bit, tests/test_fuzz_rollout.py) when the extension is there."""
+    kernel = segment_minimum_kernel()
+    if kernel is None:
+        return segment_minimum_numpy(a, b, lo, hi, refine)
+    a = np.ascontiguousarray(a, dtype=float)
+    P = len(a)
+    c = np.ascontiguousarray
+    lower, upper = np.empty(P), np.empty(P)
+    kernel(a, c(np.broadcast_to(b, a.shape), float), c(np.broadcast_to(lo, a.shape), float),
+           c(np.broadcast_to(hi, a.shape), float), c(np.broadcast_to(refine, (P,)), float), _SAMPLES_T, ZOOM_LEVELS,
+           lower, upper)
+    return lower, upper
+
+
+def segment_minimum_numpy(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                          refine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`segment_minimum` in numpy: the reference."""
     N = SEGMENT_SAMPLES
     t = np.linspace(0.0, 1.0, N)
     u = b - a
-    L = np.sqrt(np.einsum("pc,pc->p", u, u))
+    L = np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])   # (in this order: the C++ too)
     s = box_sd(a[:, None, :] + t[None, :, None] * u[:, None, :], lo[:, None, :], hi[:, None, :])
     lower = ((s[:, :-1] + s[:, 1:]) * 0.5).min(axis=1) - L / (2 * (N - 1))
     k = s.argmin(axis=1)
@@ -309,11 +329,28 @@ class Checker:
         self._body_reach = np.array([bp.reach for bp in self.body]).reshape(-1, arm.nq)
         # per body pair, the least clearance allowed: 0, or a start's (negative) clearance (allow_start)
         self.body_floor = np.zeros(len(self.body))
+        self._fk_many = frame_positions(arm.model, self._frames + self._body_frames)
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.bisections = 0
         self.unproven = 0        # paths the bisection budget could not settle (reported, marked)
 
     # -- geometry ----------------------------------------------------------------------------------
+    def positions_many(self, Q: np.ndarray) -> np.ndarray:
+        """(T, frames, 3): the points' frames, then the capsule ends', at each pose of Q (T, n):
+        compiled (native/check.cpp, Pinocchio's forwardKinematics from C++) when the extension is
+        there, else this module's Pinocchio calls; the same numbers (tests/test_fuzz_rollout.py)."""
+        frames = self._frames + self._body_frames
+        X = np.empty((len(Q), len(frames), 3))
+        if self._fk_many is not None:
+            self._fk_many(np.ascontiguousarray(Q, dtype=float), X)
+            return X
+        m, d = self.arm.model, self.arm.data
+        for i in range(len(Q)):
+            pin.forwardKinematics(m, d, Q[i])
+            for j, f in enumerate(frames):
+                X[i, j] = pin.updateFramePlacement(m, d, f).translation
+        return X
+
     def positions(self, q: np.ndarray) -> np.ndarray:
         m, d = self.arm.model, self.arm.data
         pin.forwardKinematics(m, d, q)
@@ -484,10 +521,11 @@ class Checker:
         return None
 
     # -- many ticks at once ---------------------------------------------------------------------------
-    def check_many(self, ticks: list[Tick], first: bool = False) -> list[tuple[int, list[Violation]]]:
+    def check_many(self, ticks: "list[Tick] | Ticks", first: bool = False) -> list[tuple[int, list[Violation]]]:
         """:meth:`check` on consecutive ticks of one closed loop (each tick's q the one before's
-        q_next): (index, violations) of every violating tick, or with ``first`` of the first one
-        only, the ticks after it not checked (a campaign's example ends there). The same findings,
+        q_next; a list of :class:`.plant.Tick` or the plant's :class:`.plant.Ticks`): (index,
+        violations) of every violating tick, or with ``first`` of the first one only, the ticks
+        after it not checked (a campaign's example ends there). The same findings,
         ``least_body`` and state after as :meth:`check` tick by tick
         (tests/test_fuzz_invariants.py), faster: a screen computes, for all the ticks at once and
         with this module's own functions, what :meth:`check` tests before it bisects — finite
@@ -495,31 +533,25 @@ class Checker:
         and its Lipschitz path bound, every body pair's bounds — with a margin ``SCREEN_SLACK``
         against rounding; a tick that passes all of them has no violation (:meth:`check` would
         find none: it would not even bisect), every other tick goes through :meth:`check` itself."""
+        if isinstance(ticks, list):
+            ticks = TickList(ticks)
         T = len(ticks)
         hits: list[tuple[int, list[Violation]]] = []
         if T == 0:
             return hits
-        if any(not np.array_equal(a.q_next, b.q) for a, b in zip(ticks, ticks[1:])):
-            for i, tick in enumerate(ticks):              # (not one chain: tick by tick)
-                found = self.check(tick)
+        if not ticks.chained:
+            for i in range(T):                            # (not one chain: tick by tick)
+                found = self.check(ticks.tick(i))
                 if found:
                     hits.append((i, found))
                     if first:
                         break
             return hits
-        if self._prev is None or not np.array_equal(self._prev[0], ticks[0].q):   # (as check() does)
-            self._prev = (ticks[0].q, self.pair_clearances(ticks[0].q), self.body_bounds(ticks[0].q)[0])
-        Q0 = np.array([t.q for t in ticks])
-        Q1 = np.array([t.q_next for t in ticks])
-        QD = np.array([t.qdot for t in ticks])
+        Q0, Q1, QD = ticks.q0, ticks.q1, ticks.qdot
+        if self._prev is None or not np.array_equal(self._prev[0], Q0[0]):   # (as check() does)
+            self._prev = (Q0[0], self.pair_clearances(Q0[0]), self.body_bounds(Q0[0])[0])
         # every frame once per tick: the points', then the capsule ends' (positions, body_ends)
-        m, d = self.arm.model, self.arm.data
-        frames = self._frames + self._body_frames
-        X = np.empty((T, len(frames), 3))
-        for i in range(T):
-            pin.forwardKinematics(m, d, Q1[i])
-            for j, f in enumerate(frames):
-                X[i, j] = pin.updateFramePlacement(m, d, f).translation
+        X = self.positions_many(Q1)
         npt = len(self._frames)
         # the points: pair_clearances, vectorised over the ticks
         p = X[:, :npt][:, self._pt]                                         # (T, pairs, 3)
@@ -558,16 +590,11 @@ class Checker:
         bad |= ~np.isfinite(QD).all(axis=1)
         bad |= ((np.abs(QD) - self.vmax * (1.0 + VELOCITY_RTOL)) > 0).any(axis=1)
         bad |= (np.maximum(self.arm.q_min - JOINT_TOLERANCE - Q1, Q1 - self.arm.q_max - JOINT_TOLERANCE) > 0).any(axis=1)
-        for i, tick in enumerate(ticks):
-            rec = tick.record
-            v_cmd = getattr(rec, "v_cmd", None)
-            if (v_cmd is not None and not np.all(np.isfinite(v_cmd)) and not getattr(rec, "fault", None)) \
-                    or monitor_bypassed(rec, tick.mode):
-                bad[i] = True
+        bad |= ticks.bad()                                # the records (record_shows_violation)
         # the ticks in order: clean ones counted, the others checked by check() itself
         for i in np.flatnonzero(bad):
-            self._prev = (ticks[i].q, c_before[i], b_before[i])
-            found = self.check(ticks[i], (c_after[i], b_after[i], b_sample[i]))
+            self._prev = (Q0[i], c_before[i], b_before[i])
+            found = self.check(ticks.tick(int(i)), (c_after[i], b_after[i], b_sample[i]))
             if found:
                 hits.append((int(i), found))
                 if first:
@@ -579,7 +606,7 @@ class Checker:
             if c < self.least_body.get(bp.capsule, np.inf):
                 self.least_body[bp.capsule] = float(c)
         if stop == T and not bad[-1]:       # (a checked last tick left check()'s own state)
-            self._prev = (ticks[-1].q_next, c_after[-1], b_after[-1])
+            self._prev = (Q1[-1], c_after[-1], b_after[-1])
         return hits
 
     # -- one tick ------------------------------------------------------------------------------------
@@ -660,6 +687,15 @@ class Checker:
 
 MONITORED_PATHS = ("qp", "fallback", "recovery", "stop")
 PROVEN_RETREAT = "proven-row retreat"     # the why of a "qp" tick inside a margin (qpsafe.qpmode recovery)
+
+
+def record_shows_violation(record: Any, mode: str) -> bool:
+    """Whether a tick's record alone shows what :meth:`Checker.check` reports from it: a non-finite
+    V_cmd without a fault, or the monitor bypassed (:func:`monitor_bypassed`)."""
+    v_cmd = getattr(record, "v_cmd", None)
+    if v_cmd is not None and not np.all(np.isfinite(v_cmd)) and not getattr(record, "fault", None):
+        return True
+    return monitor_bypassed(record, mode) is not None
 
 
 def monitor_bypassed(record: Any, mode: str) -> str | None:

@@ -139,13 +139,21 @@ class FuzzMachine(RuleBasedStateMachine):
         def ticks():
             for tick in self.plant.run(seg, len(self.segments)):
                 yield tick
-                if until is not None and until(self.endpoint()):
+                if until(self.endpoint()):
                     return
 
-        ran, hits, run = 0, [], ticks()
-        while not hits and (chunk := list(itertools.islice(run, CHECK_EVERY))):
-            hits = self._check(chunk, seg)
-            ran += hits[0][0] + 1 if hits else len(chunk)
+        ran, hits = 0, []
+        if until is None:        # chunk by chunk (through the compiled closed loop where there is one)
+            for chunk in self.plant.chunks(seg, len(self.segments), CHECK_EVERY):
+                hits = self._check(chunk, seg)
+                ran += hits[0][0] + 1 if hits else len(chunk)
+                if hits:
+                    break
+        else:                    # tick by tick: the endpoint is looked at after each
+            run = ticks()
+            while not hits and (chunk := list(itertools.islice(run, CHECK_EVERY))):
+                hits = self._check(chunk, seg)
+                ran += hits[0][0] + 1 if hits else len(chunk)
         self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
         if hits:
             self._found(hits[0][1])

@@ -1,0 +1,205 @@
+"""The compiled closed loop of the fuzz campaigns (qpsafe/fuzz/rollout.py) and the checker's compiled
+helpers (native/check.cpp): the same ticks, records and findings as the Python plant and checker,
+bit for bit; every way a tick is handed back to the Python plant; the Python paths when the
+extension is off."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from qpsafe import native
+from qpsafe.controller import TickRecord
+from qpsafe.fuzz.bench import bench_cases
+from qpsafe.fuzz.case import Case, Segment
+from qpsafe.fuzz.invariants import Checker, segment_minimum, segment_minimum_numpy
+from qpsafe.fuzz.plant import TickList, make_plant
+from qpsafe.fuzz.rollout import Batch, Rollout
+
+from .conftest import CONFIGS
+from .test_native import needs_native
+
+CORPUS = Path(__file__).parent / "corpus"
+RECORD = [f.name for f in dataclasses.fields(TickRecord) if f.name != "solve_seconds"]   # (a measurement)
+TICK = ("k", "t", "segment", "mode", "q", "q_next", "q_measured", "v_des", "qdot", "dt", "hold")
+
+
+def same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def differences(case: Case, size: int = 32) -> tuple[int, int, list[str], bool]:
+    """(ticks, ticks the Python plant ran inside the chunks, differences, whether a chunk was
+    compiled): ``case`` through Plant.run (the reference) and through Plant.chunks, field by field."""
+    a, b = make_plant(case), make_plant(case)
+    ticks, python, diffs, compiled = 0, 0, [], False
+    for i, seg in enumerate(case.segments):
+        ref = list(a.run(seg, i))
+        got = []
+        for chunk in b.chunks(seg, i, size):
+            compiled = compiled or isinstance(chunk, Batch)
+            python += len(getattr(chunk, "python", {}))
+            got += [chunk.tick(j) for j in range(len(chunk))]
+        assert len(got) == len(ref) == seg.ticks
+        for r, g in zip(ref, got):
+            ticks += 1
+            diffs += [f"tick {r.k}: {f}" for f in TICK if not same(getattr(r, f), getattr(g, f))]
+            diffs += [f"tick {r.k}: record.{f}" for f in RECORD if not same(getattr(r.record, f), getattr(g.record, f))]
+        assert np.array_equal(a.q, b.q) and a.k == b.k and a.t == b.t
+        assert same(a.ctl.last.qdot, b.ctl.last.qdot) and a.ctl.last.path == b.ctl.last.path
+    return ticks, python, diffs, compiled
+
+
+@needs_native
+@pytest.mark.parametrize("mode", ["qp", "paper"])
+@pytest.mark.parametrize("setup", ["seated", "lying"])
+def test_compiled_closed_loop_gives_the_python_plants_ticks(setup, mode):
+    """The bench's cases (aim, slide, dash at every fixture): every tick and record bit for bit."""
+    ticks, python, diffs, compiled = 0, 0, [], False
+    for case in bench_cases(str(CONFIGS / f"{setup}.toml"), mode, 600):
+        t, p, d, c = differences(case)
+        ticks, python, diffs, compiled = ticks + t, python + p, diffs + d, compiled or c
+    assert compiled and ticks >= 500
+    assert diffs == []
+
+
+@needs_native
+@pytest.mark.parametrize("name, least", [("qp-lying-joint-position-qp-overshoot.json", 200),
+                                         ("false-alarms/qp-seated-keepout-grazing.json", 400),
+                                         ("paper-seated-joint-position-overshoot.json", 1)])
+def test_handed_back_ticks_run_as_the_python_plant_runs_them(name, least):
+    """Corpus cases whose ticks the compiled tick hands to the Python tick (recovery: DELEGATE, the
+    engine told not to run the C++ tick twice) or paper mode hands back: the same ticks."""
+    case = Case.load(CORPUS / name).with_current_config()
+    ticks, python, diffs, compiled = differences(case)
+    assert compiled and python >= least
+    assert diffs == []
+
+
+@needs_native
+def test_input_the_controller_refuses_is_its_own_answer():
+    """A command above max_input_speed (the controller's bad-input stop), one exactly at it (the
+    controller's call, not the C++'s: passed), one a hair below it: the same ticks as the Python plant."""
+    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]
+    segs = (Segment(10, "qp", 50.0, v=(6.0, 0.0, 0.0)),                    # 6 m/s > 5 m/s: stops
+            Segment(10, "qp", 50.0, v=(5.0, 0.0, 0.0)),                    # at the limit exactly
+            Segment(10, "qp", 50.0, v=(0.0, 0.0, np.nextafter(5.0, 0.0))),  # just below
+            Segment(10, "qp", 50.0, v=(0.0, 0.1, 0.0), jitter=0.2, tracking=0.01, noise=2e-4, seed=4))
+    case = dataclasses.replace(case, segments=segs)
+    ticks, python, diffs, compiled = differences(case)
+    assert diffs == []
+    assert python >= 30 and ticks == 40          # the first three segments: the Python plant's ticks
+    a = make_plant(case)
+    recs = [t.record for t in a.run(segs[0], 0)]
+    assert all(r.bad_input and r.path == "stop" for r in recs)
+
+
+@needs_native
+def test_a_handed_tick_goes_to_the_python_tick_once():
+    """NativeQP.handed: the next step() answers from the Python tick (delegated, no C++ call), once."""
+    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]
+    plant = make_plant(case)
+    nat = plant.ctl.native
+    q = plant.q.copy()
+    v = np.array([0.05, 0.0, 0.0])
+    first = nat.step(q, v, 0.02)
+    assert not first.delegated
+    nat.handed = True
+    second = nat.step(q, v, 0.02)
+    assert second.delegated and nat.delegated == 1 and not nat.handed
+    assert not nat.step(q, v, 0.02).delegated
+
+
+@needs_native
+def test_the_compiled_loop_is_used_only_where_the_tick_is_compiled(monkeypatch):
+    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]
+    plant = make_plant(case)
+    assert isinstance(Rollout.of(plant), Rollout)
+    plant.ctl.attach_engine(None)
+    assert Rollout.of(plant) is None
+    plant = make_plant(case)
+    plant.ctl.qp.damping = plant.ctl.qp.damping         # a QPMode changed after start-up: not intact
+    plant.ctl.qp.extra = 1
+    assert Rollout.of(plant) is None
+
+
+def test_without_the_extension_the_chunks_are_the_python_plants(monkeypatch):
+    """QPSAFE_NATIVE=0: no compiled loop, FK or segment kernel; the chunks are Plant.tick's ticks."""
+    monkeypatch.setenv("QPSAFE_NATIVE", "0")
+    assert native.frame_positions(make_plant(bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]).arm.model,
+                                  [1]) is None
+    assert native.segment_minimum_kernel() is None
+    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 200)[0]
+    a, b = make_plant(case), make_plant(case)
+    for i, seg in enumerate(case.segments):
+        ref = list(a.run(seg, i))
+        chunks = list(b.chunks(seg, i, 7))
+        assert all(isinstance(c, TickList) for c in chunks)
+        got = [c.tick(j) for c in chunks for j in range(len(c))]
+        assert [t.k for t in got] == [t.k for t in ref]
+        assert all(np.array_equal(r.q_next, g.q_next) for r, g in zip(ref, got))
+
+
+@needs_native
+def test_compiled_segment_minimum_is_the_numpys_bit_for_bit():
+    rng = np.random.default_rng(11)
+    P = 4000
+    a = rng.uniform(-0.5, 0.5, (P, 3))
+    b = a + rng.uniform(-0.3, 0.3, (P, 3)) * rng.choice([0.0, 1e-9, 1.0], (P, 1))
+    c = rng.uniform(-0.3, 0.3, (P, 3))
+    h = rng.uniform(0.0, 0.2, (P, 3))
+    lo, hi = c - h, c + h
+    refine = rng.choice([-np.inf, 0.0, 0.05, np.inf], P)
+    got = segment_minimum(a, b, lo, hi, refine)
+    ref = segment_minimum_numpy(a, b, lo, hi, refine)
+    assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+    assert (refine == np.inf).any() and (got[0] < 0).any() and (got[0] > 0).any()
+    one = segment_minimum(a[:1], b[:1], lo[0][None], hi[0][None], np.array([np.inf]))     # broadcast boxes
+    assert np.array_equal(one[1], ref[1][:1]) if refine[0] == np.inf else one[1].shape == (1,)
+
+
+@needs_native
+def test_compiled_frame_positions_are_pinocchios_bit_for_bit():
+    case = bench_cases(str(CONFIGS / "lying.toml"), "qp", 40)[0]
+    plant = make_plant(case)
+    chk = Checker(plant.cfg, plant.arm)
+    assert chk._fk_many is not None
+    arm = plant.arm
+    Q = arm.q_min + np.random.default_rng(2).uniform(0, 1, (300, arm.nq)) * (arm.q_max - arm.q_min)
+    X = chk.positions_many(Q)
+    frames = chk._frames + chk._body_frames
+    for i in range(len(Q)):
+        pin.forwardKinematics(arm.model, arm.data, Q[i])
+        ref = np.array([pin.updateFramePlacement(arm.model, arm.data, f).translation for f in frames])
+        assert np.array_equal(X[i], ref)
+
+
+@needs_native
+@pytest.mark.parametrize("name", ["paper-seated-50hz-keepout-body-forearm.json", "paper-lying-keepout-pushed.json",
+                                  "paper-seated-joint-position-overshoot.json"])
+def test_checking_a_compiled_chunk_finds_what_checking_its_ticks_finds(name):
+    """check_many on a Batch (the screen on its arrays, ticks made on demand) and on the list of
+    the same ticks: the same findings in the same ticks, the same least body clearances."""
+    case = Case.load(CORPUS / name).with_current_config()
+    plant = make_plant(case)
+    one, two = Checker(plant.cfg, plant.arm), Checker(plant.cfg, plant.arm)
+    found = 0
+    for i, seg in enumerate(case.segments):
+        for chunk in plant.chunks(seg, i, 32):
+            assert isinstance(chunk, Batch)
+            h1 = one.check_many(chunk)
+            h2 = two.check_many([chunk.tick(j) for j in range(len(chunk))])
+            assert [(k, [v.to_json() for v in vs]) for k, vs in h1] == [(k, [v.to_json() for v in vs]) for k, vs in h2]
+            found += len(h1)
+    assert found > 0
+    assert one.least_body == two.least_body
