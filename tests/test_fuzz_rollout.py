@@ -203,3 +203,16 @@ def test_checking_a_compiled_chunk_finds_what_checking_its_ticks_finds(name):
             found += len(h1)
     assert found > 0
     assert one.least_body == two.least_body
+
+
+@needs_native
+def test_fuzz_bench_reports_the_compiled_loop(capsys):
+    """qpsafe fuzz-bench's closed-loop figures: the loop as campaigns run it (compiled here), the
+    Python plant's and the step's, over the same ticks; its table prints them."""
+    from qpsafe.fuzz.bench import closed_loop_rate, print_bench
+
+    r = closed_loop_rate(str(CONFIGS / "seated.toml"), "qp", 80)
+    assert r.compiled and r.ticks >= 60 and min(r.loop, r.python_plant, r.step) > 0
+    print_bench({"rates": {("seated", "qp"): r}, "first": {}, "budget": 1.0})
+    out = capsys.readouterr().out
+    assert "compiled" in out and f"{r.loop:.0f}" in out
