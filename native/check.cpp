@@ -5,7 +5,7 @@
 // (Checker.check_many's screen: Pinocchio's forwardKinematics, each pose in turn) and
 // segment_minimum (invariants.segment_minimum: dense samples along a capsule's axis, their Lipschitz
 // bound, the zoom on the convex minimum). The same operations in the same order as the numpy, with
-// -ffp-contract=off: tests/test_fuzz_native.py compares them bit for bit with the Python, which
+// -ffp-contract=off: tests/test_fuzz_rollout.py compares them bit for bit with the Python, which
 // stays the reference and the path when the extension is absent.
 
 #include "kinematics.hpp"

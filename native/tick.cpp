@@ -34,6 +34,7 @@
 #include <limits>
 #include <map>
 #include <memory>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -469,11 +470,13 @@ class Tick {
   // buffer (tick_out's, or paper's q̇ | p | J q̇ | V_cmd | v | d_e) and FL paper's flags; SC: the
   // fallback scale s (paper: the velocity scale), iterations, min slack, solve seconds, path code.
   // Returns (ticks done, why it stopped, solver statuses, whys): 0 all T done; 1 tick k is not run
-  // here — the controller's input check would not pass it as is (out of range, non-finite, a speed
-  // at or above its limit within 1e-12) or paper mode handed it back: the caller runs it through
-  // SafetyController.step; 2 tick k ran and was handed to the Python tick (DELEGATE: the caller
-  // answers it from the Python tick without calling this tick again); 3 tick k ran and its q̇ is
-  // not finite (the controller's stop). On 2 and 3, QM, V, DT and HOLD of tick k are filled.
+  // here — the controller's input check would not pass it as is (a dt that is not finite and > 0,
+  // a pose out of range, a non-finite command or one at or above its speed limit within 1e-12),
+  // paper mode handed it back, or the tick threw (never expected): the caller runs it through
+  // SafetyController.step, which answers as the controller does; 2 tick k ran and was handed to the
+  // Python tick (DELEGATE: the caller answers it from the Python tick without calling this tick
+  // again); 3 tick k ran and its q̇ is not finite (the controller's stop). On 2 and 3, QM, V, DT
+  // and HOLD of tick k are filled.
   using Rolled = std::tuple<int, int, std::vector<std::string>, std::vector<std::string>>;
   Rolled rollout(bool paper_mode, Arr2 draws, Arr1 seg, Arr1 lim, Arr2 Q, Arr2 QM, Arr2 V, Arr1 DT, Arr1 HOLD,
                  Arr2 OUT, nb::ndarray<bool, nb::ndim<2>, nb::c_contig, nb::device::cpu> FL, Arr2 SC) {
@@ -509,7 +512,8 @@ class Tick {
       double hold = dt * (1.0 + hold_error * w);
       DT.data()[k] = dt;
       HOLD.data()[k] = hold;
-      bool ok = true;
+      bool ok = std::isfinite(dt) && dt > 0.0;                   // the controller refuses any other dt
+      if (!ok) return {k, 1, statuses, whys};
       for (int j = 0; j < n; ++j) {
         qm[j] = q[j] + noise * (-1.0 + 2.0 * dr[2 + n + j]);
         ok = ok && q_lo[j] <= qm[j] && qm[j] <= q_hi[j];       // in range (and so finite)
@@ -529,6 +533,7 @@ class Tick {
       if (!vfin || !(speed < v_in_max * (1.0 - 1e-12))) return {k, 1, statuses, whys};   // (the controller decides)
       double* out = OUT.data() + size_t(k) * W;
       double* sc = SC.data() + size_t(k) * 5;
+      try {   // (never expected) an exception: the Python plant reruns the tick, the controller answers it
       if (paper_mode) {
         auto [code, scale] = paper_body(qm, v, dt, out, FL.data() + size_t(k) * (2 * F + n));
         if (code != 0) return {k, 1, statuses, whys};
@@ -553,6 +558,9 @@ class Tick {
         sc[4] = double(code);
         statuses.push_back(std::get<2>(a));
         whys.push_back(std::get<5>(a));
+      }
+      } catch (const std::exception&) {
+        return {k, 1, statuses, whys};
       }
       double* qn = Q.data() + size_t(k + 1) * n;
       for (int j = 0; j < n; ++j) qn[j] = q[j] + (hold * (1.0 - tracking * dr[2 + j])) * out[j];

@@ -324,9 +324,11 @@ class SafetyController:
         self.last = self.qp_record(out, v_cmd, v_des, fault, st if self.native is not None else None)
         return qdot.copy()        # the caller's copy; the record keeps its own
 
-    def qp_record(self, out, v_cmd: np.ndarray, v_des: np.ndarray, fault: str | None, st=None) -> TickRecord:
+    def qp_record(self, out, v_cmd: np.ndarray, v_des: np.ndarray, fault: str | None, st=None,
+                  mode: str | None = None) -> TickRecord:
         """QP mode's record of a tick's outcome ``out`` (QPOutcome) with J q̇ = ``v_cmd``; ``st``:
-        the compiled tick's NativeStep (None on the Python tick). Also the fuzz rollout's."""
+        the compiled tick's NativeStep (None on the Python tick); ``mode``: the tick's (default the
+        current one). Also the fuzz rollout's."""
         p = out.p_end
         if out.path == "stop" and fault is None:
             fault = out.why
@@ -335,7 +337,7 @@ class SafetyController:
         # views of one buffer it made this tick (qpsafe.native.NativeStep), so the record takes them
         # as they are; on a Python tick the record copies its arrays (TickRecord.__post_init__)
         own = st is not None and not st.delegated
-        fields = {"mode": self._mode, "path": out.path, "p": p, "v_des": st.v_des if own else v_des, "v_cmd": v_cmd,
+        fields = {"mode": mode or self._mode, "path": out.path, "p": p, "v_des": st.v_des if own else v_des, "v_cmd": v_cmd,
                   "v_law": _NAN3, "qdot": out.qdot,
                   "distance": st.distance if own else self.planes.distance(p), "slowing": no_f,
                   "pushing": no_f, "velocity_scale": 1.0, "position_clamped": no_n, "fault": fault,
@@ -343,9 +345,10 @@ class SafetyController:
                   "iterations": out.iterations, "min_slack": out.min_slack, "solve_seconds": out.solve_seconds}
         return _read_only_record(fields) if own else TickRecord(**fields)
 
-    def paper_record(self, st, fault: str | None) -> TickRecord:
-        """Paper mode's record of a compiled paper tick ``st`` (qpsafe.native.PaperStep). Also the fuzz rollout's."""
-        return _own_record(mode=self._mode, path="paper", p=st.p, v_des=st.v_des, v_cmd=st.v_cmd, v_law=st.v_law,
+    def paper_record(self, st, fault: str | None, mode: str | None = None) -> TickRecord:
+        """Paper mode's record of a compiled paper tick ``st`` (qpsafe.native.PaperStep; ``mode``: the
+        tick's, default the current one). Also the fuzz rollout's."""
+        return _own_record(mode=mode or self._mode, path="paper", p=st.p, v_des=st.v_des, v_cmd=st.v_cmd, v_law=st.v_law,
                            qdot=st.qdot, distance=st.distance, slowing=st.slowing, pushing=st.pushing,
                            velocity_scale=st.velocity_scale, position_clamped=st.position_clamped, fault=fault)
 

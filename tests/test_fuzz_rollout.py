@@ -43,6 +43,9 @@ def differences(case: Case, size: int = 32) -> tuple[int, int, list[str], bool]:
     compiled): ``case`` through Plant.run (the reference) and through Plant.chunks, field by field."""
     a, b = make_plant(case), make_plant(case)
     ticks, python, diffs, compiled = 0, 0, [], False
+    for p in (a, b):
+        if p.ctl.native is not None:
+            p.ctl.native._t.set_profile(True)        # counts the C++ tick's calls (ST_TICK)
     for i, seg in enumerate(case.segments):
         ref = list(a.run(seg, i))
         got = []
@@ -57,6 +60,10 @@ def differences(case: Case, size: int = 32) -> tuple[int, int, list[str], bool]:
             diffs += [f"tick {r.k}: record.{f}" for f in RECORD if not same(getattr(r.record, f), getattr(g.record, f))]
         assert np.array_equal(a.q, b.q) and a.k == b.k and a.t == b.t
         assert same(a.ctl.last.qdot, b.ctl.last.qdot) and a.ctl.last.path == b.ctl.last.path
+    na, nb = a.ctl.native, b.ctl.native
+    if na is not None:       # the engines' counters and the C++ tick's calls: each tick run once, as in Plant.run
+        assert (na.ticks, na.delegated, na.handed) == (nb.ticks, nb.delegated, False)
+        assert na._t.profile()[0][1] == nb._t.profile()[0][1]
     return ticks, python, diffs, compiled
 
 
@@ -71,6 +78,75 @@ def test_compiled_closed_loop_gives_the_python_plants_ticks(setup, mode):
         ticks, python, diffs, compiled = ticks + t, python + p, diffs + d, compiled or c
     assert compiled and ticks >= 500
     assert diffs == []
+
+
+@needs_native
+@pytest.mark.parametrize("mode", ["qp", "paper"])
+def test_every_disturbance_of_the_plant_runs_compiled_as_in_python(mode):
+    """Jitter (a dt told to the controller), hold error (the arm moving longer or shorter than
+    told: the draw w), tracking and percept noise at and above a campaign's bounds, odd chunk sizes."""
+    for case in bench_cases(str(CONFIGS / "lying.toml"), mode, 240):
+        segs = tuple(dataclasses.replace(s, jitter=0.2, hold_error=0.3, tracking=0.05, noise=1e-3, seed=9 + j)
+                     for j, s in enumerate(case.segments))
+        ticks, python, diffs, compiled = differences(dataclasses.replace(case, segments=segs), size=13)
+        assert compiled and diffs == []
+
+
+@needs_native
+def test_a_dt_the_controller_refuses_is_refused_as_it_does():
+    """A jitter of 1.5 makes some dt ≤ 0: the controller raises ValueError on it (a refused call),
+    so the compiled loop hands that tick to the Python plant, which raises the same."""
+    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]
+    seg = Segment(20, "qp", 50.0, v=(0.05, 0.0, 0.0), jitter=1.5, seed=3)
+    with pytest.raises(ValueError, match="dt must be"):
+        list(make_plant(case).run(seg, 0))
+    plant = make_plant(case)
+    with pytest.raises(ValueError, match="dt must be"):
+        for _ in plant.chunks(seg, 0, 32):
+            pass
+    assert not plant.ctl.native.handed
+
+
+@needs_native
+def test_handed_is_cleared_when_the_python_tick_raises(monkeypatch):
+    """The one-shot hand-off never outlives its tick: a Python tick that raises leaves it cleared."""
+    from qpsafe.fuzz import rollout
+
+    case = Case.load(CORPUS / "qp-lying-joint-position-qp-overshoot.json").with_current_config()
+    plant = make_plant(case)
+
+    def boom(*a, **k):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(plant, "tick", boom)
+    with pytest.raises(RuntimeError, match="boom"):
+        for i, seg in enumerate(case.segments):
+            for _ in plant.chunks(seg, i, 32):
+                pass
+    assert not plant.ctl.native.handed
+    assert rollout._DELEGATED == 2
+
+
+@needs_native
+def test_a_batch_flags_exactly_the_records_that_show_a_violation():
+    """Batch.bad() is record_shows_violation of each tick's record: planted in a compiled chunk's
+    arrays — a broken min slack, a fallback without a why, a non-finite V_cmd — and in a Python
+    tick's record (a bypassed monitor)."""
+    from qpsafe.fuzz.invariants import record_shows_violation
+
+    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]
+    plant = make_plant(case)
+    batch = next(plant.chunks(Segment(12, "qp", 50.0, v=(0.05, 0.0, 0.0)), 0, 12))
+    assert isinstance(batch, Batch) and not batch.bad().any()
+    n = batch.roll.n
+    batch.SC[2, 2] = -1.0                       # a row broken by 1 m
+    batch.SC[4, 4], batch.whys[4] = 1.0, ""     # "fallback" with no reason
+    batch.OUT[6, n + 3] = np.nan                # V_cmd not finite, no fault
+    made = batch.tick(8)                        # a Python tick whose record bypasses the monitor
+    batch.python[8] = dataclasses.replace(made, record=dataclasses.replace(made.record, path="recovery", why=None))
+    want = [record_shows_violation(batch.tick(i).record, "qp") for i in range(len(batch))]
+    assert batch.bad().tolist() == want
+    assert [i for i, w in enumerate(want) if w] == [2, 4, 6, 8]
 
 
 @needs_native
@@ -164,8 +240,9 @@ def test_compiled_segment_minimum_is_the_numpys_bit_for_bit():
     ref = segment_minimum_numpy(a, b, lo, hi, refine)
     assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
     assert (refine == np.inf).any() and (got[0] < 0).any() and (got[0] > 0).any()
-    one = segment_minimum(a[:1], b[:1], lo[0][None], hi[0][None], np.array([np.inf]))     # broadcast boxes
-    assert np.array_equal(one[1], ref[1][:1]) if refine[0] == np.inf else one[1].shape == (1,)
+    one = segment_minimum(a[:5], b[:5], lo[0], hi[0], 0.05)       # one box and one refine, broadcast
+    ref1 = segment_minimum_numpy(a[:5], b[:5], np.tile(lo[0], (5, 1)), np.tile(hi[0], (5, 1)), np.full(5, 0.05))
+    assert np.array_equal(one[0], ref1[0]) and np.array_equal(one[1], ref1[1])
 
 
 @needs_native

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,7 +97,7 @@ class Segment:
         if self.target is not None:
             v = v + self.gain * (np.array(self.target, dtype=float) - p_measured)
         if self.cap > 0.0:
-            n = float(np.linalg.norm(v))
+            n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])   # (in this order: the compiled loop's too)
             if n > self.cap:
                 v = v * (self.cap / n)
         return v

@@ -8,11 +8,13 @@ as the Python, so the same ticks bit for bit (tests/test_fuzz_rollout.py). A tic
 closed loop does not answer as the controller would is run here by the Python plant, then the loop
 goes on:
 
-* one the controller's input check would not pass unchanged (a pose outside the joint range, a
-  non-finite or too fast command, or within 1e-12 of that speed: the controller decides) or paper
-  mode hands back: :meth:`.plant.Plant.tick`, the reference;
+* one the controller's input check would not pass unchanged (a dt that is not finite and > 0, a
+  pose outside the joint range, a non-finite or too fast command, or within 1e-12 of that speed:
+  the controller decides), one paper mode hands back, or one whose compiled tick threw (never
+  expected): :meth:`.plant.Plant.tick`, the reference;
 * one the compiled QP tick ran and handed to the Python tick (``DELEGATE``): the same, the engine
-  told (``NativeQP.handed``) not to run the C++ tick a second time;
+  told (``NativeQP.handed``, cleared after that one tick whatever happens) not to run the C++ tick
+  a second time;
 * one whose compiled command is not finite (cannot happen: the monitor rejects it): the
   controller's own stop.
 
@@ -94,7 +96,7 @@ class Rollout:
             statuses[k:k + done], whys[k:k + done] = st, wy
             for i in range(k, k + done):
                 t[i + 1] = t[i] + HOLD[i]
-            compiled += done
+            compiled += done + (reason == _NONFINITE)     # (a non-finite answer: the C++ tick ran)
             k += done
             if reason == _ALL:
                 break
@@ -104,12 +106,16 @@ class Rollout:
                 tick = plant.moved(seg, index, draws[k, 2:2 + n], QM[k].copy(), V[k].copy(), qdot, DT[k], HOLD[k])
             else:
                 nat.handed = reason == _DELEGATED
-                tick = plant.tick(seg, index, draws[k])
+                try:
+                    tick = plant.tick(seg, index, draws[k])
+                finally:
+                    nat.handed = False         # (the one tick it was meant for: never a later one)
             python[k] = tick
             Q[k + 1] = tick.q_next
             t[k + 1] = plant.t
             k += 1
-        nat.ticks += compiled
+        if not self.paper:                           # (NativeQP.step counts QP ticks; paper() none)
+            nat.ticks += compiled
         Q.setflags(write=False)
         batch = Batch(self, seg, index, k0, t, Q, QM, V, DT, HOLD, OUT, FL, SC, statuses, whys, python)
         if T and (T - 1) not in python:
@@ -167,14 +173,15 @@ class Batch(Ticks):
             return tk
         roll, n = self.roll, self.roll.n
         ctl, nat = roll.ctl, roll.nat
+        mode = self.seg.mode                         # (the mode it ran in, whatever the controller's is now)
         if roll.paper:
             st = nat.paper_step(self.OUT[i, :roll.paper_size].copy(), self.FL[i].copy(), float(self.SC[i, 0]))
-            rec = ctl.paper_record(st, None)
+            rec = ctl.paper_record(st, None, mode)
         else:
             sc = self.SC[i]
             st = nat.answer(self.OUT[i, :roll.qp_size].copy(), int(sc[4]), float(sc[0]), self.statuses[i],
                             int(sc[1]), float(sc[2]), self.whys[i], float(sc[3]), quiet=True)
-            rec = ctl.qp_record(st.outcome, st.v_cmd, st.v_des, None, st)
+            rec = ctl.qp_record(st.outcome, st.v_cmd, st.v_des, None, st, mode)
         tk = Tick(self.k0 + i, self.t[i], self.index, self.seg.mode, self.Q[i], self.Q[i + 1], self.QM[i].copy(),
                   self.V[i].copy(), rec.qdot.copy(), float(self.DT[i]), float(self.HOLD[i]), rec)
         self._made[i] = tk
