@@ -99,6 +99,13 @@ def test_with_the_defaults_qp_mode_keeps_the_truth_clear(tmp_path, setup):
     assert rc == 0 and r["truth_breaches"] == 0
     assert min(r["truth_min_clearance_m"].values()) > 0.0
     assert r["speed_m_s"]["open_space"]["mean"] > 0.05          # not held still: the hand goes where it may
+    assert set(r) == KEYS | {"budget"}                          # QP mode: the theorem's hypotheses, measured
+    b = r["budget"]
+    assert b["gamma_margin_m"] == pytest.approx(0.1 * 0.02)
+    for k in ("point_motion_error_m", "capsule_motion_error_m", "capsule_turn_m"):
+        assert 0.0 < b[k]["median"] <= b[k]["p99"] <= b[k]["max"] < 0.05
+    assert 0.0 < b["ticks_within_budget"] < 1.0                 # (measured: not met on every tick)
+    assert 0 <= b["near_ticks"] <= r["ticks"]
 
 
 def test_a_qp_summary_names_its_engine_and_is_reproduced_byte_for_byte(tmp_path, monkeypatch):
@@ -237,3 +244,43 @@ def test_teleoperation_series_runs_through_step_joint_against_the_truth():
     p = r.p_percept[:, [g.name for g in r.points].index("endpoint")]
     assert np.linalg.norm(p[-1] - p[0]) > 0.1                    # the teleoperation moved the hand
     assert r.summary["percept_min_clearance_m"]["head"] > 0.0     # and the filter kept it out of the head
+
+
+def test_the_budgets_terms_are_the_theorems_with_an_exact_plant_and_with_a_tracking_error():
+    """budget_terms on a made-up percept sequence: with q̂ₖ₊₁ = q̂ₖ + dt·q̇ₖ exactly, the motion error
+    is the linearisation alone, within Curvature.v's K·|Δ|²/2 (K = Σ reach weights over the guarded
+    frames); the capsule turn within Capsule.v's turn_from_geometry, |u|·Σ|Δᵢ|; a tracking error ε
+    on one joint adds about |J·ε| to it."""
+    from qpsafe.qpmode import curvature_bound, linearisation_bound, reach_weights
+    from qpsafe.sim.validate import budget_terms, guarded_points
+
+    cfg = load_config(ROOT / "configs" / "seated.toml")
+    from qpsafe.arm import load_arm
+
+    arm = load_arm(cfg.arm_file)
+    points = guarded_points(cfg, "qp")
+    rng = np.random.default_rng(3)
+    dt, T = 0.02, 60
+    qdot = rng.uniform(-1.0, 1.0, (T, arm.nq)) * 0.8
+    q = np.empty((T, arm.nq))
+    q[0] = cfg.start_q
+    for k in range(T - 1):
+        q[k + 1] = q[k] + dt * qdot[k]
+    b = budget_terms(cfg, arm, q, qdot, dt, points)
+    fids = [arm.frame_id(p.name) for p in points] + [f for c in arm.capsules for f in (c.frame_a, c.frame_b)]
+    K = curvature_bound(reach_weights(arm, fids))
+    lin = np.array([linearisation_bound(K, qdot[k], dt) for k in range(T - 1)])
+    assert (b["e_point"] <= lin).all() and (b["e_capsule"] <= lin).all()
+    assert b["e_point"].max() > 0.02 * lin.max()               # (not vacuous: the curvature is seen)
+    length = max(float(np.linalg.norm(arm.position(q[0], arm.model.frames[c.frame_b].name)
+                                      - arm.position(q[0], arm.model.frames[c.frame_a].name))) for c in arm.capsules)
+    assert (b["turn"] <= length * np.abs(dt * qdot[:-1]).sum(axis=1) + 1e-15).all()
+    assert b["turn"].min() > 0.0
+    eps = 1e-3                                                  # a tracking error: joint 1 lags by 1 mrad a tick
+    q2 = q.copy()
+    for k in range(T - 1):
+        q2[k + 1] = q2[k] + dt * qdot[k] - np.r_[eps, np.zeros(arm.nq - 1)]
+    b2 = budget_terms(cfg, arm, q2, qdot, dt, points)
+    J1 = np.array([np.linalg.norm(arm.kinematics(q2[k], [arm.named["endpoint"]])[1][0][:, 0]) for k in range(T - 1)])
+    assert (b2["e_point"] >= eps * J1 - lin - 1e-12).all()
+    assert b2["e_point"].mean() > 2 * b["e_point"].mean()

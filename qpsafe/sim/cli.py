@@ -126,6 +126,14 @@ def _validate(args: argparse.Namespace) -> int:
         print(f"calibrated first: endpoint RMS {1000 * c['rms_before_m']:.1f} → {1000 * c['rms_after_m']:.2f} mm, "
               f"worst offset error {c['worst_offset_error_deg']:.3f}°"
               + ("" if ok is None else f" ({'within' if ok else 'NOT within'} [sensing] calibration_deg)"))
+    budgets = [r.summary["budget"] for r in runs if "budget" in r.summary]
+    if budgets:                      # QP mode: the end-to-end theorem's physical hypotheses, as met
+        worst = max(b["worst_m"] for b in budgets)
+        near = [b["near_ticks_within_budget"] for b in budgets if b["near_ticks_within_budget"] is not None]
+        print(f"error budget γ·margin = {1000 * budgets[0]['gamma_margin_m']:.2f} mm per tick: met on "
+              f"{100 * min(b['ticks_within_budget'] for b in budgets):.0f}–{100 * max(b['ticks_within_budget'] for b in budgets):.0f} % "
+              f"of ticks" + (f" ({100 * min(near):.0f}–{100 * max(near):.0f} % of those near a fixture)" if near else "")
+              + f"; worst tick {1000 * worst:.1f} mm (summary.json budget, docs/validation.md)")
     print(f"wrote {out / 'summary.json'} and {out / 'report.html'}")
     breached = [r.series for r in runs if r.summary["truth_breaches"]]
     if breached:

@@ -63,6 +63,7 @@ class RunResult:
     body_percept: dict = field(default_factory=dict)   # fixture → (T,) capsules by percepts
     body_guarded: bool = False                         # QP mode guards the capsules; paper mode does not
     engine: str = ""                                   # the tick that ran, "native" | "python" (docs/native.md)
+    budget: dict | None = None                         # QP mode: budget_terms per tick (None: paper mode)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -156,6 +157,65 @@ def body_clearances(cfg: Config, arm, q: np.ndarray, chunk: int = 4000) -> dict[
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
+def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: float,
+                 points: list[GuardedPoint]) -> dict | None:
+    """QP mode's end-to-end theorem's physical hypotheses as this run met them, per host tick
+    (docs/safety-case.md, "Its hypotheses"; claim 23's ``motion_error`` and ``turn``), in the world
+    the theorem is read in — the controller's arm at its percepts q̂ (with ``[sensing]`` the grown
+    elements there, Z = 0) — from tick k to k + 1:
+
+    * ``point_motion_error_m``: max over the guarded points of ‖p(q̂ₖ₊₁) − p(q̂ₖ) − dt·J(q̂ₖ)·q̇ₖ‖,
+      the linearisation, gradient and tracking errors together (E_e; the percept error's change
+      from tick to tick included): an upper bound on |n·(…)| along every face normal n;
+    * ``capsule_motion_error_m``: max over the capsules of the larger of their two ends' (the
+      witness point is a convex combination of the ends: an upper bound on ``motion_error`` for
+      every witness and normal);
+    * ``capsule_turn_m``: max over the capsules of ‖uₖ₊₁ − uₖ‖, u = b − a (≥ max(t, 1 − t)·|n·(u' − u)|,
+      the turn S, for every witness t and normal n);
+    * ``ticks_within_budget``: the share of ticks on which point_motion_error + γ·Z ≤ γ·margin and
+      capsule_motion_error + capsule_turn + γ·Z ≤ γ·margin (Z = 0 with ``[sensing]``, else the
+      endpoint's percept error at the tick, as measured: ``endpoint_error``); ``near_ticks``, the
+      ticks that start with a guarded element within 2·margin of a fixture by the percepts (where a
+      row binds), ``near_ticks_within_budget`` the share of those; ``worst_m`` and ``near_worst_m``
+      the largest left-hand side, max(point, capsule + turn) + γ·Z, over all ticks and over those;
+    * each as ``max``, ``p99``, ``median``; ``gamma_margin_m`` = γ·margin.
+
+    The bounds are direction- and witness-free, so "within budget" is sound and "outside" may be
+    pessimistic. The rate part of the budget (E ≤ dt·v_r) is not measured. None in paper mode."""
+    caps = list(arm.capsules)
+    fids = [arm.frame_id(p.name) for p in points] + [c.frame_a for c in caps] + [c.frame_b for c in caps]
+    T, P, C = len(q_hat), len(points), len(caps)
+    if T < 2:
+        return None
+    pos, jac = np.empty((T, len(fids), 3)), np.empty((T, len(fids), 3, arm.nq))
+    for k in range(T):
+        pos[k], jac[k] = arm.kinematics(q_hat[k], fids)
+    m = pos[1:] - pos[:-1] - dt * np.einsum("kfcj,kj->kfc", jac[:-1], qdot[:-1])   # (T − 1, F, 3)
+    err = np.linalg.norm(m, axis=2)
+    e_pt = err[:, :P].max(axis=1)
+    e_cap = np.maximum(err[:, P:P + C], err[:, P + C:]).max(axis=1) if C else np.zeros(T - 1)
+    u = pos[:, P + C:] - pos[:, P:P + C]
+    turn = np.linalg.norm(u[1:] - u[:-1], axis=2).max(axis=1) if C else np.zeros(T - 1)
+    gm = cfg.qp.gamma * cfg.qp.margin
+    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "gamma_margin": gm}
+
+
+def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
+    """summary.json's ``budget`` block of :func:`budget_terms` (z: the γ·Z term per tick; near: the
+    ticks that start with a guarded element within 2·margin of a fixture by the percepts)."""
+    def st(x: np.ndarray) -> dict:
+        return {"max": float(x.max()), "p99": float(np.percentile(x, 99)), "median": float(np.median(x))}
+
+    gm = b["gamma_margin"]
+    lhs = np.maximum(b["e_point"], b["e_capsule"] + b["turn"]) + z     # the budget's left-hand side per tick
+    ok = lhs <= gm
+    return {"gamma_margin_m": gm, "point_motion_error_m": st(b["e_point"]),
+            "capsule_motion_error_m": st(b["e_capsule"]), "capsule_turn_m": st(b["turn"]),
+            "worst_m": float(lhs.max()), "ticks_within_budget": float(ok.mean()), "near_ticks": int(near.sum()),
+            "near_ticks_within_budget": float(ok[near].mean()) if near.any() else None,
+            "near_worst_m": float(lhs[near].max()) if near.any() else None}
+
+
 def _merge(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: np.minimum(a[k], b[k]) if k in a and k in b else (a[k] if k in a else b[k]) for k in {**a, **b}}
 
@@ -184,6 +244,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     stopped = np.zeros(steps, bool)
     t_tr, p_tr, q_tr, faults = [], [], [], []
     q_hats = np.empty((steps, arm.nq))
+    qdots = np.empty((steps, arm.nq))
     truth = plant.truth()
     q_tr.append(truth.q[None])
 
@@ -226,6 +287,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         if rec is not None and rec.fault:
             faults.append(f"t={t:.3f}: {rec.fault}")
         q_hats[k] = q_hat
+        qdots[k] = qdot
         p_tick[k] = last
         s = plant.step(qdot, dt)
         if len(s.t):
@@ -245,6 +307,8 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         res.body_percept = body_clearances(cfg, arm, q_hats)
         res.body_guarded = mode == "qp"
     res.engine = ctl.engine                                             # the tick that ran
+    if mode == "qp":                                                    # the theorem's hypotheses, measured
+        res.budget = budget_terms(cfg, arm, q_hats, qdots, dt, points)
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -277,7 +341,7 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
         ct, cp = _merge(ct, r.body_truth), _merge(cp, r.body_percept)
     tb = np.min(np.stack(list(ct.values())), axis=0) < 0
     pb = np.min(np.stack(list(cp.values())), axis=0) < 0
-    return {
+    out = {
         "series": r.series,
         "ticks": int(len(r.t)),
         "truth_breaches": int(tb.sum()),
@@ -287,6 +351,12 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
         "endpoint_error_m": _stats(np.linalg.norm(r.endpoint_error, axis=1)),
         "speed_m_s": speed_zones(cfg, r.p_percept[:, 0], r.dt),
     }
+    if r.budget is not None:                             # QP mode: the theorem's hypotheses, measured
+        z = (np.zeros(len(r.t) - 1) if cfg.sensing is not None
+             else cfg.qp.gamma * np.linalg.norm(r.endpoint_error, axis=1)[:-1])
+        near = np.min(np.stack(list(cp.values())), axis=0)[:-1] < 2.0 * cfg.qp.margin
+        out["budget"] = _budget_summary(r.budget, z, near)
+    return out
 
 
 def run_details(r: RunResult) -> dict:
