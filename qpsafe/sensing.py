@@ -29,11 +29,14 @@ from .errors import ConfigError
 
 @dataclass(frozen=True)
 class SensingConfig:
-    """``[sensing]``: per-joint bounds (rad) on the percept's error, by source."""
+    """``[sensing]``: per-joint bounds (rad) on the percept's error, by source; and ``tracking`` (m),
+    the stated bound on how far an element ends up from where the command puts it within a tick
+    (the arm's tracking: the path check checks the commanded path)."""
 
     backlash: np.ndarray
     calibration: np.ndarray
     encoder: np.ndarray
+    tracking: float = 0.0
 
     @property
     def per_joint(self) -> np.ndarray:
@@ -50,6 +53,7 @@ def sensing_bound(w: np.ndarray, delta: np.ndarray) -> float:
 
 
 _KEYS = {"backlash_deg": "backlash", "calibration_deg": "calibration", "encoder_deg": "encoder"}
+TRACKING_MAX = 0.1      # m: the largest tracking_m a set-up may state
 
 
 def parse_sensing(table: object, path: Path | str) -> SensingConfig | None:
@@ -61,9 +65,13 @@ def parse_sensing(table: object, path: Path | str) -> SensingConfig | None:
     where = f"{path}: sensing"
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: must be a table")
-    extra = sorted(set(table) - set(_KEYS))
+    allowed = set(_KEYS) | {"tracking_m"}
+    extra = sorted(set(table) - allowed)
     if extra:
-        raise ConfigError(f"{where}.{extra[0]}: unknown key; allowed here: {', '.join(sorted(_KEYS))}")
+        raise ConfigError(f"{where}.{extra[0]}: unknown key; allowed here: {', '.join(sorted(allowed))}")
+    tr = table.get("tracking_m", 0.0)
+    if isinstance(tr, bool) or not isinstance(tr, (int, float)) or not np.isfinite(tr) or not 0 <= tr <= TRACKING_MAX:
+        raise ConfigError(f"{where}.tracking_m: must be a number in [0, {TRACKING_MAX:g}] metres, got {tr!r}")
     vals: dict[str, np.ndarray] = {}
     sizes = set()
     for key, name in _KEYS.items():
@@ -79,7 +87,8 @@ def parse_sensing(table: object, path: Path | str) -> SensingConfig | None:
     if len(sizes) > 1:
         raise ConfigError(f"{where}: per-joint lists of different lengths {sorted(sizes)}")
     n = sizes.pop() if sizes else 1
-    return SensingConfig(**{k: np.broadcast_to(v, (n,)).copy() if v.size == 1 else v for k, v in vals.items()})
+    return SensingConfig(**{k: np.broadcast_to(v, (n,)).copy() if v.size == 1 else v for k, v in vals.items()},
+                         tracking=float(tr))
 
 
 def for_arm(sensing: SensingConfig, n: int, where: object = "") -> SensingConfig:
@@ -92,7 +101,7 @@ def for_arm(sensing: SensingConfig, n: int, where: object = "") -> SensingConfig
         elif v.size != n:
             raise ConfigError(f"{where}: sensing lists have {v.size} values, the arm {n} joints")
         out[name] = v
-    return SensingConfig(**out)
+    return SensingConfig(**out, tracking=sensing.tracking)
 
 
 def setup_sections(path: Path | str, raw: dict) -> SensingConfig | None:
@@ -107,11 +116,12 @@ def setup_sections(path: Path | str, raw: dict) -> SensingConfig | None:
 
 
 class Sensed(NamedTuple):
-    """QP mode's guarded elements with the lemma's β folded into their radii."""
+    """QP mode's guarded elements with the lemma's β and the stated tracking folded into their radii."""
 
-    points: list            # the control points, each radius + β of its frame
-    body: BodySetup         # the set-up's capsule radii, each + β of the capsule's two ends
+    points: list            # the control points, each radius + β of its frame + tracking
+    body: BodySetup         # the set-up's capsule radii, each + β of the capsule's two ends + tracking
     beta: dict[str, float]  # β (m) of every element, by name (0 without a ``[sensing]`` section)
+    tracking: float = 0.0   # m: ``[sensing] tracking_m``, added to every element
 
 
 def sensed_elements(cfg, arm, points: list) -> Sensed:
@@ -120,7 +130,13 @@ def sensed_elements(cfg, arm, points: list) -> Sensed:
     segment moves no faster than its faster end: ∂p/∂q = (1 − s)·∂a/∂q + s·∂b/∂q). A percept
     clearance ≥ 0 of the grown element is then a true clearance ≥ 0 of the element itself, and the
     tick's budget (γ·margin) stays whole for the tracking error. Unchanged without ``[sensing]``;
-    ConfigError when margin + a grown radius leaves the monitor's proven range (≤ 1 m)."""
+    ConfigError when margin + a grown radius leaves the monitor's proven range (≤ 1 m).
+
+    ``tracking_m`` (A) grows every element once more, by A: the path check clears the grown
+    element along the *commanded* path q̂ + τ·dt·q̇, and a clearance is 1-Lipschitz in the point, so
+    the element itself stays clear along any realised path within A of the commanded one (the
+    sensing lemma's argument with the tracking deviation in place of the percept error).
+    ``qpsafe validate`` measures that deviation at the host ticks (``budget.tracking_m``)."""
     from dataclasses import replace
 
     from .qpmode import reach_weights
@@ -134,10 +150,12 @@ def sensed_elements(cfg, arm, points: list) -> Sensed:
     delta = for_arm(cfg.sensing, arm.nq, cfg.path).per_joint
     beta = {p.name: sensing_bound(reach_weights(arm, [p.frame_id]), delta) for p in points}
     beta |= {c.name: sensing_bound(reach_weights(arm, [c.frame_a, c.frame_b]), delta) for c in arm.capsules}
-    grown = [replace(p, radius=p.radius + beta[p.name]) for p in points]
-    body = BodySetup(tuple((c.name, cfg.body.radius_of(c) + beta[c.name]) for c in arm.capsules), cfg.body.exemptions)
+    A = cfg.sensing.tracking
+    grown = [replace(p, radius=p.radius + beta[p.name] + A) for p in points]
+    body = BodySetup(tuple((c.name, cfg.body.radius_of(c) + beta[c.name] + A) for c in arm.capsules),
+                     cfg.body.exemptions)
     worst = max([(p.radius, p.name) for p in grown] + [(r, n) for n, r in body.radius])
     if cfg.qp.margin + worst[0] > M_MAX:
         raise ConfigError(f"{cfg.path}: sensing: {worst[1]}'s sensing bound {beta[worst[1]]:.3f} m makes margin + "
                           f"radius {cfg.qp.margin + worst[0]:.3f} m, beyond the monitor's proven {M_MAX:g} m")
-    return Sensed(grown, body, beta)
+    return Sensed(grown, body, beta, A)

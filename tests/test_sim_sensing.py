@@ -211,3 +211,33 @@ def test_a_control_point_named_like_a_capsule_is_refused(tmp_path):
     twin = [dataclasses.replace(ctl.qp.points[0], name="hand")]
     with pytest.raises(ConfigError, match="control_point 'hand': the arm has a capsule of that name"):
         sensed_elements(cfg, ctl.arm, twin)
+
+
+def test_tracking_m_grows_every_element_once_more(tmp_path, capsys):
+    """``tracking_m`` = A adds A to every guarded element's radius on top of its own β (the path
+    check clears the grown element along the commanded path, so the element itself along any path
+    within A of it); its range [0, 0.1] m, a number; the CLI refuses a bad one in one line."""
+    text = "backlash_deg = 0.3\ncalibration_deg = 0.05\nencoder_deg = 0.1"
+    base = load_config(with_sensing(tmp_path, text, "a.toml"))
+    cfg = load_config(with_sensing(tmp_path, text + "\ntracking_m = 0.012", "b.toml"))
+    assert base.sensing.tracking == 0.0 and cfg.sensing.tracking == 0.012
+    arm = SafetyController(base, mode="qp").arm
+    plain = SafetyController(load_config(with_sensing(tmp_path, "", "c.toml")), mode="qp")
+    s0, s1 = sensed_elements(base, arm, plain.qp.points), sensed_elements(cfg, arm, plain.qp.points)
+    assert s0.beta == s1.beta and s1.tracking == 0.012 and s0.tracking == 0.0
+    for a, b in zip(s0.points, s1.points):
+        assert b.radius == pytest.approx(a.radius + 0.012)
+    for (na, ra), (nb, rb) in zip(s0.body.radius, s1.body.radius):
+        assert na == nb and rb == pytest.approx(ra + 0.012)
+    ctl = SafetyController(cfg, mode="qp")            # the controller's rows guard the grown elements
+    assert [p.radius for p in ctl.qp.points] == [p.radius for p in s1.points]
+    for bad in (-0.001, 0.1001, "x", True, float("nan")):
+        with pytest.raises(ConfigError, match="tracking_m"):
+            parse_sensing({"tracking_m": bad}, "x")
+    assert parse_sensing({"tracking_m": 0.1}, "x").tracking == 0.1
+    from qpsafe.cli import main
+
+    bad = with_sensing(tmp_path, text + "\ntracking_m = -1", "d.toml")
+    assert main(["run", "--config", str(bad), "--mode", "qp", "--commands", "series1_boundary", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "tracking_m" in err[0]

@@ -106,6 +106,8 @@ def test_with_the_defaults_qp_mode_keeps_the_truth_clear(tmp_path, setup):
         assert 0.0 < b[k]["median"] <= b[k]["p99"] <= b[k]["max"] < 0.05
     assert 0.0 < b["ticks_within_budget"] < 1.0                 # (measured: not met on every tick)
     assert 0 <= b["near_ticks"] <= r["ticks"]
+    assert 0.0 < b["tracking_m"]["median"] <= b["tracking_m"]["max"] <= b["point_motion_error_m"]["max"] + 0.01
+    assert b["sensing_tracking_m"] == 0.0 and b["within_tracking"] is False   # the shipped set-ups state none
 
 
 def test_a_qp_summary_names_its_engine_and_is_reproduced_byte_for_byte(tmp_path, monkeypatch):

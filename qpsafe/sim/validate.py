@@ -172,6 +172,12 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
       every witness and normal);
     * ``capsule_turn_m``: max over the capsules of ‖uₖ₊₁ − uₖ‖, u = b − a (≥ max(t, 1 − t)·|n·(u' − u)|,
       the turn S, for every witness t and normal n);
+    * ``tracking_m``: the tracking part alone, max over the points and the capsules' ends of
+      ‖p(q̂ₖ₊₁) − p(q̂ₖ + dt·q̇ₖ)‖: how far from where the command would have put it (exactly, no
+      linearisation) each element ended the tick — what the nonlinear path check, which checks the
+      commanded path, does not see unless ``[sensing] tracking_m`` grows the elements by it
+      (``within_tracking``: whether the run stayed within the stated tracking_m; None without
+      ``[sensing]``);
     * ``ticks_within_budget``: the share of ticks on which point_motion_error + γ·Z ≤ γ·margin and
       capsule_motion_error + capsule_turn + γ·Z ≤ γ·margin (Z = 0 with ``[sensing]``, else the
       endpoint's percept error at the tick, as measured: ``endpoint_error``); ``near_ticks``, the
@@ -188,16 +194,20 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     if T < 2:
         return None
     pos, jac = np.empty((T, len(fids), 3)), np.empty((T, len(fids), 3, arm.nq))
+    cmd = np.empty((T - 1, len(fids), 3))                  # where the command would have put them
     for k in range(T):
         pos[k], jac[k] = arm.kinematics(q_hat[k], fids)
+        if k + 1 < T:
+            cmd[k] = arm.kinematics(q_hat[k] + dt * qdot[k], fids)[0]
     m = pos[1:] - pos[:-1] - dt * np.einsum("kfcj,kj->kfc", jac[:-1], qdot[:-1])   # (T − 1, F, 3)
+    track = np.linalg.norm(pos[1:] - cmd, axis=2).max(axis=1)
     err = np.linalg.norm(m, axis=2)
     e_pt = err[:, :P].max(axis=1)
     e_cap = np.maximum(err[:, P:P + C], err[:, P + C:]).max(axis=1) if C else np.zeros(T - 1)
     u = pos[:, P + C:] - pos[:, P:P + C]
     turn = np.linalg.norm(u[1:] - u[:-1], axis=2).max(axis=1) if C else np.zeros(T - 1)
     gm = cfg.qp.gamma * cfg.qp.margin
-    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "gamma_margin": gm}
+    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "gamma_margin": gm}
 
 
 def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
@@ -211,6 +221,7 @@ def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
     ok = lhs <= gm
     return {"gamma_margin_m": gm, "point_motion_error_m": st(b["e_point"]),
             "capsule_motion_error_m": st(b["e_capsule"]), "capsule_turn_m": st(b["turn"]),
+            "tracking_m": st(b["tracking"]),
             "worst_m": float(lhs.max()), "ticks_within_budget": float(ok.mean()), "near_ticks": int(near.sum()),
             "near_ticks_within_budget": float(ok[near].mean()) if near.any() else None,
             "near_worst_m": float(lhs[near].max()) if near.any() else None}
@@ -356,6 +367,9 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
              else cfg.qp.gamma * np.linalg.norm(r.endpoint_error, axis=1)[:-1])
         near = np.min(np.stack(list(cp.values())), axis=0)[:-1] < 2.0 * cfg.qp.margin
         out["budget"] = _budget_summary(r.budget, z, near)
+        out["budget"]["sensing_tracking_m"] = None if cfg.sensing is None else cfg.sensing.tracking
+        out["budget"]["within_tracking"] = (None if cfg.sensing is None
+                                            else bool(r.budget["tracking"].max() <= cfg.sensing.tracking))
     return out
 
 
