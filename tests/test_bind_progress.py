@@ -17,6 +17,7 @@ from __future__ import annotations
 import inspect
 import logging
 import math
+import sys
 import re
 from fractions import Fraction
 
@@ -224,6 +225,29 @@ def test_ask_scale_is_progress_v_s_scale(a, e, t):
     assert T * A - T * T * E <= S * A - S * S * E + Fraction(1, 10**30)
     assert qpmode.ask_scale(a, 0.0) == 1.0 and qpmode.ask_scale(math.inf, e) == 1.0
     assert qpmode.ask_scale(math.nan, e) == 0.0
+
+
+@settings(max_examples=2000, deadline=None)
+@given(a=st.floats(0.0, allow_nan=False, allow_infinity=False, allow_subnormal=True),
+       e=st.floats(0.0, allow_nan=False, allow_infinity=False, allow_subnormal=True))
+@example(a=5e-324, e=5e-324)
+@example(a=1.7976931348623157e308, e=5e-324)            # a/(2e) overflows: s = 1 (2e < a)
+@example(a=1.0, e=1.7976931348623157e308)                # 2e overflows: s = 0
+@example(a=2.2250738585072014e-308, e=0.5)               # a/(2e) just below the smallest normal: s = 0
+def test_ask_scale_keeps_the_lemmas_premise_over_every_float(a, e):
+    """The audit for subnormals and overflow (ask_scale's one rounding of a/(2e)): over every pair of
+    finite floats a, e ≥ 0, s ∈ [0, 1] and 2·s·e ≤ a·(1 + 2⁻⁵²) in exact rationals —
+    ``ask_scale_meets_ask``'s premise up to that one rounding; s = 0 (no move, the premise trivial)
+    wherever the quotient leaves the normal range or 2e overflows, s = 1 only where 2e ≤ a."""
+    s = qpmode.ask_scale(a, e)
+    assert 0.0 <= s <= 1.0
+    A, E, S = Fraction(a), Fraction(e), Fraction(s)
+    assert 2 * S * E <= A * (1 + Fraction(1, 2**52))
+    if s == 1.0 and e > 0.0:
+        assert 2 * E <= A
+    if a > 0.0 and e > 0.0 and 2.0 * e < math.inf and Fraction(sys.float_info.min) <= A / (2 * E) <= 1:
+        assert s > 0.0                                   # (not vacuous: a normal quotient below 1 is kept;
+        #  where 2e overflows, s = a/inf = 0: conservative, no move asked)
 
 
 def test_linearisation_bound_is_curvature_v_s():
