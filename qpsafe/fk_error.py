@@ -128,9 +128,8 @@ def _translate(par: _State, t: np.ndarray) -> tuple[float, float]:
     return eta, par.sigma * nt + par.nu
 
 
-def fk_error_bound(model, frames: list[int]) -> FKErrorBound:
-    """ef for the frames ``frames`` (ids of ``model``, a Pinocchio model of revolute-z joints):
-    an upper bound, for every q, on |p̂_f(q) − p_f(q)| (the module docstring's derivation, under A1)."""
+def _chain_states(model) -> dict[int, _State]:
+    """Per joint (and the universe, 0) the bounds (ε, σ, η, ν) of its placement oMᵢ (module docstring)."""
     g3 = gamma(3)
     state = {0: _IDENTITY}
     for j in range(1, model.njoints):
@@ -150,6 +149,54 @@ def fk_error_bound(model, frames: list[int]) -> FKErrorBound:
             sigma = par.sigma * loc.pi
             eta, nu = _translate(par, np.asarray(pl.translation))
         state[j] = _State(eps * (1 + 1e-9), sigma * (1 + 1e-9), eta * (1 + 1e-9), nu * (1 + 1e-9))
+    return state
+
+
+def jacobian_error_bound(model, frames: list[int]) -> FKErrorBound:
+    """E_grad's source: per frame f an upper bound, for every q, on ‖Ĵ_f − J_f‖_F (m/rad), the top
+    three rows of Pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian (``computeJointJacobians`` then
+    ``getFrameJacobian``) against the exact one, under A1.
+
+    Pinocchio's column of joint j on f's chain (src/algorithm/jacobian.hxx, joint-revolute.hxx):
+    ω̂ = R̂ⱼ's third column, v̂ = fl(p̂ⱼ × ω̂) (the subspace's se3Action), then fl(v̂ − fl(p̂_f × ω̂))
+    (translateJointJacobian); exact: (pⱼ − p_f) × ω, ω = Rⱼ e_z. With the chain's bounds of
+    :func:`fk_error_bound` (εⱼ on R̂ⱼ, so on ω̂; ηⱼ, η_f on the positions; σⱼ ≥ ‖ω‖; ν ≥ ‖p‖):
+
+        ‖ĉⱼ − cⱼ‖ ≤ (ηⱼ + η_f)(σⱼ + εⱼ) + (νⱼ + ν_f)·εⱼ + (1 + u)·√2·γ₂·(νⱼ + ηⱼ + ν_f + η_f)(σⱼ + εⱼ)
+                    + u·(νⱼ + ηⱼ + ν_f + η_f)(σⱼ + εⱼ)(1 + 2√2·γ₂)
+
+    (the propagated position and axis errors; the two cross products' rounding, √2·γ₂·‖x‖‖ω̂‖
+    each; the subtraction's one rounding of a vector of norm ≤ ‖p̂ⱼ − p̂_f‖‖ω̂‖ plus the crosses'
+    errors), and ‖Ĵ_f − J_f‖_F ≤ √(Σⱼ ‖ĉⱼ − cⱼ‖²) over f's chain (the other columns are exact
+    zeros). A face row's g = ±(a row of Ĵ) (an exact sign), so the theorem's gradient error is
+    E_grad ≤ ‖Ĵ_f − J_f‖_F·‖q̇‖·dt."""
+    state = _chain_states(model)
+    g2 = gamma(2)
+    per = {}
+    for f in frames:
+        fr = model.frames[f]
+        i = int(fr.parentJoint)
+        eta_f, _ = _translate(state[i], np.asarray(fr.placement.translation))
+        par = state[i]
+        nu_f = par.sigma * _norm_up(_vec(fr.placement.translation)) + par.nu
+        total, j = 0.0, i
+        while j > 0:
+            st = state[j]
+            w = st.sigma + st.eps                              # ≥ ‖ω̂‖
+            reach = st.nu + st.eta + nu_f + eta_f              # ≥ ‖p̂ⱼ‖ + ‖p̂_f‖ ≥ ‖p̂ⱼ − p̂_f‖
+            col = ((st.eta + eta_f) * w + (st.nu + nu_f) * st.eps
+                   + (1 + U) * math.sqrt(2.0) * (1 + 4 * U) * g2 * reach * w
+                   + U * reach * w * (1 + 2 * math.sqrt(2.0) * (1 + 4 * U) * g2))
+            total += col * col
+            j = int(model.parents[j])
+        per[f] = math.sqrt(total) * (1 + 1e-9)
+    return FKErrorBound(per, max(per.values(), default=0.0))
+
+
+def fk_error_bound(model, frames: list[int]) -> FKErrorBound:
+    """ef for the frames ``frames`` (ids of ``model``, a Pinocchio model of revolute-z joints):
+    an upper bound, for every q, on |p̂_f(q) − p_f(q)| (the module docstring's derivation, under A1)."""
+    state = _chain_states(model)
     per = {}
     for f in frames:
         fr = model.frames[f]

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import qpsafe
-from qpsafe.fk_error import fk_error_bound
+from qpsafe.fk_error import fk_error_bound, jacobian_error_bound
 
 DIGITS = 40
 EF_BOUND = 1e-14      # m: what docs/safety-case.md states for ef (with the float clearances' one rounding)
@@ -207,3 +207,50 @@ def test_the_derivation_reads_pinocchios_own_operations():
     assert "return d.se3Action(*this);" in se3
     frames = _pinocchio_source("src/algorithm/frames.hxx")
     assert "data.oMf[frame_id] = data.oMi[parent] * frame.placement;" in frames
+
+
+def exact_jacobians(arm, q: np.ndarray, frames: list[int]) -> np.ndarray:
+    """(F, 3, n): the frames' LOCAL_WORLD_ALIGNED linear Jacobians at q, evaluated with DIGITS
+    digits: column j = ωⱼ × (p_f − pⱼ), ωⱼ the exact joint axis (the third column of oMⱼ)."""
+    m = arm.model
+    with localcontext() as ctx:
+        ctx.prec = DIGITS
+        oM = {0: _se3(np.eye(3), np.zeros(3))}
+        for j in range(1, m.njoints):
+            s, c = _sin_cos(Decimal(float(q[m.joints[j].idx_q])))
+            z, o = Decimal(0), Decimal(1)
+            Rz = [[c, -s, z, z], [s, c, z, z], [z, z, o, z], [z, z, z, o]]
+            pl = m.jointPlacements[j]
+            oM[j] = _mul(_mul(oM[m.parents[j]], _se3(pl.rotation, pl.translation)), Rz)
+        out = np.zeros((len(frames), 3, m.nv))
+        for k, f in enumerate(frames):
+            fr = m.frames[f]
+            M = _mul(oM[fr.parentJoint], _se3(fr.placement.rotation, fr.placement.translation))
+            pf = [M[r][3] for r in range(3)]
+            j = fr.parentJoint
+            while j > 0:
+                w = [oM[j][r][2] for r in range(3)]
+                d = [pf[r] - oM[j][r][3] for r in range(3)]
+                col = [w[1] * d[2] - w[2] * d[1], w[2] * d[0] - w[0] * d[2], w[0] * d[1] - w[1] * d[0]]
+                out[k, :, m.joints[j].idx_v] = [float(x) for x in col]
+                j = m.parents[j]
+    return out
+
+
+def test_the_jacobians_a_priori_bound_covers_the_error_measured():
+    """qpsafe.fk_error.jacobian_error_bound (E_grad's source, under A1) per frame above
+    ‖Ĵ − J‖_F measured against a 40-digit evaluation on 150 random poses; the MPL's largest,
+    6.5e-14 m/rad at the fingertips (the face rows' g is a row of Ĵ: E_grad ≤ it·‖q̇‖·dt)."""
+    arm = qpsafe.mpl_arm()
+    frames = _frames(arm)
+    bound = jacobian_error_bound(arm.model, frames)
+    rng = np.random.default_rng(29)
+    worst = np.zeros(len(frames))
+    for _ in range(150):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        _, J = arm.kinematics(q, frames)
+        worst = np.maximum(worst, np.linalg.norm((J - exact_jacobians(arm, q, frames)).reshape(len(frames), -1), axis=1))
+    for f, w in zip(frames, worst):
+        assert w <= bound.per_frame[f], (arm.model.frames[f].name, w, bound.per_frame[f])
+    print(f"Jacobian: measured {worst.max():.3g} m/rad, bound {bound.worst:.3g} m/rad")
+    assert 0.0 < worst.max() and bound.worst < 1e-13
