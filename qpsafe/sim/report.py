@@ -131,6 +131,22 @@ def render(cfg: Config, mode: str, runs: list[RunResult], sim_note: str) -> str:
             mean = "—" if z["mean"] is None else f"{z['mean']:.3f}"
             parts.append(f"<tr><td>{label}</td><td>{mean}</td><td>{rng}</td><td>{z['seconds']:.1f}</td></tr>")
         parts.append("</table>")
+        b = s.get("budget")
+        if b is not None:            # QP mode: the end-to-end theorem's hypotheses as this run met them
+            parts.append(f"<h3>QP mode's error budget per tick (γ·margin = {1000 * b['gamma_margin_m']:.2f} mm): "
+                         f"met on {100 * b['ticks_within_budget']:.0f} % of the ticks"
+                         + ("" if b["near_ticks_within_budget"] is None else
+                            f", {100 * b['near_ticks_within_budget']:.0f} % of the {b['near_ticks']} near a fixture")
+                         + " (docs/validation.md)</h3><table><tr><th>mm per tick</th><th>median</th><th>p99</th>"
+                         "<th>max</th></tr>")
+            for key, label in (("point_motion_error_m", "points: motion error (linearisation + tracking)"),
+                               ("capsule_motion_error_m", "capsules' ends: motion error"),
+                               ("capsule_turn_m", "capsules: turn S"), ("tracking_m", "tracking alone")):
+                z = b[key]
+                bad = ' class="bad"' if z["max"] > b["gamma_margin_m"] else ""
+                parts.append(f"<tr><td>{label}</td><td>{1000 * z['median']:.2f}</td><td>{1000 * z['p99']:.2f}</td>"
+                             f"<td{bad}>{1000 * z['max']:.2f}</td></tr>")
+            parts.append("</table>")
         for title, b64 in (("Fig. 7 analogue", fig7(r)), ("Fig. 8 analogue", fig8(cfg, r)), ("Fig. 9 analogue", fig9(r))):
             parts.append(f"<h3>{title}</h3><img alt='{title}' src='data:image/png;base64,{b64}'/>")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;margin:8px 0}"
