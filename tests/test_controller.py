@@ -277,3 +277,21 @@ def test_a_refused_call_leaves_no_record(base_config, bad):
     assert ctl.last is None
     ctl.step(HOME, np.zeros(3), 0.02)
     assert ctl.last is not None and ctl.last.path == "paper"
+
+
+def test_every_record_names_the_mode_of_its_tick():
+    """A record's ``mode`` is the mode its tick ran in: the paper tick (compiled or Python), the QP
+    tick; and the record builders the fuzz rollout calls take the tick's mode when given it."""
+    from .conftest import law_config
+
+    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="paper")
+    q = np.array(ctl.cfg.start_q)
+    ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.last.mode == "paper" and ctl.last.path == "paper"
+    if ctl.native is not None:
+        st = ctl.native.paper(q, np.array([0.05, 0.0, 0.0]), 0.02)
+        assert ctl.paper_record(st, None).mode == "paper"
+        assert ctl.paper_record(st, None, "qp").mode == "qp"
+    ctl.mode = "qp"
+    ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
+    assert ctl.last.mode == "qp"
