@@ -192,7 +192,7 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
   }
   for (double& v : ts) v = npmin(npmax(v, 0.0), 1.0);
   sort8(ts);
-  double s[8];
+  double s[8], dk[8];
   for (int k = 0; k < 8; ++k) {
     double off[3];
     for (int c = 0; c < 3; ++c) {
@@ -200,6 +200,7 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
       off[c] = pt - npmin(npmax(pt, lo[c]), hi[c]);
     }
     s[k] = (off[0] * u[0] + off[2] * u[2]) + off[1] * u[1];  // np.einsum's order on 3 terms
+    dk[k] = (off[0] * off[0] + off[2] * off[2]) + off[1] * off[1];
   }
   int k = 7;
   if (s[7] >= 0.0)
@@ -210,6 +211,14 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
   t = t1;
   if (k > 0 && s1 > s0) t = t0 - (s0 * (t1 - t0)) / (s1 - s0);
   t = npmin(npmax(t, t0), t1);
+  // _nearest_of: the first breakpoint strictly nearer the box than a + t·u wins
+  int kb = argmin(dk, 8);
+  double cw0[3];
+  for (int c = 0; c < 3; ++c) {
+    double wc = a[c] + t * u[c];
+    cw0[c] = wc - npmin(npmax(wc, lo[c]), hi[c]);
+  }
+  if (dk[kb] < (cw0[0] * cw0[0] + cw0[2] * cw0[2]) + cw0[1] * cw0[1]) t = ts[kb];
   }
   double w[3], cw[3];
   for (int c = 0; c < 3; ++c) {

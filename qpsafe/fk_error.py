@@ -17,7 +17,12 @@ The bound, with u = 2⁻⁵³, γₙ = nu/(1 − nu) (Higham, *Accuracy and Stab
 §3.1: a sum of n products, in any order, errs by at most γₙ times the sum of the products' moduli),
 ‖·‖ Euclidean and ‖·‖_F Frobenius, and one assumption, **A1**: sincos returns sin q and cos q each
 within 2u (one ulp of a number of modulus ≤ 1; glibc's sin and cos are within one ulp) and of
-modulus ≤ 1:
+modulus ≤ 1 (glibc's documented maxima, observed by its test suite, not proven; on x86-64 glibc
+picks an sse2, avx or fma variant of sincos at run time, so a deployment re-runs
+tests/test_fk_float_error.py::test_a1_sincos_is_within_one_ulp on its own CPU and libm). The γₙ
+model also assumes no underflow: :func:`fk_error_bound` refuses a model with a placement entry or
+translation whose modulus is nonzero and below ``TINY`` (far below any arm's: the MPL's smallest
+nonzero entries are 6e-17):
 
 * ĉol₀: e₀ ≤ (2u + γ₂)(‖P₀‖ + ‖P₁‖) (A1, then the two products and the sum);
 * ĉol₁: e₁ ≤ ‖P₂‖·e₀ + √2·γ₂·‖P₂‖(c₀ + e₀) + δ×, c₀ ≥ ‖c·P₀ + s·P₁‖ for every angle, and δ× =
@@ -43,6 +48,7 @@ from typing import NamedTuple
 import numpy as np
 
 U = 2.0 ** -53
+TINY = 1e-100      # placement numbers nonzero and below this are refused (the no-underflow assumption)
 
 
 def gamma(n: int) -> float:
@@ -62,13 +68,19 @@ def _up(x: float) -> float:
 
 
 def _sqrt_up(x: Fraction) -> float:
-    """An upper bound on √x for a rational x ≥ 0."""
+    """An upper bound on √x for a rational x = n/d ≥ 0: ⌈√(n·d·4ᵏ)⌉/(d·2ᵏ), k so that the root has
+    ≥ 80 bits, rounded up to a float (integers only: no loop, no underflow)."""
     if x == 0:
         return 0.0
-    r = math.sqrt(float(x))
-    while Fraction(r) * Fraction(r) < x:
-        r = _up(r)
-    return r
+    nd = x.numerator * x.denominator
+    k = max(0, 80 - nd.bit_length() // 2 + 1)
+    m = nd << (2 * k)
+    r = math.isqrt(m)
+    if r * r < m:
+        r += 1
+    f = Fraction(r, x.denominator << k)
+    v = float(f)
+    return v if Fraction(v) >= f else _up(v)
 
 
 def _vec(a) -> list[Fraction]:
@@ -128,8 +140,17 @@ def _translate(par: _State, t: np.ndarray) -> tuple[float, float]:
     return eta, par.sigma * nt + par.nu
 
 
+def _refuse_tiny(model) -> None:
+    placements = [model.jointPlacements[j] for j in range(1, model.njoints)] + [f.placement for f in model.frames]
+    for pl in placements:
+        x = np.abs(np.concatenate((np.asarray(pl.rotation).ravel(), np.asarray(pl.translation))))
+        if ((x > 0) & (x < TINY)).any():
+            raise ValueError(f"a placement number below {TINY:g} in modulus: outside the bound's no-underflow assumption")
+
+
 def _chain_states(model) -> dict[int, _State]:
     """Per joint (and the universe, 0) the bounds (ε, σ, η, ν) of its placement oMᵢ (module docstring)."""
+    _refuse_tiny(model)
     g3 = gamma(3)
     state = {0: _IDENTITY}
     for j in range(1, model.njoints):

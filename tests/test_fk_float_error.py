@@ -130,6 +130,10 @@ def test_the_bound_grows_with_the_arm_and_refuses_other_joints():
     bad.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), "slide")
     with pytest.raises(ValueError, match="revolute-z"):
         fk_error_bound(bad, [])
+    tiny = pin.Model()                       # the no-underflow assumption: a 1e-120 m link is refused
+    tiny.addJoint(0, pin.JointModelRZ(), pin.SE3(np.eye(3), np.array([1e-120, 0.0, 0.0])), "j1")
+    with pytest.raises(ValueError, match="underflow"):
+        fk_error_bound(tiny, [])
 
 
 def test_a1_sincos_is_within_one_ulp():

@@ -10,10 +10,11 @@ Per pair, in rational arithmetic on the float inputs and outputs — no sampling
   functions of t is least at t = 0, t = 1 or where two of them cross (the 17 candidates of the
   module docstring, evaluated exactly); g ≤ the signed distance everywhere, so D is never optimistic.
 
-Measured on 6 000 random and grazing pairs (2 883 apart, 3 117 meeting) and 3 750 of the arm's own
-capsule–box pairs: the bracket within 2.2e-16 m, the code's D within 4.4e-16 m of the exact value —
-ROUNDING covers it more than 2000 times. Not a proof for every input (claim 25 says so): a
-certificate for each pair checked."""
+Measured on 6 000 random and grazing pairs (2 883 apart, 3 117 meeting), 3 750 of the arm's own
+capsule–box pairs and 3 000 oblique grazing ones (the family an independent review found, where
+before the breakpoint check segment_box overstated D by up to 2.6e-9 m): the bracket within
+2.2e-16 m, the code's D within 4.4e-16 m of the exact value — ROUNDING covers it more than 2000
+times. Not a proof for every input (claim 25 says so): a certificate for each pair checked."""
 
 from __future__ import annotations
 
@@ -132,10 +133,24 @@ def arm_pairs(rng, n_poses: int):
     return (np.array(x) for x in (A, B, LO, HI))
 
 
-@pytest.mark.parametrize("source", ["random", "arm"])
+def oblique_pairs(rng, P: int):
+    """The family an independent review found (segment_box overstated D by up to 2.6e-9 m before the
+    breakpoint check): a segment approaching the +y face very obliquely — 1e-9.5 .. 1e-7.5 m toward it
+    over its whole length, a few nm from it — while it leaves the box's z-slab part-way."""
+    w = 10.0 ** rng.uniform(-9.5, -7.5, P)
+    dk = w * rng.uniform(0.1, 1.0, P)
+    lo = np.tile([-0.3, -0.2, -0.1], (P, 1)).astype(float)
+    hi = np.column_stack([np.full(P, 0.3), rng.uniform(0.1, 0.4, P), rng.uniform(0.5, 1.5, P)])
+    a = np.column_stack([np.full(P, 0.0), hi[:, 1] + dk + w, hi[:, 2] - rng.uniform(0.3, 0.7, P)])
+    b = np.column_stack([np.full(P, 0.05), hi[:, 1] + dk, hi[:, 2] + rng.uniform(0.3, 0.7, P)])
+    return a, b, lo, hi
+
+
+@pytest.mark.parametrize("source", ["random", "arm", "oblique"])
 def test_segment_box_is_within_its_certified_bracket(source):
     rng = np.random.default_rng(31)
-    a, b, lo, hi = random_pairs(rng, 6000) if source == "random" else arm_pairs(rng, 250)
+    a, b, lo, hi = (random_pairs(rng, 6000) if source == "random" else arm_pairs(rng, 250) if source == "arm"
+                    else oblique_pairs(rng, 3000))
     r = segment_box(a, b, lo, hi)
     worst_err, worst_width, kinds = 0.0, 0.0, {"apart": 0, "meets": 0}
     for i in range(len(a)):
@@ -148,5 +163,5 @@ def test_segment_box_is_within_its_certified_bracket(source):
         worst_err = max(worst_err, err)
         assert D - ROUNDING <= lower, (i, D, lower)        # the path check's value is below the truth
     print(f"{source}: {kinds}, bracket width ≤ {worst_width:.3g} m, |D − exact| ≤ {worst_err:.3g} m")
-    assert min(kinds.values()) > 50                        # both cases exercised
+    assert min(kinds.values()) > 50 or source == "oblique"   # both cases exercised
     assert worst_err <= 1e-15 and worst_width <= 1e-15     # (ROUNDING = 1e-12 m covers it 1000 times)

@@ -22,7 +22,10 @@ t ↦ sd(p(t)) is convex on [0, 1] and its minimum is found exactly, in two case
   non-decreasing, and affine between the breakpoints where one coordinate of p(t) crosses lo or hi
   (at most six). With the breakpoints and 0, 1 sorted, t* = 0 if s(0) ≥ 0, t* = 1 if s(1) ≤ 0,
   else the zero of s on the first piece where s changes sign, found by linear interpolation — exact
-  because s is affine there. D = ‖w − Π(w)‖.
+  because s is affine there — or, where a breakpoint's computed point is strictly nearer the box
+  (rounding at a breakpoint can give s there the wrong sign when the segment approaches a face very
+  obliquely; found by an independent review, tests/test_segment_box_certified.py), the first such
+  breakpoint. D = ‖w − Π(w)‖.
 
 The normal ``n`` is the outward unit gradient of sd at the witness: (w − Π(w))/‖w − Π(w)‖ outside;
 inside or on the surface, the outward normal of the face whose gap attains g (the first of
@@ -89,6 +92,23 @@ def _meets(a: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tupl
     return gval[rows, best], cand[rows, best]
 
 
+def _sqnorm(v: np.ndarray) -> np.ndarray:
+    """|v|² of rows v (..., 3) as ``segment_box`` sums them: (x² + z²) + y² (np.einsum's order; the C++ twin's)."""
+    return np.einsum("pc,pc->p", v.reshape(-1, 3), v.reshape(-1, 3)).reshape(v.shape[:-1])
+
+
+def _nearest_of(a, u, lo, hi, t, ts, off) -> np.ndarray:
+    """t, or the first breakpoint of ``ts`` whose point (its offset ``off`` from the box) is strictly
+    nearer the box than a + t·u: the minimiser candidate of least computed distance."""
+    w = a + t[:, None] * u
+    cw = w - np.minimum(np.maximum(w, lo), hi)
+    dk = _sqnorm(off)                                     # (P, 8) squared distances at the breakpoints
+    k = dk.argmin(axis=1)
+    rows = np.arange(len(t))
+    nearer = dk[rows, k] < _sqnorm(cw)
+    return np.where(nearer, ts[rows, k], t)
+
+
 def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> SegmentBoxDistance:
     """D, t*, w and n of segments [a, b] (P, 3) against boxes [lo, hi] (P, 3) (module docstring)."""
     a = np.asarray(a, float)
@@ -121,9 +141,13 @@ def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
     np.divide(s0 * (t1 - t0), s1 - s0, out=t, where=lin)
     np.subtract(t0, t, out=t, where=lin)                  # t0 − s0 (t1 − t0)/(s1 − s0): the zero of s
     np.minimum(np.maximum(t, t0, out=t), t1, out=t)
+    # a breakpoint nearer than the interpolated t* wins (rounding: at a breakpoint the computed point
+    # can land one rounding outside the slab it leaves, giving s there the wrong sign; t* then sits
+    # on a piece the segment is still approaching the box along — D overstated by up to ~1e-16 m²/D)
+    t = _nearest_of(a, u, lo, hi, t, ts, off)
     w = a + t[:, None] * u
     cw = w - np.minimum(np.maximum(w, lo), hi)
-    distance = np.sqrt(np.einsum("pc,pc->p", cw, cw))
+    distance = np.sqrt(_sqnorm(cw))
     apart = distance > TOUCH
     if not apart.all():
         # the segment meets the box, or (rounding) may: D = min g, the deepest point (module doc)

@@ -158,7 +158,7 @@ def body_clearances(cfg: Config, arm, q: np.ndarray, chunk: int = 4000) -> dict[
 
 
 def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: float,
-                 points: list[GuardedPoint]) -> dict | None:
+                 points: list[GuardedPoint], within: list | None = None) -> dict | None:
     """QP mode's end-to-end theorem's physical hypotheses as this run met them, per host tick
     (docs/safety-case.md, "Its hypotheses"; claim 23's ``motion_error`` and ``turn``), in the world
     the theorem is read in — the controller's arm at its percepts q̂ (with ``[sensing]`` the grown
@@ -173,16 +173,20 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     * ``capsule_turn_m``: max over the capsules of ‖uₖ₊₁ − uₖ‖, u = b − a (≥ max(t, 1 − t)·|n·(u' − u)|,
       the turn S, for every witness t and normal n);
     * ``tracking_m``: the tracking part alone, max over the points and the capsules' ends of
-      ‖p(q̂ₖ₊₁) − p(q̂ₖ + dt·q̇ₖ)‖: how far from where the command would have put it (exactly, no
-      linearisation) each element ended the tick — what the nonlinear path check, which checks the
-      commanded path, does not see unless ``[sensing] tracking_m`` grows the elements by it
+      ‖p(q̂ₖ₊₁) − p(q̂ₖ + dt·q̇ₖ)‖ and, with ``within`` (per tick the fusion samples' times into the
+      tick τ and their percepts q̂(τ)), of ‖p(q̂(τ)) − p(q̂ₖ + τ·q̇ₖ)‖: how far from the commanded
+      path (exactly, no linearisation) each element was, at the 500 Hz samples and the tick's end —
+      what the nonlinear path check, which checks the commanded path, does not see unless
+      ``[sensing] tracking_m`` grows the elements by it
       (``within_tracking``: whether the run stayed within the stated tracking_m; None without
       ``[sensing]``);
     * ``ticks_within_budget``: the share of ticks on which point_motion_error + γ·Z ≤ γ·margin and
       capsule_motion_error + capsule_turn + γ·Z ≤ γ·margin (Z = 0 with ``[sensing]``, else the
-      endpoint's percept error at the tick, as measured: ``endpoint_error``); ``near_ticks``, the
-      ticks that start with a guarded element within 2·margin of a fixture by the percepts (where a
-      row binds), ``near_ticks_within_budget`` the share of those; ``worst_m`` and ``near_worst_m``
+      endpoint's percept error at the tick, as measured: ``endpoint_error``, which bounds the
+      endpoint's Z only: without ``[sensing]`` "within budget" is not sound for the other elements);
+      ``near_ticks``, the ticks that start with a guarded element, as the rows see it (grown by
+      ``[sensing]``), within 2·margin of a fixture by the percepts (where a row binds),
+      ``near_ticks_within_budget`` the share of those; ``worst_m`` and ``near_worst_m``
       the largest left-hand side, max(point, capsule + turn) + γ·Z, over all ticks and over those;
     * each as ``max``, ``p99``, ``median``; ``gamma_margin_m`` = γ·margin.
 
@@ -201,6 +205,14 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
             cmd[k] = arm.kinematics(q_hat[k] + dt * qdot[k], fids)[0]
     m = pos[1:] - pos[:-1] - dt * np.einsum("kfcj,kj->kfc", jac[:-1], qdot[:-1])   # (T − 1, F, 3)
     track = np.linalg.norm(pos[1:] - cmd, axis=2).max(axis=1)
+    if within is not None:            # along the tick too: the fusion-rate percepts against the commanded path
+        at = frame_positions(arm, fids)
+        for k in range(T - 1):
+            taus, percs = within[k]
+            for tau, qp in zip(taus, percs):
+                dev = np.linalg.norm(at(qp) - at(q_hat[k] + tau * qdot[k]), axis=1).max()
+                if dev > track[k]:
+                    track[k] = dev
     err = np.linalg.norm(m, axis=2)
     e_pt = err[:, :P].max(axis=1)
     e_cap = np.maximum(err[:, P:P + C], err[:, P + C:]).max(axis=1) if C else np.zeros(T - 1)
@@ -208,6 +220,23 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     turn = np.linalg.norm(u[1:] - u[:-1], axis=2).max(axis=1) if C else np.zeros(T - 1)
     gm = cfg.qp.gamma * cfg.qp.margin
     return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "gamma_margin": gm}
+
+
+def _near_by_grown(cfg: Config, arm, q_hat: np.ndarray, points: list[GuardedPoint]) -> np.ndarray:
+    """(T,) whether a guarded element QP mode's rows act on — grown by ``[sensing]``
+    (:func:`qpsafe.sensing.sensed_elements`, the one home of the growth) — is within 2·margin of a
+    fixture by the percepts at the tick's start: where a row binds."""
+    from ..laws.qp import ControlPoint
+    from ..sensing import sensed_elements
+
+    cps = [ControlPoint(p.name, arm.frame_id(p.name), p.radius, p.workspace) for p in points]
+    sensed = sensed_elements(cfg, arm, cps)
+    grown = [GuardedPoint(c.name, c.radius, c.workspace) for c in sensed.points]
+    pos = np.array([frame_positions(arm, [arm.frame_id(p.name) for p in points])(q) for q in q_hat])
+    c = point_clearances(cfg, pos, grown)
+    if arm.capsules:
+        c = _merge(c, body_clearances(replace(cfg, body=sensed.body), arm, q_hat))
+    return np.min(np.stack(list(c.values())), axis=0) < 2.0 * cfg.qp.margin
 
 
 def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
@@ -256,6 +285,7 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     t_tr, p_tr, q_tr, faults = [], [], [], []
     q_hats = np.empty((steps, arm.nq))
     qdots = np.empty((steps, arm.nq))
+    within: list = []                  # QP mode: per tick the fusion samples' τ and percepts (budget_terms)
     truth = plant.truth()
     q_tr.append(truth.q[None])
 
@@ -301,6 +331,8 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         qdots[k] = qdot
         p_tick[k] = last
         s = plant.step(qdot, dt)
+        if mode == "qp":
+            within.append((s.t - t, s.percepts))
         if len(s.t):
             pts = (s.sites[:, sites] if all_sites
                    else np.array([true_arm.kinematics(q, true_fids)[0] for q in s.q]))
@@ -319,7 +351,8 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
         res.body_guarded = mode == "qp"
     res.engine = ctl.engine                                             # the tick that ran
     if mode == "qp":                                                    # the theorem's hypotheses, measured
-        res.budget = budget_terms(cfg, arm, q_hats, qdots, dt, points)
+        res.budget = budget_terms(cfg, arm, q_hats, qdots, dt, points, within)
+        res.budget["near"] = _near_by_grown(ctl.cfg, arm, q_hats, points)[:-1]
     res.summary = summarize_run(cfg, res)
     return res
 
@@ -365,8 +398,7 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
     if r.budget is not None:                             # QP mode: the theorem's hypotheses, measured
         z = (np.zeros(len(r.t) - 1) if cfg.sensing is not None
              else cfg.qp.gamma * np.linalg.norm(r.endpoint_error, axis=1)[:-1])
-        near = np.min(np.stack(list(cp.values())), axis=0)[:-1] < 2.0 * cfg.qp.margin
-        out["budget"] = _budget_summary(r.budget, z, near)
+        out["budget"] = _budget_summary(r.budget, z, r.budget["near"])
         out["budget"]["sensing_tracking_m"] = None if cfg.sensing is None else cfg.sensing.tracking
         out["budget"]["within_tracking"] = (None if cfg.sensing is None
                                             else bool(r.budget["tracking"].max() <= cfg.sensing.tracking))
