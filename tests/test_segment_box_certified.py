@@ -143,6 +143,9 @@ def oblique_pairs(rng, P: int):
     hi = np.column_stack([np.full(P, 0.3), rng.uniform(0.1, 0.4, P), rng.uniform(0.5, 1.5, P)])
     a = np.column_stack([np.full(P, 0.0), hi[:, 1] + dk + w, hi[:, 2] - rng.uniform(0.3, 0.7, P)])
     b = np.column_stack([np.full(P, 0.05), hi[:, 1] + dk, hi[:, 2] + rng.uniform(0.3, 0.7, P)])
+    for axis, pick in ((1, rng.random(P) < 0.5), (2, rng.random(P) < 0.5)):   # mirrored: the −y face, the −z slab
+        a[pick, axis], b[pick, axis] = -a[pick, axis], -b[pick, axis]
+        lo[pick, axis], hi[pick, axis] = -hi[pick, axis], -lo[pick, axis].copy()
     return a, b, lo, hi
 
 
