@@ -108,6 +108,7 @@ def test_with_the_defaults_qp_mode_keeps_the_truth_clear(tmp_path, setup):
     assert 0 <= b["near_ticks"] <= r["ticks"]
     assert 0.0 < b["tracking_m"]["median"] <= b["tracking_m"]["max"] <= b["point_motion_error_m"]["max"] + 0.01
     assert b["sensing_tracking_m"] == 0.0 and b["within_tracking"] is False   # the shipped set-ups state none
+    assert b["z_source"].startswith("[sensing]")
     page = (out / "report.html").read_text()
     assert "error budget per tick" in page and "tracking alone" in page
 

@@ -399,6 +399,9 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
         z = (np.zeros(len(r.t) - 1) if cfg.sensing is not None
              else cfg.qp.gamma * np.linalg.norm(r.endpoint_error, axis=1)[:-1])
         out["budget"] = _budget_summary(r.budget, z, r.budget["near"])
+        out["budget"]["z_source"] = (
+            "the endpoint's percept error (no [sensing]): not a bound for the other elements" if cfg.sensing is None
+            else "[sensing]: Z = 0 on the grown elements, while its hypothesis holds (calibration.within_sensing)")
         out["budget"]["sensing_tracking_m"] = None if cfg.sensing is None else cfg.sensing.tracking
         out["budget"]["within_tracking"] = (None if cfg.sensing is None
                                             else bool(r.budget["tracking"].max() <= cfg.sensing.tracking))
