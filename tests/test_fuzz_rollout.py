@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from qpsafe import native
 from qpsafe.controller import TickRecord
@@ -20,6 +22,7 @@ from qpsafe.fuzz.case import Case, Segment
 from qpsafe.fuzz.invariants import Checker, segment_minimum, segment_minimum_numpy
 from qpsafe.fuzz.plant import TickList, make_plant
 from qpsafe.fuzz.rollout import Batch, Rollout
+from qpsafe.fuzz.strategies import RATES
 
 from .conftest import CONFIGS
 from .test_native import needs_native
@@ -293,3 +296,25 @@ def test_fuzz_bench_reports_the_compiled_loop(capsys):
     print_bench({"rates": {("seated", "qp"): r}, "first": {}, "budget": 1.0})
     out = capsys.readouterr().out
     assert "compiled" in out and f"{r.loop:.0f}" in out
+
+
+_vec = st.tuples(*[st.floats(-1.2, 1.2)] * 3)
+
+
+@needs_native
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(setup=st.sampled_from(["seated", "lying"]), mode=st.sampled_from(["qp", "paper"]),
+       rate=st.sampled_from(RATES), v=_vec, aim=st.booleans(), target=_vec, gain=st.floats(0.0, 10.0),
+       cap=st.one_of(st.just(0.0), st.floats(0.01, 2.0)), jitter=st.floats(0.0, 0.2),
+       hold_error=st.floats(0.0, 0.3), tracking=st.floats(0.0, 0.05), noise=st.floats(0.0, 1e-3),
+       ticks=st.integers(1, 70), size=st.integers(1, 40), seed=st.integers(0, 2**16))
+def test_any_segment_runs_compiled_as_in_python(setup, mode, rate, v, aim, target, gain, cap, jitter, hold_error,
+                                                tracking, noise, ticks, size, seed):
+    """A property over the segments a campaign draws (and beyond: hold error, any chunk size): the
+    compiled loop's ticks, records and counters are the Python plant's, bit for bit."""
+    case = bench_cases(str(CONFIGS / f"{setup}.toml"), mode, 40)[0]
+    seg = Segment(ticks, mode, rate, v=v, target=target if aim else None, gain=gain, cap=cap, jitter=jitter,
+                  hold_error=hold_error, tracking=tracking, noise=noise, seed=seed)
+    n, python, diffs, compiled = differences(dataclasses.replace(case, segments=(seg,)), size=size)
+    assert compiled and n == ticks
+    assert diffs == []
