@@ -109,6 +109,7 @@ def test_with_the_defaults_qp_mode_keeps_the_truth_clear(tmp_path, setup):
     assert 0.0 < b["tracking_m"]["median"] <= b["tracking_m"]["max"] <= b["point_motion_error_m"]["max"] + 0.01
     assert b["sensing_tracking_m"] == 0.0 and b["within_tracking"] is False   # the shipped set-ups state none
     assert b["z_source"].startswith("[sensing]")
+    assert 0.9 < b["ticks_within_rate"] <= 1.0 and b["rate_slack_m"] is not None
     page = (out / "report.html").read_text()
     assert "error budget per tick" in page and "tracking alone" in page
 
@@ -289,3 +290,22 @@ def test_the_budgets_terms_are_the_theorems_with_an_exact_plant_and_with_a_track
     J1 = np.array([np.linalg.norm(arm.kinematics(q2[k], [arm.named["endpoint"]])[1][0][:, 0]) for k in range(T - 1)])
     assert (b2["e_point"] >= eps * J1 - lin - 1e-12).all()
     assert b2["e_point"].mean() > 2 * b["e_point"].mean()
+
+
+def test_the_rate_parts_normal_is_the_direction_of_fastest_clearance():
+    """_retreat_normal: the clearance it returns is the box clearance (qpsafe.report's), and a small
+    step along its normal raises it by the step (a keep-out outside and inside, the workspace inside
+    and outside), so v_r = Σ|n·Jᵢ|·q̇maxᵢ is the fastest retreat."""
+    from qpsafe.fixtures import box_signed_distance
+    from qpsafe.sim.validate import _retreat_normal
+
+    lo, hi = np.array([-0.1, -0.2, -0.3]), np.array([0.2, 0.1, 0.3])
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-0.6, 0.6, (400, 3))
+    for keep_in in (False, True):
+        c, n = _retreat_normal(p, lo, hi, keep_in)
+        sd = box_signed_distance(p, lo, hi)
+        assert np.allclose(c, -sd if keep_in else sd, atol=1e-15)
+        assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+        c2, _ = _retreat_normal(p + 1e-6 * n, lo, hi, keep_in)
+        assert (c2 - c > 0.999e-6 - 1e-12).all() and (c2 - c < 1.001e-6).all()

@@ -190,8 +190,13 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
       the largest left-hand side, max(point, capsule + turn) + γ·Z, over all ticks and over those;
     * each as ``max``, ``p99``, ``median``; ``gamma_margin_m`` = γ·margin.
 
+    * the budget's rate part (:func:`_rate_part`): an element can out-retreat its error E only if
+      E ≤ dt·v_r; ``ticks_within_rate`` is the share of ticks on which every pair a row binds on (within
+      2·margin) met it with the element's own measured motion error, ``rate_slack_m`` the least
+      dt·v_r − E seen (negative: a tick on which some element's error outran its fastest retreat).
+
     The bounds are direction- and witness-free, so "within budget" is sound and "outside" may be
-    pessimistic. The rate part of the budget (E ≤ dt·v_r) is not measured. None in paper mode."""
+    pessimistic. None in paper mode."""
     caps = list(arm.capsules)
     fids = [arm.frame_id(p.name) for p in points] + [c.frame_a for c in caps] + [c.frame_b for c in caps]
     T, P, C = len(q_hat), len(points), len(caps)
@@ -219,7 +224,63 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     u = pos[:, P + C:] - pos[:, P:P + C]
     turn = np.linalg.norm(u[1:] - u[:-1], axis=2).max(axis=1) if C else np.zeros(T - 1)
     gm = cfg.qp.gamma * cfg.qp.margin
-    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "gamma_margin": gm}
+    rate = _rate_part(cfg, arm, pos[:-1], jac[:-1], err, dt, points)
+    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "rate": rate, "gamma_margin": gm}
+
+
+def _retreat_normal(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, keep_in: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(clearance (T,), unit normal (T, 3) along which it grows fastest) of points p (T, 3) to a box:
+    outside a keep-out (p − Π(p))/|p − Π(p)|, inside it the outward normal of the face of largest gap;
+    inside the workspace the inward normal of the nearest face, outside it −(p − Π(p))/|p − Π(p)|."""
+    proj = np.minimum(np.maximum(p, lo), hi)
+    off = p - proj
+    dist = np.linalg.norm(off, axis=1)
+    gaps = np.concatenate((p - hi, lo - p), axis=1)                    # +x, +y, +z, −x, −y, −z faces' gaps
+    faces = np.concatenate((np.eye(3), -np.eye(3)))
+    outside = dist > 0.0
+    n = np.empty_like(p)
+    if keep_in:                                                        # clearance: the inside distance
+        c = np.where(outside, -dist, -gaps.max(axis=1))
+        n[:] = -faces[gaps.argmax(axis=1)]                             # away from the nearest face, inward
+        n[outside] = -off[outside] / dist[outside, None]
+    else:
+        c = np.where(outside, dist, gaps.max(axis=1))
+        n[:] = faces[gaps.argmax(axis=1)]                              # out through the face of largest gap
+        n[outside] = off[outside] / dist[outside, None]
+    return c, n
+
+
+def _rate_part(cfg: Config, arm, pos: np.ndarray, jac: np.ndarray, err: np.ndarray, dt: float,
+               points: list[GuardedPoint]) -> np.ndarray:
+    """(T,) the budget's rate part per tick (docs/safety-case.md, "The budget, and its rate part"):
+    the least, over the (element, fixture) pairs a row binds on — every guarded point and capsule end
+    against every fixture it is kept from (or in), grown by ``[sensing]`` as the rows see it, within
+    2·margin by the percepts at the tick's start — of dt·v_r − Eₑ, v_r = Σᵢ |n·Jᵢ|·q̇maxᵢ the pair's
+    fastest retreat along its normal n within the joint speed limits and Eₑ the element's measured
+    motion error that tick (``err``): ≥ 0 where the element could out-retreat its own error; +inf
+    on a tick with no such pair."""
+    from ..laws.qp import ControlPoint
+    from ..sensing import sensed_elements
+
+    caps = list(arm.capsules)
+    sensed = sensed_elements(cfg, arm, [ControlPoint(p.name, arm.frame_id(p.name), p.radius, p.workspace)
+                                        for p in points])
+    radius = [c.radius for c in sensed.points] + [sensed.body.radius_of(c) for c in caps] * 2
+    names = [p.name for p in points] + [c.name for c in caps] * 2
+    keep_in = [p.workspace for p in points] + [c.workspace for c in caps] * 2
+    exempt = cfg.body.exempt
+    vmax = np.broadcast_to(cfg.controller.max_joint_velocity, (arm.nq,))
+    worst = np.full(len(pos), np.inf)
+    for e in range(pos.shape[1]):
+        boxes = ([(cfg.workspace, True)] if keep_in[e] else []) + [(k, False) for k in cfg.keepouts]
+        for box, inside in boxes:
+            if e >= len(points) and (names[e], box.name) in exempt:
+                continue
+            c, n = _retreat_normal(pos[:, e], box.lo, box.hi, inside)
+            v = np.abs(np.einsum("kc,kcj->kj", n, jac[:, e])) @ vmax
+            slack = np.where(c - radius[e] < 2.0 * cfg.qp.margin, dt * v - err[:, e], np.inf)
+            worst = np.minimum(worst, slack)
+    return worst
 
 
 def _near_by_grown(cfg: Config, arm, q_hat: np.ndarray, points: list[GuardedPoint]) -> np.ndarray:
@@ -251,6 +312,8 @@ def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
     return {"gamma_margin_m": gm, "point_motion_error_m": st(b["e_point"]),
             "capsule_motion_error_m": st(b["e_capsule"]), "capsule_turn_m": st(b["turn"]),
             "tracking_m": st(b["tracking"]),
+            "rate_slack_m": float(b["rate"].min()) if np.isfinite(b["rate"]).any() else None,
+            "ticks_within_rate": float((b["rate"] >= 0.0).mean()),
             "worst_m": float(lhs.max()), "ticks_within_budget": float(ok.mean()), "near_ticks": int(near.sum()),
             "near_ticks_within_budget": float(ok[near].mean()) if near.any() else None,
             "near_worst_m": float(lhs[near].max()) if near.any() else None}
