@@ -178,10 +178,19 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
   bool finite = true;
   for (int c = 0; c < 3; ++c)
     if (!std::isfinite(a[c]) || !std::isfinite(lo[c]) || !std::isfinite(hi[c])) finite = false;
+  double w[3], cw[3], d2 = 0.0;
+  auto at = [&](double tt) {        // the witness a + tt·u, its offset from the box and its squared length
+    for (int c = 0; c < 3; ++c) {
+      w[c] = a[c] + tt * u[c];
+      cw[c] = w[c] - npmin(npmax(w[c], lo[c]), hi[c]);
+    }
+    d2 = (cw[0] * cw[0] + cw[2] * cw[2]) + cw[1] * cw[1];   // np.einsum's order on 3 terms
+  };
   if (finite && u[0] == 0.0 && u[1] == 0.0 && u[2] == 0.0) {
     // a point (a capsule's end rows): every s(t) below is ±0, so the search takes its first
     // candidate, t = +0.0 — the same t without the search
     t = 0.0;
+    at(t);
   } else {
   double ts[8] = {0, 0, 0, 0, 0, 0, 0, 1.0};
   for (int c = 0; c < 3; ++c) {
@@ -211,21 +220,15 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
   t = t1;
   if (k > 0 && s1 > s0) t = t0 - (s0 * (t1 - t0)) / (s1 - s0);
   t = npmin(npmax(t, t0), t1);
-  // _nearest_of: the first breakpoint strictly nearer the box than a + t·u wins
+  at(t);
+  // the first breakpoint strictly nearer the box than a + t·u wins (segment_box.py)
   int kb = argmin(dk, 8);
-  double cw0[3];
-  for (int c = 0; c < 3; ++c) {
-    double wc = a[c] + t * u[c];
-    cw0[c] = wc - npmin(npmax(wc, lo[c]), hi[c]);
+  if (dk[kb] < d2) {
+    t = ts[kb];
+    at(t);
   }
-  if (dk[kb] < (cw0[0] * cw0[0] + cw0[2] * cw0[2]) + cw0[1] * cw0[1]) t = ts[kb];
   }
-  double w[3], cw[3];
-  for (int c = 0; c < 3; ++c) {
-    w[c] = a[c] + t * u[c];
-    cw[c] = w[c] - npmin(npmax(w[c], lo[c]), hi[c]);
-  }
-  double distance = std::sqrt((cw[0] * cw[0] + cw[2] * cw[2]) + cw[1] * cw[1]);
+  double distance = std::sqrt(d2);
   bool apart = distance > TOUCH;
   if (!apart) {  // _meets: the 1-D linear programme over the 17 candidates
     double alpha[6], beta[6] = {u[0], -u[0], u[1], -u[1], u[2], -u[2]};

@@ -97,18 +97,6 @@ def _sqnorm(v: np.ndarray) -> np.ndarray:
     return np.einsum("pc,pc->p", v.reshape(-1, 3), v.reshape(-1, 3)).reshape(v.shape[:-1])
 
 
-def _nearest_of(a, u, lo, hi, t, ts, off) -> np.ndarray:
-    """t, or the first breakpoint of ``ts`` whose point (its offset ``off`` from the box) is strictly
-    nearer the box than a + t·u: the minimiser candidate of least computed distance."""
-    w = a + t[:, None] * u
-    cw = w - np.minimum(np.maximum(w, lo), hi)
-    dk = _sqnorm(off)                                     # (P, 8) squared distances at the breakpoints
-    k = dk.argmin(axis=1)
-    rows = np.arange(len(t))
-    nearer = dk[rows, k] < _sqnorm(cw)
-    return np.where(nearer, ts[rows, k], t)
-
-
 def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> SegmentBoxDistance:
     """D, t*, w and n of segments [a, b] (P, 3) against boxes [lo, hi] (P, 3) (module docstring)."""
     a = np.asarray(a, float)
@@ -144,10 +132,17 @@ def segment_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
     # a breakpoint nearer than the interpolated t* wins (rounding: at a breakpoint the computed point
     # can land one rounding outside the slab it leaves, giving s there the wrong sign; t* then sits
     # on a piece the segment is still approaching the box along — D overstated by up to ~1e-16 m²/D)
-    t = _nearest_of(a, u, lo, hi, t, ts, off)
     w = a + t[:, None] * u
     cw = w - np.minimum(np.maximum(w, lo), hi)
-    distance = np.sqrt(_sqnorm(cw))
+    d2 = _sqnorm(cw)
+    dk = _sqnorm(off)                                     # (P, 8) squared distances at the breakpoints
+    kb = dk.argmin(axis=1)
+    rows = np.arange(P)
+    nearer = dk[rows, kb] < d2                            # (the first least breakpoint; a + t·u there is pts)
+    if nearer.any():
+        t = np.where(nearer, ts[rows, kb], t)
+        w[nearer], cw[nearer], d2[nearer] = pts[rows, kb][nearer], off[rows, kb][nearer], dk[rows, kb][nearer]
+    distance = np.sqrt(d2)
     apart = distance > TOUCH
     if not apart.all():
         # the segment meets the box, or (rounding) may: D = min g, the deepest point (module doc)
