@@ -197,9 +197,7 @@ def jacobian_error_bound(model, frames: list[int]) -> FKErrorBound:
     for f in frames:
         fr = model.frames[f]
         i = int(fr.parentJoint)
-        eta_f, _ = _translate(state[i], np.asarray(fr.placement.translation))
-        par = state[i]
-        nu_f = par.sigma * _norm_up(_vec(fr.placement.translation)) + par.nu
+        eta_f, nu_f = _translate(state[i], np.asarray(fr.placement.translation))
         total, j = 0.0, i
         while j > 0:
             st = state[j]

@@ -142,18 +142,20 @@ class FuzzMachine(RuleBasedStateMachine):
                 if until(self.endpoint()):
                     return
 
+        def chunks():
+            if until is None:    # chunk by chunk (through the compiled closed loop where there is one)
+                yield from self.plant.chunks(seg, len(self.segments), CHECK_EVERY)
+                return
+            run = ticks()        # tick by tick: the endpoint is looked at after each
+            while chunk := list(itertools.islice(run, CHECK_EVERY)):
+                yield chunk
+
         ran, hits = 0, []
-        if until is None:        # chunk by chunk (through the compiled closed loop where there is one)
-            for chunk in self.plant.chunks(seg, len(self.segments), CHECK_EVERY):
-                hits = self._check(chunk, seg)
-                ran += hits[0][0] + 1 if hits else len(chunk)
-                if hits:
-                    break
-        else:                    # tick by tick: the endpoint is looked at after each
-            run = ticks()
-            while not hits and (chunk := list(itertools.islice(run, CHECK_EVERY))):
-                hits = self._check(chunk, seg)
-                ran += hits[0][0] + 1 if hits else len(chunk)
+        for chunk in chunks():
+            hits = self._check(chunk, seg)
+            ran += hits[0][0] + 1 if hits else len(chunk)
+            if hits:
+                break
         self.segments.append(Segment(**{**seg.__dict__, "ticks": ran}) if ran != seg.ticks else seg)
         if hits:
             self._found(hits[0][1])

@@ -19,6 +19,7 @@ for bit, tests/test_fuzz_rollout.py).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
@@ -120,7 +121,7 @@ class Plant:
         return tick
 
 
-class Ticks:
+class Ticks(ABC):
     """Consecutive ticks of one closed loop, as :meth:`.invariants.Checker.check_many` reads them:
     the true poses before and after (``q0``, ``q1``: (T, n)), the commands (``qdot``), ``bad``
     (per tick: its record alone shows a violation — a non-finite V_cmd without a fault, or the
@@ -134,11 +135,13 @@ class Ticks:
     def __len__(self) -> int:
         return len(self.q0)
 
+    @abstractmethod
     def tick(self, i: int) -> Tick:
-        raise NotImplementedError
+        """Tick i, as :meth:`Plant.tick` makes it."""
 
+    @abstractmethod
     def bad(self) -> np.ndarray:
-        raise NotImplementedError
+        """(T,) bool: record_shows_violation of each tick's record."""
 
 
 class TickList(Ticks):

@@ -120,41 +120,50 @@ def frame_positions(arm, frame_ids: list[int], data=None):
 
 
 def body_clearances(cfg: Config, arm, q: np.ndarray, chunk: int = 4000) -> dict[str, np.ndarray]:
-    """Per fixture, (N,) the least clearance of the arm's capsules at the poses q (N, n): the exact
-    segment-to-box distance less the radius (:func:`qpsafe.barriers.segment_box.segment_box`) for
-    each keep-out, the ends' inside distance less the radius for the workspace (capsules kept in it:
-    a segment is inside a box iff its ends are); the set-up's exemptions and radii apply."""
+    """Per fixture, (N,) the least clearance of the arm's capsules at the poses q (N, n)
+    (:func:`capsule_clearances` of their ends, this arm's FK)."""
     caps = list(arm.capsules)
     if not caps or len(q) == 0:
         return {}
-    from ..barriers.segment_box import segment_box
-
-    exempt = cfg.body.exempt
-    radius = np.array([cfg.body.radius_of(c) for c in caps])
     out: dict[str, list[np.ndarray]] = {}
     C = len(caps)
     ends = frame_positions(arm, [c.frame_a for c in caps] + [c.frame_b for c in caps])   # capsule_ends' points
     for lo_k in range(0, len(q), chunk):
         qs = np.asarray(q[lo_k:lo_k + chunk], dtype=float)
-        N = len(qs)
-        AB = np.empty((N, 2 * C, 3))
-        for i in range(N):
+        AB = np.empty((len(qs), 2 * C, 3))
+        for i in range(len(qs)):
             ends(qs[i], AB[i])
-        A, B = AB[:, :C], AB[:, C:]                # (N, C, 3) each
-        for box in cfg.keepouts:
-            use = [i for i, c in enumerate(caps) if (c.name, box.name) not in exempt]
-            if not use:
-                continue
-            a, b = A[:, use].reshape(-1, 3), B[:, use].reshape(-1, 3)
-            lo, hi = np.broadcast_to(box.lo, a.shape), np.broadcast_to(box.hi, a.shape)
-            d = segment_box(a, b, lo, hi).distance.reshape(N, len(use)) - radius[use]
-            out.setdefault(box.name, []).append(d.min(axis=1))
-        ws = [i for i, c in enumerate(caps) if c.workspace and (c.name, cfg.workspace.name) not in exempt]
-        if ws:
-            ends_ws = np.concatenate([A[:, ws], B[:, ws]], axis=1)              # (N, 2W, 3)
-            c = clearances(cfg, ends_ws.reshape(-1, 3))[cfg.workspace.name].reshape(N, -1)
-            out.setdefault(cfg.workspace.name, []).append((c - np.concatenate([radius[ws], radius[ws]])).min(axis=1))
+        for k, v in capsule_clearances(cfg, caps, AB[:, :C], AB[:, C:]).items():
+            out.setdefault(k, []).append(v)
     return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def capsule_clearances(cfg: Config, caps: list, A: np.ndarray, B: np.ndarray) -> dict[str, np.ndarray]:
+    """Per fixture, (N,) the least clearance of the capsules ``caps`` with ends A, B (N, C, 3): the
+    exact segment-to-box distance less the radius (:func:`qpsafe.barriers.segment_box.segment_box`)
+    for each keep-out, the ends' inside distance less the radius for the workspace (capsules kept in
+    it: a segment is inside a box iff its ends are); the set-up's exemptions and radii
+    (``cfg.body``) apply."""
+    from ..barriers.segment_box import segment_box
+
+    exempt = cfg.body.exempt
+    radius = np.array([cfg.body.radius_of(c) for c in caps])
+    N = len(A)
+    out: dict[str, np.ndarray] = {}
+    for box in cfg.keepouts:
+        use = [i for i, c in enumerate(caps) if (c.name, box.name) not in exempt]
+        if not use:
+            continue
+        a, b = A[:, use].reshape(-1, 3), B[:, use].reshape(-1, 3)
+        lo, hi = np.broadcast_to(box.lo, a.shape), np.broadcast_to(box.hi, a.shape)
+        d = segment_box(a, b, lo, hi).distance.reshape(N, len(use)) - radius[use]
+        out[box.name] = d.min(axis=1)
+    ws = [i for i, c in enumerate(caps) if c.workspace and (c.name, cfg.workspace.name) not in exempt]
+    if ws:
+        ends_ws = np.concatenate([A[:, ws], B[:, ws]], axis=1)              # (N, 2W, 3)
+        c = clearances(cfg, ends_ws.reshape(-1, 3))[cfg.workspace.name].reshape(N, -1)
+        out[cfg.workspace.name] = (c - np.concatenate([radius[ws], radius[ws]])).min(axis=1)
+    return out
 
 
 def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: float,
@@ -224,8 +233,24 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     u = pos[:, P + C:] - pos[:, P:P + C]
     turn = np.linalg.norm(u[1:] - u[:-1], axis=2).max(axis=1) if C else np.zeros(T - 1)
     gm = cfg.qp.gamma * cfg.qp.margin
-    rate = _rate_part(cfg, arm, pos[:-1], jac[:-1], err, dt, points)
-    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "rate": rate, "gamma_margin": gm}
+    sensed = _grown(cfg, arm, points)
+    rate = _rate_part(cfg, arm, sensed, pos[:-1], jac[:-1], err, dt, points)
+    c = point_clearances(cfg, pos[:-1, :P], [GuardedPoint(g.name, g.radius, g.workspace) for g in sensed.points])
+    if C:
+        c = _merge(c, capsule_clearances(replace(cfg, body=sensed.body), caps, pos[:-1, P:P + C], pos[:-1, P + C:]))
+    near = np.min(np.stack(list(c.values())), axis=0) < 2.0 * cfg.qp.margin
+    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "rate": rate, "near": near,
+            "gamma_margin": gm}
+
+
+def _grown(cfg: Config, arm, points: list[GuardedPoint]):
+    """The guarded elements as QP mode's rows see them: :func:`qpsafe.sensing.sensed_elements`
+    (the one home of the growth) of the guarded points and the arm's capsules."""
+    from ..laws.qp import ControlPoint
+    from ..sensing import sensed_elements
+
+    return sensed_elements(cfg, arm, [ControlPoint(p.name, arm.frame_id(p.name), p.radius, p.workspace)
+                                      for p in points])
 
 
 def _retreat_normal(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, keep_in: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -250,7 +275,7 @@ def _retreat_normal(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, keep_in: bool
     return c, n
 
 
-def _rate_part(cfg: Config, arm, pos: np.ndarray, jac: np.ndarray, err: np.ndarray, dt: float,
+def _rate_part(cfg: Config, arm, sensed, pos: np.ndarray, jac: np.ndarray, err: np.ndarray, dt: float,
                points: list[GuardedPoint]) -> np.ndarray:
     """(T,) the budget's rate part per tick (docs/safety-case.md, "The budget, and its rate part"):
     the least, over the (element, fixture) pairs a row binds on — every guarded point and capsule end
@@ -258,13 +283,8 @@ def _rate_part(cfg: Config, arm, pos: np.ndarray, jac: np.ndarray, err: np.ndarr
     2·margin by the percepts at the tick's start — of dt·v_r − Eₑ, v_r = Σᵢ |n·Jᵢ|·q̇maxᵢ the pair's
     fastest retreat along its normal n within the joint speed limits and Eₑ the element's measured
     motion error that tick (``err``): ≥ 0 where the element could out-retreat its own error; +inf
-    on a tick with no such pair."""
-    from ..laws.qp import ControlPoint
-    from ..sensing import sensed_elements
-
+    on a tick with no such pair. ``sensed``: :func:`_grown`."""
     caps = list(arm.capsules)
-    sensed = sensed_elements(cfg, arm, [ControlPoint(p.name, arm.frame_id(p.name), p.radius, p.workspace)
-                                        for p in points])
     radius = [c.radius for c in sensed.points] + [sensed.body.radius_of(c) for c in caps] * 2
     names = [p.name for p in points] + [c.name for c in caps] * 2
     keep_in = [p.workspace for p in points] + [c.workspace for c in caps] * 2
@@ -281,23 +301,6 @@ def _rate_part(cfg: Config, arm, pos: np.ndarray, jac: np.ndarray, err: np.ndarr
             slack = np.where(c - radius[e] < 2.0 * cfg.qp.margin, dt * v - err[:, e], np.inf)
             worst = np.minimum(worst, slack)
     return worst
-
-
-def _near_by_grown(cfg: Config, arm, q_hat: np.ndarray, points: list[GuardedPoint]) -> np.ndarray:
-    """(T,) whether a guarded element QP mode's rows act on — grown by ``[sensing]``
-    (:func:`qpsafe.sensing.sensed_elements`, the one home of the growth) — is within 2·margin of a
-    fixture by the percepts at the tick's start: where a row binds."""
-    from ..laws.qp import ControlPoint
-    from ..sensing import sensed_elements
-
-    cps = [ControlPoint(p.name, arm.frame_id(p.name), p.radius, p.workspace) for p in points]
-    sensed = sensed_elements(cfg, arm, cps)
-    grown = [GuardedPoint(c.name, c.radius, c.workspace) for c in sensed.points]
-    pos = np.array([frame_positions(arm, [arm.frame_id(p.name) for p in points])(q) for q in q_hat])
-    c = point_clearances(cfg, pos, grown)
-    if arm.capsules:
-        c = _merge(c, body_clearances(replace(cfg, body=sensed.body), arm, q_hat))
-    return np.min(np.stack(list(c.values())), axis=0) < 2.0 * cfg.qp.margin
 
 
 def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
@@ -415,7 +418,6 @@ def run_series(cfg: Config, mode: str, commands: Commands, *, plant: Plant | Non
     res.engine = ctl.engine                                             # the tick that ran
     if mode == "qp":                                                    # the theorem's hypotheses, measured
         res.budget = budget_terms(cfg, arm, q_hats, qdots, dt, points, within)
-        res.budget["near"] = _near_by_grown(ctl.cfg, arm, q_hats, points)[:-1]
     res.summary = summarize_run(cfg, res)
     return res
 
