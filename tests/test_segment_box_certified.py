@@ -155,6 +155,9 @@ def test_segment_box_is_within_its_certified_bracket(source):
     a, b, lo, hi = (random_pairs(rng, 6000) if source == "random" else arm_pairs(rng, 250) if source == "arm"
                     else oblique_pairs(rng, 3000))
     r = segment_box(a, b, lo, hi)
+    if source == "oblique":          # pair by pair the same values as in one call (none depends on its neighbours)
+        one = np.array([segment_box(a[i:i + 1], b[i:i + 1], lo[i:i + 1], hi[i:i + 1]).distance[0] for i in range(len(a))])
+        assert np.array_equal(one, r.distance)
     worst_err, worst_width, kinds = 0.0, 0.0, {"apart": 0, "meets": 0}
     for i in range(len(a)):
         D = float(r.distance[i])
