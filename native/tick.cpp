@@ -4,12 +4,12 @@
 // barriers' rows (qpsafe/barriers), the eq. 9 shortcut, ProxSuite's dense QP with qpsafe.laws.qp's
 // settings and polish, the monitor's row check in row_holds' operation order, the path check
 // (QPMode._clear, proofs/Sampling.v paired_samples_clear), the fallback (QPMode._largest_scale) and
-// recovery's first step (QPMode._recovery 1.: inside a margin, the barrier QP's answer under the
-// proven rows, the path check from the true clearances). Every ported function names its Python
-// home; the Python tick is the reference: the differential test (qpsafe.native.diff,
-// tests/test_native.py) compares rows and verdicts bit for bit. The rest of recovery and a dt above
-// the monitor's range are handed back to the Python tick by qpsafe/native.py (DELEGATE below),
-// never answered differently here.
+// recovery (QPMode._recovery: the barrier QP's answer under the proven rows, the proven-row retreat,
+// the recovery rows and their candidates, the stop). Every ported function names its Python home;
+// the Python tick is the reference: the differential test (qpsafe.native.diff, tests/test_native.py)
+// compares rows and verdicts bit for bit. A dt above the monitor's range, and an unsafe state with
+// dt below its dt_min or a distance clamped up (recovery's refusals: the stop), are handed back to the
+// Python tick by qpsafe/native.py (DELEGATE below), never answered differently here.
 //
 // Built with -O3 -ffp-contract=off and no fast-math: every product and sum is one correctly rounded
 // binary64 operation in the order written (the row check's order is what proofs/ bind).
@@ -19,6 +19,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
+#include <Eigen/SVD>
 
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -30,6 +31,7 @@
 #include <array>
 #include <chrono>
 #include <cstdint>
+#include <cstdio>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -54,7 +56,9 @@ static constexpr double NaN = std::numeric_limits<double>::quiet_NaN();
 static constexpr double Inf = std::numeric_limits<double>::infinity();
 
 // tick paths (qpsafe/native.py maps them to QPOutcome.path)
-enum Path : int { QP = 0, FALLBACK = 1, DELEGATE = 2 };
+// REFUSED: the stop of a tick the monitor cannot certify (why: "dt_max", "dt_min" or "deep", which
+// qpsafe.qpmode.refusal words, with the tick's dt)
+enum Path : int { QP = 0, FALLBACK = 1, DELEGATE = 2, RECOVERY = 3, STOP = 4, REFUSED = 5 };
 
 // qpsafe.qpmode constants
 static constexpr int BISECTIONS = 10;
@@ -91,7 +95,7 @@ static const char* STAGE_NAMES[ST_N] = {
   "tick (C++, all)", "kinematics (FK, J of every frame)", "barrier rows", "distances, h, range check",
   "cost and bounds", "eq. 9 shortcut (Cholesky, row check)", "from the last active set (dual steps, KKT check)", "ProxSuite (prox.cpp)", "of which update",
   "of which solve", "polish", "monitor: row check", "monitor: path check", "fallback: largest safe scale",
-  "recovery, step 1 (true clearances, checks)"};
+  "recovery (true clearances, proven rows, candidates)"};
 using Clock = std::chrono::steady_clock;
 
 struct Constants {  // qpsafe.monitor.MonitorConstants (proofs/constants.toml)
@@ -410,6 +414,29 @@ class Tick {
     solver_->set(name, value);
   }
 
+  // recovery's set-up (QPMode._recovery): K = curvature_bound(reach_w), the face rows' labels,
+  // RECOVERY_HALVINGS, RETREAT_BISECTIONS and PUSH_ROOM (qpsafe.qpmode), after finish
+  void set_recovery(double K, std::vector<std::string> labels, int recovery_halvings, int retreat_bisections,
+                    double push_room) {
+    if (!ready_) throw std::logic_error("qpsafe._native: set_recovery before finish");
+    if (int(labels.size()) != R_) throw std::invalid_argument("qpsafe._native: one label per face row");
+    if (recovery_halvings < 1 || retreat_bisections < 0) throw std::invalid_argument("qpsafe._native: recovery counts");
+    int n = n_, NR = R_ + 2 * n;
+    curvature_ = K;
+    labels_ = std::move(labels);
+    recovery_halvings_ = recovery_halvings;
+    retreat_bisections_ = retreat_bisections;
+    push_room_ = push_room;
+    zero_ok_.assign(NR, 1);
+    hmr_ = Vec::Zero(NR);
+    Hr_ = Mat::Zero(n, n);
+    u2_ = u3_ = Vec::Zero(R_);
+    gr_ = ub2_ = lb2_ = xq_ = x2_ = x3_ = push_ = rvs_ = Vec::Zero(n);
+    A_ = Mat::Zero(NR, n);
+    for (Vec& v : cv_) v = Vec::Zero(n);
+    recovery_ready_ = true;
+  }
+
   // the record's planar-element distances d_e(p) = b_e − v̂_e·p (qpsafe.fixtures.Planes.distance),
   // appended to a tick's output. Every v̂_e of a box face is ± an axis unit vector, so v̂_e·p is
   // exact in any summation order and d_e one rounding: numpy's value, bit for bit (refused otherwise)
@@ -485,10 +512,9 @@ class Tick {
   // here — the controller's input check would not pass it as is (a dt that is not finite and > 0,
   // a pose out of range, a non-finite command or one at or above its speed limit within 1e-12),
   // paper mode handed it back, or the tick threw (never expected): the caller runs it through
-  // SafetyController.step, which answers as the controller does; 2 tick k ran and was handed to the
-  // Python tick (DELEGATE: the caller answers it from the Python tick without calling this tick
-  // again); 3 tick k ran and its q̇ is not finite (the controller's stop). On 2 and 3, QM, V, DT
-  // and HOLD of tick k are filled.
+  // SafetyController.step, which answers as the controller does; 3 tick k ran and its q̇ is not
+  // finite (the controller's stop), QM, V, DT and HOLD of tick k filled. (2, once the hand-back of
+  // recovery to the Python tick, is no longer used: the QP tick answers every tick itself.)
   using Rolled = std::tuple<int, int, std::vector<std::string>, std::vector<std::string>>;
   Rolled rollout(bool paper_mode, Arr2 draws, Arr1 seg, Arr1 lim, Arr2 Q, Arr2 QM, Arr2 V, Arr1 DT, Arr1 HOLD,
                  Arr2 OUT, nb::ndarray<bool, nb::ndim<2>, nb::c_contig, nb::device::cpu> FL, Arr2 SC) {
@@ -559,7 +585,6 @@ class Tick {
       } else {
         Answer a = tick_out(qm, v, dt, nullptr, nullptr, nullptr, out);
         int code = std::get<0>(a);
-        if (code == DELEGATE) return {k, 2, statuses, whys};
         bool fin = true;
         for (int j = 0; j < n; ++j) fin = fin && std::isfinite(out[j]);
         if (!fin) return {k, 3, statuses, whys};
@@ -674,6 +699,11 @@ class Tick {
   // v_cmd; zero on a delegated tick), v (3: the record's own copy of the intent) and d_e(p) for
   // every planar element of set_planes.
   using Answer = std::tuple<int, double, std::string, int, double, std::string, double>;
+  struct Solve {  // a solve's result (the answer itself is in x_)
+    bool ok;
+    const std::string* status;
+    int iterations;
+  };
   // the common tick: a hand velocity v (3)
   Answer tick(Arr1 q_in, Arr1 v_in, double dt, Arr1 out) {
     check_out(out);
@@ -716,11 +746,9 @@ class Tick {
     evaluate(q, dt);
     Eigen::Map<Vec> qd_out(qdot_out, n);
     for (int c = 0; c < 3; ++c) p_out[c] = P_(end_, c);
-    // an unsafe state: recovery's first step is answered here (below); its refusals (dt below the
-    // monitor's dt_min, a distance clamped up) and every later step are the Python tick's
-    if (!dtr_ok_ || (!safe_ && (dt < c_.dt_min || deep_))) {
+    if (!dtr_ok_) {   // dt above the monitor's range: no rows, the stop (QPMode.tick)
       qd_out.setZero();
-      return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
+      return {REFUSED, 0.0, "not solved", 0, NaN, "dt_max", 0.0};
     }
     {
       Span sp(*this, ST_COST);
@@ -760,25 +788,298 @@ class Tick {
       low_now_ = R_ ? vmin_minus(D_.data(), radius_.data(), R_) - ROUNDING : Inf;
       return safe_path(q, finite, res, seconds, qd_out);
     }
-    // QPMode._recovery, step 1: inside a margin (no guarded point inside a region, no joint outside
-    // its range), the barrier QP's answer under the proven rows with the true d and the path check
-    // from the true clearances c0 → path "qp". Anything else (inside a region: "recovery" with the
-    // rows' labels; the proven-row retreat; the recovery rows) is handed to the Python tick.
-    if (finite && res.ok) {
-      Span sp(*this, ST_RECOVERY);
-      clearances(P_, c0_.data());
-      bool inside = false;
-      for (int p = 0; p < P_sum_; ++p)
-        if (c0_[p] < 0.0) inside = true;
-      for (int r = R_; r < R_ + 2 * n; ++r)
-        if (D_[r] < 0.0) inside = true;
-      if (!inside && accepts(x_) && clear(q, x_, dtr_, c0_.data())) {
-        qd_out = x_;   // accepts(x_) left its left-hand sides in L_
-        return {QP, 1.0, *res.status, res.iterations, lhs_slack(), "", seconds};
+    return recovery(q, dt, finite, res, seconds, qd_out);
+  }
+
+  // -- recovery (QPMode._recovery) ------------------------------------------------------------------
+  // An unsafe state (some row rejects q̇ = 0), dt within the monitor's range and no distance clamped
+  // up (tick_body hands those to the Python tick). In QPMode._recovery's order:
+  //   1. the barrier QP's answer under the proven rows with the true d, the path check from the true
+  //      clearances c0 → "qp" (inside a margin) or "recovery" (inside a region);
+  //   2. the proven-row retreat (QPMode._proven_retreat): the QP with cost Σ (w_i² + λ²) q̇_i² under
+  //      the same rows, blended toward the barrier QP's answer by a short bisection;
+  //   3. the recovery rows (a violated row: g·q̇·dt ≤ −eps) over the candidates (the barrier QP's
+  //      answer, the linearisation-ask QP, the push away, the move-away QP), each on its ask's ladder
+  //      (ask_scale), the one of largest proven climb; else the best away-motion on the ladder from 1;
+  //   4. none: the stop.
+  // The candidates' solves go through the one ProxSuite object (prox()), as the Python tick's go
+  // through its one ProxQP: the same warm-start history. Not bit for bit: the push away's least-norm
+  // solve (Eigen's SVD, numpy's LAPACK gelsd: the same threshold ε·max(k, n)·σ_max) and what
+  // ProxSuite's two builds round differently, as for the barrier QP (docs/native.md).
+  Answer recovery(const Eigen::Ref<const Vec>& q, double dt_true, bool finite, const Solve& res, double seconds,
+                  Eigen::Map<Vec>& qd_out) {
+    Span sp(*this, ST_RECOVERY);
+    if (!recovery_ready_) throw std::logic_error("qpsafe._native: set_recovery before the first tick");
+    const int n = n_, R = R_, NR = R + 2 * n;
+    const double dt = dtr_;
+    const std::string status0 = *res.status;   // (the solver's own string changes with the next solve)
+    const int iters0 = res.iterations;
+    if (dt_true < c_.dt_min || deep_) {         // recovery refused: the stop (qpsafe.qpmode.refusal)
+      qd_out.setZero();
+      return {REFUSED, 0.0, status0, 0, slack(qd_out), dt_true < c_.dt_min ? "dt_min" : "deep", seconds};
+    }
+    clearances(P_, c0_.data());                 // c0: the true clearances now
+    bool inside = false;
+    for (int p = 0; p < P_sum_; ++p)
+      if (c0_[p] < 0.0) inside = true;
+    for (int r = R; r < NR; ++r)
+      if (D_[r] < 0.0) inside = true;
+    // why: the rows that reject q̇ = 0, faces then joints' upper then lower ends (at most 4 named)
+    std::string why = inside ? "inside a region: " : "inside a margin: ";
+    int nbad = 0;
+    for (int r = 0; r < NR; ++r) {
+      zero_ok_[r] = hm_[r] >= 0.0;             // qpsafe.monitor.zero_accepted, per row
+      if (zero_ok_[r]) continue;
+      if (nbad < 4) {
+        if (nbad) why += ", ";
+        why += r < R ? labels_[r] : "joint " + std::to_string((r - R) % n + 1) + (r < R + n ? " upper" : " lower");
+      }
+      ++nbad;
+    }
+    if (nbad > 4) why += " ...";
+    // 1: the proven rows with the true d
+    if (finite && res.ok && accepts(x_) && clear(q, x_, dt, c0_.data())) {
+      double sl = lhs_slack();
+      qd_out = x_;
+      if (inside) return {RECOVERY, 1.0, status0, iters0, sl, why + "; barrier QP (proven rows)", seconds};
+      return {QP, 1.0, status0, iters0, sl, "", seconds};
+    }
+    xq_ = x_;   // the barrier QP's answer (x_ is each solve's own)
+    // 2: the proven-row retreat (QPMode._proven_retreat)
+    for (int i = 0; i < n; ++i) Hr_(i, i) = reach_w_[i] * reach_w_[i] + damping_ * damping_;
+    Solve rr = solve_with(&Hr_, &gr_, nullptr, nullptr, nullptr);
+    if (x_.allFinite() && accepts(x_) && clear(q, x_, dt, c0_.data())) {
+      cv_[0] = x_;                  // v₀, then the best blend
+      double t = 0.0;
+      if (finite) {
+        double lo = 0.0, hi = 1.0;  // t = 1 (the answer itself) already failed
+        for (int b = 0; b < retreat_bisections_; ++b) {
+          double mid = 0.5 * (lo + hi);
+          for (int i = 0; i < n; ++i) cv_[1][i] = x_[i] + mid * (xq_[i] - x_[i]);
+          if (accepts(cv_[1]) && clear(q, cv_[1], dt, c0_.data())) {
+            lo = mid;
+            cv_[0] = cv_[1];
+            t = mid;
+          } else {
+            hi = mid;
+          }
+        }
+      }
+      qd_out = cv_[0];
+      double sl = slack(cv_[0]);
+      char buf[32];
+      std::snprintf(buf, sizeof buf, "%.3g", t);   // Python's f"{t:.3g}" (both correctly rounded)
+      return {inside ? RECOVERY : QP, 1.0, *rr.status, rr.iterations, sl,
+              why + "; proven-row retreat (t = " + buf + " of the barrier QP's answer)", seconds};
+    }
+    // 3: the recovery rows: a violated row checked with d = m (g·q̇·dt ≤ −eps)
+    for (int r = 0; r < NR; ++r) hmr_[r] = zero_ok_[r] ? hm_[r] : -c_.eps;
+    nc_ = 0;
+    have_best_ = false;
+    best_climb_ = -Inf;
+    nshort_ = 0;
+    bool done = false;
+    if (finite && res.ok) done = candidate(q, "barrier QP", xq_, status0, iters0, true);
+    if (!done) {
+      // the QP that only asks every violated row to move away (rhs −δ/dt)
+      u2_ = u_;
+      ub2_ = ub_;
+      lb2_ = lb_;
+      for (int r = 0; r < R; ++r)
+        if (!zero_ok_[r]) u2_[r] = -TIGHTEN / dt;
+      for (int i = 0; i < n; ++i)
+        if (!zero_ok_[R + i]) ub2_[i] = npmax(-TIGHTEN / dt, lb2_[i]);
+      for (int i = 0; i < n; ++i)
+        if (!zero_ok_[R + n + i]) lb2_[i] = npmin(TIGHTEN / dt, ub2_[i]);
+      Solve r2 = solve_with(nullptr, nullptr, &u2_, &lb2_, &ub2_);
+      const std::string status2 = *r2.status;
+      const int iters2 = r2.iterations;
+      x2_ = x_;
+      bool fin2 = x2_.allFinite();
+      bool usable2 = r2.ok || fin2;
+      if (usable2 && fin2) {
+        // the same QP asking every violated face row to move away by twice x₂'s linearisation bound
+        double ask = 2.0 * linearisation_bound(x2_, dt);
+        u3_ = u2_;
+        for (int r = 0; r < R; ++r)
+          if (!zero_ok_[r]) u3_[r] = -(TIGHTEN + ask) / dt;
+        Solve r3 = solve_with(nullptr, nullptr, &u3_, &lb2_, &ub2_);
+        if (r3.ok || x_.allFinite()) {
+          x3_ = x_;
+          candidate(q, "linearisation-ask QP", x3_, *r3.status, r3.iterations, false);
+        }
+      }
+      // the least-norm q̇ that moves every violated row away at the same rate (A q̇ = −1), scaled
+      // to the velocity limit
+      int k = nbad;
+      if (k > 0) {
+        A_.resize(k, n);
+        int a = 0;
+        for (int r = 0; r < R; ++r)
+          if (!zero_ok_[r]) A_.row(a++) = G_.row(r);
+        for (int i = 0; i < n; ++i)
+          if (!zero_ok_[R + i]) { A_.row(a).setZero(); A_(a++, i) = 1.0; }
+        for (int i = 0; i < n; ++i)
+          if (!zero_ok_[R + n + i]) { A_.row(a).setZero(); A_(a++, i) = -1.0; }
+        Eigen::JacobiSVD<Mat> svd(A_, Eigen::ComputeThinU | Eigen::ComputeThinV);
+        svd.setThreshold(std::numeric_limits<double>::epsilon() * double(std::max(k, n)));
+        push_ = svd.solve(Vec::Constant(k, -1.0));
+        double peak = 0.0;
+        bool nan = false;
+        for (int i = 0; i < n; ++i) {
+          double v = std::fabs(push_[i]) / vmax_[i];
+          if (std::isnan(v)) nan = true;
+          if (i == 0 || v > peak) peak = v;
+        }
+        if (!nan && peak > 0.0 && std::isfinite(peak)) {
+          double f = (1.0 - push_room_) / peak;      // just inside the velocity limit (PUSH_ROOM)
+          for (int i = 0; i < n; ++i) push_[i] = push_[i] * f;
+          candidate(q, "push away", push_, status2, iters2, false);
+        }
+      }
+      if (usable2) candidate(q, "move-away QP", x2_, status2, iters2, false);
+      if (!have_best_) {
+        // no candidate meets the ask: the best away-motion on the ladder from s = 1
+        double best_away = -Inf;
+        for (int j = 0; j < nshort_; ++j) {
+          int c = short_[j];
+          double s = largest(q, cv_[c], 1.0);
+          if (!(s > 0.0)) continue;
+          rvs_ = cv_[c] * s;
+          lhs(rvs_, dt);
+          double away = -bad_max();
+          if (away > best_away) {
+            best_away = away;
+            set_best(c, s);
+          }
+        }
       }
     }
+    if (have_best_) {
+      int c = best_c_;
+      qd_out = cv_[c] * best_s_;
+      rvs_ = qd_out;
+      const char* note = climb(rvs_) < 0.0 ? ", short of the linearisation ask" : "";
+      double sl = slack(rvs_);
+      return {RECOVERY, best_s_, cstatus_[c], citers_[c], sl, why + "; " + cname_[c] + note, seconds};
+    }
     qd_out.setZero();
-    return {DELEGATE, 0.0, "", 0, NaN, "", 0.0};
+    double sl = slack(qd_out);
+    return {STOP, 0.0, status0, 0, sl, why + "; no recovery command passed the monitor", seconds};
+  }
+
+  // the max of L_ over the rows that reject q̇ = 0 (faces only: faces), numpy's max (NaN wins;
+  // −inf when none)
+  double bad_max(bool faces = false) const {
+    double m = -Inf;
+    int NR = faces ? R_ : R_ + 2 * n_;
+    for (int r = 0; r < NR; ++r) {
+      if (zero_ok_[r]) continue;
+      if (std::isnan(L_[r])) return NaN;
+      if (L_[r] > m) m = L_[r];
+    }
+    return m;
+  }
+
+  // qpsafe.qpmode.linearisation_bound(K, v, dt) = K·|v·dt|²/2, |v| summed left to right
+  double linearisation_bound(const Eigen::Ref<const Vec>& v, double dt) const {
+    double s = 0.0;
+    for (int i = 0; i < n_; ++i) s += v[i] * v[i];
+    double h = std::sqrt(s) * dt;
+    return 0.5 * curvature_ * h * h;
+  }
+
+  // qpsafe.qpmode.ask_scale
+  static double ask_scale(double away, double e) {
+    if (!(away > 0.0)) return 0.0;
+    if (!(e > 0.0)) return 1.0;
+    double s = away / (2.0 * e);
+    return s >= std::numeric_limits<double>::min() ? std::min(1.0, s) : 0.0;
+  }
+
+  // _recovery's largest(v, s): the largest of s, s/2, ... (recovery_halvings_ of them) whose
+  // multiple of v passes the recovery rows and the path check from c0, else 0
+  double largest(const Eigen::Ref<const Vec>& q, const Vec& v, double s) {
+    for (int it = 0; it < recovery_halvings_; ++it) {
+      rvs_ = v * s;
+      if (accepts(rvs_, hmr_) && clear(q, rvs_, dtr_, c0_.data())) return s;
+      s *= 0.5;
+    }
+    return 0.0;
+  }
+
+  // _recovery's climb(v): min over the rows that reject q̇ = 0 of away − its bound (a face row's
+  // linearisation bound, a joint row's 0); numpy's min (NaN wins)
+  double climb(const Vec& v) {
+    lhs(v, dtr_);
+    double e = linearisation_bound(v, dtr_);
+    double m = Inf;
+    for (int r = 0; r < R_ + 2 * n_; ++r) {
+      if (zero_ok_[r]) continue;
+      double a = -L_[r];
+      if (r < R_) a -= e;
+      if (std::isnan(a)) return NaN;
+      if (a < m) m = a;
+    }
+    return m;
+  }
+
+  void set_best(int c, double s) {
+    have_best_ = true;
+    best_c_ = c;
+    best_s_ = s;
+  }
+
+  // one of _recovery's candidates, in its loop's order: copied into cv_[nc_]; true when it is the
+  // barrier QP's answer passing whole (the loop's break)
+  bool candidate(const Eigen::Ref<const Vec>& q, const char* name, const Vec& v, const std::string& status,
+                 int iters, bool barrier) {
+    if (!v.allFinite()) return false;
+    int c = nc_++;
+    cv_[c] = v;
+    cname_[c] = name;
+    cstatus_[c] = status;
+    citers_[c] = iters;
+    lhs(cv_[c], dtr_);
+    double slowest = -bad_max(true);             // +inf: no face row violated
+    double s0 = ask_scale(slowest, linearisation_bound(cv_[c], dtr_));
+    double s = s0 > 0.0 ? largest(q, cv_[c], s0) : 0.0;
+    if (s0 < 1.0) short_[nshort_++] = c;
+    if (!(s > 0.0)) return false;
+    if (barrier && s == 1.0) {
+      set_best(c, s);
+      return true;
+    }
+    rvs_ = cv_[c] * s;
+    double cl = climb(rvs_);
+    if (cl > best_climb_) {
+      best_climb_ = cl;
+      set_best(c, s);
+    }
+    return false;
+  }
+
+  // ProxQP.solve (prox()) on this tick's rows with some of its data replaced: H, g (the retreat's
+  // cost), u, lb, ub (the move-away QPs' right sides); the answer in x_. The tick's own are swapped
+  // out and back (Eigen's swap: no copy, no allocation)
+  Solve solve_with(Mat* H, Vec* g, Vec* u, Vec* lb, Vec* ub) {
+    auto swap_all = [&] {
+      if (H) H_.swap(*H);
+      if (g) g_.swap(*g);
+      if (u) u_.swap(*u);
+      if (lb) lb_.swap(*lb);
+      if (ub) ub_.swap(*ub);
+    };
+    swap_all();
+    Solve r;
+    try {
+      r = prox();
+    } catch (...) {
+      swap_all();
+      throw;
+    }
+    swap_all();
+    return r;
   }
 
 
@@ -834,11 +1135,6 @@ class Tick {
   }
 
  private:
-  struct Solve {  // the answer itself is in x_
-    bool ok;
-    const std::string* status;
-    int iterations;
-  };
 
   void push(Barrier& b) {
     b.row0 = R_sum_;
@@ -1034,14 +1330,16 @@ class Tick {
   }
 
   // QPMode._accepts: the range check, the velocity limits, every row (RowCheck)
-  bool accepts(const Eigen::Ref<const Vec>& x) {
+  bool accepts(const Eigen::Ref<const Vec>& x) { return accepts(x, hm_); }
+  // the same against other right sides hm (recovery's: a violated row's −eps)
+  bool accepts(const Eigen::Ref<const Vec>& x, const Vec& hm) {
     Span sp(*this, ST_ACCEPT);
     if (!static_ok_) return false;
     for (int i = 0; i < n_; ++i)
       if (!(std::fabs(x[i]) <= vlim_[i])) return false;
     lhs(x, dtr_);
     for (int r = 0; r < R_ + 2 * n_; ++r)
-      if (!(L_[r] <= hm_[r])) return false;
+      if (!(L_[r] <= hm[r])) return false;
     return true;
   }
 
@@ -1545,6 +1843,25 @@ class Tick {
   std::vector<char> have_;      // which of them this path check has computed
   Vec c0_;                      // recovery: the true clearances now
   std::vector<char> ok0_;       // recovery: which of them are ≥ 0
+  // recovery (set_recovery; buffers made there)
+  bool recovery_ready_ = false;
+  double curvature_ = 0.0;                  // K = Σ w_i (qpsafe.qpmode.curvature_bound)
+  int recovery_halvings_ = 0, retreat_bisections_ = 0;
+  double push_room_ = 0.0;                  // qpsafe.qpmode.PUSH_ROOM
+  std::vector<std::string> labels_;         // the face rows' labels (BarrierRows.labels)
+  std::vector<char> zero_ok_;               // per row: q̇ = 0 accepted
+  Vec hmr_;                                 // the recovery rows' right sides
+  Mat Hr_;                                  // the retreat's cost diag(w² + λ²); its g: gr_ = 0
+  Vec gr_, u2_, ub2_, lb2_, u3_, xq_, x2_, x3_, push_, rvs_;
+  Mat A_;                                   // the push away's violated rows
+  std::array<Vec, 4> cv_;                   // the candidates (the retreat's blends in cv_[0..1])
+  std::array<const char*, 4> cname_{};
+  std::array<std::string, 4> cstatus_;
+  std::array<int, 4> citers_{};
+  std::array<int, 4> short_{};
+  int nc_ = 0, nshort_ = 0, best_c_ = 0;
+  double best_s_ = 0.0, best_climb_ = -Inf;
+  bool have_best_ = false;
   Vec qs_, x_, xs_, xp_, Cx_;  // a path sample's q, the answer, a scaled answer, polish's
   Mat Gc_;
   KMat K_;   // the KKT systems (face_point): fixed capacity
@@ -1574,6 +1891,9 @@ NB_MODULE(_native, m) {
   bind_check(m);
   m.attr("QP") = int(QP);
   m.attr("FALLBACK") = int(FALLBACK);
+  m.attr("RECOVERY") = int(RECOVERY);
+  m.attr("STOP") = int(STOP);
+  m.attr("REFUSED") = int(REFUSED);
   nb::class_<Constants>(m, "Constants")
       .def(nb::init<>())
       .def_rw("eps", &Constants::eps)
@@ -1605,6 +1925,7 @@ NB_MODULE(_native, m) {
       .def("paper", &Tick::paper)
       .def("rollout", &Tick::rollout)
       .def("solver_setting", &Tick::solver_setting)
+      .def("set_recovery", &Tick::set_recovery)
       .def("set_profile", &Tick::set_profile)
       .def("profile", &Tick::profile)
       .def("rows_at", &Tick::rows_at)

@@ -28,7 +28,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from .fixtures import Planes
-from .qpmode import QPMode, QPOutcome
+from .qpmode import QPMode, QPOutcome, log_outcome, refusal
 
 try:                                   # the extension is optional (docs/native.md)
     from . import _native              # type: ignore[attr-defined]
@@ -43,7 +43,18 @@ ENGINES = ("auto", "python", "native")
 _WATCHED = ("arm", "p", "damping", "vmax", "vbox", "_vlim", "M", "_radius", "reach_w", "barriers", "rows",
             "frames", "end_index", "solver", "_m_ok", "R", "n")
 _METHODS = frozenset(k for k, v in vars(QPMode).items() if callable(v))
-_PATHS = {0: "qp", 1: "fallback"}
+_PATHS = {0: "qp", 1: "fallback", 3: "recovery", 4: "stop", 5: "stop"}   # native/tick.cpp's Path codes of the QP tick
+_REFUSED = 5
+# recovery's weak-row candidates (QPMode._recovery_candidates), as a recovery why names them last
+_WEAK_CANDIDATES = ("barrier QP", "linearisation-ask QP", "push away", "move-away QP")
+
+
+def outcome_why(code: int, why: str, dt: float) -> str | None:
+    """The outcome's why of a tick the C++ tick answered with ``code`` and ``why`` at ``dt``: its own,
+    or for REFUSED (a stop the monitor cannot certify) qpsafe.qpmode.refusal's words for it."""
+    if code == _REFUSED:
+        return refusal(why, dt)
+    return why or None
 _JOINTS = {"RX", "RY", "RZ", "PX", "PY", "PZ", "RevoluteUnaligned", "PrismaticUnaligned"}
 
 
@@ -202,6 +213,10 @@ class NativeQP:
 
         for k, v in PROX_SETTINGS.items():              # the same ProxSuite as the Python tick's ProxQP
             t.solver_setting(k, str(v))
+        from .qpmode import PUSH_ROOM, RECOVERY_HALVINGS, RETREAT_BISECTIONS, curvature_bound
+
+        t.set_recovery(curvature_bound(qp.reach_w), [str(x) for x in qp.rows.labels], RECOVERY_HALVINGS,
+                       RETREAT_BISECTIONS, PUSH_ROOM)
         if t.rows != qp.R or t.pairs != len(qp.pair_labels):
             raise RuntimeError(f"qpsafe._native: {t.rows} rows / {t.pairs} pairs, QPMode has {qp.R} / "
                                f"{len(qp.pair_labels)}")
@@ -220,9 +235,6 @@ class NativeQP:
         self._zero, self._zero3, self._zero3n = np.zeros(n), np.zeros(3), np.zeros((3, n))
         self.ticks = 0
         self.delegated = 0
-        # set by the fuzz rollout (qpsafe/fuzz/rollout.py) when the C++ tick it ran handed this tick
-        # back: the next step() goes to the Python tick without calling the C++ tick a second time
-        self.handed = False
 
     # -- paper mode -------------------------------------------------------------------------------
     def set_paper(self, planes: Planes, params, damping: float, vmax: np.ndarray) -> None:
@@ -262,8 +274,7 @@ class NativeQP:
         """QPMode.tick's answer at (q, v_des, dt) (kinematics included), with J(q)·q̇ of the endpoint."""
         self.ticks += 1
         q = np.ascontiguousarray(q, dtype=float)
-        handed, self.handed = self.handed, False
-        if not handed and self._intact():
+        if self._intact():
             out = np.empty(self._out)
             v = np.ascontiguousarray(v_des, dtype=float)
             if qdot_des is None and omega is None:          # a hand velocity (the common tick)
@@ -276,9 +287,8 @@ class NativeQP:
                 Jw = np.ascontiguousarray(J_w, dtype=float) if six else self._zero3n
                 code, s, status, iters, slack, why, secs = self._t.tick_intent(q, v, float(dt), qd, joint, w, Jw, six,
                                                                               out)
-            if code != _native.DELEGATE:
-                return self.answer(out, code, s, status, iters, slack, why, secs)
-        # handed to the Python tick, the reference (docs/native.md)
+            return self.answer(out, code, s, status, iters, slack, why, secs, float(dt))
+        # a QPMode changed since the C++ tick was made from it: its own tick (docs/native.md)
         self.delegated += 1
         qp = self.qp
         pos, jac = qp.arm.kinematics(q, qp.frames)
@@ -286,19 +296,19 @@ class NativeQP:
         return NativeStep(out, jac[qp.end_index] @ out.qdot, True)
 
     def answer(self, out: np.ndarray, code: int, s: float, status: str, iters: int, slack: float, why: str,
-               secs: float, quiet: bool = False) -> NativeStep:
-        """The NativeStep of a tick the C++ tick answered: its buffer ``out`` (made read-only here)
-        and its scalars (:meth:`step`; the fuzz rollout, ``quiet``: its fallback was logged when it ran)."""
+               secs: float, dt: float, quiet: bool = False) -> NativeStep:
+        """The NativeStep of a tick the C++ tick answered at ``dt``: its buffer ``out`` (made read-only
+        here) and its scalars (:meth:`step`; the fuzz rollout, ``quiet``: it logged the tick's line)."""
         out.setflags(write=False)                   # its views below are read-only too
         n = self.n
         qdot, p, vc, vd = out[:n], out[n:n + 3], out[n + 3:n + 6], out[n + 6:n + 9]
         d = out[n + 9:] if self._out > n + 9 else None         # (no planes: no distances)
-        if code == _native.QP:
+        if code == _native.QP and not why:
             return NativeStep(QPOutcome(qdot, "qp", None, s, status, iters, slack, p, secs), vc, False, vd, d)
+        path, why = _PATHS[code], outcome_why(code, why, dt)
         if not quiet:
-            logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", s, why)
-        return NativeStep(QPOutcome(qdot, _PATHS[code], why or None, s, status, iters, slack, p, secs), vc,
-                          False, vd, d)
+            log_outcome(path, why, s)
+        return NativeStep(QPOutcome(qdot, path, why, s, status, iters, slack, p, secs), vc, False, vd, d)
 
     def _intact(self) -> bool:
         """Whether ``qp`` is still what the C++ tick was made from: every watched attribute the same
@@ -489,7 +499,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     """
     from .config import load_config
     from .controller import SafetyController
-    from .monitor import first_failing_row
+    from .monitor import CONSTANTS, first_failing_row
 
     cfg = load_config(setup)
     py = SafetyController(cfg, mode="qp")
@@ -506,7 +516,8 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     c = dict(setup=setup, ticks=0, corpus_ticks=len(from_corpus), delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
              verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
              max_command_diff=0.0, solver_disagreements=0, both_unsolved=0, max_unsolved_diff=0.0,
-             recovery_native=0, recovery_checks=0, recovery_checks_equal=0, paths={}, bad=[], disagreements=[])
+             recovery_native=0, recovery_checks=0, recovery_checks_equal=0, recovery_ties=0,
+             recovery_ties_monitor_ok=0, paths={}, branches={}, bad=[], disagreements=[])
 
     def bad(i, what):
         if len(c["bad"]) < 20:
@@ -571,23 +582,28 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
         c["paths"][ref.path] = c["paths"].get(ref.path, 0) + 1
         if _solved(o.status) != _solved(ref.status):
             # the two ProxSuite objects (warm-started from different histories: the native one never
-            # sees a delegated tick) disagree: one ran out of iterations. Counted apart, not compared.
+            # sees a delegated tick, and the wheel's and the header build's iterates differ in their
+            # last bits) disagree: one ran out of iterations. Counted apart, not compared.
             c["solver_disagreements"] += 1
             if len(c["disagreements"]) < 20:
                 c["disagreements"].append(f"tick {i} ({s.source}): Python {ref.status} → {ref.path}, "
                                           f"native {o.status} → {o.path}")
             continue
         c["compared"] += 1
+        if r["dt_ok"] and not r["safe"] or not r["dt_ok"]:
+            k = _branch(ref)
+            c["branches"][k] = c["branches"].get(k, 0) + 1
         c["paths_equal"] += o.path == ref.path
         c["why_equal"] += o.why == ref.why
         dq = float(np.max(np.abs(o.qdot - ref.qdot))) if o.qdot.shape == ref.qdot.shape else np.inf
         ds = max(abs(o.scale - ref.scale), 0.0 if np.isnan(o.min_slack) and np.isnan(ref.min_slack)
                  else abs(o.min_slack - ref.min_slack))
-        if not st.delegated and not _solved(ref.status):
-            # a safe state where neither solver solved (both ran out of iterations or found the rows
-            # infeasible): both fall back from an unconverged answer, which the wheel and the header
+        loose_now = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
+        if not st.delegated and not _solved(ref.status) and not loose_now:
+            # neither solver solved (both ran out of iterations or found the rows infeasible) and the
+            # commands differ: both went on from an unconverged answer, which the wheel and the header
             # build round differently: path and why compared, the command counted apart (each the
-            # same monitor's largest safe scale of its own answer)
+            # same monitor's answer from its own solve)
             c["both_unsolved"] += 1
             c["max_unsolved_diff"] = max(c["max_unsolved_diff"], dq)
             if o.path != ref.path or o.why != ref.why:
@@ -595,12 +611,40 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
             continue
         within = bool(dq <= CMD_TOL and ds <= CMD_TOL)
         loose = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
+        if (o.path == ref.path == "recovery" and (o.why != ref.why or not loose) and r["dt_ok"]
+                and o.why.rsplit("; ", 1)[-1].split(",")[0] in _WEAK_CANDIDATES):
+            # recovery's candidates near a tie: two of its QP answers (ProxSuite's two builds agree to
+            # its tolerance, eps_abs) whose proven climbs are within that of each other: the engines
+            # may take different ones, or the same one at another s. Counted apart, and the native
+            # answer must pass the Python tick's own recovery monitor (its rows with a violated row's
+            # −eps, its path check from the true clearances)
+            c["recovery_ties"] += 1
+            hm_rec = np.where(qp._hm >= 0.0, qp._hm, -CONSTANTS.eps)
+            ok = qp._accepts(o.qdot, qp._dtr, hm_rec) and qp._clear(s.q, o.qdot, qp._dtr, qp.clearances(pos))
+            c["recovery_ties_monitor_ok"] += ok
+            if not ok:
+                bad(i, f"recovery near a tie: the native answer ({o.why!r}) fails the Python tick's monitor")
+            continue
         c["commands_within"] += within
         c["commands_within_loose"] += loose
         c["max_command_diff"] = max(c["max_command_diff"], dq)
         if o.path != ref.path or o.why != ref.why or not loose:
             bad(i, f"{ref.path}/{o.path} why {ref.why!r}/{o.why!r} |dq| {dq:.3g} s {ref.scale}/{o.scale}")
     return c
+
+
+def _branch(out: QPOutcome) -> str:
+    """Which branch of QPMode._recovery's decision tree (or the dt stop) an unsafe state's outcome took."""
+    why = out.why or ""
+    if out.path == "stop":
+        return ("dt above the range" if "above the monitor's proven range" in why else
+                "refused" if why.endswith("recovery refused") else "no recovery command passed")
+    if "proven-row retreat" in why:
+        return "proven-row retreat"
+    if out.path == "qp":
+        return "proven rows, inside a margin"
+    last = why.rsplit("; ", 1)[-1].split(",")[0]
+    return "proven rows, inside a region" if last == "barrier QP (proven rows)" else last
 
 
 def _solved(status: str) -> bool:
@@ -732,17 +776,21 @@ def main(argv: list[str] | None = None) -> int:
             c = diff(s, a.diff, a.seed, deep_every=max(1, a.deep_every))
             t = c["ticks"]
             print(f"{s}: {t} ticks ({c['delegated']} delegated to the Python tick; {c['recovery_native']} unsafe states "
-                  f"answered natively by recovery's first step); paths {c['paths']}")
+                  f"answered natively by recovery); paths {c['paths']}")
             print(f"  rows bit for bit {c['rows_equal']}/{t}, kinematics {c['kinematics_equal']}/{t}, "
                   f"clearances {c['clearances_equal']}/{t} ({c['clearances_checked']} checked), monitor verdicts {c['verdicts_equal']}/{c['verdicts']}, "
                   f"path check + fallback scale bit for bit {c['fallbacks_equal']}/{c['fallbacks']}, recovery's path check "
                   f"(true clearances) {c['recovery_checks_equal']}/{c['recovery_checks']}")
             k = c["compared"]
+            cmp = k - c["both_unsolved"] - c["recovery_ties"]
             print(f"  outcomes compared {k} (solver disagreements, not compared: {c['solver_disagreements']}): "
                   f"paths {c['paths_equal']}/{k}, why {c['why_equal']}/{k}, commands within {CMD_TOL:g} "
-                  f"{c['commands_within']}/{k - c['both_unsolved']}, within {CMD_LOOSE:g} {c['commands_within_loose']}/"
-                  f"{k - c['both_unsolved']} (max |Δq̇| {c['max_command_diff']:.3g} rad/s); neither solver solved "
-                  f"{c['both_unsolved']} (commands not compared: max |Δq̇| {c['max_unsolved_diff']:.3g} rad/s)")
+                  f"{c['commands_within']}/{cmp}, within {CMD_LOOSE:g} {c['commands_within_loose']}/"
+                  f"{cmp} (max |Δq̇| {c['max_command_diff']:.3g} rad/s); neither solver solved "
+                  f"{c['both_unsolved']} (commands not compared: max |Δq̇| {c['max_unsolved_diff']:.3g} rad/s); "
+                  f"recovery candidates near a tie {c['recovery_ties']} (the native answer passing the Python "
+                  f"tick's recovery monitor: {c['recovery_ties_monitor_ok']})")
+            print(f"  unsafe states and dt stops by branch (the Python tick's): {c['branches']}")
             for b in c["disagreements"]:
                 print("  solver disagreement:", b)
             for b in c["bad"]:

@@ -22,6 +22,7 @@ docs/qp.md has the argument; the tick record (``path``, ``why``) says which bran
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -43,6 +44,7 @@ UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called"
 PATH_PIECES = 64      # the nonlinear check samples the tick's path in at most this many pieces
 HALVINGS = 60         # linear fallback: halvings of s before giving up (then s = 0)
 RECOVERY_HALVINGS = 40  # recovery: s = 1, 1/2, ..., 2^-39 for each candidate
+PUSH_ROOM = 1e-12        # recovery's push away: scaled to (1 − PUSH_ROOM) of the velocity limit
 RETREAT_BISECTIONS = 6  # recovery's proven-row retreat: the blend toward the QP's answer to 1/64
 
 
@@ -89,8 +91,42 @@ def linearisation_bound(K: float, qdot: np.ndarray, dt: float) -> float:
     how far a face row's distance may move off its linear part −g·Δ, K = :func:`curvature_bound`:
     a point row, a keep-out's max-face row, a capsule end row (a capsule witness row also turns:
     Capsule.v's S, not in this bound)."""
-    h = float(np.linalg.norm(qdot)) * dt
+    s = 0.0
+    for v in qdot.tolist():     # |q̇|² left to right (the compiled tick's order: native/tick.cpp)
+        s += v * v
+    h = math.sqrt(s) * dt
     return 0.5 * K * h * h
+
+
+def refusal(kind: str, dt: float) -> str:
+    """The why of a tick whose rows the monitor cannot certify, the zero command (both ticks; the
+    compiled one names ``kind``): "dt_max", a dt above the monitor's proven range (no rows at all);
+    "dt_min", an unsafe state with dt below its dt_min, or "deep", one with a distance clamped up to
+    −d_abs_max (recovery refused: raising dt or clamping d keeps a row sound only where γ(d − m) ≥ 0,
+    proofs/Monitor.v ``row_exact_dt_mono``, ``row_exact_d_mono``)."""
+    c = CONSTANTS
+    if kind == "dt_max":
+        return f"dt = {dt!r} s is above the monitor's proven range ({c.dt_max} s)"
+    if kind == "dt_min":
+        return f"unsafe state with dt = {dt!r} s below the monitor's proven dt_min ({c.dt_min} s): recovery refused"
+    if kind == "deep":
+        return f"unsafe state with a row distance below −{c.d_abs_max} m (outside the proven range): recovery refused"
+    raise ValueError(f"refusal: unknown kind {kind!r}")
+
+
+def log_outcome(path: str, why: str | None, scale: float) -> None:
+    """The log line of a tick that did not take the QP's answer as is, from its outcome alone, so
+    that both ticks (this module's and the compiled one, qpsafe.native) and the fuzz rollout log the
+    same line: a fallback and recovery at INFO (with the scale), recovery's proven-row retreat on a
+    margin (path "qp" with a why) at INFO, recovery's stop at WARNING. A plain "qp" tick logs nothing."""
+    if path == "fallback":
+        log.info("qpsafe: QP fallback (s = %.3g): %s", scale, why)
+    elif path == "recovery":
+        log.info("qpsafe: recovery (s = %.3g): %s", scale, why)
+    elif path == "stop":
+        log.warning("qpsafe: %s: zero command", why)
+    elif why:
+        log.info("qpsafe: %s", why)
 
 
 def ask_scale(away: float, e: float) -> float:
@@ -271,8 +307,9 @@ class QPMode:
         p_end, J = pos[self.end_index], jac[self.end_index]
         dtr = row_dt(dt)
         if dtr is None:
-            return QPOutcome(np.zeros(n), "stop", f"dt = {dt!r} s is above the monitor's proven range "
-                             f"({CONSTANTS.dt_max} s): zero command", 0.0, "not solved", 0, np.nan, p_end)
+            why = refusal("dt_max", dt)
+            log_outcome("stop", why, 0.0)
+            return QPOutcome(np.zeros(n), "stop", why, 0.0, "not solved", 0, np.nan, p_end)
         rows.build(Kinematics(q=q, P=pos, J=jac, index=self._index))
         gamma = p.gamma
         D = self.D
@@ -402,7 +439,7 @@ class QPMode:
                 why = f"linear check: {fail}"
         s = self._largest_scale(q, x, h, hm, dt, c0)
         qdot = x * s if s > 0 else np.zeros(self.n)
-        log.info("qpsafe: QP fallback (s = %.3g): %s", s, why)
+        log_outcome("fallback", why, s)
         return QPOutcome(qdot, "fallback", why, s, res.status, res.iterations, self._slack(h, qdot, dt), p_end)
 
     def _lhs(self, x: np.ndarray, dt: float) -> np.ndarray:
@@ -481,12 +518,9 @@ class QPMode:
         """
         n, R = self.n, self.R
         if dt_true < CONSTANTS.dt_min or self._deep:
-            why = (f"unsafe state with dt = {dt_true!r} s below the monitor's proven dt_min "
-                   f"({CONSTANTS.dt_min} s)" if dt_true < CONSTANTS.dt_min else
-                   f"unsafe state with a row distance below −{CONSTANTS.d_abs_max} m (outside the proven range)")
-            log.warning("qpsafe: %s: zero command", why)
-            return QPOutcome(np.zeros(n), "stop", why + ": recovery refused, zero command", 0.0, res.status, 0,
-                             self._slack(h, np.zeros(n), dt), p_end)
+            why = refusal("dt_min" if dt_true < CONSTANTS.dt_min else "deep", dt_true)
+            log_outcome("stop", why, 0.0)
+            return QPOutcome(np.zeros(n), "stop", why, 0.0, res.status, 0, self._slack(h, np.zeros(n), dt), p_end)
         c0 = self.clearances(P)         # the true clearances (the Euclidean ones beside keep-outs)
         D = self.D
         inside = bool((c0 < 0.0).any()) or bool((D[R:] < 0.0).any())
@@ -500,6 +534,7 @@ class QPMode:
         if finite and res.ok and self._accepts(x, dt, hm) and self._clear(q, x, dt, c0):
             slack = float((h - self.check.L).min())
             if inside:
+                log_outcome("recovery", why + "; barrier QP (proven rows)", 1.0)
                 return QPOutcome(x.copy(), "recovery", why + "; barrier QP (proven rows)", 1.0, res.status,
                                  res.iterations, slack, p_end)
             return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations, slack, p_end)
@@ -510,7 +545,7 @@ class QPMode:
             v, t, r = kept
             slack = float((h - self._lhs(v, dt)).min())
             label = f"{why}; proven-row retreat (t = {t:.3g} of the barrier QP's answer)"
-            log.info("qpsafe: %s", label)
+            log_outcome("recovery" if inside else "qp", label, 1.0)
             return QPOutcome(v, "recovery" if inside else "qp", label, 1.0, r.status, r.iterations, slack, p_end)
         # 3: the recovery rows: a violated row is checked with d = m, i.e. g·q̇·dt ≤ −eps (strictly
         # away): γ·(m − m) − eps = −eps exactly, so RowCheck decides them as row_holds does
@@ -581,10 +616,10 @@ class QPMode:
             qdot = v * s
             if climb(qdot) < 0.0:       # (on the ask's ladder only by rounding: `ask_scale_meets_ask`)
                 note = ", short of the linearisation ask"
-            log.info("qpsafe: recovery (%s, s = %.3g): %s", name, s, why)
+            log_outcome("recovery", f"{why}; {name}{note}", s)
             return QPOutcome(qdot, "recovery", f"{why}; {name}{note}", s, r.status, r.iterations,
                              self._slack(h, qdot, dt), p_end)
-        log.warning("qpsafe: %s; no recovery command passed the monitor: zero command", why)
+        log_outcome("stop", why + "; no recovery command passed the monitor", 0.0)
         return QPOutcome(np.zeros(n), "stop", why + "; no recovery command passed the monitor", 0.0,
                          res.status, 0, self._slack(h, np.zeros(n), dt), p_end)
 
@@ -658,7 +693,10 @@ class QPMode:
             push = np.linalg.lstsq(A, -np.ones(len(A)), rcond=None)[0]
             peak = float(np.max(np.abs(push) / self.vmax))
             if peak > 0.0 and np.isfinite(peak):
-                yield "push away", push / peak, res2
+                # just inside the velocity limit: scaled to it exactly, the push sat on |q̇_i| ≤ v_max,i
+                # itself, and whether it passed there was a matter of the last bit of push (which the
+                # compiled tick's SVD rounds its own way)
+                yield "push away", push * ((1.0 - PUSH_ROOM) / peak), res2
         if usable2:
             yield "move-away QP", x2, res2
 

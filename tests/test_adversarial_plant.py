@@ -146,7 +146,7 @@ def run(scn: Scenario, rate: float, seconds: float, E: float, branches: dict | N
     """Closed loop with the adversarial plant; ``branches`` (if given) counts each tick's
     proofs/Loop.v branch, its hypothesis checked (:func:`loop_branch`) — on the Python tick, whose
     internals it reads (``ctl.native = None``; the compiled tick, when built, is the default
-    otherwise and hands recovery to the Python tick: docs/native.md)."""
+    otherwise, recovery included: docs/native.md)."""
     ctl = qpsafe.SafetyController(law_config(scn.setup), mode="qp")
     if branches is not None:
         ctl.native = None

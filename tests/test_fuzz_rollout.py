@@ -65,7 +65,7 @@ def differences(case: Case, size: int = 32) -> tuple[int, int, list[str], bool]:
         assert same(a.ctl.last.qdot, b.ctl.last.qdot) and a.ctl.last.path == b.ctl.last.path
     na, nb = a.ctl.native, b.ctl.native
     if na is not None:       # the engines' counters and the C++ tick's calls: each tick run once, as in Plant.run
-        assert (na.ticks, na.delegated, na.handed) == (nb.ticks, nb.delegated, False)
+        assert (na.ticks, na.delegated) == (nb.ticks, nb.delegated)
         assert na._t.profile()[0][1] == nb._t.profile()[0][1]
     return ticks, python, diffs, compiled
 
@@ -107,27 +107,6 @@ def test_a_dt_the_controller_refuses_is_refused_as_it_does():
     with pytest.raises(ValueError, match="dt must be"):
         for _ in plant.chunks(seg, 0, 32):
             pass
-    assert not plant.ctl.native.handed
-
-
-@needs_native
-def test_handed_is_cleared_when_the_python_tick_raises(monkeypatch):
-    """The one-shot hand-off never outlives its tick: a Python tick that raises leaves it cleared."""
-    from qpsafe.fuzz import rollout
-
-    case = Case.load(CORPUS / "qp-lying-joint-position-qp-overshoot.json").with_current_config()
-    plant = make_plant(case)
-
-    def boom(*a, **k):
-        raise RuntimeError("boom")
-
-    monkeypatch.setattr(plant, "tick", boom)
-    with pytest.raises(RuntimeError, match="boom"):
-        for i, seg in enumerate(case.segments):
-            for _ in plant.chunks(seg, i, 32):
-                pass
-    assert not plant.ctl.native.handed
-    assert rollout._DELEGATED == 2
 
 
 @needs_native
@@ -153,15 +132,30 @@ def test_a_batch_flags_exactly_the_records_that_show_a_violation():
 
 
 @needs_native
-@pytest.mark.parametrize("name, least", [("qp-lying-joint-position-qp-overshoot.json", 200),
-                                         ("false-alarms/qp-seated-keepout-grazing.json", 400),
-                                         ("paper-seated-joint-position-overshoot.json", 1)])
-def test_handed_back_ticks_run_as_the_python_plant_runs_them(name, least):
-    """Corpus cases whose ticks the compiled tick hands to the Python tick (recovery: DELEGATE, the
-    engine told not to run the C++ tick twice) or paper mode hands back: the same ticks."""
+@pytest.mark.parametrize("name, recovery", [("qp-lying-joint-position-qp-overshoot.json", 150),
+                                            ("false-alarms/qp-seated-keepout-grazing.json", 100)])
+def test_recovery_runs_compiled_as_the_python_plant_runs_it(name, recovery):
+    """Corpus cases that go through recovery (inside a margin or a region: the proven rows, the
+    retreat, the recovery rows' candidates, the stop): answered inside the compiled chunks (none
+    handed to the Python plant, none delegated), the same ticks as Plant.run."""
     case = Case.load(CORPUS / name).with_current_config()
     ticks, python, diffs, compiled = differences(case)
-    assert compiled and python >= least
+    assert compiled and python == 0
+    assert diffs == []
+    plant = make_plant(case)
+    seen = [t.record for i, seg in enumerate(case.segments) for ch in plant.chunks(seg, i, 32)
+            for t in (ch.tick(j) for j in range(len(ch)))]
+    rec = [r for r in seen if r.path in ("recovery", "stop") or (r.path == "qp" and r.why)]
+    assert len(rec) >= recovery, len(rec)
+    assert plant.ctl.native.delegated == 0
+
+
+@needs_native
+def test_paper_mode_hand_backs_run_as_the_python_plant_runs_them():
+    """A paper-mode corpus case whose ticks paper mode hands back (a non-finite command): the same ticks."""
+    case = Case.load(CORPUS / "paper-seated-joint-position-overshoot.json").with_current_config()
+    ticks, python, diffs, compiled = differences(case)
+    assert compiled and python >= 1
     assert diffs == []
 
 
@@ -181,22 +175,6 @@ def test_input_the_controller_refuses_is_its_own_answer():
     a = make_plant(case)
     recs = [t.record for t in a.run(segs[0], 0)]
     assert all(r.bad_input and r.path == "stop" for r in recs)
-
-
-@needs_native
-def test_a_handed_tick_goes_to_the_python_tick_once():
-    """NativeQP.handed: the next step() answers from the Python tick (delegated, no C++ call), once."""
-    case = bench_cases(str(CONFIGS / "seated.toml"), "qp", 40)[0]
-    plant = make_plant(case)
-    nat = plant.ctl.native
-    q = plant.q.copy()
-    v = np.array([0.05, 0.0, 0.0])
-    first = nat.step(q, v, 0.02)
-    assert not first.delegated
-    nat.handed = True
-    second = nat.step(q, v, 0.02)
-    assert second.delegated and nat.delegated == 1 and not nat.handed
-    assert not nat.step(q, v, 0.02).delegated
 
 
 @needs_native

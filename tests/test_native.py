@@ -66,10 +66,15 @@ def test_native_tick_matches_the_python_tick(setup, tmp_path):
     assert c["rows_equal"] == c["kinematics_equal"] == c["clearances_equal"] == t
     assert c["verdicts_equal"] == c["verdicts"] > t
     k = c["compared"]
-    assert c["paths_equal"] == c["why_equal"] == k >= t - 5
-    # commands (but on safe states where neither solver solved, counted apart: both fall back from
-    # an unconverged answer the two builds round differently)
-    solved = k - c["both_unsolved"]
+    # recovery's candidates near a tie (two QP answers within ProxSuite's tolerance of each other's
+    # climb: the engines may take different ones), counted apart: each native answer passes the
+    # Python tick's own recovery monitor
+    ties = c["recovery_ties"]
+    assert c["recovery_ties_monitor_ok"] == ties <= max(2, t // 500)
+    assert c["paths_equal"] == k >= t - 5 and c["why_equal"] >= k - ties
+    # commands (but where neither solver solved, counted apart: both go on from an unconverged
+    # answer the two builds round differently)
+    solved = k - c["both_unsolved"] - ties
     assert c["commands_within_loose"] == solved and c["both_unsolved"] <= 5
     assert c["commands_within"] >= 0.95 * solved and c["max_command_diff"] <= native.CMD_LOOSE
     assert c["solver_disagreements"] == t - k
@@ -77,9 +82,27 @@ def test_native_tick_matches_the_python_tick(setup, tmp_path):
     assert c["fallbacks_equal"] == c["fallbacks"] > t // 3          # the fallback, on injected commands
     assert c["paths"].get("qp", 0) > t // 3
     assert c["delegated"] < t
-    # unsafe states: recovery's first step natively, its path check from the true clearances bit for bit
-    assert c["recovery_native"] > 0
+    # unsafe states: recovery natively, its path check from the true clearances bit for bit, every
+    # branch of its decision tree among the ticks compared (the weak rows' candidates: two or more)
+    assert c["recovery_native"] > 0 and c["delegated"] == 0
     assert c["recovery_checks_equal"] == c["recovery_checks"] > 0
+    b = c["branches"]
+    assert {"proven rows, inside a margin", "proven rows, inside a region", "no recovery command passed",
+            "dt above the range"} <= set(b), b
+    assert sum(b.get(k, 0) > 0 for k in native._WEAK_CANDIDATES) >= 2, b
+
+
+@needs_native
+def test_native_recovery_takes_the_proven_row_retreat_as_the_python_tick_does(tmp_path):
+    """The proven-row retreat (the barrier QP's answer fails the path check from the true clearances,
+    the slowest command under the same rows passes), natively: random states of seed 4 (two of them
+    take it on the seated set-up), every outcome the reference's, why included; a dt below dt_min in
+    an unsafe state (the refusal) is test_recovery_and_its_refusals_run_natively's."""
+    c = native.diff(str(law_config_file(tmp_path, "seated")), ticks=90, seed=4, corpus=False)
+    assert c["bad"] == [] and c["delegated"] == 0
+    assert c["compared"] == c["paths_equal"] == c["why_equal"] == 90
+    assert c["branches"].get("proven-row retreat", 0) >= 2, c["branches"]
+    assert c["branches"].get("linearisation-ask QP", 0) >= 1, c["branches"]
 
 
 @needs_native
@@ -172,10 +195,10 @@ def test_the_native_planes_must_be_box_faces():
         nat._t.set_planes(np.array([[0.0, 0.0, 0.0]]), np.array([0.1]))
 
 
-def _reference_outcome(cfg, q, v):
+def _reference_outcome(cfg, q, v, dt=0.02):
     ref = SafetyController(cfg, mode="qp").qp
     pos, jac = ref.arm.kinematics(q, ref.frames)
-    return ref.tick(q, v, 0.02, pos, jac), jac[ref.end_index]
+    return ref.tick(q, v, dt, pos, jac), jac[ref.end_index]
 
 
 @needs_native
@@ -198,17 +221,30 @@ def test_recovery_first_step_runs_natively():
 
 
 @needs_native
-def test_inside_a_region_is_handed_to_the_python_tick():
-    """Recovery beyond its first step is not ported: a joint outside its range (inside a region) is
-    answered by the Python tick, counted, with the reference's outcome."""
+@pytest.mark.parametrize("case", ["outside the range", "dt below dt_min", "dt above the range"])
+def test_recovery_and_its_refusals_run_natively(case):
+    """Recovery past its first step runs in C++ too (native/tick.cpp ``recovery``): a joint outside
+    its range (inside a region: the recovery rows' candidates), an unsafe state at a dt below the
+    monitor's dt_min (recovery refused: the stop) and a dt above its range (no rows: the stop) are
+    answered without the Python tick, with the reference's outcome, why included."""
     cfg = law_config("seated")
     ctl = SafetyController(cfg, mode="qp")
     q = np.array(ctl.arm.home, float)
-    q[-1] = ctl.arm.q_max[-1] + 1e-3              # outside the range: inside a region
-    st = ctl.native.step(q, np.zeros(3), 0.02)
-    assert st.delegated and ctl.native.delegated == 1
-    out, J = _reference_outcome(cfg, q, np.zeros(3))
-    assert st.outcome.path == out.path == "recovery" and st.outcome.why == out.why
+    dt = 0.02
+    if case == "outside the range":
+        q[-1] = ctl.arm.q_max[-1] + 1e-3          # outside the range: inside a region
+    elif case == "dt below dt_min":
+        q[-1] = ctl.arm.q_max[-1] - 1e-4          # inside the joint margin (unsafe)
+        dt = 1e-4
+    else:
+        dt = 0.3
+    v = np.array([0.02, 0.0, 0.0])
+    st = ctl.native.step(q, v, dt)
+    assert not st.delegated and ctl.native.delegated == 0
+    out, J = _reference_outcome(cfg, q, v, dt)
+    assert st.outcome.path == out.path and st.outcome.why == out.why, (st.outcome.why, out.why)
+    assert out.path == ("recovery" if case == "outside the range" else "stop")
+    assert st.outcome.status == out.status and st.outcome.scale == out.scale
     assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
     assert np.abs(st.v_cmd - J @ st.outcome.qdot).max() <= 1e-15    # J(q)·q̇ of the answer
 

@@ -561,6 +561,7 @@ def test_the_ticks_row_decision_is_first_failing_row(rng):
     agree = rejected = 0
     for setup in ("seated", "lying"):
         ctl = qpsafe.SafetyController(unhurried(law_config(setup)), mode="qp")
+        ctl.native = None              # the Python tick, whose arrays (m) this reads
         m = ctl.qp
         for _ in range(150):
             q = rng.uniform(ctl.arm.q_min, ctl.arm.q_max)

@@ -102,7 +102,7 @@ def test_an_unsafe_tick_below_the_proven_dt_min_is_refused_and_one_at_dt_min_is_
             qd, rec = _step(ctl, Told(np.zeros(n)), q, np.nextafter(dmin, 0.0), rng)
             assert rec.path == "stop", (i, up, rec.path, rec.why)
             assert rec.why.startswith("unsafe state with dt = ") and "below the monitor's proven dt_min" in rec.why, rec.why
-            assert rec.why.endswith(": recovery refused, zero command"), rec.why
+            assert rec.why.endswith(": recovery refused"), rec.why
             assert rec.fallback_scale == 0.0 and rec.iterations == 0, (rec.fallback_scale, rec.iterations)
             np.testing.assert_array_equal(qd, np.zeros(n))
             away = np.zeros(n)                 # out of the margin in one tick of dt_min: > m_j/2 / dt_min rad/s
@@ -128,7 +128,7 @@ def test_a_row_distance_below_minus_d_abs_max_is_named_at_any_dt(rig):
                 qd, rec = _step(ctl, Told(np.zeros(n)), q, dt, rng)
                 assert rec.path == "stop", (i, up, dt, rec.path)
                 assert rec.why == (f"unsafe state with a row distance below −{CONSTANTS.d_abs_max} m (outside the "
-                                   "proven range): recovery refused, zero command"), (i, up, dt, rec.why)
+                                   "proven range): recovery refused"), (i, up, dt, rec.why)
                 assert rec.fallback_scale == 0.0 and rec.iterations == 0, (rec.fallback_scale, rec.iterations)
                 np.testing.assert_array_equal(qd, np.zeros(n))
 

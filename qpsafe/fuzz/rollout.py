@@ -12,9 +12,6 @@ goes on:
   pose outside the joint range, a non-finite or too fast command, or within 1e-12 of that speed:
   the controller decides), one paper mode hands back, or one whose compiled tick threw (never
   expected): :meth:`.plant.Plant.tick`, the reference;
-* one the compiled QP tick ran and handed to the Python tick (``DELEGATE``): the same, the engine
-  told (``NativeQP.handed``, cleared after that one tick whatever happens) not to run the C++ tick
-  a second time;
 * one whose compiled command is not finite (cannot happen: the monitor rejects it): the
   controller's own stop.
 
@@ -30,11 +27,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..native import _PATHS, outcome_why
+from ..qpmode import log_outcome
 from .case import Segment
 from .invariants import monitor_bypassed, record_shows_violation
 from .plant import Plant, Tick, Ticks
 
-_ALL, _PYTHON, _DELEGATED, _NONFINITE = 0, 1, 2, 3     # Tick.rollout's reasons to stop (native/tick.cpp)
+_ALL, _PYTHON, _NONFINITE = 0, 1, 3     # Tick.rollout's reasons to stop (native/tick.cpp)
 
 
 class _Seen(NamedTuple):
@@ -105,11 +104,7 @@ class Rollout:
                 qdot = self.ctl._stop(QM[k].copy(), V[k].copy(), "non-finite joint command")
                 tick = plant.moved(seg, index, draws[k, 2:2 + n], QM[k].copy(), V[k].copy(), qdot, DT[k], HOLD[k])
             else:
-                nat.handed = reason == _DELEGATED
-                try:
-                    tick = plant.tick(seg, index, draws[k])
-                finally:
-                    nat.handed = False         # (the one tick it was meant for: never a later one)
+                tick = plant.tick(seg, index, draws[k])
             python[k] = tick
             Q[k + 1] = tick.q_next
             t[k + 1] = plant.t
@@ -122,9 +117,10 @@ class Rollout:
             self.ctl.last = batch.tick(T - 1).record     # (as after the controller's own ticks)
         plant.q, plant.k, plant.t = Q[T].copy(), k0 + T, t[T]
         if not self.paper and logging.getLogger("qpsafe").isEnabledFor(logging.INFO):
-            for i in np.flatnonzero(SC[:, 4] == 1):          # the fallback's log line (NativeQP.answer)
-                if int(i) not in python:
-                    logging.getLogger("qpsafe").info("qpsafe: QP fallback (s = %.3g): %s", SC[i, 0], whys[i])
+            for i in range(T):                               # each compiled tick's log line (NativeQP.answer)
+                code = int(SC[i, 4])
+                if i not in python and (code != 0 or whys[i]):
+                    log_outcome(_PATHS[code], outcome_why(code, whys[i], float(DT[i])), float(SC[i, 0]))
         return batch
 
 
@@ -150,7 +146,7 @@ class Batch(Ticks):
         the compiled ones, the fields it reads (path, why, min slack; V_cmd's finiteness at once)."""
         n, mode = self.roll.n, self.seg.mode
         out = ~np.isfinite(self.OUT[:, n + 3:n + 6]).all(axis=1)      # V_cmd (no fault on these ticks)
-        paths = ("paper",) if self.roll.paper else ("qp", "fallback")
+        paths = {0: "paper"} if self.roll.paper else _PATHS
         codes = [0] * len(out) if self.roll.paper else self.SC[:, 4].astype(int).tolist()
         slack = self.SC[:, 2].tolist()
         for i in range(len(out)):
@@ -159,8 +155,8 @@ class Batch(Ticks):
                 out[i] = record_shows_violation(tk.record, mode)
             elif not out[i]:
                 path = paths[codes[i]]
-                out[i] = monitor_bypassed(_Seen(path, None if path == "qp" else (self.whys[i] or None), slack[i]),
-                                          mode) is not None
+                why = outcome_why(codes[i], self.whys[i], float(self.DT[i]))
+                out[i] = monitor_bypassed(_Seen(path, why, slack[i]), mode) is not None
         return out
 
     def tick(self, i: int) -> Tick:
@@ -180,7 +176,7 @@ class Batch(Ticks):
         else:
             sc = self.SC[i]
             st = nat.answer(self.OUT[i, :roll.qp_size].copy(), int(sc[4]), float(sc[0]), self.statuses[i],
-                            int(sc[1]), float(sc[2]), self.whys[i], float(sc[3]), quiet=True)
+                            int(sc[1]), float(sc[2]), self.whys[i], float(sc[3]), float(self.DT[i]), quiet=True)
             rec = ctl.qp_record(st.outcome, st.v_cmd, st.v_des, None, st, mode)
         tk = Tick(self.k0 + i, self.t[i], self.index, self.seg.mode, self.Q[i], self.Q[i + 1], self.QM[i].copy(),
                   self.V[i].copy(), rec.qdot.copy(), float(self.DT[i]), float(self.HOLD[i]), rec)
