@@ -8,8 +8,8 @@
 // the recovery rows and their candidates, the stop). Every ported function names its Python home;
 // the Python tick is the reference: the differential test (qpsafe.native.diff, tests/test_native.py)
 // compares rows and verdicts bit for bit. A dt above the monitor's range, and an unsafe state with
-// dt below its dt_min or a distance clamped up (recovery's refusals: the stop), are handed back to the
-// Python tick by qpsafe/native.py (DELEGATE below), never answered differently here.
+// dt below its dt_min or a distance clamped up (recovery's refusals), are the stop (REFUSED below,
+// worded by qpsafe.qpmode.refusal). Paper mode hands a non-finite command back (DELEGATE).
 //
 // Built with -O3 -ffp-contract=off and no fast-math: every product and sum is one correctly rounded
 // binary64 operation in the order written (the row check's order is what proofs/ bind).
@@ -31,7 +31,7 @@
 #include <array>
 #include <chrono>
 #include <cstdint>
-#include <cstdio>
+#include <charconv>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -429,10 +429,14 @@ class Tick {
     push_room_ = push_room;
     zero_ok_.assign(NR, 1);
     hmr_ = Vec::Zero(NR);
-    Hr_ = Mat::Zero(n, n);
+    Hr_ = Mat::Zero(n, n);          // the retreat's cost, constant (solve_with swaps it in and back)
+    for (int i = 0; i < n; ++i) Hr_(i, i) = reach_w_[i] * reach_w_[i] + damping_ * damping_;
     u2_ = u3_ = Vec::Zero(R_);
-    gr_ = ub2_ = lb2_ = xq_ = x2_ = x3_ = push_ = rvs_ = Vec::Zero(n);
-    A_ = Mat::Zero(NR, n);
+    gr_ = ub2_ = lb2_ = xq_ = x2_ = push_ = rvs_ = Vec::Zero(n);
+    A_ = Mat::Zero(NR, n);          // the push's rows, zero-padded to NR (no allocation per tick)
+    pushb_ = Vec::Zero(NR);
+    svd_ = Eigen::JacobiSVD<Mat>(NR, n, Eigen::ComputeThinU | Eigen::ComputeThinV);
+    why_.reserve(256);
     for (Vec& v : cv_) v = Vec::Zero(n);
     recovery_ready_ = true;
   }
@@ -694,10 +698,9 @@ class Tick {
  public:
 
   // -- one tick --------------------------------------------------------------------------------------
-  // QPMode.tick on a safe state; DELEGATE where the Python tick answers (module comment). ``out``
-  // (out_size()) gets, in order: q̇ (n), the endpoint p (3), J(q)·q̇ of the answer (3: the record's
-  // v_cmd; zero on a delegated tick), v (3: the record's own copy of the intent) and d_e(p) for
-  // every planar element of set_planes.
+  // QPMode.tick, every path (module comment). ``out`` (out_size()) gets, in order: q̇ (n), the
+  // endpoint p (3), J(q)·q̇ of the answer (3: the record's v_cmd), v (3: the record's own copy of
+  // the intent) and d_e(p) for every planar element of set_planes.
   using Answer = std::tuple<int, double, std::string, int, double, std::string, double>;
   struct Solve {  // a solve's result (the answer itself is in x_)
     bool ok;
@@ -792,8 +795,8 @@ class Tick {
   }
 
   // -- recovery (QPMode._recovery) ------------------------------------------------------------------
-  // An unsafe state (some row rejects q̇ = 0), dt within the monitor's range and no distance clamped
-  // up (tick_body hands those to the Python tick). In QPMode._recovery's order:
+  // An unsafe state (some row rejects q̇ = 0), dt within the monitor's range. In QPMode._recovery's
+  // order (0: dt below the monitor's dt_min or a distance clamped up: REFUSED, the stop):
   //   1. the barrier QP's answer under the proven rows with the true d, the path check from the true
   //      clearances c0 → "qp" (inside a margin) or "recovery" (inside a region);
   //   2. the proven-row retreat (QPMode._proven_retreat): the QP with cost Σ (w_i² + λ²) q̇_i² under
@@ -812,7 +815,8 @@ class Tick {
     if (!recovery_ready_) throw std::logic_error("qpsafe._native: set_recovery before the first tick");
     const int n = n_, R = R_, NR = R + 2 * n;
     const double dt = dtr_;
-    const std::string status0 = *res.status;   // (the solver's own string changes with the next solve)
+    status0_ = *res.status;                     // (the solver's own string changes with the next solve)
+    const std::string& status0 = status0_;
     const int iters0 = res.iterations;
     if (dt_true < c_.dt_min || deep_) {         // recovery refused: the stop (qpsafe.qpmode.refusal)
       qd_out.setZero();
@@ -824,29 +828,21 @@ class Tick {
       if (c0_[p] < 0.0) inside = true;
     for (int r = R; r < NR; ++r)
       if (D_[r] < 0.0) inside = true;
-    // why: the rows that reject q̇ = 0, faces then joints' upper then lower ends (at most 4 named)
-    std::string why = inside ? "inside a region: " : "inside a margin: ";
     int nbad = 0;
     for (int r = 0; r < NR; ++r) {
       zero_ok_[r] = hm_[r] >= 0.0;             // qpsafe.monitor.zero_accepted, per row
-      if (zero_ok_[r]) continue;
-      if (nbad < 4) {
-        if (nbad) why += ", ";
-        why += r < R ? labels_[r] : "joint " + std::to_string((r - R) % n + 1) + (r < R + n ? " upper" : " lower");
-      }
-      ++nbad;
+      nbad += !zero_ok_[r];
     }
-    if (nbad > 4) why += " ...";
     // 1: the proven rows with the true d
     if (finite && res.ok && accepts(x_) && clear(q, x_, dt, c0_.data())) {
       double sl = lhs_slack();
       qd_out = x_;
-      if (inside) return {RECOVERY, 1.0, status0, iters0, sl, why + "; barrier QP (proven rows)", seconds};
+      if (inside) return {RECOVERY, 1.0, status0, iters0, sl, where(inside) + "; barrier QP (proven rows)", seconds};
       return {QP, 1.0, status0, iters0, sl, "", seconds};
     }
+    const std::string& why = where(inside);
     xq_ = x_;   // the barrier QP's answer (x_ is each solve's own)
     // 2: the proven-row retreat (QPMode._proven_retreat)
-    for (int i = 0; i < n; ++i) Hr_(i, i) = reach_w_[i] * reach_w_[i] + damping_ * damping_;
     Solve rr = solve_with(&Hr_, &gr_, nullptr, nullptr, nullptr);
     if (x_.allFinite() && accepts(x_) && clear(q, x_, dt, c0_.data())) {
       cv_[0] = x_;                  // v₀, then the best blend
@@ -867,8 +863,8 @@ class Tick {
       }
       qd_out = cv_[0];
       double sl = slack(cv_[0]);
-      char buf[32];
-      std::snprintf(buf, sizeof buf, "%.3g", t);   // Python's f"{t:.3g}" (both correctly rounded)
+      char buf[32];   // Python's f"{t:.3g}": both correctly rounded, and to_chars knows no locale
+      *std::to_chars(buf, buf + sizeof buf - 1, t, std::chars_format::general, 3).ptr = '\0';
       return {inside ? RECOVERY : QP, 1.0, *rr.status, rr.iterations, sl,
               why + "; proven-row retreat (t = " + buf + " of the barrier QP's answer)", seconds};
     }
@@ -904,26 +900,27 @@ class Tick {
         for (int r = 0; r < R; ++r)
           if (!zero_ok_[r]) u3_[r] = -(TIGHTEN + ask) / dt;
         Solve r3 = solve_with(nullptr, nullptr, &u3_, &lb2_, &ub2_);
-        if (r3.ok || x_.allFinite()) {
-          x3_ = x_;
-          candidate(q, "linearisation-ask QP", x3_, *r3.status, r3.iterations, false);
-        }
+        if (r3.ok || x_.allFinite()) candidate(q, "linearisation-ask QP", x_, *r3.status, r3.iterations, false);
       }
       // the least-norm q̇ that moves every violated row away at the same rate (A q̇ = −1), scaled
       // to the velocity limit
+      // (A zero-padded to NR rows, b likewise: the same singular values and least-norm solution,
+      // the threshold numpy's for the k rows themselves)
       int k = nbad;
       if (k > 0) {
-        A_.resize(k, n);
+        A_.setZero();
+        pushb_.setZero();
         int a = 0;
         for (int r = 0; r < R; ++r)
           if (!zero_ok_[r]) A_.row(a++) = G_.row(r);
         for (int i = 0; i < n; ++i)
-          if (!zero_ok_[R + i]) { A_.row(a).setZero(); A_(a++, i) = 1.0; }
+          if (!zero_ok_[R + i]) A_(a++, i) = 1.0;
         for (int i = 0; i < n; ++i)
-          if (!zero_ok_[R + n + i]) { A_.row(a).setZero(); A_(a++, i) = -1.0; }
-        Eigen::JacobiSVD<Mat> svd(A_, Eigen::ComputeThinU | Eigen::ComputeThinV);
-        svd.setThreshold(std::numeric_limits<double>::epsilon() * double(std::max(k, n)));
-        push_ = svd.solve(Vec::Constant(k, -1.0));
+          if (!zero_ok_[R + n + i]) A_(a++, i) = -1.0;
+        pushb_.head(k).setConstant(-1.0);
+        svd_.compute(A_);
+        svd_.setThreshold(std::numeric_limits<double>::epsilon() * double(std::max(k, n)));
+        push_ = svd_.solve(pushb_);
         double peak = 0.0;
         bool nan = false;
         for (int i = 0; i < n; ++i) {
@@ -966,6 +963,30 @@ class Tick {
     qd_out.setZero();
     double sl = slack(qd_out);
     return {STOP, 0.0, status0, 0, sl, why + "; no recovery command passed the monitor", seconds};
+  }
+
+  // recovery's why: where the state is, and the rows that reject q̇ = 0 (faces, then the joints'
+  // upper and lower ends; at most 4 named), into why_
+  const std::string& where(bool inside) {
+    const int n = n_, R = R_, NR = R + 2 * n;
+    why_.assign(inside ? "inside a region: " : "inside a margin: ");
+    int named = 0;
+    for (int r = 0; r < NR; ++r) {
+      if (zero_ok_[r]) continue;
+      if (named == 4) {
+        why_ += " ...";
+        break;
+      }
+      if (named++) why_ += ", ";
+      if (r < R) {
+        why_ += labels_[r];
+      } else {
+        why_ += "joint ";
+        why_ += std::to_string((r - R) % n + 1);
+        why_ += r < R + n ? " upper" : " lower";
+      }
+    }
+    return why_;
   }
 
   // the max of L_ over the rows that reject q̇ = 0 (faces only: faces), numpy's max (NaN wins;
@@ -1852,8 +1873,10 @@ class Tick {
   std::vector<char> zero_ok_;               // per row: q̇ = 0 accepted
   Vec hmr_;                                 // the recovery rows' right sides
   Mat Hr_;                                  // the retreat's cost diag(w² + λ²); its g: gr_ = 0
-  Vec gr_, u2_, ub2_, lb2_, u3_, xq_, x2_, x3_, push_, rvs_;
-  Mat A_;                                   // the push away's violated rows
+  Vec gr_, u2_, ub2_, lb2_, u3_, xq_, x2_, push_, pushb_, rvs_;
+  Mat A_;                                   // the push away's violated rows (zero-padded)
+  Eigen::JacobiSVD<Mat> svd_;               // their least-norm solve
+  std::string status0_, why_;               // recovery's strings (capacity kept)
   std::array<Vec, 4> cv_;                   // the candidates (the retreat's blends in cv_[0..1])
   std::array<const char*, 4> cname_{};
   std::array<std::string, 4> cstatus_;
@@ -1887,7 +1910,6 @@ void bind_check(nb::module_& m);   // check.cpp: the fuzz checker's helpers
 NB_MODULE(_native, m) {
   m.doc() = "qpsafe's compiled QP tick (docs/native.md): qpsafe.native wraps it";
   m.def("row_holds", &row_holds_py, "qpsafe.monitor.row_holds in C++ (the same operations, in order)");
-  m.attr("DELEGATE") = int(DELEGATE);
   bind_check(m);
   m.attr("QP") = int(QP);
   m.attr("FALLBACK") = int(FALLBACK);

@@ -499,7 +499,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     """
     from .config import load_config
     from .controller import SafetyController
-    from .monitor import CONSTANTS, first_failing_row
+    from .monitor import first_failing_row
 
     cfg = load_config(setup)
     py = SafetyController(cfg, mode="qp")
@@ -516,8 +516,8 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
     c = dict(setup=setup, ticks=0, corpus_ticks=len(from_corpus), delegated=0, rows_equal=0, kinematics_equal=0, clearances_equal=0, clearances_checked=0,
              verdicts=0, verdicts_equal=0, fallbacks=0, fallbacks_equal=0, compared=0, paths_equal=0, why_equal=0, commands_within=0, commands_within_loose=0,
              max_command_diff=0.0, solver_disagreements=0, both_unsolved=0, max_unsolved_diff=0.0,
-             recovery_native=0, recovery_checks=0, recovery_checks_equal=0, recovery_ties=0,
-             recovery_ties_monitor_ok=0, paths={}, branches={}, bad=[], disagreements=[])
+             recovery_native=0, recovery_checks=0, recovery_checks_equal=0, status_equal=0, iterations_equal=0,
+             paths={}, branches={}, bad=[], disagreements=[])
 
     def bad(i, what):
         if len(c["bad"]) < 20:
@@ -595,6 +595,10 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
             c["branches"][k] = c["branches"].get(k, 0) + 1
         c["paths_equal"] += o.path == ref.path
         c["why_equal"] += o.why == ref.why
+        # the solver status and iterations each outcome reports (recovery's: the candidate's own solve),
+        # which also tell whether both engines solved the same problems in the same order
+        c["status_equal"] += o.status == ref.status
+        c["iterations_equal"] += o.iterations == ref.iterations
         dq = float(np.max(np.abs(o.qdot - ref.qdot))) if o.qdot.shape == ref.qdot.shape else np.inf
         ds = max(abs(o.scale - ref.scale), 0.0 if np.isnan(o.min_slack) and np.isnan(ref.min_slack)
                  else abs(o.min_slack - ref.min_slack))
@@ -611,20 +615,6 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
             continue
         within = bool(dq <= CMD_TOL and ds <= CMD_TOL)
         loose = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
-        if (o.path == ref.path == "recovery" and (o.why != ref.why or not loose) and r["dt_ok"]
-                and o.why.rsplit("; ", 1)[-1].split(",")[0] in _WEAK_CANDIDATES):
-            # recovery's candidates near a tie: two of its QP answers (ProxSuite's two builds agree to
-            # its tolerance, eps_abs) whose proven climbs are within that of each other: the engines
-            # may take different ones, or the same one at another s. Counted apart, and the native
-            # answer must pass the Python tick's own recovery monitor (its rows with a violated row's
-            # −eps, its path check from the true clearances)
-            c["recovery_ties"] += 1
-            hm_rec = np.where(qp._hm >= 0.0, qp._hm, -CONSTANTS.eps)
-            ok = qp._accepts(o.qdot, qp._dtr, hm_rec) and qp._clear(s.q, o.qdot, qp._dtr, qp.clearances(pos))
-            c["recovery_ties_monitor_ok"] += ok
-            if not ok:
-                bad(i, f"recovery near a tie: the native answer ({o.why!r}) fails the Python tick's monitor")
-            continue
         c["commands_within"] += within
         c["commands_within_loose"] += loose
         c["max_command_diff"] = max(c["max_command_diff"], dq)
@@ -782,14 +772,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"path check + fallback scale bit for bit {c['fallbacks_equal']}/{c['fallbacks']}, recovery's path check "
                   f"(true clearances) {c['recovery_checks_equal']}/{c['recovery_checks']}")
             k = c["compared"]
-            cmp = k - c["both_unsolved"] - c["recovery_ties"]
+            cmp = k - c["both_unsolved"]
             print(f"  outcomes compared {k} (solver disagreements, not compared: {c['solver_disagreements']}): "
                   f"paths {c['paths_equal']}/{k}, why {c['why_equal']}/{k}, commands within {CMD_TOL:g} "
                   f"{c['commands_within']}/{cmp}, within {CMD_LOOSE:g} {c['commands_within_loose']}/"
                   f"{cmp} (max |Δq̇| {c['max_command_diff']:.3g} rad/s); neither solver solved "
                   f"{c['both_unsolved']} (commands not compared: max |Δq̇| {c['max_unsolved_diff']:.3g} rad/s); "
-                  f"recovery candidates near a tie {c['recovery_ties']} (the native answer passing the Python "
-                  f"tick's recovery monitor: {c['recovery_ties_monitor_ok']})")
+                  f"solver status {c['status_equal']}/{k}, iterations {c['iterations_equal']}/{k}")
             print(f"  unsafe states and dt stops by branch (the Python tick's): {c['branches']}")
             for b in c["disagreements"]:
                 print("  solver disagreement:", b)

@@ -104,7 +104,7 @@ def refusal(kind: str, dt: float) -> str:
     "dt_min", an unsafe state with dt below its dt_min, or "deep", one with a distance clamped up to
     −d_abs_max (recovery refused: raising dt or clamping d keeps a row sound only where γ(d − m) ≥ 0,
     proofs/Monitor.v ``row_exact_dt_mono``, ``row_exact_d_mono``)."""
-    c = CONSTANTS
+    c, dt = CONSTANTS, float(dt)
     if kind == "dt_max":
         return f"dt = {dt!r} s is above the monitor's proven range ({c.dt_max} s)"
     if kind == "dt_min":
@@ -638,7 +638,7 @@ class QPMode:
         then only recovery's weaker rows remain.
         """
         w = self.reach_w
-        Hw = np.diag(w * w + self.damping ** 2)
+        Hw = np.diag(w * w + self.damping * self.damping)
         r = self.solver.solve(Hw, np.zeros(self.n), self.rows.G, self.u, self.lb, self.ub)
         v0 = np.asarray(r.x, float)
         if not (np.isfinite(v0).all() and self._accepts(v0, dt, hm) and self._clear(q, v0, dt, c0)):

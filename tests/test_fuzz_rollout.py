@@ -6,6 +6,7 @@ extension is off."""
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from pathlib import Path
 
@@ -148,6 +149,56 @@ def test_recovery_runs_compiled_as_the_python_plant_runs_it(name, recovery):
     rec = [r for r in seen if r.path in ("recovery", "stop") or (r.path == "qp" and r.why)]
     assert len(rec) >= recovery, len(rec)
     assert plant.ctl.native.delegated == 0
+
+
+@needs_native
+def test_recovery_in_the_closed_loop_is_the_python_ticks():
+    """The compiled tick against the Python tick (not the rollout against the plant: both of those
+    run the C++ tick) over a closed loop that lives in recovery — a joint past its limit, 243 of 262
+    ticks recovery: every record's path, why, solver status and iterations identical, the arm within
+    1e-12 rad of the Python tick's all along. (On the corpus's seated keep-out grazing case the two
+    ProxSuite builds part on a degenerate move-away QP, one "solved", one "infeasible", at tick 6,
+    and the loops diverge from there: each answer passes its own monitor.)"""
+    case = Case.load(CORPUS / "qp-lying-joint-position-qp-overshoot.json").with_current_config()
+    nat, py = make_plant(case), make_plant(case)
+    py.ctl.attach_engine(None)
+    assert nat.ctl.engine == "native" and py.ctl.engine == "python"
+    recovery = 0
+    for i, seg in enumerate(case.segments):
+        for a, b in zip(nat.run(seg, i), py.run(seg, i)):
+            ra, rb = a.record, b.record
+            assert (ra.path, ra.why, ra.solver_status, ra.iterations) == (rb.path, rb.why, rb.solver_status,
+                                                                          rb.iterations), a.k
+            assert np.abs(a.q_next - b.q_next).max() <= 1e-12, a.k
+            recovery += ra.path == "recovery"
+    assert recovery >= 200 and nat.ctl.native.delegated == 0
+
+
+@needs_native
+@pytest.mark.parametrize("level", [logging.INFO, logging.WARNING])
+def test_the_compiled_loop_logs_the_lines_the_controller_logs(caplog, level):
+    """A compiled chunk logs, tick by tick, the line the controller's own tick would (qpmode.log_outcome:
+    fallbacks and recovery at INFO, stops at WARNING), at whichever level the logger is set to."""
+    case = Case.load(CORPUS / "qp-lying-joint-position-qp-overshoot.json").with_current_config()
+    # then 5 Hz ticks: a dt above the monitor's range, the stop (REFUSED, logged at WARNING)
+    case = dataclasses.replace(case, segments=(*case.segments, Segment(4, "qp", 5.0, v=(0.05, 0.0, 0.0))))
+    seen = []
+    for chunked in (False, True):
+        plant = make_plant(case)
+        caplog.clear()
+        with caplog.at_level(level, logger="qpsafe"):
+            for i, seg in enumerate(case.segments):
+                if chunked:
+                    for _ in plant.chunks(seg, i, 32):
+                        pass
+                else:
+                    list(plant.run(seg, i))
+        seen.append([(r.levelno, r.getMessage()) for r in caplog.records if r.name == "qpsafe"])
+    assert seen[0] == seen[1]
+    assert seen[0] and all(lv >= level for lv, _ in seen[0])
+    assert sum("above the monitor's proven range" in m for _, m in seen[0]) == 4
+    if level == logging.INFO:
+        assert any("recovery" in m for _, m in seen[0])
 
 
 @needs_native

@@ -55,10 +55,10 @@ def test_corpus_inputs_are_empty_without_a_checkout(monkeypatch, tmp_path):
 @needs_native
 @pytest.mark.parametrize("setup", ["seated", "lying"])
 def test_native_tick_matches_the_python_tick(setup, tmp_path):
-    """On the law's set-up (law_config: the arm file's element sizes). On the shipped set-ups, whose
-    [sensing] grows them, one tick in 900 at seed 3 differs by 2.7e-9: a recovery tick both engines
-    hand to the Python tick, whose ProxSuite objects then differ only by their warm-start history
-    (each answer checked by the monitor): not the C++ port."""
+    """On the law's set-up (law_config: the arm file's element sizes), 900 ticks at seed 3 (random
+    states, corpus cases, closed-loop drives): every tick natively, recovery and the stops included;
+    rows, kinematics, clearances and verdicts bit for bit; path, why, solver status and iterations
+    identical; commands to 1e-10 (most to 1e-12)."""
     c = native.diff(str(law_config_file(tmp_path, setup)), ticks=900, seed=3)
     t = c["ticks"]
     assert t == 900 and c["corpus_ticks"] > 0         # the checkout's fuzz corpus is among the inputs
@@ -66,22 +66,19 @@ def test_native_tick_matches_the_python_tick(setup, tmp_path):
     assert c["rows_equal"] == c["kinematics_equal"] == c["clearances_equal"] == t
     assert c["verdicts_equal"] == c["verdicts"] > t
     k = c["compared"]
-    # recovery's candidates near a tie (two QP answers within ProxSuite's tolerance of each other's
-    # climb: the engines may take different ones), counted apart: each native answer passes the
-    # Python tick's own recovery monitor
-    ties = c["recovery_ties"]
-    assert c["recovery_ties_monitor_ok"] == ties <= max(2, t // 500)
-    assert c["paths_equal"] == k >= t - 5 and c["why_equal"] >= k - ties
+    assert c["paths_equal"] == c["why_equal"] == k >= t - 5
+    # every outcome's solver status and iterations (recovery's: its candidate's own solve): both
+    # engines solved the same problems in the same order
+    assert c["status_equal"] == c["iterations_equal"] == k
     # commands (but where neither solver solved, counted apart: both go on from an unconverged
     # answer the two builds round differently)
-    solved = k - c["both_unsolved"] - ties
+    solved = k - c["both_unsolved"]
     assert c["commands_within_loose"] == solved and c["both_unsolved"] <= 5
     assert c["commands_within"] >= 0.95 * solved and c["max_command_diff"] <= native.CMD_LOOSE
     assert c["solver_disagreements"] == t - k
     # the comparison covers what matters: both paths of a safe state natively, constrained ticks
     assert c["fallbacks_equal"] == c["fallbacks"] > t // 3          # the fallback, on injected commands
     assert c["paths"].get("qp", 0) > t // 3
-    assert c["delegated"] < t
     # unsafe states: recovery natively, its path check from the true clearances bit for bit, every
     # branch of its decision tree among the ticks compared (the weak rows' candidates: two or more)
     assert c["recovery_native"] > 0 and c["delegated"] == 0
@@ -100,7 +97,8 @@ def test_native_recovery_takes_the_proven_row_retreat_as_the_python_tick_does(tm
     an unsafe state (the refusal) is test_recovery_and_its_refusals_run_natively's."""
     c = native.diff(str(law_config_file(tmp_path, "seated")), ticks=90, seed=4, corpus=False)
     assert c["bad"] == [] and c["delegated"] == 0
-    assert c["compared"] == c["paths_equal"] == c["why_equal"] == 90
+    assert c["compared"] == c["paths_equal"] == c["why_equal"] == c["status_equal"] == c["iterations_equal"] == 90
+    assert c["commands_within_loose"] == 90 - c["both_unsolved"]
     assert c["branches"].get("proven-row retreat", 0) >= 2, c["branches"]
     assert c["branches"].get("linearisation-ask QP", 0) >= 1, c["branches"]
 
@@ -221,7 +219,8 @@ def test_recovery_first_step_runs_natively():
 
 
 @needs_native
-@pytest.mark.parametrize("case", ["outside the range", "dt below dt_min", "dt above the range"])
+@pytest.mark.parametrize("case", ["outside the range", "far outside the range", "deep", "dt below dt_min",
+                                  "dt above the range"])
 def test_recovery_and_its_refusals_run_natively(case):
     """Recovery past its first step runs in C++ too (native/tick.cpp ``recovery``): a joint outside
     its range (inside a region: the recovery rows' candidates), an unsafe state at a dt below the
@@ -232,7 +231,11 @@ def test_recovery_and_its_refusals_run_natively(case):
     q = np.array(ctl.arm.home, float)
     dt = 0.02
     if case == "outside the range":
-        q[-1] = ctl.arm.q_max[-1] + 1e-3          # outside the range: inside a region
+        q[-1] = ctl.arm.q_max[-1] + 1e-3          # outside the range: inside a region (step 1 takes it)
+    elif case == "far outside the range":
+        q[-1] = ctl.arm.q_max[-1] + 0.5           # the recovery rows' candidates, no face row violated
+    elif case == "deep":
+        q[2] = ctl.arm.q_max[2] + 4.5             # a joint row's d clamped up: recovery refused
     elif case == "dt below dt_min":
         q[-1] = ctl.arm.q_max[-1] - 1e-4          # inside the joint margin (unsafe)
         dt = 1e-4
@@ -243,8 +246,13 @@ def test_recovery_and_its_refusals_run_natively(case):
     assert not st.delegated and ctl.native.delegated == 0
     out, J = _reference_outcome(cfg, q, v, dt)
     assert st.outcome.path == out.path and st.outcome.why == out.why, (st.outcome.why, out.why)
-    assert out.path == ("recovery" if case == "outside the range" else "stop")
-    assert st.outcome.status == out.status and st.outcome.scale == out.scale
+    assert out.path == ("recovery" if "outside" in case else "stop")
+    if case == "far outside the range":
+        assert out.why.endswith("; barrier QP") and "joint 7 upper" in out.why, out.why
+    if case == "deep":
+        assert "row distance below" in out.why, out.why
+    assert st.outcome.status == out.status and st.outcome.iterations == out.iterations
+    assert st.outcome.scale == out.scale
     assert np.max(np.abs(st.outcome.qdot - out.qdot)) <= 1e-12
     assert np.abs(st.v_cmd - J @ st.outcome.qdot).max() <= 1e-15    # J(q)·q̇ of the answer
 

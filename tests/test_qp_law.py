@@ -31,6 +31,23 @@ def test_unconstrained_qp_is_eq9(arm, rng, params):
         np.testing.assert_allclose(res.x, joint_velocity(J, v, lam), atol=1e-6, rtol=0)
 
 
+@pytest.mark.parametrize("polish", [False, True])
+def test_a_solve_keeps_its_answer_when_the_solver_solves_again(polish):
+    """ProxQP.solve's answer is its own array: ProxSuite's next solve rewrites ``qp.results.x`` in
+    place, and recovery solves again (the retreat, the move-away QPs) while it still holds the
+    barrier QP's answer — with a view, the blend toward it and its candidate were the later answer's."""
+    prox = ProxQP(2, 1, QPParams(polish=polish))
+    H = np.eye(2)
+    C = np.array([[1.0, 1.0]])
+    first = prox.solve(H, np.array([-1.0, -2.0]), C, np.array([1.0]), np.full(2, -5.0), np.full(2, 5.0))
+    kept = np.array(first.x)
+    second = prox.solve(H, np.array([3.0, -4.0]), C, np.array([0.5]), np.full(2, -5.0), np.full(2, 5.0))
+    assert first.ok and second.ok
+    np.testing.assert_array_equal(first.x, kept)
+    np.testing.assert_allclose(kept, [0.0, 1.0], atol=1e-7)      # min ½|x|² − x₁ − 2x₂, x₁ + x₂ ≤ 1
+    assert not np.allclose(second.x, kept)
+
+
 def test_controller_in_open_space_commands_eq9(write_config, arm, rng):
     path = write_config("""
         [controller]

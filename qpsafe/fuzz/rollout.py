@@ -116,7 +116,7 @@ class Rollout:
         if T and (T - 1) not in python:
             self.ctl.last = batch.tick(T - 1).record     # (as after the controller's own ticks)
         plant.q, plant.k, plant.t = Q[T].copy(), k0 + T, t[T]
-        if not self.paper and logging.getLogger("qpsafe").isEnabledFor(logging.INFO):
+        if not self.paper and logging.getLogger("qpsafe").isEnabledFor(logging.WARNING):   # (a stop's line)
             for i in range(T):                               # each compiled tick's log line (NativeQP.answer)
                 code = int(SC[i, 4])
                 if i not in python and (code != 0 or whys[i]):

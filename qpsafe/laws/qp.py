@@ -233,9 +233,11 @@ class ProxQP:
             return SolveResult(np.full(self.n, np.nan), False, f"exception: {exc}", 0, time.perf_counter() - t0)
         info = qp.results.info
         ok = info.status == self._solved
-        x = qp.results.x
+        # a copy: qp.results.x is ProxSuite's own memory, which its next solve rewrites in place
+        # (recovery solves again while it still holds an earlier answer: a view would become the
+        # later one, tests/test_qp_solver.py)
+        x = np.array(qp.results.x)
         if not ok:                      # the next tick starts from a new object (see _make)
-            x = np.array(x)             # (this answer outlives the object)
             self.qp, self._ready = self._make(), False
         if ok and self.polish:
             x, self._last = polish(H, g, C, u, lb, ub, x, qp.results.z)
