@@ -3,12 +3,12 @@
 :func:`available` says whether the extension was built and imports; :class:`NativeQP` builds the
 C++ tick from a ready :class:`~qpsafe.qpmode.QPMode` (its arm model, barriers and parameters, the
 same arrays) and answers :meth:`NativeQP.tick` with the same :class:`~qpsafe.qpmode.QPOutcome`.
-The Python tick stays the reference: the native one ports a safe state's tick (kinematics, rows,
-eq. 9 shortcut, ProxSuite with polish, the monitor's rows in row_holds' order, the path check and
-the fallback; 3-D, 6-DoF and joint-space intents) and recovery's first step (inside a margin: the
-barrier QP's answer under the proven rows, the path check from the true clearances), and hands every
-other tick — the rest of recovery, a dt above the monitor's range, a QPMode changed after start-up —
-back to the Python tick, counted in ``delegated`` (docs/native.md).
+The Python tick stays the reference: the native one ports the whole tick (kinematics, rows, eq. 9
+shortcut, ProxSuite with polish, the monitor's rows in row_holds' order, the path check, the
+fallback, recovery — the proven rows, the proven-row retreat, the recovery rows' candidates, the
+stop — and the refusals; 3-D, 6-DoF and joint-space intents), and hands a tick back to the Python
+tick only when its QPMode was changed after start-up (tests inject faults that way), counted in
+``delegated`` (docs/native.md).
 
 :func:`engine_for` is the controller's choice: ``[qp] engine`` (``auto``: native when it imports and
 supports the set-up) unless the environment variable ``QPSAFE_NATIVE=0`` forces the Python tick.

@@ -641,7 +641,9 @@ def test_the_candidates_in_order_and_the_move_away_qps_problem(rig):
                 np.testing.assert_array_equal(byname["linearisation-ask QP"][1], x3)
                 push = np.zeros(n)
                 push[i] = -vmax[i] if up else vmax[i]
-                np.testing.assert_allclose(byname["push away"][1], push, rtol=1e-12, atol=1e-12)
+                # at 1 − PUSH_ROOM = 1 − 1e-12 of the velocity limit, strictly inside it
+                np.testing.assert_allclose(byname["push away"][1], push * (1.0 - 1e-12), rtol=4e-16, atol=0)
+                assert np.abs(byname["push away"][1][i]) < vmax[i]
                 assert byname["push away"][2].status == "answer ok"          # the move-away QP's record
                 H, g, C, u, lb, ub = solver.inputs[0]
                 np.testing.assert_array_equal(H, qp.H)
@@ -688,7 +690,7 @@ def test_the_linearisation_ask_qp_asks_each_violated_face_row_for_twice_the_boun
     want = -g / (g @ g)
     want = want / np.max(np.abs(want) / qp.vmax)
     np.testing.assert_allclose(push, want, rtol=1e-9, atol=1e-12)
-    assert np.max(np.abs(push) / qp.vmax) == pytest.approx(1.0, rel=1e-12)
+    assert np.max(np.abs(push) / qp.vmax) == pytest.approx(1.0 - 1e-12, rel=1e-15, abs=0)
     # which candidates there are, by the answers' finiteness and status
     nan = x2.copy()
     nan[-1] = np.nan                            # (the last joint only: every entry counts)
@@ -812,3 +814,16 @@ def test_the_move_away_qps_joint_bounds_keep_the_box_non_empty_at_a_tiny_velocit
             else:
                 assert lb[i] == qp.ub[i] and qp.vbox[i] < lb[i] < TIGHTEN / dt, (i, lb[i], qp.ub[i])
             assert (lb <= ub).all()
+
+
+def test_a_refusal_of_an_unknown_kind_is_an_error():
+    """qpmode.refusal words the three stops the monitor cannot certify; any other kind (a compiled
+    tick out of step with this module) is a ValueError, not one of their whys."""
+    from qpsafe.qpmode import refusal
+
+    assert refusal("dt_max", 0.3).startswith("dt = 0.3 s is above the monitor's proven range")
+    assert refusal("dt_min", 1e-4).endswith(": recovery refused") and "dt = 0.0001 s" in refusal("dt_min", 1e-4)
+    assert "row distance below" in refusal("deep", 0.02)
+    assert refusal("dt_max", np.float64(0.3)) == refusal("dt_max", 0.3)     # a numpy dt as a float
+    with pytest.raises(ValueError, match="unknown kind"):
+        refusal("dt_above", 0.3)
