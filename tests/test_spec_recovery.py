@@ -827,3 +827,44 @@ def test_a_refusal_of_an_unknown_kind_is_an_error():
     assert refusal("dt_max", np.float64(0.3)) == refusal("dt_max", 0.3)     # a numpy dt as a float
     with pytest.raises(ValueError, match="unknown kind"):
         refusal("dt_above", 0.3)
+
+
+def _expected_line(out) -> list[tuple[int, str]]:
+    """The one log line an outcome is documented to give (docs/native.md: the same for both ticks)."""
+    import logging
+
+    if out.path == "fallback":
+        return [(logging.INFO, f"qpsafe: QP fallback (s = {out.scale:.3g}): {out.why}")]
+    if out.path == "recovery":
+        return [(logging.INFO, f"qpsafe: recovery (s = {out.scale:.3g}): {out.why}")]
+    if out.path == "stop":
+        return [(logging.WARNING, f"qpsafe: {out.why}: zero command")]
+    return [(logging.INFO, f"qpsafe: {out.why}")] if out.why else []
+
+
+@pytest.mark.parametrize("setup, seed", [("seated", 4), ("lying", 0)])
+def test_each_python_tick_logs_its_outcomes_line(caplog, tmp_path, setup, seed):
+    """The Python tick logs, per tick, exactly its outcome's line — its path, why and scale as the
+    outcome records them — on every branch: the fallback, recovery (the proven rows inside a region,
+    the proven-row retreat on a margin and in a region, the weak rows' candidates), the stop and the
+    refusals (random states: every branch among them)."""
+    import logging
+
+    from qpsafe import native
+    from qpsafe.config import load_config
+
+    from .conftest import law_config_file
+
+    cfg = load_config(str(law_config_file(tmp_path, setup)))
+    ctl = qpsafe.SafetyController(cfg, mode="qp")
+    qp = ctl.qp
+    seen = set()
+    for s in native.random_inputs(cfg, ctl.arm, 120, seed):
+        pos, jac = ctl.arm.kinematics(s.q, qp.frames)
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="qpsafe"):
+            out = qp.tick(s.q, s.v, s.dt, pos, jac)
+        got = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "qpsafe"]
+        assert got == _expected_line(out), (out.path, out.why, got)
+        seen.add("retreat" if out.why and "proven-row retreat" in out.why else out.path)
+    assert {"recovery", "stop", "retreat"} <= seen, seen
