@@ -629,6 +629,26 @@ def test_a_joint_more_than_d_abs_max_outside_its_range_is_outside_the_proven_ran
             np.testing.assert_array_equal(qd, np.zeros(arm.nq))
 
 
+def test_a_joint_row_above_d_abs_max_is_clamped_down_and_recovery_goes_on(rig):  # noqa: F811
+    """A row distance *above* d_abs_max alone (a joint d_abs_max + 0.1 rad above its lower limit, so
+    past its upper one by less than d_abs_max; every joint, the last row of all included) is clamped
+    down to d_abs_max in the rows the monitor reads (clamp_distance; a large d only loosens its row)
+    and recovery goes on: not the refusal of a distance clamped up."""
+    ctl, adv, truth = rig
+    rng = np.random.default_rng(1614)
+    arm, qp = ctl.arm, ctl.qp
+    R, n = qp.R, arm.nq
+    for i in range(n):
+        q, = _roomy_states(ctl, truth, rng, 1, room=0.0)
+        q[i] = arm.q_min[i] + CONSTANTS.d_abs_max + 0.1
+        assert arm.q_max[i] - q[i] > -CONSTANTS.d_abs_max           # (the upper row is not clamped up)
+        ctl.step(q, desired(rng), DT)
+        rec = ctl.last
+        assert qp.D[R + n + i] == CONSTANTS.d_abs_max, (i, qp.D[R + n + i])
+        assert float(np.abs(qp.D).max()) <= CONSTANTS.d_abs_max and not qp._deep
+        assert rec.path in ("recovery", "stop") and "row distance below" not in (rec.why or ""), (i, rec.why)
+
+
 def test_qp_mode_guards_the_set_ups_own_body_keys(write_config):
     """The set-up's [[exemption]] removes exactly that capsule's pair with that fixture from QP
     mode's rows and clearances, and its [[capsule]] radius enlarges that capsule's rows' margin."""
