@@ -581,9 +581,9 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
         o = st.outcome
         c["paths"][ref.path] = c["paths"].get(ref.path, 0) + 1
         if _solved(o.status) != _solved(ref.status):
-            # the two ProxSuite objects (warm-started from different histories: the native one never
-            # sees a delegated tick, and the wheel's and the header build's iterates differ in their
-            # last bits) disagree: one ran out of iterations. Counted apart, not compared.
+            # the two ProxSuite objects (the wheel's and the header build's iterates differ in their
+            # last bits, and so their warm starts) disagree: one ran out of iterations. Counted
+            # apart, not compared.
             c["solver_disagreements"] += 1
             if len(c["disagreements"]) < 20:
                 c["disagreements"].append(f"tick {i} ({s.source}): Python {ref.status} → {ref.path}, "

@@ -163,13 +163,11 @@ def test_the_native_record_is_the_record_the_fields_make():
     for _ in range(300):
         q = lo + (hi - lo) * rng.uniform(0.05, 0.95, ctl.arm.nq)
         st = ctl.native.step(q, np.array([0.05, -0.02, 0.01]), 0.02)
-        if st.delegated:
-            assert st.distance is None and st.v_des is None
-            continue
+        assert not st.delegated            # (recovery too: most random poses are unsafe)
         seen += 1
         assert np.array_equal(st.distance, ctl.planes.distance(st.outcome.p_end))
         assert np.array_equal(st.v_des, [0.05, -0.02, 0.01])
-    assert seen >= 20          # (most random poses are unsafe: delegated)
+    assert seen == 300
     q = np.array(ctl.arm.home, float)
     before = ctl.native.delegated
     ctl.step(q, np.array([0.05, 0.0, 0.0]), 0.02)
@@ -268,7 +266,7 @@ def test_a_joint_space_intent_runs_natively():
         a, b = nat.step_joint(q, qd, 0.02), py.step_joint(q, qd, 0.02)
         assert nat.last.path == py.last.path and np.max(np.abs(a - b)) <= 1e-12
         q = q + 0.02 * b
-    assert nat.native.ticks == 40 and nat.native.delegated < 40
+    assert nat.native.ticks == 40 and nat.native.delegated == 0
 
 
 # -- the row check is row_holds --------------------------------------------------------------------

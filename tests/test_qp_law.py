@@ -31,12 +31,18 @@ def test_unconstrained_qp_is_eq9(arm, rng, params):
         np.testing.assert_allclose(res.x, joint_velocity(J, v, lam), atol=1e-6, rtol=0)
 
 
-@pytest.mark.parametrize("polish", [False, True])
-def test_a_solve_keeps_its_answer_when_the_solver_solves_again(polish):
+@pytest.mark.parametrize("polish", ["off", "not certifying"])
+def test_a_solve_keeps_its_answer_when_the_solver_solves_again(polish, monkeypatch):
     """ProxQP.solve's answer is its own array: ProxSuite's next solve rewrites ``qp.results.x`` in
     place, and recovery solves again (the retreat, the move-away QPs) while it still holds the
-    barrier QP's answer — with a view, the blend toward it and its candidate were the later answer's."""
-    prox = ProxQP(2, 1, QPParams(polish=polish))
+    barrier QP's answer — with a view, the blend toward it and its candidate were the later answer's.
+    With polish off, and with polish on when it does not certify the answer (then it returns the
+    solver's own; when it certifies, its own array, and the next solve may not call ProxSuite)."""
+    from qpsafe.laws import qp as qp_law
+
+    if polish == "not certifying":
+        monkeypatch.setattr(qp_law, "polish", lambda H, g, C, u, lb, ub, x, z: (x, None))
+    prox = ProxQP(2, 1, QPParams(polish=polish != "off"))
     H = np.eye(2)
     C = np.array([[1.0, 1.0]])
     first = prox.solve(H, np.array([-1.0, -2.0]), C, np.array([1.0]), np.full(2, -5.0), np.full(2, 5.0))

@@ -67,11 +67,24 @@ def test_accepted_rate_range_is_the_proven_dt_range():
     assert 1.0 / 4000 >= C.dt_min and 1.0 / 8 <= C.dt_max
 
 
+# The default tick (the compiled one, recovery included, where it is built) and the Python tick,
+# the reference: recovery is liveness's subject, and the compiled tick no longer hands it back.
+ENGINES = ["default", "python"]
+
+
+def _controller(setup: str, engine: str) -> qpsafe.SafetyController:
+    ctl = qpsafe.SafetyController(law_config(setup if setup.endswith(".toml") else f"{setup}.toml"), mode="qp")
+    if engine == "python":
+        ctl.native = None
+    return ctl
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("rate", [1100, 2000, 4000])
-def test_move_away_after_resting_on_a_margin_is_live(rate):
+def test_move_away_after_resting_on_a_margin_is_live(rate, engine):
     """Seated, 1 s toward the torso then 1 s away: no tick holds still (at 1.1–4 kHz every
     move-away tick used to stop: recovery refused every dt below 2^-10 s)."""
-    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
+    ctl = _controller("seated.toml", engine)
     torso = next(b for b in ctl.cfg.keepouts if b.name == "torso")
     q0 = ctl.cfg.start_q.copy()
     p0 = ctl.arm.endpoint(q0)
@@ -86,11 +99,12 @@ def test_move_away_after_resting_on_a_margin_is_live(rate):
     assert box_clearance(ctl.arm.endpoint(q), torso.lo, torso.hi) > end_in + 0.1
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("rate", [10, 50, 1000])
-def test_start_inside_the_torso_gets_out(rate):
+def test_start_inside_the_torso_gets_out(rate, engine):
     """The issue's witness: 21 mm inside the torso, 0.1 m/s straight out (+z). It used to stop for
     good 0.3 mm outside at 50 Hz (the path check could not certify any motion that close)."""
-    ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
+    ctl = _controller("seated.toml", engine)
     torso = next(b for b in ctl.cfg.keepouts if b.name == "torso")
     assert box_clearance(ctl.arm.endpoint(Q_IN_TORSO), torso.lo, torso.hi) == pytest.approx(-0.021, abs=1e-3)
     m = ctl.cfg.qp.margin
@@ -176,12 +190,12 @@ def _start_in_band(ctl, rng, lo_depth, hi_depth):
 @settings(max_examples=12, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(setup=st.sampled_from(["seated", "lying"]), rate=st.sampled_from([10, 50, 200, 1000, 4000]),
-       seed=st.integers(0, 2 ** 32 - 1))
-def test_commanded_away_gets_clear_by_the_margin(setup, rate, seed):
+       seed=st.integers(0, 2 ** 32 - 1), engine=st.sampled_from(ENGINES))
+def test_commanded_away_gets_clear_by_the_margin(setup, rate, seed, engine):
     """From a start inside a keep-out (up to 3 cm) or its margin, the user commanding the hand
     straight out of the nearest face at 0.1 m/s: clear by the margin within 4 s, never more than
-    a few consecutive stop ticks."""
-    ctl = qpsafe.SafetyController(law_config(setup), mode="qp")
+    a few consecutive stop ticks (on the default tick and on the Python tick, the reference)."""
+    ctl = _controller(setup, engine)
     rng = np.random.default_rng(seed)
     q0, box = _start_in_band(ctl, rng, 0.03, 1.0)
     v = 0.1 * outward(ctl.arm.endpoint(q0), box.lo, box.hi)

@@ -635,6 +635,7 @@ def test_a_joint_row_above_d_abs_max_is_clamped_down_and_recovery_goes_on(rig): 
     down to d_abs_max in the rows the monitor reads (clamp_distance; a large d only loosens its row)
     and recovery goes on: not the refusal of a distance clamped up."""
     ctl, adv, truth = rig
+    ctl.native = None                              # the Python tick, whose rows this reads
     rng = np.random.default_rng(1614)
     arm, qp = ctl.arm, ctl.qp
     R, n = qp.R, arm.nq

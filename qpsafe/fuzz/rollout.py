@@ -117,9 +117,10 @@ class Rollout:
             self.ctl.last = batch.tick(T - 1).record     # (as after the controller's own ticks)
         plant.q, plant.k, plant.t = Q[T].copy(), k0 + T, t[T]
         if not self.paper and logging.getLogger("qpsafe").isEnabledFor(logging.WARNING):   # (a stop's line)
-            for i in range(T):                               # each compiled tick's log line (NativeQP.answer)
-                code = int(SC[i, 4])
-                if i not in python and (code != 0 or whys[i]):
+            logs = (SC[:, 4] != 0) | np.fromiter(map(bool, whys), bool, T)   # the ticks with a line, in order
+            for i in np.flatnonzero(logs).tolist():
+                if i not in python:                          # each compiled tick's log line (NativeQP.answer)
+                    code = int(SC[i, 4])
                     log_outcome(_PATHS[code], outcome_why(code, whys[i], float(DT[i])), float(SC[i, 0]))
         return batch
 

@@ -235,7 +235,7 @@ class ProxQP:
         ok = info.status == self._solved
         # a copy: qp.results.x is ProxSuite's own memory, which its next solve rewrites in place
         # (recovery solves again while it still holds an earlier answer: a view would become the
-        # later one, tests/test_qp_solver.py)
+        # later one, tests/test_qp_law.py)
         x = np.array(qp.results.x)
         if not ok:                      # the next tick starts from a new object (see _make)
             self.qp, self._ready = self._make(), False
