@@ -45,8 +45,6 @@ _WATCHED = ("arm", "p", "damping", "vmax", "vbox", "_vlim", "M", "_radius", "rea
 _METHODS = frozenset(k for k, v in vars(QPMode).items() if callable(v))
 _PATHS = {0: "qp", 1: "fallback", 3: "recovery", 4: "stop", 5: "stop"}   # native/tick.cpp's Path codes of the QP tick
 _REFUSED = 5
-# recovery's weak-row candidates (QPMode._recovery_candidates), as a recovery why names them last
-_WEAK_CANDIDATES = ("barrier QP", "linearisation-ask QP", "push away", "move-away QP")
 
 
 def outcome_why(code: int, why: str, dt: float) -> str | None:
@@ -590,7 +588,7 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
                                           f"native {o.status} → {o.path}")
             continue
         c["compared"] += 1
-        if r["dt_ok"] and not r["safe"] or not r["dt_ok"]:
+        if not (r["dt_ok"] and r["safe"]):
             k = _branch(ref)
             c["branches"][k] = c["branches"].get(k, 0) + 1
         c["paths_equal"] += o.path == ref.path
@@ -602,8 +600,8 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
         dq = float(np.max(np.abs(o.qdot - ref.qdot))) if o.qdot.shape == ref.qdot.shape else np.inf
         ds = max(abs(o.scale - ref.scale), 0.0 if np.isnan(o.min_slack) and np.isnan(ref.min_slack)
                  else abs(o.min_slack - ref.min_slack))
-        loose_now = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
-        if not st.delegated and not _solved(ref.status) and not loose_now:
+        loose = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
+        if not st.delegated and not _solved(ref.status) and not loose:
             # neither solver solved (both ran out of iterations or found the rows infeasible) and the
             # commands differ: both went on from an unconverged answer, which the wheel and the header
             # build round differently: path and why compared, the command counted apart (each the
@@ -614,7 +612,6 @@ def diff(setup: str = "seated", ticks: int = 2000, seed: int = 0, corpus: bool =
                 bad(i, f"{ref.path}/{o.path} why {ref.why!r}/{o.why!r} (neither solver solved)")
             continue
         within = bool(dq <= CMD_TOL and ds <= CMD_TOL)
-        loose = bool(dq <= CMD_LOOSE and ds <= CMD_LOOSE)
         c["commands_within"] += within
         c["commands_within_loose"] += loose
         c["max_command_diff"] = max(c["max_command_diff"], dq)

@@ -534,9 +534,9 @@ class QPMode:
         if finite and res.ok and self._accepts(x, dt, hm) and self._clear(q, x, dt, c0):
             slack = float((h - self.check.L).min())
             if inside:
-                log_outcome("recovery", why + "; barrier QP (proven rows)", 1.0)
-                return QPOutcome(x.copy(), "recovery", why + "; barrier QP (proven rows)", 1.0, res.status,
-                                 res.iterations, slack, p_end)
+                why = why + "; barrier QP (proven rows)"
+                log_outcome("recovery", why, 1.0)
+                return QPOutcome(x.copy(), "recovery", why, 1.0, res.status, res.iterations, slack, p_end)
             return QPOutcome(x.copy(), "qp", None, 1.0, res.status, res.iterations, slack, p_end)
         # 2: still the proven rows with the true d (issue 15 §1; proofs/Loop.v branch BProven,
         # `proven_branch_row`): the slowest retreat under them, blended toward the QP's answer
@@ -616,11 +616,13 @@ class QPMode:
             qdot = v * s
             if climb(qdot) < 0.0:       # (on the ask's ladder only by rounding: `ask_scale_meets_ask`)
                 note = ", short of the linearisation ask"
-            log_outcome("recovery", f"{why}; {name}{note}", s)
-            return QPOutcome(qdot, "recovery", f"{why}; {name}{note}", s, r.status, r.iterations,
+            why = f"{why}; {name}{note}"
+            log_outcome("recovery", why, s)
+            return QPOutcome(qdot, "recovery", why, s, r.status, r.iterations,
                              self._slack(h, qdot, dt), p_end)
-        log_outcome("stop", why + "; no recovery command passed the monitor", 0.0)
-        return QPOutcome(np.zeros(n), "stop", why + "; no recovery command passed the monitor", 0.0,
+        why = why + "; no recovery command passed the monitor"
+        log_outcome("stop", why, 0.0)
+        return QPOutcome(np.zeros(n), "stop", why, 0.0,
                          res.status, 0, self._slack(h, np.zeros(n), dt), p_end)
 
     def _proven_retreat(self, q, x, finite, hm, dt, c0) -> tuple[np.ndarray, float, SolveResult] | None:

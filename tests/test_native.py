@@ -86,7 +86,8 @@ def test_native_tick_matches_the_python_tick(setup, tmp_path):
     b = c["branches"]
     assert {"proven rows, inside a margin", "proven rows, inside a region", "no recovery command passed",
             "dt above the range"} <= set(b), b
-    assert sum(b.get(k, 0) > 0 for k in native._WEAK_CANDIDATES) >= 2, b
+    weak = ("barrier QP", "linearisation-ask QP", "push away", "move-away QP")   # QPMode._recovery_candidates
+    assert sum(b.get(k, 0) > 0 for k in weak) >= 2, b
 
 
 @needs_native
