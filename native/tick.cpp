@@ -69,7 +69,6 @@ static constexpr double QP_INF = 1e20;    // qpsafe.laws.qp.INF
 static constexpr int INNER_ITERATIONS = 10;
 static constexpr double ROUNDING = 1e-12; // qpsafe.barriers.segment_box.ROUNDING
 static constexpr double TOUCH = 1e-9;     // qpsafe.barriers.segment_box.TOUCH
-static constexpr double END_T = 1e-9;     // qpsafe.barriers.capsule.END_T
 
 static const std::string UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
 static constexpr double POLISH_DUAL_TOL = 1e-10;  // qpsafe.laws.qp.POLISH_DUAL_TOL
@@ -191,7 +190,7 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
     d2 = (cw[0] * cw[0] + cw[2] * cw[2]) + cw[1] * cw[1];   // np.einsum's order on 3 terms
   };
   if (finite && u[0] == 0.0 && u[1] == 0.0 && u[2] == 0.0) {
-    // a point (a capsule's end rows): every s(t) below is ±0, so the search takes its first
+    // a point (a zero-length segment): every s(t) below is ±0, so the search takes its first
     // candidate, t = +0.0 — the same t without the search
     t = 0.0;
     at(t);
@@ -343,7 +342,7 @@ class Tick {
     b.hi.assign(hi.data(), hi.data() + 3 * P);
     b.radius = radius;
     b.pairs = P;
-    b.rows = 3 * P;
+    b.rows = 2 * P;
     push(b);
   }
 
@@ -1211,7 +1210,7 @@ class Tick {
             for (int i = 0; i < n; ++i) G_(r, i) = J_[f](face >> 1, i) * sgn;
           }
         }
-      } else {  // qpsafe.barriers.capsule.CapsuleKeepOut.rows: witness rows, then a rows, then b rows
+      } else {  // qpsafe.barriers.capsule.CapsuleKeepOut.rows: a rows, then b rows, on the witness plane
         int P = b.pairs;
         for (int p = 0; p < P; ++p) {
           const double *lo = &b.lo[3 * p], *hi = &b.hi[3 * p];
@@ -1220,23 +1219,16 @@ class Tick {
             A[c] = P_(b.fa[p], c);
             Bp[c] = P_(b.fb[p], c);
           }
-          const Mat &Ja = J_[b.fa[p]], &Jb = J_[b.fb[p]];
-          for (int e = 0; e < 3; ++e) {
-            const double* s0 = e == 2 ? Bp : A;
-            const double* s1 = e == 1 ? A : Bp;
-            SegBox sb = segment_box(s0, s1, lo, hi);
+          SegBox sb = segment_box(A, Bp, lo, hi);
+          const double* nn = sb.normal;
+          for (int e = 0; e < 2; ++e) {
+            const double* x = e == 0 ? A : Bp;
+            const Mat& Je = J_[e == 0 ? b.fa[p] : b.fb[p]];
             int r = b.row0 + e * P + p;
-            D_[r] = sb.distance;
-            for (int i = 0; i < n; ++i) {
-              double jw[3];
-              for (int c = 0; c < 3; ++c)
-                jw[c] = e == 0 ? (1.0 - sb.t) * Ja(c, i) + sb.t * Jb(c, i) : (e == 1 ? Ja(c, i) : Jb(c, i));
-              G_(r, i) = -((sb.normal[0] * jw[0] + sb.normal[1] * jw[1]) + sb.normal[2] * jw[2]);
-            }
-            if (e == 0 && (sb.t <= END_T || sb.t >= 1.0 - END_T)) {
-              for (int i = 0; i < n; ++i) G_(r, i) = 0.0;
-              D_[r] = c_.d_abs_max;  // capsule.FREE
-            }
+            double xw[3] = {x[0] - sb.w[0], x[1] - sb.w[1], x[2] - sb.w[2]};
+            D_[r] = sb.distance + ((nn[0] * xw[0] + nn[1] * xw[1]) + nn[2] * xw[2]);
+            for (int i = 0; i < n; ++i)
+              G_(r, i) = -((nn[0] * Je(0, i) + nn[1] * Je(1, i)) + nn[2] * Je(2, i));
           }
         }
       }

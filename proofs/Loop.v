@@ -60,7 +60,7 @@ Qed.
 
 (** The decision tree, per tick, as qpmode.py takes it, on one row (coefficients g k, the monitor's
     d dc k, m = margin + r): the one home of the [tick] hypothesis of Loop.v's [DecisionTree],
-    Progress.v's [WeakProgress] and [SwitchingTree] and Capsule.v's [CapsuleLoop]. *)
+    Progress.v's [WeakProgress] and [SwitchingTree] and Body.v's [BodyLoop]. *)
 Definition code_tick (choice : Z -> bool) (gamma m : R) (g qd : nat -> list R) (dc dtr : nat -> R)
     (br : nat -> Branch) (rows : nat -> list FRow) (xq cands : nat -> list R) (k : nat) : Prop :=
   match br k with

@@ -15,12 +15,10 @@ import qpsafe
 from qpsafe.barriers import (BarrierRows, CapsuleKeepOut, CapsuleSpec, JointLimits, KeepOutBox, Kinematics, Point,
                              RowBlock, WorkspaceBox, evaluate, frame_list, segment_box)
 from qpsafe.barriers.base import point_reach
-from qpsafe.barriers.capsule import FREE
 from qpsafe.fixtures import box_signed_distance
 from qpsafe.qpmode import reach_weights
 
 N = 5                                    # joints of the made-up kinematics
-END_T = 1e-9        # capsule.py's docstring: a witness within 1e-9 of an end (in t) is that end
 FACES = [(0, +1), (0, -1), (1, +1), (1, -1), (2, +1), (2, -1)]     # +x, −x, +y, −y, +z, −z
 
 
@@ -187,11 +185,12 @@ def _capsule_case(rng):
     return boxes, caps, pos
 
 
-def test_capsule_rows_are_the_witness_and_both_ends_of_every_pair():
-    """Row order: every pair's witness row, every pair's a row, every pair's b row. Witness row:
-    g = −n̂ᵀ((1 − t*) J_a + t* J_b), d = D (segment_box of [a, b]); end rows: the same for [a, a] and
-    [b, b]; a witness at an end (t* ≤ 1e-9 or ≥ 1 − 1e-9) is the free row g = 0, d = FREE;
-    m = margin + r on all three; exempted pairs have no rows."""
+def test_capsule_rows_are_both_ends_against_the_witness_plane_of_every_pair():
+    """Row order: every pair's a row, then every pair's b row. Row of end e: g = −n̂ᵀ J_e and
+    d = D + n̂·(e − w), n̂, w and D segment_box's of [a, b] (the witness plane); m = margin + r on
+    both; exempted pairs have no rows. At an outside witness the plane distance along the segment is
+    never below D (proofs/Body.v ``capsule_level``): both d ≥ D, and equal to D at an interior
+    witness (n̂·(b − a) = 0) and at the end the witness is."""
     rng = np.random.default_rng(5)
     boxes, caps, pos = _capsule_case(rng)
     kin = _kin(pos, rng)
@@ -200,69 +199,50 @@ def test_capsule_rows_are_the_witness_and_both_ends_of_every_pair():
     pairs = [(c, b) for c in caps for b in boxes if (c.name, b[0]) not in exempt]
     assert cap.pairs == tuple(f"{c.name}@{b[0]}" for c, b in pairs)
     P = len(pairs)
-    assert cap.count == 3 * P
+    assert cap.count == 2 * P
     G, d = _fill(cap, kin)
-    free_rows = 0
+    interior = at_end = 0
     for k, (c, (bname, lo, hi)) in enumerate(pairs):
         ia, ib = kin.index[c.frame_a], kin.index[c.frame_b]
         a, b, Ja, Jb = kin.P[ia], kin.P[ib], kin.J[ia], kin.J[ib]
-        one = lambda x, y: segment_box(x[None], y[None], lo[None], hi[None])     # noqa: E731
-        w, ea, eb = one(a, b), one(a, a), one(b, b)
-        t = w.t[0]
-        if t <= END_T or t >= 1.0 - END_T:
-            assert not G[k].any() and d[k] == FREE
-            free_rows += 1
-        else:
-            np.testing.assert_allclose(G[k], -w.normal[0] @ ((1 - t) * Ja + t * Jb), rtol=0, atol=1e-14)
-            assert d[k] == w.distance[0]
-        np.testing.assert_allclose(G[P + k], -ea.normal[0] @ Ja, rtol=0, atol=1e-14)
-        np.testing.assert_allclose(G[2 * P + k], -eb.normal[0] @ Jb, rtol=0, atol=1e-14)
-        assert d[P + k] == ea.distance[0] and d[2 * P + k] == eb.distance[0]
-        for r in (k, P + k, 2 * P + k):
-            assert cap.margins[r] == 0.02 + c.radius
-        assert cap.labels[P + k] == f"{c.name}.a@{bname}" and cap.labels[2 * P + k] == f"{c.name}.b@{bname}"
-    assert 0 < free_rows < P          # both cases met (a witness inside the segment, one at an end)
-
-
-def test_capsule_witness_close_to_an_end_is_the_free_row_and_just_inside_is_not():
-    """A witness at t* = 4·END_T (or 1 − 4·END_T) keeps its witness row; one at an end is the free
-    row. The segment passes beside a box's vertical edge, its unique nearest point at a chosen t*."""
-    rng = np.random.default_rng(6)
-    lo, hi = -np.ones(3), np.ones(3)
-    u = np.array([1.0, -1.0, 0.0]) / np.sqrt(2.0)             # along the segment
-    foot = np.array([1.0, 1.0, 0.0]) + 0.2 * np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)   # nearest the edge
-    for t_star, free in [(0.5, False), (4 * END_T, False), (1 - 4 * END_T, False), (0.0, True), (1.0, True)]:
-        a, b = foot - t_star * u, foot + (1.0 - t_star) * u
-        kin = _kin({1: a, 2: b}, rng)
-        cap = CapsuleKeepOut([CapsuleSpec("c", 1, 2, 0.0)], [("box", lo, hi)], margin=0.0)
-        G, d = _fill(cap, kin)
         r = segment_box(a[None], b[None], lo[None], hi[None])
-        assert r.t[0] == pytest.approx(t_star, abs=1e-12) and r.distance[0] == pytest.approx(0.2)
-        assert (not G[0].any() and d[0] == FREE) == free, (t_star, r.t[0])
-        if not free:
-            np.testing.assert_allclose(G[0], -r.normal[0] @ ((1 - r.t[0]) * kin.J[0] + r.t[0] * kin.J[1]),
-                                       rtol=0, atol=1e-14)
-            assert d[0] == r.distance[0]
-
-
-def test_capsule_witness_exactly_at_end_t_is_that_end():
-    """The free row takes t* ≤ END_T and t* ≥ 1 − END_T, both bounds included: segments that touch a
-    box's vertical edge (in plan) above the box exactly at t* = END_T, 1 − END_T (exact in binary64:
-    the breakpoints (0 − a)/u), and 0.8·END_T from either end."""
-    rng = np.random.default_rng(10)
-    lo, hi = -np.ones(3), np.zeros(3)
-    u = np.array([1.0, -1.0, 0.0])
-    for t_star in (END_T, 1.0 - END_T, 0.8 * END_T, 1.0 - 0.8 * END_T):
-        a = np.array([-t_star, t_star, 5.0])          # at t*, (0, 0, 5): above the box's edge x = y = 0
-        r = segment_box(a[None], (a + u)[None], lo[None], hi[None])
-        if t_star in (END_T, 1.0 - END_T):
-            assert r.t[0] == t_star                   # the case is the boundary itself
+        n, w, D, t = r.normal[0], r.witness[0], r.distance[0], r.t[0]
+        for row, e, Je in ((k, a, Ja), (P + k, b, Jb)):
+            np.testing.assert_allclose(G[row], -n @ Je, rtol=0, atol=1e-14)
+            assert d[row] == pytest.approx(D + n @ (e - w), abs=1e-15)
+            assert D > 0 and d[row] >= D - 1e-15
+            assert cap.margins[row] == 0.02 + c.radius
+        if 1e-9 < t < 1 - 1e-9:
+            interior += 1
+            assert d[k] == pytest.approx(D, abs=1e-15) and d[P + k] == pytest.approx(D, abs=1e-15)
         else:
-            assert r.t[0] == pytest.approx(t_star, abs=1e-15)
-        kin = _kin({1: a, 2: a + u}, rng)
-        cap = CapsuleKeepOut([CapsuleSpec("c", 1, 2, 0.0)], [("box", lo, hi)], margin=0.0)
-        G, d = _fill(cap, kin)
-        assert not G[0].any() and d[0] == FREE, t_star
+            at_end += 1
+            assert d[k if t < 0.5 else P + k] == pytest.approx(D, abs=1e-15)
+        assert cap.labels[k] == f"{c.name}.a@{bname}" and cap.labels[P + k] == f"{c.name}.b@{bname}"
+    assert interior and at_end          # both cases met (a witness inside the segment, one at an end)
+
+
+def test_capsule_rows_bound_the_next_distance_whatever_the_step():
+    """The switching argument (proofs/Capsule.v ``capsule_plane_bound``, used by Body.v): after any
+    step of the ends, the segment's distance is at least the smaller of the two ends' distances to
+    this tick's witness plane — its rows' d moved by the ends' own motion along n̂ — for big steps,
+    steps that turn the segment, and witnesses that jump to the other end or another face."""
+    rng = np.random.default_rng(12)
+    lo, hi = np.zeros(3), np.ones(3)
+    checked = 0
+    for _ in range(4000):
+        a, b = rng.uniform(-1.5, 2.5, 3), rng.uniform(-1.5, 2.5, 3)
+        r = segment_box(a[None], b[None], lo[None], hi[None])
+        if r.distance[0] <= 1e-6:
+            continue
+        kin = Kinematics(q=np.zeros(N), P=np.array([a, b]), J=np.zeros((2, 3, N)), index={1: 0, 2: 1})
+        _, d = _fill(CapsuleKeepOut([CapsuleSpec("c", 1, 2, 0.0)], [("box", lo, hi)], margin=0.0), kin)
+        n = r.normal[0]
+        a2, b2 = a + rng.normal(scale=0.3, size=3), b + rng.normal(scale=0.3, size=3)
+        after = segment_box(a2[None], b2[None], lo[None], hi[None]).distance[0]
+        assert after >= min(d[0] + n @ (a2 - a), d[1] + n @ (b2 - b)) - 1e-12
+        checked += 1
+    assert checked > 2000
 
 
 def test_every_kind_has_one_margin_and_one_label_per_row():

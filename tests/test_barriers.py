@@ -10,7 +10,6 @@ import pytest
 import qpsafe
 from qpsafe.barriers import (BarrierRows, BodySetup, CapsuleKeepOut, CapsuleSpec, evaluate, parse_body, qp_barriers,
                              resolve_body, segment_box, start_breaches)
-from qpsafe.barriers.capsule import FREE
 from qpsafe.barriers.segment_box import ROUNDING
 from qpsafe.errors import ConfigError
 from qpsafe.fixtures import box_signed_distance
@@ -145,42 +144,40 @@ def _capsule_barrier(arm, cfg):
     return CapsuleKeepOut(specs, [(b.name, b.lo, b.hi) for b in cfg.keepouts], cfg.qp.margin)
 
 
-def test_capsule_rows_are_the_gradients_of_their_distances(seated):
-    """Witness rows: g = −n̂ᵀJ_w is minus the derivative of D along q̇; end rows: minus that of the
-    end's own signed distance (central differences; away from contact, where ties make D
-    non-smooth) — each row's first-order claim d(q + q̇ dt) ≈ d(q) − g·q̇·dt."""
+def test_capsule_rows_are_the_gradients_of_their_ends_plane_distances(seated):
+    """Each row is an end against the pair's witness plane (n̂, w from segment_box of [a, b]): d is the
+    end's plane distance D + n̂·(e − w), never below D at an outside witness, and g = −n̂ᵀJ_e is minus
+    its derivative along q̇ with the plane held fixed (central differences on the arm, all of it) —
+    each row's first-order claim d(q + q̇ dt) ≈ d(q) − g·q̇·dt, exact to first order."""
     arm = qpsafe.mpl_arm()
     bar = _capsule_barrier(arm, seated)
     rows = BarrierRows([bar], arm.nq)
     P = len(bar.pairs)
-    assert rows.count == 3 * P and rows.labels[P] == "upper_arm.a@head" and rows.labels[2 * P] == "upper_arm.b@head"
+    assert rows.count == 2 * P and rows.labels[0] == "upper_arm.a@head" and rows.labels[P] == "upper_arm.b@head"
     rng = np.random.default_rng(2)
     ci = bar._ci
-
-    def dists(q):
-        e = arm.capsule_ends(q)
-        return np.concatenate((bar.distance(evaluate(arm, rows.frame_ids, q)).distance,
-                               box_signed_distance(e.a[ci], bar.lo, bar.hi), box_signed_distance(e.b[ci], bar.lo, bar.hi)))
-
-    worst, checked, n_free = 0.0, 0, 0
+    worst, checked = 0.0, 0
     for _ in range(60):
         q = rng.uniform(arm.q_min, arm.q_max)
-        rows.build(evaluate(arm, rows.frame_ids, q))
-        expect = dists(q)
-        free = np.flatnonzero(rows.d[:P] == FREE)        # the witness is an end: its row is off
-        assert (rows.G[free] == 0.0).all()
-        assert np.allclose(np.minimum(expect[P + free], expect[2 * P + free]), expect[free], atol=1e-15)
-        expect[free] = FREE
-        assert np.allclose(rows.d, expect, atol=1e-15)
+        kin = evaluate(arm, rows.frame_ids, q)
+        rows.build(kin)
+        r = bar.distance(kin)
+        n, w = r.normal, r.witness
+
+        def plane(q):                       # both ends' distances to this q's witness plane
+            e = arm.capsule_ends(q)
+            return np.concatenate((r.distance + np.einsum("pc,pc->p", n, e.a[ci] - w),
+                                   r.distance + np.einsum("pc,pc->p", n, e.b[ci] - w)))
+
+        assert np.allclose(rows.d, plane(q), atol=1e-15, rtol=0)
+        out = np.tile(r.distance > 0, 2)          # level: d >= D - rho, rho <= ROUNDING (witness_opt)
+        assert (rows.d[out] >= np.tile(r.distance, 2)[out] - ROUNDING).all()
         v = rng.normal(size=arm.nq)
         e = 1e-6
-        fd = (dists(q + e * v) - dists(q - e * v)) / (2 * e)
-        fd[free] = 0.0
-        ok = rows.d > 1e-3
-        worst = max(worst, float(np.abs(fd[ok] + rows.G[ok] @ v).max(initial=0.0)))
-        checked += int(ok[:P].sum())
-        n_free += len(free)
-    assert checked > 300 and n_free > 0
+        fd = (plane(q + e * v) - plane(q - e * v)) / (2 * e)
+        worst = max(worst, float(np.abs(fd + rows.G @ v).max()))
+        checked += 2 * P
+    assert checked > 600
     assert worst < 1e-5
 
 
@@ -314,8 +311,8 @@ def test_setup_may_enlarge_radii_and_exempt_pairs_with_a_reason(arm):
     ko = [("head", np.zeros(3) + 1, np.zeros(3) + 2), ("mount", np.zeros(3) - 2, np.zeros(3) - 1)]
     bar = CapsuleKeepOut(specs, ko, 0.02, body.exempt)
     assert "upper_arm@mount" not in bar.pairs and "upper_arm@head" in bar.pairs and len(bar.pairs) == 5
-    assert "upper_arm.b@mount" not in bar.labels and len(bar.labels) == 15
-    assert bar.margins[bar.labels.index("hand@head")] == pytest.approx(0.09)
+    assert "upper_arm.b@mount" not in bar.labels and len(bar.labels) == 10
+    assert bar.margins[bar.labels.index("hand.a@head")] == pytest.approx(0.09)
     assert bar.margins[bar.labels.index("hand.b@head")] == pytest.approx(0.09)
 
 

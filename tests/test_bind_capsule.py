@@ -1,18 +1,19 @@
-"""Binding tests for proofs/Capsule.v: each Coq definition the capsule theorems use is the code's
-(qpsafe/barriers/capsule.py, segment_box.py, qpmode.py), checked on the code's own numbers, with an
-exact Fraction oracle where the statement is an exact identity or inequality.
+"""Binding tests for the capsule's part of proofs/Body.v (and the geometry of proofs/Capsule.v it
+uses): each Coq definition is the code's (qpsafe/barriers/capsule.py, segment_box.py, qpmode.py),
+checked on the code's own numbers, with an exact Fraction oracle where the statement is an exact
+identity or inequality.
 
-- ``capsule_g`` (g_i = −n·((1 − t) Ja_i + t Jb_i)) is every capsule row's g: witness rows at the
-  code's t*, end rows at t = 0 / 1 with the end's own normal; a witness at an end is the FREE row
-  (g = 0, d = d_abs_max) — ``free_row_any_command``: accepted for every command iff for q̇ = 0.
+- ``capsule_g`` at t = 0 and t = 1 (g_i = −n·Ja_i, −n·Jb_i: ``capsule_end_rows``) is every capsule
+  row's g, n the pair's witness normal; d is the end's distance to the witness plane, D + n·(e − w).
 - ``clampc``/``proj``, ``wnormal``/``wplane`` and ``seg_min``: segment_box's Π, its normal at an
   outside witness, the plane it spans (``witness_plane``: unit, below the box, realising D), D the
   attained minimum over the segment; ``witness_opt``: the code's t* is a first-order minimiser
-  along its own normal (slack ρ ≤ 1e-12 m).
-- ``capsule_plane_bound`` and ``capsule_tick``: on a closed-loop drive of the code's QP mode, the
-  next tick's true distance is at least this tick's plane bound, and at least σ − a − E_e − S with
-  the hypotheses' own quantities measured on that tick.
-- The hypotheses of ``Section CapsuleLoop`` are exactly those docs/safety-case.md names.
+  along its own normal (slack ρ ≤ 1e-12 m), so both rows' d ≥ D − ρ (``capsule_level``).
+- ``capsule_plane_bound`` (Body.v's ``next`` for a capsule) and the per-tick step of
+  ``body_closed_loop``: on a closed-loop drive of the code's QP mode, the next tick's true distance
+  is at least the smaller end's distance to this tick's plane, and at least
+  min over ends of (d_e − a_e − E_e), with the hypotheses' own quantities measured on that tick.
+- The hypotheses of ``Section BodyLoop`` are exactly those docs/safety-case.md names.
 """
 
 from __future__ import annotations
@@ -27,10 +28,9 @@ import pytest
 import qpsafe
 from qpsafe.barriers import evaluate
 from qpsafe.barriers.base import RowBlock
-from qpsafe.barriers.capsule import END_T, FREE, CapsuleKeepOut
+from qpsafe.barriers.capsule import CapsuleKeepOut
 from qpsafe.barriers.segment_box import ROUNDING, TOUCH, segment_box
 from qpsafe.monitor import CONSTANTS as C
-from qpsafe.monitor import row_holds, zero_accepted
 from qpsafe.prove import PROOFS
 
 from .conftest import CONFIGS, unhurried
@@ -62,55 +62,31 @@ def _capsule_g_exact(n, t, Ja, Jb):
 
 
 @pytest.mark.parametrize("setup", ["seated.toml", "lying.toml"])
-def test_every_capsule_row_is_capsule_g_at_its_witness_or_end(setup):
-    """Row order witness | end a | end b, pair by pair; each row's g is Capsule.v's ``capsule_g``
-    (t = the code's t*, 0, 1; n the witness's or that end's normal) to within the float rounding
-    of the code's (1 − t)·Ja + t·Jb and dot (which E_grad covers); d is the matching distance; a
-    witness within END_T of an end is the FREE row."""
+def test_every_capsule_row_is_an_end_against_the_witness_plane(setup):
+    """Row order end a | end b, pair by pair; each row's g is ``capsule_g`` at t = 0 (end a) or
+    t = 1 (end b) with n the pair's witness normal (``capsule_end_rows``), to within the float
+    rounding of the code's dot (which E_grad covers); d is that end's distance to the witness
+    plane, D + n·(e − w), within 1e-15 m of its exact value from the code's floats."""
     ctl, cap = _capsule_barrier(setup)
     arm = ctl.arm
     rng = np.random.default_rng(11)
     P = len(cap.pairs)
-    seen_end = seen_mid = 0
     for _ in range(12):
         q = rng.uniform(arm.q_min, arm.q_max)
         kin = evaluate(arm, cap.frame_ids, q)
         a, b, Ja, Jb = _ends(cap, kin)
         rows = _rows(cap, kin)
         wit = segment_box(a, b, cap.lo, cap.hi)
-        ea = segment_box(a, a, cap.lo, cap.hi)
-        eb = segment_box(b, b, cap.lo, cap.hi)
         for p in range(P):
-            for k, (res, t) in enumerate(((wit, wit.t[p]), (ea, 0.0), (eb, 1.0))):
+            n, w, D = wit.normal[p], wit.witness[p], wit.distance[p]
+            for k, (t, e) in enumerate(((0.0, a[p]), (1.0, b[p]))):
                 row = k * P + p
-                if k == 0 and (t <= END_T or t >= 1 - END_T):
-                    assert rows.G[row].tolist() == [0.0] * arm.nq and rows.d[row] == FREE
-                    seen_end += 1
-                    continue
-                seen_mid += k == 0
-                exact = _capsule_g_exact(res.normal[p], t, Ja[p], Jb[p])
+                exact = _capsule_g_exact(n, t, Ja[p], Jb[p])
                 scale = float(np.abs(Ja[p]).sum() + np.abs(Jb[p]).sum())
-                assert rows.d[row] == res.distance[p]
                 for gi, ei in zip(rows.G[row], exact):
                     assert abs(Q(float(gi)) - ei) <= Q(4e-16) * Q(scale) + Q(1e-300), (row, gi, float(ei))
-    assert seen_end > 0 and seen_mid > 0
-
-
-def test_the_free_row_accepts_every_command():
-    """``free_row_any_command``: g = 0 is accepted for every q̇ iff for q̇ = 0; the code's FREE =
-    d_abs_max makes q̇ = 0 accepted for every capsule row's m at any γ in range, so the FREE row
-    holds for every command (and is in the proven range)."""
-    assert FREE == C.d_abs_max
-    rng = np.random.default_rng(12)
-    for setup in ("seated.toml", "lying.toml"):
-        ctl, cap = _capsule_barrier(setup)
-        for m in set(cap.margins.tolist()):
-            for gamma in (C.gamma_max, ctl.qp.p.gamma, 1e-3):
-                assert bool(zero_accepted(np.array([FREE]), m, gamma)[0])
-                for _ in range(20):
-                    qd = rng.uniform(-C.qdot_abs_max, C.qdot_abs_max, ctl.arm.nq).tolist()
-                    dt = float(rng.uniform(C.dt_min, C.dt_max))
-                    assert row_holds([0.0] * ctl.arm.nq, qd, dt, FREE, m, gamma, C.eps)
+                d_exact = Q(float(D)) + _qdot(_qv(n), [Q(float(x)) - Q(float(y)) for x, y in zip(e, w)])
+                assert abs(Q(float(rows.d[row])) - d_exact) <= Q(1e-15), (row, float(rows.d[row]), float(d_exact))
 
 
 def _random_pairs(rng, P):
@@ -200,63 +176,63 @@ def _drive_ticks(setup, box, speed=0.3, rate=50.0, seconds=2.0):
 
 @pytest.mark.parametrize("setup, box, rate, seconds", [("seated.toml", "torso", 50.0, 2.0), ("lying.toml", "head", 50.0, 2.0),
                                                   ("lying.toml", "head", 1000.0, 1.0)])
-def test_capsule_tick_holds_on_the_codes_closed_loop(setup, box, rate, seconds):
-    """``capsule_plane_bound`` and ``capsule_tick`` on QP mode's own ticks (exact plant): the next
-    distance σ' ≥ min(n·a' − h, n·b' − h) ≥ σ − a − E_e − S, with a the carrying row's exact
-    approach −n·J_w q̇·dt (``capsule_g_approach``), E_e = |n·(w'_t − w − dt J_w q̇)| (the
-    hypothesis ``motion_error``, here linearisation only) and S = max(t, 1 − t)|n·(u' − u)| + ρ
-    (``turn``). Prints the largest S, the plane bound's loss below the witness point and the
-    true shortfall σ − a − σ' seen (docs/safety-case.md quotes them). At 1 kHz the turn is 1/20 of the 50 Hz one per tick and the
-    theorem's budget E_e + S <= gamma*margin holds on the drive (at 50 Hz it does not: S up to 6.9 mm)."""
-    worst = {"S": 0.0, "loss": 0.0, "shortfall": 0.0, "Ee": 0.0}
+def test_the_body_step_holds_for_capsules_on_the_codes_closed_loop(setup, box, rate, seconds):
+    """Body.v on QP mode's own ticks (exact plant), every pair of the box within 3 cm of its margin:
+    ``level`` (each row's d, the end's distance to this tick's witness plane, ≥ σ − ρ), ``next`` (the
+    next distance σ' ≥ the smaller end's distance to THIS tick's plane after the step:
+    ``capsule_plane_bound``) and ``motion`` (|P'_e − (d_e − a_e)| ≤ E_e, a_e = −n·J_e q̇·dt the row's
+    exact approach: a fixed point against a fixed plane, the linearisation only here), hence the step
+    σ' ≥ min_e (d_e − a_e − E_e). Every drive meets the theorem's budget E_e ≤ γ·margin (with Z = 0:
+    the plant is exact) — the old single witness row needed a turn term S on top, up to 6.9 mm per
+    tick at 50 Hz, which the rows now leave out. Prints the largest E_e and the true shortfall
+    min_e(d_e − a_e) − σ' seen (docs/safety-case.md quotes them)."""
+    worst = {"Ee": 0.0, "shortfall": 0.0, "level slack": 0.0}
     checked = 0
     for cap, kin, kin1, qd, dt in _drive_ticks(setup, box, rate=rate, seconds=seconds):
         a, b, Ja, Jb = _ends(cap, kin)
         a1, b1, _, _ = _ends(cap, kin1)
+        rows = _rows(cap, kin)
         r, r1 = cap.distance(kin), cap.distance(kin1)
+        P = len(cap.pairs)
         for p, label in enumerate(cap.pairs):
             if not label.endswith("@" + box) or r.distance[p] <= TOUCH or r.distance[p] - cap.radius[p] > 0.03:
                 continue
-            t, n = float(r.t[p]), r.normal[p]
-            proj = np.minimum(np.maximum(r.witness[p], cap.lo[p]), cap.hi[p])
-            h = float(n @ proj)
-            Jw = (1 - t) * Ja[p] + t * Jb[p]
-            approach = -float(n @ (Jw @ qd)) * dt
-            w1 = (1 - t) * a1[p] + t * b1[p]
-            Ee = abs(float(n @ (w1 - r.witness[p] - dt * (Jw @ qd))))
-            u0, u1 = b[p] - a[p], b1[p] - a1[p]
-            rho = max(0.0, t * float(n @ u0), -(1 - t) * float(n @ u0))
-            S = max(t, 1 - t) * abs(float(n @ (u1 - u0))) + rho
-            plane = min(float(n @ a1[p]) - h, float(n @ b1[p]) - h)
-            s1 = float(r1.distance[p])
-            assert plane <= s1 + 1e-12, (label, plane, s1)
-            assert r.distance[p] - approach - Ee - S <= s1 + 1e-12, label
-            worst["S"] = max(worst["S"], S)
-            worst["Ee"] = max(worst["Ee"], Ee)
-            worst["loss"] = max(worst["loss"], float(n @ w1) - h - plane)
-            worst["shortfall"] = max(worst["shortfall"], float(r.distance[p] - approach - s1))
+            n, w, D, s1 = r.normal[p], r.witness[p], float(r.distance[p]), float(r1.distance[p])
+            pred, after = [], []
+            for k, (e, e1, Je) in enumerate(((a[p], a1[p], Ja[p]), (b[p], b1[p], Jb[p]))):
+                d = float(rows.d[k * P + p])
+                assert d >= D - 1e-12, label                                   # level (rho <= 1e-12)
+                worst["level slack"] = max(worst["level slack"], D - d)
+                approach = -float(n @ (Je @ qd)) * dt
+                P1 = D + float(n @ (e1 - w))                                    # P'_e: this plane, next tick
+                worst["Ee"] = max(worst["Ee"], abs(P1 - (d - approach)))       # motion
+                pred.append(d - approach)
+                after.append(P1)
+            assert min(after) <= s1 + 1e-12, (label, after, s1)                # next
+            worst["shortfall"] = max(worst["shortfall"], min(pred) - s1)
             checked += 1
     assert checked > 20
     print(f"\n{setup} {box} @ {rate:g} Hz, 0.3 m/s ({checked} pair-ticks within 3 cm of the margin): "
-          + ", ".join(f"max {k} {v * 1000:.3f} mm" for k, v in worst.items()))
-    if rate >= 1000.0:
-        cfg = qpsafe.load_config(CONFIGS / setup)
-        assert worst["Ee"] + worst["S"] <= cfg.qp.gamma * cfg.qp.margin, worst
+          + ", ".join(f"max {k} {v * 1000:.4f} mm" for k, v in worst.items()))
+    cfg = qpsafe.load_config(CONFIGS / setup)
+    assert worst["Ee"] <= cfg.qp.gamma * cfg.qp.margin, worst
+    assert worst["shortfall"] <= worst["Ee"] + 1e-12, worst
 
 
-LOOP_HYPOTHESES = ["gamma_pos", "dt_rule", "recovery_dt", "clamp", "tick", "jac_len", "box_valid", "sig_min",
-                   "plane", "witness", "witness_opt", "motion_error", "turn", "percept", "budget"]
+BODY_HYPOTHESES = ["gamma_pos", "dt_rule", "recovery_dt", "clamp", "tick", "weak_flag", "motion", "percept", "level",
+                   "next", "c_nonneg", "budget"]
 
 
-def test_the_capsule_theorem_has_exactly_the_named_hypotheses():
-    text = (PROOFS / "Capsule.v").read_text()
-    section = text[text.index("Section CapsuleLoop."):text.index("End CapsuleLoop.")]
-    assert re.findall(r"^Hypothesis (\w+)", section, re.M) == LOOP_HYPOTHESES
-    assert "Local Notation g := (fun k => capsule_g (n k) (t k) (Ja k) (Jb k))." in section
-    assert "Hypothesis budget : Ee + St + gamma * Z <= gamma * margin." in section
+def test_the_body_theorem_has_exactly_the_named_hypotheses():
+    text = (PROOFS / "Body.v").read_text()
+    section = text[text.index("Section BodyLoop."):text.index("End BodyLoop.")]
+    assert re.findall(r"^Hypothesis (\w+)", section, re.M) == BODY_HYPOTHESES
+    assert "Hypothesis budget : Ee + gamma * Z + (1 - gamma) * c <= gamma * margin." in section
+    assert "Hypothesis next : forall k, exists e, In e ends /\\ P' e k <= X (S k)." in section
+    assert "turn" not in section and "St" not in re.findall(r"\w+", section)
     case = (PROOFS.parent / "docs" / "safety-case.md").read_text()
-    part = case[case.index("### The capsule theorem"):]
-    for name in LOOP_HYPOTHESES:
+    part = case[case.index("### One theorem for points and capsules"):]
+    for name in BODY_HYPOTHESES:
         assert f"`{name}`" in part, name
 
 
@@ -273,35 +249,3 @@ def test_the_capsule_reach_is_both_ends_and_inside_the_path_checks_D(setup):
         both = np.maximum(reach_weights(ctl.arm, [c.frame_a]), reach_weights(ctl.arm, [c.frame_b]))
         assert reach[p].tolist() == both.tolist()
         assert (ctl.qp.reach_w >= both).all()
-
-
-def test_both_ends_of_every_capsule_are_one_chain_and_turn_within_the_proven_bound():
-    """``chain_diff`` / ``segment_turn`` need both ends on one chain L (the same joints and
-    placements, offsets tfa, tfb: Reach.v's model, as test_proof_binding checks for every frame);
-    then |n·(u' − u)| ≤ |u|·Σ_i |Δ_i| over the chain's joints, checked on random pose pairs of the
-    MPL with steps up to the joint speed limit at 8 Hz, for random unit n."""
-    from qpsafe.arm import mpl_arm
-
-    from .test_proof_binding import _coq_chain
-
-    arm = mpl_arm()
-    rng = np.random.default_rng(14)
-    for c in arm.capsules:
-        ja, la, tfa = _coq_chain(arm, c.frame_a)
-        jb, lb, tfb = _coq_chain(arm, c.frame_b)
-        assert ja == jb, c.name
-        for (Pa, ta), (Pb, tb) in zip(la, lb):
-            assert Pa.tolist() == Pb.tolist() and ta.tolist() == tb.tolist()
-        idx = [arm.model.joints[j].idx_q for j in ja]
-        for _ in range(200):
-            q = rng.uniform(arm.q_min, arm.q_max)
-            delta = rng.uniform(-1, 1, arm.nq) * C.qdot_abs_max * C.dt_max
-            n = rng.normal(size=3)
-            n /= np.linalg.norm(n)
-            k0 = evaluate(arm, (c.frame_a, c.frame_b), q)
-            k1 = evaluate(arm, (c.frame_a, c.frame_b), q + delta)
-            u0 = k0.P[k0.rows_of([c.frame_b])][0] - k0.P[k0.rows_of([c.frame_a])][0]
-            u1 = k1.P[k1.rows_of([c.frame_b])][0] - k1.P[k1.rows_of([c.frame_a])][0]
-            assert float(np.linalg.norm(u0)) > 0.05, c.name
-            bound = float(np.linalg.norm(u0)) * float(np.abs(delta[idx]).sum())
-            assert abs(float(n @ (u1 - u0))) <= bound * (1 + 1e-12) + 1e-15, c.name

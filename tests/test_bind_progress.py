@@ -6,9 +6,8 @@ moves by at least away − E_e. Checked here on QP mode's own ticks (exact plant
 linearisation alone, bounded by Curvature.v's proven E_lin = K·H²/2, K = Σ_i w_i, H = |q̇|·dt) out of
 the issue's witness start 21 mm inside the torso, for every violated row whose distance is a plane's
 or a point's Euclidean distance (the face rows, keep-out max-face rows — Progress.v
-``switching_decision_tree``, the row's d is the max-face distance — and capsule end rows, whose
-Euclidean distance is convex, Capsule.v ``plane_lower_bound``); the capsule witness rows need the turn
-term of Capsule.v and are left to test_bind_capsule.py. ``recovery_climbs``: the figures printed are
+``switching_decision_tree``, the row's d is the max-face distance — and the capsule rows, each an end
+against the pair's witness plane, Body.v ``body_ask_closed_loop``). ``recovery_climbs``: the figures printed are
 the weak ticks' least away and the clearance they gained.
 """
 
@@ -28,6 +27,7 @@ from hypothesis import strategies as st
 
 import qpsafe
 from qpsafe import qpmode
+from qpsafe.barriers import evaluate
 from qpsafe.barriers.capsule import CapsuleKeepOut
 from qpsafe.monitor import CONSTANTS as C
 from qpsafe.monitor import row_holds
@@ -52,20 +52,28 @@ def test_weak_ticks_move_away_and_keep_their_progress_bound(rate, seconds):
     ctl = qpsafe.SafetyController(law_config("seated.toml"), mode="qp")
     ctl.native = None            # loop_branch reads the Python tick's rows after each step (docs/native.md)
     qp = ctl.qp
-    witness_rows = {p for b in qp.barriers if isinstance(b, CapsuleKeepOut) for p in b.pairs}
+    cap = next(b for b in qp.barriers if isinstance(b, CapsuleKeepOut))
+    c0 = qp.rows.slices[qp.rows.barriers.index(cap)].start        # the capsule rows: end a block, end b block
+    P = len(cap.pairs)
     labels = list(qp.rows.labels)
     K = float(reach_weights(ctl.arm, [f for b in qp.barriers if not b.box for f in b.frame_ids]).sum())
     q, dt = Q_IN_TORSO.copy(), 1.0 / rate
     pending = None                  # the last weak tick's (violated rows, their d, away, E_lin bound)
     weak = checked = 0
     least_away, gained = np.inf, 0.0
+
+    def ends(q):
+        kin = evaluate(ctl.arm, cap.frame_ids, q)
+        return kin, (kin.P[kin.rows_of(cap._fa)][cap._ci], kin.P[kin.rows_of(cap._fb)][cap._ci])
+
     for _ in range(int(seconds * rate)):
         qd = ctl.step(q, np.array([0.0, 0.0, 0.1]), dt)
         rows = qp._trows()
         if pending is not None:
             idx, d0, away, e_lin = pending
             for i, a, d, e in zip(idx, away, d0, e_lin):
-                # weak_tick_progress: the next tick's distance >= d + away - E_e
+                # weak_tick_progress: the next tick's distance >= d + away - E_e (a face row, or a
+                # keep-out's max face: the next max face >= this face's next distance)
                 assert rows.d[i] >= d + a - e - 1e-12, (labels[i], rows.d[i], d, a, e)
                 gained += rows.d[i] - d
                 checked += 1
@@ -77,13 +85,20 @@ def test_weak_ticks_move_away_and_keep_their_progress_bound(rate, seconds):
             x = [float(v) for v in qd]
             idx, d0, away, e_lin = [], [], [], []
             H = float(np.linalg.norm(qd)) * rows.dt
+            kin, _ = ends(q)
+            wit = cap.distance(kin)
+            _, after = ends(q + qd * dt)               # the exact plant: the next tick's ends
             for i, (g, d, m) in enumerate(zip(rows.G, rows.d, rows.m)):
                 if row_holds(g, zero, rows.dt, d, m, rows.gamma, C.eps):
                     continue                         # a healthy row: its proven row, Loop.v's BProven step
                 a = -sum(gi * xi for gi, xi in zip(g, x)) * rows.dt
                 assert a >= 0.0, labels[i]           # recovery_row_sound: not toward the element
                 least_away = min(least_away, a)
-                if labels[i] in witness_rows:
+                if c0 <= i < c0 + 2 * P:             # a capsule end against THIS tick's witness plane
+                    e, p = divmod(i - c0, P)
+                    P1 = wit.distance[p] + float(wit.normal[p] @ (after[e][p] - wit.witness[p]))
+                    assert P1 >= d + a - K * H * H / 2 - 1e-12, (labels[i], P1, d, a)
+                    checked += 1
                     continue
                 idx.append(i), d0.append(d), away.append(a), e_lin.append(K * H * H / 2)
             pending = (idx, d0, away, e_lin)
@@ -119,10 +134,11 @@ def test_progress_theorems_have_exactly_loops_hypotheses():
         assert " ".join(mine.split()) == " ".join(theirs.split()), name
     sw = section(text, "SwitchingTree")
     assert re.findall(r"^Hypothesis (\w+)", sw, re.M) == SWITCHING_HYPOTHESES
-    capsule = section((PROOFS / "Capsule.v").read_text(), "CapsuleLoop")
-    assert "Definition code_tick" in loop and "match br k with" not in tree + weak + sw + capsule
+    body = section((PROOFS / "Body.v").read_text(), "BodyLoop")
+    assert "Definition code_tick" in loop and "match br" not in tree + weak + sw + body
     assert "Hypothesis tick : forall k, code_tick choice gamma m g qd dc dtr br rows xq cands k." in tree
-    assert "Hypothesis tick : forall k, code_tick choice gamma m g qd dc dtr br rows xq cands k." in capsule
+    assert ("Hypothesis tick : forall k e, In e ends -> code_tick choice gamma m (g e) qd (dc e) dtr (br e) rows xq cands k."
+            in body)
     assert "Hypothesis tick : forall k, code_tick choice gamma m gf qd dc dtr br rows xq cands k." in sw
     case = (PROOFS.parent / "docs" / "safety-case.md").read_text()
     part = case[case.index("### Weak ticks and face switching"):]
@@ -164,21 +180,24 @@ def _weak_ticks(rate: int, ticks: int, until_safe: bool = False):
     return weak, first_safe
 
 
-@pytest.mark.parametrize("rate, ticks", [(1000, 700), (2000, 300)])
+@pytest.mark.parametrize("rate, ticks", [(1000, 1700), (2000, 300)])
 def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisation_error(rate, ticks):
     """``weak_ask_met`` / ``decision_tree_ask_progress`` charge a weak tick only E_grad + E_track when
     every violated face row moves away by at least the tick's own linearisation bound (with the exact
     plant E_e is Curvature.v's E_lin = K·H²/2): QPMode._recovery asks it of every weak tick, and its
     ``ask_scale`` meets it twice over. Before the ask (δ = 1e-9 m of away per violated row) the hand
     capsule's rows against the torso fell short on 47 of 1500 weak ticks at 1 kHz, 82 at 2 kHz, and
-    the arm had not left the torso after 1.5 s at 1 kHz; now it is clear (a safe state) in < 0.7 s.
-    The hand capsule's witness row (``hand@torso``, not an end row ``hand.a``/``hand.b``) is the
-    slowest violated row on many of them: Capsule.v's ``capsule_ask_met`` premise (each weak tick
-    moves the witness row away by ≥ ee_j − A, with ee_j = e_j + A, A = E_grad + E_track) holds on
-    the code's own weak ticks, so ``capsule_ask_closed_loop`` charges each at most A + S."""
+    the arm had not left the torso after 1.5 s at 1 kHz; with the ask it was clear (a safe state) in
+    < 0.7 s. Since the capsule rows hold both ends against the witness plane (Body.v) it takes
+    1.56 s: the hand lies along the torso's top-front edge, wedged under the head's margin, and its
+    far end may no longer approach the edge's plane, so it crawls out by push-away commands.
+    The hand capsule's rows (``hand.a@torso``, ``hand.b@torso``: its ends against the witness
+    plane) are the slowest violated rows on many of them: Body.v's ``body_ask_met`` premise (each
+    weak tick's end rows move away by ≥ ee_j − A0, with ee_j = e_j + A0, A0 = E_grad + E_track)
+    holds on the code's own weak ticks, so ``body_ask_closed_loop`` charges each at most A0 + c."""
     weak, first_safe = _weak_ticks(rate, ticks, until_safe=True)
     assert len(weak) > 100, len(weak)
-    assert sum(label == "hand@torso" for _, _, label, _ in weak) > 10
+    assert sum(label in ("hand.a@torso", "hand.b@torso") for _, _, label, _ in weak) > 10
     short = [(a, e, label, why) for a, e, label, why in weak if a < 2.0 * e * (1 - 1e-9)]
     assert not short, short[:3]
     assert all("short of the linearisation ask" not in why for *_, why in weak)
@@ -186,7 +205,7 @@ def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisati
     climb = min(a - e for a, e, *_ in weak)
     assert climb > 1e-8, climb           # a rate, not a standstill (asking only δ: 1.4e-12 m at 2 kHz)
     if rate == 1000:
-        assert first_safe is not None and first_safe < 600, first_safe
+        assert first_safe is not None and first_safe < 1600, first_safe
     print(f"\nseated torso witness @ {rate} Hz: {len(weak)} BWeak ticks, least away {min(a for a, *_ in weak):.3g} m, "
           f"least away / its K·H²/2 {ratio:.3g}, least proven climb away − K·H²/2 {climb:.3g} m, "
           f"first safe tick {first_safe}")

@@ -120,5 +120,5 @@ def test_recoverys_weak_tick_ask_is_in_the_theorem_list():
     assert {"weak_ask_progress", "weak_ask_met", "decision_tree_ask_progress", "ask_loss_met",
             "ask_scale_meets_ask", "ask_climb_mono", "ask_scale_best", "decision_tree_progress",
             "switching_ask_decision_tree", "switching_ask_met"} <= names
-    capsule = {t.name for t in THEOREMS if t.module == "Capsule"}
-    assert {"capsule_tick_at", "capsule_ask_closed_loop", "capsule_ask_met"} <= capsule
+    body = {t.name for t in THEOREMS if t.module == "Body"}
+    assert {"body_closed_loop", "body_never_crosses", "body_ask_closed_loop", "body_ask_met"} <= body

@@ -842,7 +842,7 @@ def _expected_line(out) -> list[tuple[int, str]]:
     return [(logging.INFO, f"qpsafe: {out.why}")] if out.why else []
 
 
-@pytest.mark.parametrize("setup, seed", [("seated", 4), ("lying", 0)])
+@pytest.mark.parametrize("setup, seed", [("seated", 4), ("lying", 3)])
 def test_each_python_tick_logs_its_outcomes_line(caplog, tmp_path, setup, seed):
     """The Python tick logs, per tick, exactly its outcome's line — its path, why and scale as the
     outcome records them — on every branch: the fallback, recovery (the proven rows inside a region,

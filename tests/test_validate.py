@@ -102,7 +102,8 @@ def test_with_the_defaults_qp_mode_keeps_the_truth_clear(tmp_path, setup):
     assert set(r) == KEYS | {"budget"}                          # QP mode: the theorem's hypotheses, measured
     b = r["budget"]
     assert b["gamma_margin_m"] == pytest.approx(0.1 * 0.02)
-    for k in ("point_motion_error_m", "capsule_motion_error_m", "capsule_turn_m"):
+    assert "capsule_turn_m" not in b                            # Body.v's budget has no turn term
+    for k in ("point_motion_error_m", "capsule_motion_error_m"):
         assert 0.0 < b[k]["median"] <= b[k]["p99"] <= b[k]["max"] < 0.05
     assert 0.0 < b["ticks_within_budget"] < 1.0                 # (measured: not met on every tick)
     assert 0 <= b["near_ticks"] <= r["ticks"]
@@ -255,8 +256,8 @@ def test_teleoperation_series_runs_through_step_joint_against_the_truth():
 def test_the_budgets_terms_are_the_theorems_with_an_exact_plant_and_with_a_tracking_error():
     """budget_terms on a made-up percept sequence: with q̂ₖ₊₁ = q̂ₖ + dt·q̇ₖ exactly, the motion error
     is the linearisation alone, within Curvature.v's K·|Δ|²/2 (K = Σ reach weights over the guarded
-    frames); the capsule turn within Capsule.v's turn_from_geometry, |u|·Σ|Δᵢ|; a tracking error ε
-    on one joint adds about |J·ε| to it."""
+    frames), for the capsules' ends as for the points (each capsule row is an end against a fixed
+    plane: Body.v, no turn term); a tracking error ε on one joint adds about |J·ε| to it."""
     from qpsafe.qpmode import curvature_bound, linearisation_bound, reach_weights
     from qpsafe.sim.validate import budget_terms, guarded_points
 
@@ -278,10 +279,7 @@ def test_the_budgets_terms_are_the_theorems_with_an_exact_plant_and_with_a_track
     lin = np.array([linearisation_bound(K, qdot[k], dt) for k in range(T - 1)])
     assert (b["e_point"] <= lin).all() and (b["e_capsule"] <= lin).all()
     assert b["e_point"].max() > 0.02 * lin.max()               # (not vacuous: the curvature is seen)
-    length = max(float(np.linalg.norm(arm.position(q[0], arm.model.frames[c.frame_b].name)
-                                      - arm.position(q[0], arm.model.frames[c.frame_a].name))) for c in arm.capsules)
-    assert (b["turn"] <= length * np.abs(dt * qdot[:-1]).sum(axis=1) + 1e-15).all()
-    assert b["turn"].min() > 0.0
+    assert "turn" not in b
     eps = 1e-3                                                  # a tracking error: joint 1 lags by 1 mrad a tick
     q2 = q.copy()
     for k in range(T - 1):

@@ -86,9 +86,9 @@ def test_a_setup_that_names_no_capsules_guards_the_whole_arm(write_config):
     ctl = qpsafe.SafetyController(cfg)
     labels = ctl.qp.rows.labels
     for cap in ("upper_arm", "forearm", "hand"):
-        assert f"{cap}@head" in labels
+        assert f"{cap}.a@head" in labels and f"{cap}.b@head" in labels      # both ends, on the witness plane
+        assert f"{cap}@head" in ctl.qp.pair_labels
     assert "hand.b@workspace:+x" in labels and not any(lab.startswith("forearm.a@workspace") for lab in labels)
-    assert "hand.b@head" in labels and "forearm.a@head" in labels          # the end rows
 
 
 def test_an_exemption_removes_exactly_its_pair(write_config):
@@ -104,5 +104,8 @@ radius = 0.07
 """))
     ctl = qpsafe.SafetyController(cfg)
     labels = list(ctl.qp.rows.labels)
-    assert "upper_arm@head" not in labels and "forearm@head" in labels and "hand@head" in labels
-    assert ctl.qp.rows.m[labels.index("forearm@head")] == pytest.approx(cfg.qp.margin + 0.07)
+    pairs = list(ctl.qp.pair_labels)
+    assert "upper_arm@head" not in pairs and "forearm@head" in pairs and "hand@head" in pairs
+    assert not any(lab.startswith("upper_arm.") and lab.endswith("@head") for lab in labels)
+    assert "forearm.a@head" in labels and "forearm.b@head" in labels
+    assert ctl.qp.rows.m[labels.index("forearm.a@head")] == pytest.approx(cfg.qp.margin + 0.07)

@@ -141,7 +141,7 @@ def render(cfg: Config, mode: str, runs: list[RunResult], sim_note: str) -> str:
                          "<th>max</th></tr>")
             for key, label in (("point_motion_error_m", "points: motion error (linearisation + tracking)"),
                                ("capsule_motion_error_m", "capsules' ends: motion error"),
-                               ("capsule_turn_m", "capsules: turn S"), ("tracking_m", "tracking alone")):
+                               ("tracking_m", "tracking alone")):
                 z = b[key]
                 bad = ' class="bad"' if z["max"] > b["gamma_margin_m"] else ""
                 parts.append(f"<tr><td>{label}</td><td>{1000 * z['median']:.2f}</td><td>{1000 * z['p99']:.2f}</td>"

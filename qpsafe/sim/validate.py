@@ -169,18 +169,15 @@ def capsule_clearances(cfg: Config, caps: list, A: np.ndarray, B: np.ndarray) ->
 def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: float,
                  points: list[GuardedPoint], within: list | None = None) -> dict | None:
     """QP mode's end-to-end theorem's physical hypotheses as this run met them, per host tick
-    (docs/safety-case.md, "Its hypotheses"; claim 23's ``motion_error`` and ``turn``), in the world
+    (docs/safety-case.md, "Its hypotheses"; proofs/Body.v's ``motion``), in the world
     the theorem is read in — the controller's arm at its percepts q̂ (with ``[sensing]`` the grown
     elements there, Z = 0) — from tick k to k + 1:
 
     * ``point_motion_error_m``: max over the guarded points of ‖p(q̂ₖ₊₁) − p(q̂ₖ) − dt·J(q̂ₖ)·q̇ₖ‖,
       the linearisation, gradient and tracking errors together (E_e; the percept error's change
       from tick to tick included): an upper bound on |n·(…)| along every face normal n;
-    * ``capsule_motion_error_m``: max over the capsules of the larger of their two ends' (the
-      witness point is a convex combination of the ends: an upper bound on ``motion_error`` for
-      every witness and normal);
-    * ``capsule_turn_m``: max over the capsules of ‖uₖ₊₁ − uₖ‖, u = b − a (≥ max(t, 1 − t)·|n·(u' − u)|,
-      the turn S, for every witness t and normal n);
+    * ``capsule_motion_error_m``: max over the capsules of the larger of their two ends' (each
+      capsule row is an end against a fixed plane: an upper bound on ``motion`` for every normal);
     * ``tracking_m``: the tracking part alone, max over the points and the capsules' ends of
       ‖p(q̂ₖ₊₁) − p(q̂ₖ + dt·q̇ₖ)‖ and, with ``within`` (per tick the fusion samples' times into the
       tick τ and their percepts q̂(τ)), of ‖p(q̂(τ)) − p(q̂ₖ + τ·q̇ₖ)‖: how far from the commanded
@@ -189,14 +186,15 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
       ``[sensing] tracking_m`` grows the elements by it
       (``within_tracking``: whether the run stayed within the stated tracking_m; None without
       ``[sensing]``);
-    * ``ticks_within_budget``: the share of ticks on which point_motion_error + γ·Z ≤ γ·margin and
-      capsule_motion_error + capsule_turn + γ·Z ≤ γ·margin (Z = 0 with ``[sensing]``, else the
-      endpoint's percept error at the tick, as measured: ``endpoint_error``, which bounds the
-      endpoint's Z only: without ``[sensing]`` "within budget" is not sound for the other elements);
+    * ``ticks_within_budget``: the share of ticks on which max(point_motion_error,
+      capsule_motion_error) + (2 − γ)·Z ≤ γ·margin (Body.v's budget with its level slack c = 2Z;
+      Z = 0 with ``[sensing]``, else the endpoint's percept error at the tick, as measured:
+      ``endpoint_error``, which bounds the endpoint's Z only: without ``[sensing]`` "within budget"
+      is not sound for the other elements);
       ``near_ticks``, the ticks that start with a guarded element, as the rows see it (grown by
       ``[sensing]``), within 2·margin of a fixture by the percepts (where a row binds),
       ``near_ticks_within_budget`` the share of those; ``worst_m`` and ``near_worst_m``
-      the largest left-hand side, max(point, capsule + turn) + γ·Z, over all ticks and over those;
+      the largest left-hand side, max(point, capsule) + (2 − γ)·Z, over all ticks and over those;
     * each as ``max``, ``p99``, ``median``; ``gamma_margin_m`` = γ·margin.
 
     * the budget's rate part (:func:`_rate_part`): an element can out-retreat its error E only if
@@ -230,8 +228,6 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     err = np.linalg.norm(m, axis=2)
     e_pt = err[:, :P].max(axis=1)
     e_cap = np.maximum(err[:, P:P + C], err[:, P + C:]).max(axis=1) if C else np.zeros(T - 1)
-    u = pos[:, P + C:] - pos[:, P:P + C]
-    turn = np.linalg.norm(u[1:] - u[:-1], axis=2).max(axis=1) if C else np.zeros(T - 1)
     gm = cfg.qp.gamma * cfg.qp.margin
     sensed = _grown(cfg, arm, points)
     rate = _rate_part(cfg, arm, sensed, pos[:-1], jac[:-1], err, dt, points)
@@ -239,7 +235,7 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     if C:
         c = _merge(c, capsule_clearances(replace(cfg, body=sensed.body), caps, pos[:-1, P:P + C], pos[:-1, P + C:]))
     near = np.min(np.stack(list(c.values())), axis=0) < 2.0 * cfg.qp.margin
-    return {"e_point": e_pt, "e_capsule": e_cap, "turn": turn, "tracking": track, "rate": rate, "near": near,
+    return {"e_point": e_pt, "e_capsule": e_cap, "tracking": track, "rate": rate, "near": near,
             "gamma_margin": gm}
 
 
@@ -304,16 +300,16 @@ def _rate_part(cfg: Config, arm, sensed, pos: np.ndarray, jac: np.ndarray, err: 
 
 
 def _budget_summary(b: dict, z: np.ndarray, near: np.ndarray) -> dict:
-    """summary.json's ``budget`` block of :func:`budget_terms` (z: the γ·Z term per tick; near: the
+    """summary.json's ``budget`` block of :func:`budget_terms` (z: the (2 − γ)·Z term per tick; near: the
     ticks that start with a guarded element within 2·margin of a fixture by the percepts)."""
     def st(x: np.ndarray) -> dict:
         return {"max": float(x.max()), "p99": float(np.percentile(x, 99)), "median": float(np.median(x))}
 
     gm = b["gamma_margin"]
-    lhs = np.maximum(b["e_point"], b["e_capsule"] + b["turn"]) + z     # the budget's left-hand side per tick
+    lhs = np.maximum(b["e_point"], b["e_capsule"]) + z     # Body.v's budget's left-hand side per tick
     ok = lhs <= gm
     return {"gamma_margin_m": gm, "point_motion_error_m": st(b["e_point"]),
-            "capsule_motion_error_m": st(b["e_capsule"]), "capsule_turn_m": st(b["turn"]),
+            "capsule_motion_error_m": st(b["e_capsule"]),
             "tracking_m": st(b["tracking"]),
             "rate_slack_m": float(b["rate"].min()) if np.isfinite(b["rate"]).any() else None,
             "ticks_within_rate": float((b["rate"] >= 0.0).mean()),
@@ -462,7 +458,7 @@ def summarize_run(cfg: Config, r: RunResult) -> dict:
     }
     if r.budget is not None:                             # QP mode: the theorem's hypotheses, measured
         z = (np.zeros(len(r.t) - 1) if cfg.sensing is not None
-             else cfg.qp.gamma * np.linalg.norm(r.endpoint_error, axis=1)[:-1])
+             else (2.0 - cfg.qp.gamma) * np.linalg.norm(r.endpoint_error, axis=1)[:-1])
         out["budget"] = _budget_summary(r.budget, z, r.budget["near"])
         out["budget"]["z_source"] = (
             "the endpoint's percept error (no [sensing]): not a bound for the other elements" if cfg.sensing is None
