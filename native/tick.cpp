@@ -68,6 +68,7 @@ static constexpr double TIGHTEN = 1e-9;   // qpsafe.laws.qp.TIGHTEN
 static constexpr double QP_INF = 1e20;    // qpsafe.laws.qp.INF
 static constexpr int INNER_ITERATIONS = 10;
 static constexpr double ROUNDING = 1e-12; // qpsafe.barriers.segment_box.ROUNDING
+static constexpr double END_T = 1e-9;     // qpsafe.barriers.capsule.END_T
 static constexpr double TOUCH = 1e-9;     // qpsafe.barriers.segment_box.TOUCH
 
 static const std::string UNCONSTRAINED = "unconstrained optimum (eq. 9), solver not called";
@@ -190,7 +191,7 @@ static SegBox segment_box(const double* a, const double* b, const double* lo, co
     d2 = (cw[0] * cw[0] + cw[2] * cw[2]) + cw[1] * cw[1];   // np.einsum's order on 3 terms
   };
   if (finite && u[0] == 0.0 && u[1] == 0.0 && u[2] == 0.0) {
-    // a point (a zero-length segment): every s(t) below is ±0, so the search takes its first
+    // a point (a capsule's own-normal end rows): every s(t) below is ±0, so the search takes its first
     // candidate, t = +0.0 — the same t without the search
     t = 0.0;
     at(t);
@@ -342,7 +343,7 @@ class Tick {
     b.hi.assign(hi.data(), hi.data() + 3 * P);
     b.radius = radius;
     b.pairs = P;
-    b.rows = 2 * P;
+    b.rows = 3 * P;
     push(b);
   }
 
@@ -1210,8 +1211,11 @@ class Tick {
             for (int i = 0; i < n; ++i) G_(r, i) = J_[f](face >> 1, i) * sgn;
           }
         }
-      } else {  // qpsafe.barriers.capsule.CapsuleKeepOut.rows: a rows, then b rows, on the witness plane
+      } else {  // qpsafe.barriers.capsule.CapsuleKeepOut.rows: a rows, b rows, third rows
         int P = b.pairs;
+        auto approach = [&](const double* nn, int r, auto&& jc) {   // G_(r, ·) = −n̂ᵀJ, x, y, z in order
+          for (int i = 0; i < n; ++i) G_(r, i) = -((nn[0] * jc(0, i) + nn[1] * jc(1, i)) + nn[2] * jc(2, i));
+        };
         for (int p = 0; p < P; ++p) {
           const double *lo = &b.lo[3 * p], *hi = &b.hi[3 * p];
           double A[3], Bp[3];
@@ -1219,16 +1223,33 @@ class Tick {
             A[c] = P_(b.fa[p], c);
             Bp[c] = P_(b.fb[p], c);
           }
+          const Mat &Ja = J_[b.fa[p]], &Jb = J_[b.fb[p]];
           SegBox sb = segment_box(A, Bp, lo, hi);
           const double* nn = sb.normal;
-          for (int e = 0; e < 2; ++e) {
-            const double* x = e == 0 ? A : Bp;
-            const Mat& Je = J_[e == 0 ? b.fa[p] : b.fb[p]];
-            int r = b.row0 + e * P + p;
-            double xw[3] = {x[0] - sb.w[0], x[1] - sb.w[1], x[2] - sb.w[2]};
-            D_[r] = sb.distance + ((nn[0] * xw[0] + nn[1] * xw[1]) + nn[2] * xw[2]);
-            for (int i = 0; i < n; ++i)
-              G_(r, i) = -((nn[0] * Je(0, i) + nn[1] * Je(1, i)) + nn[2] * Je(2, i));
+          int w = b.row0 + 2 * P + p;
+          for (int i = 0; i < n; ++i) G_(w, i) = 0.0;
+          D_[w] = c_.d_abs_max;  // capsule.FREE
+          if (sb.distance > TOUCH) {  // apart: each end against the witness plane
+            for (int e = 0; e < 2; ++e) {
+              const double* x = e == 0 ? A : Bp;
+              int r = b.row0 + e * P + p;
+              double xw[3] = {x[0] - sb.w[0], x[1] - sb.w[1], x[2] - sb.w[2]};
+              D_[r] = sb.distance + ((nn[0] * xw[0] + nn[1] * xw[1]) + nn[2] * xw[2]);
+              approach(nn, r, e == 0 ? Ja : Jb);
+            }
+          } else {  // touching or inside: each end at its own normal, and the witness
+            for (int e = 0; e < 2; ++e) {
+              const double* x = e == 0 ? A : Bp;
+              SegBox own = segment_box(x, x, lo, hi);
+              int r = b.row0 + e * P + p;
+              D_[r] = own.distance;
+              approach(own.normal, r, e == 0 ? Ja : Jb);
+            }
+            if (sb.t > END_T && sb.t < 1.0 - END_T) {
+              double t = sb.t;
+              approach(nn, w, [&](int c, int i) { return (1.0 - t) * Ja(c, i) + t * Jb(c, i); });
+              D_[w] = sb.distance;
+            }
           }
         }
       }

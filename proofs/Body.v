@@ -17,7 +17,11 @@
     [capsule_level_positions]; c = 2Z for a point, [point_level]) and [next] (the next body distance
     is at least one end's next distance to this tick's plane: [capsule_next], [point_next]).
     - [body_closed_loop]: X k - r >= min(X 0 - r, margin - (Ee + gamma Z + (1 - gamma) c)/gamma)
-      - W_k (Ee + c), W_k the ticks with a weak or stop end row; [body_never_crosses]: W_k = 0.
+      - W_k (Ee + c), W_k the ticks with a weak or stop end row, at every k before which the body
+      stayed clear; [body_never_crosses]: W_k = 0, and then it stays clear on every tick.
+    The geometric and physical hypotheses are asked only while the body is clear (r <= X k): apart
+    from the box.  Touching or inside it (segment_box's linear programme, D <= 1 nm) the code writes
+    recovery's rows (each end at its own normal, the witness point) and nothing here is claimed.
     - [body_ask_closed_loop], [body_ask_met]: recovery's ask, a weak tick's loss
       max(0, ee_j + c - A_j), ee_j its motion bound, A_j its weak end rows' least move away. *)
 
@@ -55,14 +59,17 @@ Definition approach_e (e : End) (k : nat) : R := approach (g e) qd dt k.
 
 (** Physical: each end's one-tick motion against its row's linear prediction (Ee: linearisation,
     gradient, tracking errors, as Loop.v). *)
-Hypothesis motion : forall k e, In e ends -> Rabs (P' e k - (P e k - approach_e e k)) <= Ee.
+Hypothesis motion : forall k e, In e ends -> r <= X k -> Rabs (P' e k - (P e k - approach_e e k)) <= Ee.
 (** Physical: the percept error of each end's plane distance. *)
 Hypothesis percept : forall k e, In e ends -> Rabs (dhat e k - P e k) <= Z.
-(** Geometry: every end's plane distance is at least the body's distance less c. *)
-Hypothesis level : forall k e, In e ends -> X k - c <= P e k.
+(** Geometry: every end's plane distance is at least the body's distance less c — while the body
+    is clear (r <= X k): apart from the box the code's rows are the ends against one supporting
+    plane; touching or inside it (segment_box's linear programme) its rows are recovery's and none
+    of [motion], [level], [next] is claimed. *)
+Hypothesis level : forall k e, In e ends -> r <= X k -> X k - c <= P e k.
 (** Geometry (the switching argument): the next body distance is at least one end's distance to
     THIS tick's plane after the step. *)
-Hypothesis next : forall k, exists e, In e ends /\ P' e k <= X (S k).
+Hypothesis next : forall k, r <= X k -> exists e, In e ends /\ P' e k <= X (S k).
 (** Geometry: the slack is a slack. *)
 Hypothesis c_nonneg : 0 <= c.
 (** Budget, against the margin alone. *)
@@ -82,9 +89,9 @@ Proof.
     rows xq cands (fun k => recovery_dt k e He) (fun k => tick k e He) k Hb).
 Qed.
 
-Lemma body_errors_nonneg : 0 <= Ee.
+Lemma body_errors_nonneg : r <= X O -> 0 <= Ee.
 Proof.
-  destruct (next O) as (e & He & _). pose proof (motion O e He).
+  intros H0. destruct (next O H0) as (e & He & _). pose proof (motion O e He H0).
   pose proof (Rabs_pos (P' e O - (P e O - approach_e e O))). lra.
 Qed.
 
@@ -101,13 +108,13 @@ Qed.
 
 (** A proven end row keeps any bound B <= floor: P' - r - L >= (1 - gamma)(X - r - L). *)
 Lemma proven_end_step (k : nat) (e : End) (B : R) :
-  In e ends -> proven_b (br e k) = true -> B <= body_floor -> B <= X k - r -> B <= P' e k - r.
+  In e ends -> proven_b (br e k) = true -> B <= body_floor -> r <= X k -> B <= X k - r -> B <= P' e k - r.
 Proof.
-  intros He Hb HB HX.
+  intros He Hb HB Hr HX.
   pose proof (end_proven_row k e He Hb) as Hrow.
-  pose proof (motion k e He) as Hm. apply abs_le_inv in Hm.
+  pose proof (motion k e He Hr) as Hm. apply abs_le_inv in Hm.
   pose proof (percept k e He) as Hp. apply abs_le_inv in Hp.
-  pose proof (level k e He) as Hl.
+  pose proof (level k e He Hr) as Hl.
   assert (HLg : gamma * body_floor = gamma * margin - (Ee + gamma * Z + (1 - gamma) * c))
     by (unfold body_floor; field; lra).
   assert (gamma * (dhat e k - P e k) <= gamma * Z) by (apply Rmult_le_compat_l; lra).
@@ -121,9 +128,9 @@ Qed.
 (** A weak or stop end row with motion bound ee and move away >= A loses max(0, ee + c - A). *)
 Lemma weak_end_step (k : nat) (e : End) (B ee A : R) :
   Rabs (P' e k - (P e k - approach_e e k)) <= ee -> A <= - approach_e e k ->
-  In e ends -> B <= X k - r -> B - Rmax 0 (ee + c - A) <= P' e k - r.
+  In e ends -> r <= X k -> B <= X k - r -> B - Rmax 0 (ee + c - A) <= P' e k - r.
 Proof.
-  intros Hm HA He HX. apply abs_le_inv in Hm. pose proof (level k e He).
+  intros Hm HA He Hr HX. apply abs_le_inv in Hm. pose proof (level k e He Hr).
   pose proof (Rmax_r 0 (ee + c - A)). lra.
 Qed.
 
@@ -144,26 +151,30 @@ Proof.
 Qed.
 
 (** Recovery's ask: each tick's own motion bound ee k on the weak end rows, A k their least move
-    away; the proven end rows keep [motion]'s Ee and the budget, on every tick. *)
+    away; the proven end rows keep [motion]'s Ee and the budget, on every tick.  The bound holds
+    at every tick k before which the body stayed clear (r <= X j for j < k): a weak tick may take it
+    into the box, where the code's rows are recovery's and this theorem says nothing more. *)
 Theorem body_ask_closed_loop (ee A : nat -> R) :
-  (forall k e, In e ends -> Rabs (P' e k - (P e k - approach_e e k)) <= ee k) ->
+  (forall k e, In e ends -> r <= X k -> Rabs (P' e k - (P e k - approach_e e k)) <= ee k) ->
   (forall k e, In e ends -> proven_b (br e k) = false -> A k <= - approach_e e k) ->
-  r <= X O -> forall k,
+  r <= X O -> forall k, (forall j, (j < k)%nat -> r <= X j) ->
   Rmin (X O - r) body_floor - body_ask_loss ee A k <= X k - r.
 Proof.
   intros Hee HA H0 k. pose proof body_floor_nonneg as HL.
-  induction k as [|k IH].
+  induction k as [|k IH]; intros Hclear.
   - simpl. pose proof (Rmin_l (X O - r) body_floor). lra.
   - simpl. set (B := Rmin (X O - r) body_floor - body_ask_loss ee A k) in *.
+    assert (IH' : B <= X k - r) by (apply IH; intros j Hj; apply Hclear; lia).
+    assert (Hr : r <= X k) by (apply Hclear; lia).
     assert (HB : B <= body_floor).
     { unfold B. pose proof (Rmin_r (X O - r) body_floor). pose proof (body_ask_loss_nonneg ee A k). lra. }
     assert (HBdef : B = Rmin (X O - r) body_floor - body_ask_loss ee A k) by reflexivity.
-    destruct (next k) as (e & He & Hn).
+    destruct (next k Hr) as (e & He & Hn).
     destruct (proven_b (br e k)) eqn:Hb.
-    + pose proof (proven_end_step k e B He Hb HB IH).
+    + pose proof (proven_end_step k e B He Hb HB Hr IH').
       destruct (wk k); [pose proof (Rmax_l 0 (ee k + c - A k))|]; lra.
     + rewrite (weak_flag k e He Hb).
-      pose proof (weak_end_step k e B (ee k) (A k) (Hee k e He) (HA k e He Hb) He IH). lra.
+      pose proof (weak_end_step k e B (ee k) (A k) (Hee k e He Hr) (HA k e He Hb) He Hr IH'). lra.
 Qed.
 
 Corollary body_ask_met (ee A : nat -> R) (A0 : R) (k : nat) :
@@ -179,25 +190,34 @@ Proof.
 Qed.
 
 (** The uniform Ee, and a weak row's move away >= 0 (Loop.v [weak_branch_row]). *)
-Theorem body_closed_loop : r <= X O -> forall k,
+Theorem body_closed_loop : r <= X O -> forall k, (forall j, (j < k)%nat -> r <= X j) ->
   Rmin (X O - r) body_floor - body_weak_count k * (Ee + c) <= X k - r.
 Proof.
-  intros H0 k. pose proof body_errors_nonneg.
+  intros H0 k Hclear. pose proof (body_errors_nonneg H0).
   pose proof (body_ask_closed_loop (fun _ => Ee) (fun _ => 0) motion
-    (fun k e He Hb => ltac:(pose proof (end_weak_row k e He Hb); lra)) H0 k) as L.
+    (fun k e He Hb => ltac:(pose proof (end_weak_row k e He Hb); lra)) H0 k Hclear) as L.
   pose proof (body_ask_met (fun _ => Ee) (fun _ => 0) Ee k ltac:(lra) (fun j _ _ => ltac:(lra))). lra.
 Qed.
 
+(** No weak or stop end row on any tick: the body stays clear on every tick, by at least
+    min(X 0 - r, floor) >= 0 (so [motion], [level], [next] are only ever needed apart from the box). *)
 Corollary body_never_crosses : r <= X O -> (forall k, wk k = false) -> forall k,
   0 <= Rmin (X O - r) body_floor /\ Rmin (X O - r) body_floor <= X k - r.
 Proof.
-  intros H0 Hall k. pose proof body_floor_nonneg as HL.
-  split; [apply Rmin_glb; lra|].
-  pose proof (body_closed_loop H0 k) as Hk.
-  assert (Hw : body_weak_count k = 0).
-  { clear Hk. induction k as [|k IH]; simpl; [reflexivity|]. rewrite (Hall k). lra. }
-  rewrite Hw in Hk. lra.
+  intros H0 Hall. pose proof body_floor_nonneg as HL.
+  assert (H0' : 0 <= Rmin (X O - r) body_floor) by (apply Rmin_glb; lra).
+  assert (Hw : forall k, body_weak_count k = 0).
+  { induction k as [|k IH]; simpl; [reflexivity|]. rewrite (Hall k). lra. }
+  assert (Hc : forall k, forall j, (j <= k)%nat -> r <= X j).
+  { induction k as [|k IH]; intros j Hj.
+    - replace j with O by lia. exact H0.
+    - destruct (Nat.eq_dec j (S k)) as [->|Hne]; [|apply IH; lia].
+      pose proof (body_closed_loop H0 (S k) (fun i Hi => IH i ltac:(lia))) as L.
+      rewrite Hw in L. lra. }
+  intros k. split; [exact H0'|].
+  pose proof (body_closed_loop H0 k (fun j Hj => Hc k j ltac:(lia))) as L. rewrite Hw in L. lra.
 Qed.
+
 
 End BodyLoop.
 

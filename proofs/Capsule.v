@@ -18,8 +18,10 @@
       ([capsule_paired_clear]), no path hypothesis left: the code's D uses per joint the max of
       every guarded frame's weights (capsule.py's reach: max(w(a), w(b))).
     - The row: g_i = -n.((1 - t) Ja_i + t Jb_i) ([capsule_g]) is a row of the one proven form; its
-      exact approach is -n.(the point at t's linear motion) ([capsule_g_approach]).  The code's
-      rows are its ends (t = 0 and t = 1) against the witness plane (Body.v [capsule_end_rows]).
+      exact approach is -n.(the point at t's linear motion) ([capsule_g_approach]).  Apart from the
+      box the code's rows are its ends (t = 0 and t = 1) against the witness plane (Body.v
+      [capsule_end_rows]) and a third row g = 0, d = FREE, which holds for every command exactly
+      when it holds for the zero command ([free_row_any_command]).
     - The switching argument.  Whatever the next tick's witness, feature or face, this tick's
       plane bounds the next tick's distance: sigma' >= min(n.a' - h, n.c' - h)
       ([capsule_plane_bound]: the next segment is on the far side of this tick's plane, less its
@@ -250,6 +252,22 @@ Proof.
     + unfold capsule_g. simpl. rewrite dot_ex_acc. fold (capsule_g n t Ja Jb).
       rewrite (IH Jb q ltac:(lia)).
       unfold dot, lerp, vadd, vscale; simpl. ring.
+Qed.
+
+(** The code's third row of a pair (g = 0, d = FREE: apart from the box always, inside it when the
+    witness is an end): such a row holds for every command exactly when it holds for the zero
+    command (the monitor checks q̇ = 0 on every row of a safe state). *)
+Lemma dot_fl_zeros_l (choice : Z -> bool) (q : list R) (n : nat) :
+  dot_fl choice 0 (combine (zeros n) q) = 0.
+Proof.
+  revert q. induction n as [|n IH]; intros [|qi q]; simpl; try reflexivity.
+  rewrite Rmult_0_l, (rnd_0 choice), Rplus_0_r, (rnd_0 choice). apply IH.
+Qed.
+
+Theorem free_row_any_command (choice : Z -> bool) (n : nat) (q : list R) (dt d m gamma eps : R) :
+  zero_ok choice gamma eps (mkFRow (zeros n) d m) <-> row_accepts choice (zeros n) q dt d m gamma eps.
+Proof.
+  unfold zero_ok, row_accepts, lhs_fl. simpl. rewrite dot_fl_zeros_l, Rmult_0_l, (rnd_0 choice). tauto.
 Qed.
 
 (** ** The switching argument: this tick's plane bounds the next tick's distance *)

@@ -135,6 +135,7 @@ THEOREMS: tuple[Theorem, ...] = (
             "the code's paired rule on sigma - r with that D => sigma >= r on the whole tick and the capsule misses the box"),
     Theorem("Capsule", "capsule_g_approach",
             "the capsule row g = -n.((1 - t) Ja + t Jb) is a row: its exact sum is -n.(the point at t's linear velocity)"),
+    Theorem("Capsule", "free_row_any_command", "binary64: the row g = 0 (a pair's third row apart from the box, d = FREE) accepts every command iff it accepts qdot = 0"),
     Theorem("Capsule", "capsule_plane_bound",
             "whatever the next witness, feature or face: next sigma >= min(n.a' - h, n.b' - h) for this tick's plane"),
     Theorem("Progress", "weak_tick_progress",
@@ -171,9 +172,9 @@ THEOREMS: tuple[Theorem, ...] = (
             "computed clearances within ef, D within eDh, fl(c_a + c_b) >= fl(D/N) on every piece => exact clearance >= -(ef + (eDh + 24u + 2h)/2) on the tick"),
     Theorem("Body", "body_closed_loop",
             "every guarded body (point or capsule) as end rows against one plane per tick, decision tree per end row, "
-            "Ee + gamma Z + (1 - gamma) c <= gamma margin => X_k - r >= min(X_0 - r, margin - (Ee + gamma Z + (1 - gamma) c)/gamma) - W_k (Ee + c)"),
+            "Ee + gamma Z + (1 - gamma) c <= gamma margin => while the body stayed clear, X_k - r >= min(X_0 - r, margin - (Ee + gamma Z + (1 - gamma) c)/gamma) - W_k (Ee + c)"),
     Theorem("Body", "body_never_crosses",
-            "no tick with a weak or stop end row => body clearance >= min(X_0 - r, margin - (Ee + gamma Z + (1 - gamma) c)/gamma) >= 0"),
+            "no tick with a weak or stop end row => the body stays clear on every tick: clearance >= min(X_0 - r, margin - (Ee + gamma Z + (1 - gamma) c)/gamma) >= 0"),
     Theorem("Body", "body_ask_closed_loop",
             "body, per-tick motion bounds ee_k and weak end rows moving away by >= A_k => X_k - r >= "
             "min(X_0 - r, body floor) - sum over weak ticks of max(0, ee_j + c - A_j)"),

@@ -15,6 +15,7 @@ import qpsafe
 from qpsafe.barriers import (BarrierRows, CapsuleKeepOut, CapsuleSpec, JointLimits, KeepOutBox, Kinematics, Point,
                              RowBlock, WorkspaceBox, evaluate, frame_list, segment_box)
 from qpsafe.barriers.base import point_reach
+from qpsafe.barriers.capsule import FREE
 from qpsafe.fixtures import box_signed_distance
 from qpsafe.qpmode import reach_weights
 
@@ -186,11 +187,12 @@ def _capsule_case(rng):
 
 
 def test_capsule_rows_are_both_ends_against_the_witness_plane_of_every_pair():
-    """Row order: every pair's a row, then every pair's b row. Row of end e: g = −n̂ᵀ J_e and
-    d = D + n̂·(e − w), n̂, w and D segment_box's of [a, b] (the witness plane); m = margin + r on
-    both; exempted pairs have no rows. At an outside witness the plane distance along the segment is
-    never below D (proofs/Body.v ``capsule_level``): both d ≥ D, and equal to D at an interior
-    witness (n̂·(b − a) = 0) and at the end the witness is."""
+    """Row order: every pair's a row, every pair's b row, every pair's third row. Apart from the box:
+    row of end e g = −n̂ᵀ J_e and d = D + n̂·(e − w), n̂, w and D segment_box's of [a, b] (the witness
+    plane), the third row g = 0, d = FREE; m = margin + r on all three; exempted pairs have no rows.
+    At an outside witness the plane distance along the segment is never below D (proofs/Body.v
+    ``capsule_level``): both d ≥ D, and equal to D at an interior witness (n̂·(b − a) = 0) and at
+    the end the witness is."""
     rng = np.random.default_rng(5)
     boxes, caps, pos = _capsule_case(rng)
     kin = _kin(pos, rng)
@@ -199,7 +201,7 @@ def test_capsule_rows_are_both_ends_against_the_witness_plane_of_every_pair():
     pairs = [(c, b) for c in caps for b in boxes if (c.name, b[0]) not in exempt]
     assert cap.pairs == tuple(f"{c.name}@{b[0]}" for c, b in pairs)
     P = len(pairs)
-    assert cap.count == 2 * P
+    assert cap.count == 3 * P
     G, d = _fill(cap, kin)
     interior = at_end = 0
     for k, (c, (bname, lo, hi)) in enumerate(pairs):
@@ -211,6 +213,8 @@ def test_capsule_rows_are_both_ends_against_the_witness_plane_of_every_pair():
             np.testing.assert_allclose(G[row], -n @ Je, rtol=0, atol=1e-14)
             assert d[row] == pytest.approx(D + n @ (e - w), abs=1e-15)
             assert D > 0 and d[row] >= D - 1e-15
+        assert not G[2 * P + k].any() and d[2 * P + k] == FREE
+        for row in (k, P + k, 2 * P + k):
             assert cap.margins[row] == 0.02 + c.radius
         if 1e-9 < t < 1 - 1e-9:
             interior += 1
@@ -219,7 +223,41 @@ def test_capsule_rows_are_both_ends_against_the_witness_plane_of_every_pair():
             at_end += 1
             assert d[k if t < 0.5 else P + k] == pytest.approx(D, abs=1e-15)
         assert cap.labels[k] == f"{c.name}.a@{bname}" and cap.labels[P + k] == f"{c.name}.b@{bname}"
+        assert cap.labels[2 * P + k] == f"{c.name}@{bname}"
     assert interior and at_end          # both cases met (a witness inside the segment, one at an end)
+
+
+def test_capsule_rows_touching_or_inside_the_box_are_recoverys():
+    """D ≤ TOUCH (the segment meets the box): each end's row at its own normal, g = −n̂_eᵀ J_e,
+    d = sd(e) (segment_box of [e, e]); the third row at the witness, g = −n̂ᵀ((1 − t*) J_a + t* J_b),
+    d = D — or FREE when the witness is within END_T of an end (it would repeat that end's row)."""
+    from qpsafe.barriers.capsule import END_T
+
+    rng = np.random.default_rng(7)
+    lo, hi = np.zeros(3), np.ones(3)
+    cases = [(np.array([-0.5, 0.5, 0.5]), np.array([1.5, 0.5, 0.6])),     # through the box, both ends out
+             (np.array([0.5, 0.5, 0.5]), np.array([0.5, 0.5, 2.0])),      # from the centre: the deepest point an end
+             (np.array([0.2, 0.3, 0.5]), np.array([0.7, 0.6, 0.55]))]     # wholly inside
+    seen = {"mid": 0, "end": 0}
+    for a, b in cases:
+        kin = _kin({1: a, 2: b}, rng)
+        cap = CapsuleKeepOut([CapsuleSpec("c", 1, 2, 0.01)], [("box", lo, hi)], margin=0.0)
+        G, d = _fill(cap, kin)
+        r = segment_box(a[None], b[None], lo[None], hi[None])
+        assert r.distance[0] <= 0.0
+        for row, e, J in ((0, a, kin.J[0]), (1, b, kin.J[1])):
+            own = segment_box(e[None], e[None], lo[None], hi[None])
+            np.testing.assert_allclose(G[row], -own.normal[0] @ J, rtol=0, atol=1e-14)
+            assert d[row] == own.distance[0]
+        t = r.t[0]
+        if END_T < t < 1 - END_T:
+            seen["mid"] += 1
+            np.testing.assert_allclose(G[2], -r.normal[0] @ ((1 - t) * kin.J[0] + t * kin.J[1]), rtol=0, atol=1e-14)
+            assert d[2] == r.distance[0]
+        else:
+            seen["end"] += 1
+            assert not G[2].any() and d[2] == FREE
+    assert seen["mid"] and seen["end"], seen
 
 
 def test_capsule_rows_bound_the_next_distance_whatever_the_step():

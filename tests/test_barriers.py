@@ -144,40 +144,59 @@ def _capsule_barrier(arm, cfg):
     return CapsuleKeepOut(specs, [(b.name, b.lo, b.hi) for b in cfg.keepouts], cfg.qp.margin)
 
 
-def test_capsule_rows_are_the_gradients_of_their_ends_plane_distances(seated):
-    """Each row is an end against the pair's witness plane (n̂, w from segment_box of [a, b]): d is the
-    end's plane distance D + n̂·(e − w), never below D at an outside witness, and g = −n̂ᵀJ_e is minus
-    its derivative along q̇ with the plane held fixed (central differences on the arm, all of it) —
-    each row's first-order claim d(q + q̇ dt) ≈ d(q) − g·q̇·dt, exact to first order."""
+def test_capsule_rows_are_the_gradients_of_their_distances(seated):
+    """Apart from the box each end row is the end against the pair's witness plane (n̂, w from
+    segment_box of [a, b]): d is the end's plane distance D + n̂·(e − w), never below D − ρ, and
+    g = −n̂ᵀJ_e is minus its derivative along q̇ with the plane held fixed; the third row is FREE.
+    Touching or inside the box the end rows are each end's own signed distance and the third row
+    the witness's (FREE when the witness is an end), each g minus its distance's derivative.
+    Central differences on the arm, all of it — each row's first-order claim
+    d(q + q̇ dt) ≈ d(q) − g·q̇·dt."""
+    from qpsafe.barriers.capsule import END_T, FREE
+    from qpsafe.barriers.segment_box import TOUCH
+
     arm = qpsafe.mpl_arm()
     bar = _capsule_barrier(arm, seated)
     rows = BarrierRows([bar], arm.nq)
     P = len(bar.pairs)
-    assert rows.count == 2 * P and rows.labels[0] == "upper_arm.a@head" and rows.labels[P] == "upper_arm.b@head"
+    assert rows.count == 3 * P and rows.labels[0] == "upper_arm.a@head" and rows.labels[P] == "upper_arm.b@head"
+    assert rows.labels[2 * P] == "upper_arm@head"
     rng = np.random.default_rng(2)
     ci = bar._ci
-    worst, checked = 0.0, 0
+    worst, apart, inside, n_free = 0.0, 0, 0, 0
     for _ in range(60):
         q = rng.uniform(arm.q_min, arm.q_max)
         kin = evaluate(arm, rows.frame_ids, q)
         rows.build(kin)
         r = bar.distance(kin)
-        n, w = r.normal, r.witness
+        n, w, D = r.normal, r.witness, r.distance
+        out = D > TOUCH
+        mid = ~out & (r.t > END_T) & (r.t < 1 - END_T)
 
-        def plane(q):                       # both ends' distances to this q's witness plane
+        def expect(q):      # each row's distance at q, apart from the box against THIS q's plane
             e = arm.capsule_ends(q)
-            return np.concatenate((r.distance + np.einsum("pc,pc->p", n, e.a[ci] - w),
-                                   r.distance + np.einsum("pc,pc->p", n, e.b[ci] - w)))
+            a, b = e.a[ci], e.b[ci]
+            own_a, own_b = box_signed_distance(a, bar.lo, bar.hi), box_signed_distance(b, bar.lo, bar.hi)
+            third = np.where(mid, bar.distance(evaluate(arm, rows.frame_ids, q)).distance, FREE)
+            return np.concatenate((np.where(out, D + np.einsum("pc,pc->p", n, a - w), own_a),
+                                   np.where(out, D + np.einsum("pc,pc->p", n, b - w), own_b), third))
 
-        assert np.allclose(rows.d, plane(q), atol=1e-15, rtol=0)
-        out = np.tile(r.distance > 0, 2)          # level: d >= D - rho, rho <= ROUNDING (witness_opt)
-        assert (rows.d[out] >= np.tile(r.distance, 2)[out] - ROUNDING).all()
+        assert np.allclose(rows.d, expect(q), atol=1e-15, rtol=0)
+        o2 = np.tile(out & (D > 0), 2)              # level: d >= D - rho apart from the box (witness_opt)
+        assert (rows.d[:2 * P][o2] >= np.tile(D, 2)[o2] - ROUNDING).all()
+        free = np.flatnonzero(rows.d[2 * P:] == FREE)
+        assert (rows.G[2 * P + free] == 0.0).all()
         v = rng.normal(size=arm.nq)
         e = 1e-6
-        fd = (plane(q + e * v) - plane(q - e * v)) / (2 * e)
-        worst = max(worst, float(np.abs(fd + rows.G @ v).max()))
-        checked += 2 * P
-    assert checked > 600
+        fd = (expect(q + e * v) - expect(q - e * v)) / (2 * e)
+        # apart: every row (a fixed plane); inside: where the distance is smooth (the point outside
+        # the box, away from it: ties of the box's faces make the signed distance non-smooth)
+        ok = np.concatenate((out, out, np.zeros(P, bool))) | (rows.d > 1e-3)
+        worst = max(worst, float(np.abs(fd[ok] + rows.G[ok] @ v).max(initial=0.0)))
+        apart += int(out.sum())
+        inside += int((~out).sum())
+        n_free += len(free)
+    assert apart > 300 and inside > 5 and n_free > 0, (apart, inside, n_free)
     assert worst < 1e-5
 
 
@@ -311,7 +330,7 @@ def test_setup_may_enlarge_radii_and_exempt_pairs_with_a_reason(arm):
     ko = [("head", np.zeros(3) + 1, np.zeros(3) + 2), ("mount", np.zeros(3) - 2, np.zeros(3) - 1)]
     bar = CapsuleKeepOut(specs, ko, 0.02, body.exempt)
     assert "upper_arm@mount" not in bar.pairs and "upper_arm@head" in bar.pairs and len(bar.pairs) == 5
-    assert "upper_arm.b@mount" not in bar.labels and len(bar.labels) == 10
+    assert "upper_arm.b@mount" not in bar.labels and len(bar.labels) == 15
     assert bar.margins[bar.labels.index("hand.a@head")] == pytest.approx(0.09)
     assert bar.margins[bar.labels.index("hand.b@head")] == pytest.approx(0.09)
 

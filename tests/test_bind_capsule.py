@@ -4,7 +4,10 @@ checked on the code's own numbers, with an exact Fraction oracle where the state
 identity or inequality.
 
 - ``capsule_g`` at t = 0 and t = 1 (g_i = −n·Ja_i, −n·Jb_i: ``capsule_end_rows``) is every capsule
-  row's g, n the pair's witness normal; d is the end's distance to the witness plane, D + n·(e − w).
+  end row's g apart from the box, n the pair's witness normal; d is the end's distance to the
+  witness plane, D + n·(e − w); the third row is FREE (``free_row_any_command``: accepted for every
+  command iff for q̇ = 0). Touching or inside the box, recovery's rows: capsule_g at t = 0, 1 with
+  each end's own normal, and at the witness t*.
 - ``clampc``/``proj``, ``wnormal``/``wplane`` and ``seg_min``: segment_box's Π, its normal at an
   outside witness, the plane it spans (``witness_plane``: unit, below the box, realising D), D the
   attained minimum over the segment; ``witness_opt``: the code's t* is a first-order minimiser
@@ -28,9 +31,10 @@ import pytest
 import qpsafe
 from qpsafe.barriers import evaluate
 from qpsafe.barriers.base import RowBlock
-from qpsafe.barriers.capsule import CapsuleKeepOut
+from qpsafe.barriers.capsule import END_T, FREE, CapsuleKeepOut
 from qpsafe.barriers.segment_box import ROUNDING, TOUCH, segment_box
 from qpsafe.monitor import CONSTANTS as C
+from qpsafe.monitor import row_holds, zero_accepted
 from qpsafe.prove import PROOFS
 
 from .conftest import CONFIGS, unhurried
@@ -63,15 +67,19 @@ def _capsule_g_exact(n, t, Ja, Jb):
 
 @pytest.mark.parametrize("setup", ["seated.toml", "lying.toml"])
 def test_every_capsule_row_is_an_end_against_the_witness_plane(setup):
-    """Row order end a | end b, pair by pair; each row's g is ``capsule_g`` at t = 0 (end a) or
-    t = 1 (end b) with n the pair's witness normal (``capsule_end_rows``), to within the float
-    rounding of the code's dot (which E_grad covers); d is that end's distance to the witness
-    plane, D + n·(e − w), within 1e-15 m of its exact value from the code's floats."""
+    """Row order end a | end b | third, pair by pair. Apart from the box (D > TOUCH) each end row's
+    g is ``capsule_g`` at t = 0 (end a) or t = 1 (end b) with n the pair's witness normal
+    (``capsule_end_rows``), to within the float rounding of the code's dot (which E_grad covers),
+    and d that end's distance to the witness plane, D + n·(e − w), within 1e-15 m of its exact value
+    from the code's floats (``capsule_end_d``); the third row is FREE. Touching or inside the box:
+    ``capsule_g`` at t = 0, 1 with each end's own normal and d = sd(e), and at the code's t* for the
+    third row (FREE within END_T of an end)."""
     ctl, cap = _capsule_barrier(setup)
     arm = ctl.arm
     rng = np.random.default_rng(11)
     P = len(cap.pairs)
-    for _ in range(12):
+    seen = {"apart": 0, "inside": 0}
+    for _ in range(40):
         q = rng.uniform(arm.q_min, arm.q_max)
         kin = evaluate(arm, cap.frame_ids, q)
         a, b, Ja, Jb = _ends(cap, kin)
@@ -79,14 +87,48 @@ def test_every_capsule_row_is_an_end_against_the_witness_plane(setup):
         wit = segment_box(a, b, cap.lo, cap.hi)
         for p in range(P):
             n, w, D = wit.normal[p], wit.witness[p], wit.distance[p]
+            scale = float(np.abs(Ja[p]).sum() + np.abs(Jb[p]).sum())
+            apart = D > TOUCH
+            seen["apart" if apart else "inside"] += 1
             for k, (t, e) in enumerate(((0.0, a[p]), (1.0, b[p]))):
                 row = k * P + p
-                exact = _capsule_g_exact(n, t, Ja[p], Jb[p])
-                scale = float(np.abs(Ja[p]).sum() + np.abs(Jb[p]).sum())
+                if apart:
+                    normal = n
+                    d_exact = Q(float(D)) + _qdot(_qv(n), [Q(float(x)) - Q(float(y)) for x, y in zip(e, w)])
+                    assert abs(Q(float(rows.d[row])) - d_exact) <= Q(1e-15), (row, float(rows.d[row]), float(d_exact))
+                else:
+                    own = segment_box(e[None], e[None], cap.lo[p][None], cap.hi[p][None])
+                    normal = own.normal[0]
+                    assert rows.d[row] == own.distance[0]
+                exact = _capsule_g_exact(normal, t, Ja[p], Jb[p])
                 for gi, ei in zip(rows.G[row], exact):
                     assert abs(Q(float(gi)) - ei) <= Q(4e-16) * Q(scale) + Q(1e-300), (row, gi, float(ei))
-                d_exact = Q(float(D)) + _qdot(_qv(n), [Q(float(x)) - Q(float(y)) for x, y in zip(e, w)])
-                assert abs(Q(float(rows.d[row])) - d_exact) <= Q(1e-15), (row, float(rows.d[row]), float(d_exact))
+            third = 2 * P + p
+            t = wit.t[p]
+            if apart or t <= END_T or t >= 1 - END_T:
+                assert rows.G[third].tolist() == [0.0] * arm.nq and rows.d[third] == FREE
+            else:
+                assert rows.d[third] == D
+                for gi, ei in zip(rows.G[third], _capsule_g_exact(n, t, Ja[p], Jb[p])):
+                    assert abs(Q(float(gi)) - ei) <= Q(4e-16) * Q(scale) + Q(1e-300), (third, gi, float(ei))
+    assert seen["apart"] > 0 and seen["inside"] > 0, seen
+
+
+def test_the_free_row_accepts_every_command():
+    """``free_row_any_command``: g = 0 is accepted for every q̇ iff for q̇ = 0; the code's FREE =
+    d_abs_max makes q̇ = 0 accepted for every capsule row's m at any γ in range, so a pair's third
+    row apart from the box holds for every command (and is in the proven range)."""
+    assert FREE == C.d_abs_max
+    rng = np.random.default_rng(12)
+    for setup in ("seated.toml", "lying.toml"):
+        ctl, cap = _capsule_barrier(setup)
+        for m in set(cap.margins.tolist()):
+            for gamma in (C.gamma_max, ctl.qp.p.gamma, 1e-3):
+                assert bool(zero_accepted(np.array([FREE]), m, gamma)[0])
+                for _ in range(20):
+                    qd = rng.uniform(-C.qdot_abs_max, C.qdot_abs_max, ctl.arm.nq).tolist()
+                    dt = float(rng.uniform(C.dt_min, C.dt_max))
+                    assert row_holds([0.0] * ctl.arm.nq, qd, dt, FREE, m, gamma, C.eps)
 
 
 def _random_pairs(rng, P):
@@ -228,7 +270,10 @@ def test_the_body_theorem_has_exactly_the_named_hypotheses():
     section = text[text.index("Section BodyLoop."):text.index("End BodyLoop.")]
     assert re.findall(r"^Hypothesis (\w+)", section, re.M) == BODY_HYPOTHESES
     assert "Hypothesis budget : Ee + gamma * Z + (1 - gamma) * c <= gamma * margin." in section
-    assert "Hypothesis next : forall k, exists e, In e ends /\\ P' e k <= X (S k)." in section
+    assert "Hypothesis next : forall k, r <= X k -> exists e, In e ends /\\ P' e k <= X (S k)." in section
+    # the geometric and physical hypotheses only while the body is clear (apart from the box)
+    for name in ("motion", "level", "next"):
+        assert re.search(rf"^Hypothesis {name} : forall k[ e,]*(In e ends -> )?r <= X k ->", section, re.M), name
     assert "turn" not in section and "St" not in re.findall(r"\w+", section)
     case = (PROOFS.parent / "docs" / "safety-case.md").read_text()
     part = case[case.index("### One theorem for points and capsules"):]

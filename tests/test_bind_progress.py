@@ -29,6 +29,8 @@ import qpsafe
 from qpsafe import qpmode
 from qpsafe.barriers import evaluate
 from qpsafe.barriers.capsule import CapsuleKeepOut
+from qpsafe.barriers.segment_box import TOUCH
+from qpsafe.fixtures import box_signed_distance
 from qpsafe.monitor import CONSTANTS as C
 from qpsafe.monitor import row_holds
 from qpsafe.prove import PROOFS
@@ -94,9 +96,14 @@ def test_weak_ticks_move_away_and_keep_their_progress_bound(rate, seconds):
                 a = -sum(gi * xi for gi, xi in zip(g, x)) * rows.dt
                 assert a >= 0.0, labels[i]           # recovery_row_sound: not toward the element
                 least_away = min(least_away, a)
-                if c0 <= i < c0 + 2 * P:             # a capsule end against THIS tick's witness plane
+                if c0 <= i < c0 + 3 * P:             # a capsule row
                     e, p = divmod(i - c0, P)
-                    P1 = wit.distance[p] + float(wit.normal[p] @ (after[e][p] - wit.witness[p]))
+                    if e == 2:                       # the witness row inside the box: not a fixed
+                        continue                     # point against a fixed face (nor claimed so)
+                    if wit.distance[p] > TOUCH:      # apart: an end against THIS tick's witness plane
+                        P1 = wit.distance[p] + float(wit.normal[p] @ (after[e][p] - wit.witness[p]))
+                    else:                            # inside: the end's own signed distance, next tick
+                        P1 = float(box_signed_distance(after[e][p][None], cap.lo[p][None], cap.hi[p][None])[0])
                     assert P1 >= d + a - K * H * H / 2 - 1e-12, (labels[i], P1, d, a)
                     checked += 1
                     continue
@@ -189,7 +196,7 @@ def test_every_weak_tick_moves_every_violated_row_away_by_its_proven_linearisati
     capsule's rows against the torso fell short on 47 of 1500 weak ticks at 1 kHz, 82 at 2 kHz, and
     the arm had not left the torso after 1.5 s at 1 kHz; with the ask it was clear (a safe state) in
     < 0.7 s. Since the capsule rows hold both ends against the witness plane (Body.v) it takes
-    1.56 s: the hand lies along the torso's top-front edge, wedged under the head's margin, and its
+    1.49 s: out of the box on recovery's rows it then lies along the torso's top-front edge, wedged under the head's margin, and its
     far end may no longer approach the edge's plane, so it crawls out by push-away commands.
     The hand capsule's rows (``hand.a@torso``, ``hand.b@torso``: its ends against the witness
     plane) are the slowest violated rows on many of them: Body.v's ``body_ask_met`` premise (each

@@ -44,9 +44,9 @@ workspace = false
     assert cfg.control_points[1].frame == "frame7" and not cfg.control_points[1].workspace
     ctl = qpsafe.SafetyController(cfg)
     # the points' rows (6 + 2), then the capsules (the default, issue 10): the hand's two segment
-    # ends in the workspace (2 × 6) and two rows (both ends against the witness plane) per capsule and
-    # keep-out (3 × 2)
-    assert ctl.mode == "qp" and ctl.qp.rows.count == 6 + 2 + 2 * 6 + 3 * 2
+    # ends in the workspace (2 × 6) and three rows (both ends, a third: qpsafe.barriers.capsule) per
+    # capsule and keep-out (3 × 3)
+    assert ctl.mode == "qp" and ctl.qp.rows.count == 6 + 2 + 2 * 6 + 3 * 3
 
 
 @pytest.mark.parametrize("name", ["seated.toml", "lying.toml"])

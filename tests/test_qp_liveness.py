@@ -113,6 +113,28 @@ def test_start_inside_the_torso_gets_out(rate, engine):
     assert box_clearance(ctl.arm.endpoint(q), torso.lo, torso.hi) >= m
 
 
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("rate, within", [(50, 150), (1000, 1200)])
+def test_start_inside_the_torso_gets_the_whole_grown_arm_clear(rate, within, engine):
+    """The issue's witness on the shipped set-up as deployed (its ``[sensing]``: every element grown
+    by its percept bound, the hand capsule 10 cm into the torso): 0.1 m/s out (+z), the whole body —
+    every pair of every barrier, grown — clear by the margin, with no stop on the way. Found by a
+    review: with both of a capsule's ends against the witness plane also inside the box, the deepest
+    point's two tied faces left one free and every command deepened the hand (a stop on every tick,
+    for good); inside the box the rows are now recovery's (qpsafe.barriers.capsule). Measured: clear
+    at tick 76 (50 Hz) and 830 (1 kHz); the bound leaves room."""
+    ctl = qpsafe.SafetyController(qpsafe.load_config(CONFIGS / "seated.toml"), mode="qp")
+    if engine == "python":
+        ctl.native = None
+    assert ctl.cfg.sensing is not None
+    qp, m = ctl.qp, ctl.cfg.qp.margin
+    assert float(qp.clearances(qp.positions(Q_IN_TORSO)).min()) < -0.05
+    _, paths, longest, ticks = drive(ctl, Q_IN_TORSO, lambda t: np.array([0.0, 0.0, 0.1]), rate, within / rate,
+                                     until=lambda q: float(qp.clearances(qp.positions(q)).min()) >= m)
+    assert paths.get("stop", 0) == 0, paths
+    assert ticks < within, (ticks, paths)
+
+
 def test_on_the_margin_is_not_recovery():
     """Pushing against a face, the QP parks the hand on its margin (a hair inside, from the
     linearisation): those ticks keep the proven row and are labelled "qp", not "recovery"."""
