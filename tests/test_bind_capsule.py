@@ -222,7 +222,7 @@ def test_the_body_step_holds_for_capsules_on_the_codes_closed_loop(setup, box, r
     """Body.v on QP mode's own ticks (exact plant), every pair of the box within 3 cm of its margin:
     ``level`` (each row's d, the end's distance to this tick's witness plane, ≥ σ − ρ), ``next`` (the
     next distance σ' ≥ the smaller end's distance to THIS tick's plane after the step:
-    ``capsule_plane_bound``) and ``motion`` (|P'_e − (d_e − a_e)| ≤ E_e, a_e = −n·J_e q̇·dt the row's
+    ``capsule_plane_bound``) and ``motion`` (|P'_e − (d_e − a_e)| ≤ E_e, a_e = g_e·q̇·dt from the code's own row (= −n·J_e q̇·dt), the row's
     exact approach: a fixed point against a fixed plane, the linearisation only here), hence the step
     σ' ≥ min_e (d_e − a_e − E_e). Every drive meets the theorem's budget E_e ≤ γ·margin (with Z = 0:
     the plant is exact) — the old single witness row needed a turn term S on top, up to 6.9 mm per
@@ -245,7 +245,8 @@ def test_the_body_step_holds_for_capsules_on_the_codes_closed_loop(setup, box, r
                 d = float(rows.d[k * P + p])
                 assert d >= D - 1e-12, label                                   # level (rho <= 1e-12)
                 worst["level slack"] = max(worst["level slack"], D - d)
-                approach = -float(n @ (Je @ qd)) * dt
+                approach = float(rows.G[k * P + p] @ qd) * dt                 # the code's row, exactly
+                assert approach == pytest.approx(-float(n @ (Je @ qd)) * dt, rel=1e-12, abs=1e-15)
                 P1 = D + float(n @ (e1 - w))                                    # P'_e: this plane, next tick
                 worst["Ee"] = max(worst["Ee"], abs(P1 - (d - approach)))       # motion
                 pred.append(d - approach)
