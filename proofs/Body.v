@@ -65,7 +65,8 @@ Hypothesis percept : forall k e, In e ends -> Rabs (dhat e k - P e k) <= Z.
 (** Geometry: every end's plane distance is at least the body's distance less c — while the body
     is clear (r <= X k): apart from the box the code's rows are the ends against one supporting
     plane; touching or inside it (segment_box's linear programme) its rows are recovery's and none
-    of [motion], [level], [next] is claimed. *)
+    of [motion], [level], [next] is claimed.  The code chooses by the perceived D: clear implies the
+    plane rows when the ends' percept error is below r - 1 nm (with [sensing] it is 0; r >= 4 cm). *)
 Hypothesis level : forall k e, In e ends -> r <= X k -> X k - c <= P e k.
 (** Geometry (the switching argument): the next body distance is at least one end's distance to
     THIS tick's plane after the step. *)

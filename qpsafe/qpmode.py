@@ -89,7 +89,8 @@ def curvature_bound(reach_w: np.ndarray) -> float:
 def linearisation_bound(K: float, qdot: np.ndarray, dt: float) -> float:
     """E_lin = K·|Δ|²/2 of one tick's step Δ = q̇·dt (proofs/Curvature.v `geometric_linearisation`):
     how far a face row's distance may move off its linear part −g·Δ, K = :func:`curvature_bound`:
-    a point row, a keep-out's max-face row, a capsule row (each an end against the witness plane)."""
+    a point row, a keep-out's max-face row, a capsule row (apart from the box an end against the
+    witness plane; inside it an end at its own normal or the witness point, fixed to the link)."""
     s = 0.0
     for v in qdot.tolist():     # |q̇|² left to right (the compiled tick's order: native/tick.cpp)
         s += v * v

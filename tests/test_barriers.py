@@ -149,9 +149,11 @@ def test_capsule_rows_are_the_gradients_of_their_distances(seated):
     segment_box of [a, b]): d is the end's plane distance D + n̂·(e − w), never below D − ρ, and
     g = −n̂ᵀJ_e is minus its derivative along q̇ with the plane held fixed; the third row is FREE.
     Touching or inside the box the end rows are each end's own signed distance and the third row
-    the witness's (FREE when the witness is an end), each g minus its distance's derivative.
-    Central differences on the arm, all of it — each row's first-order claim
-    d(q + q̇ dt) ≈ d(q) − g·q̇·dt."""
+    the witness's D (FREE when the witness is an end); g is checked against central differences
+    where the distance is smooth (an end outside the box, d > 1 mm: the box's face ties make the
+    depth non-smooth, so the inside witness row's g is checked entry by entry in
+    tests/test_barrier_kinds.py and tests/test_bind_capsule.py instead). Each row's first-order
+    claim d(q + q̇ dt) ≈ d(q) − g·q̇·dt."""
     from qpsafe.barriers.capsule import END_T, FREE
     from qpsafe.barriers.segment_box import TOUCH
 

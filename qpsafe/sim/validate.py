@@ -176,8 +176,9 @@ def budget_terms(cfg: Config, arm, q_hat: np.ndarray, qdot: np.ndarray, dt: floa
     * ``point_motion_error_m``: max over the guarded points of ‖p(q̂ₖ₊₁) − p(q̂ₖ) − dt·J(q̂ₖ)·q̇ₖ‖,
       the linearisation, gradient and tracking errors together (E_e; the percept error's change
       from tick to tick included): an upper bound on |n·(…)| along every face normal n;
-    * ``capsule_motion_error_m``: max over the capsules of the larger of their two ends' (each
-      capsule row is an end against a fixed plane: an upper bound on ``motion`` for every normal);
+    * ``capsule_motion_error_m``: max over the capsules of the larger of their two ends' (apart
+      from the box each capsule row is an end against a fixed plane: an upper bound on ``motion``
+      for every normal; the witness point inside it is a convex combination of the ends);
     * ``tracking_m``: the tracking part alone, max over the points and the capsules' ends of
       ‖p(q̂ₖ₊₁) − p(q̂ₖ + dt·q̇ₖ)‖ and, with ``within`` (per tick the fusion samples' times into the
       tick τ and their percepts q̂(τ)), of ‖p(q̂(τ)) − p(q̂ₖ + τ·q̇ₖ)‖: how far from the commanded
