@@ -462,3 +462,38 @@ def test_box_barrier_reach_is_the_points_reach(arm):
     w1, w0 = reach_weights(arm, [frames[1]]), reach_weights(arm, [frames[0]])
     assert np.array_equal(ko.reach(arm), np.array([w1, w1, w0, w0]))
     assert qpsafe.mpl_arm().nq == arm.nq
+
+
+def test_capsule_rows_switch_at_touch_and_the_inside_witness_at_end_t():
+    """Both thresholds, at their exact binary64 values. TOUCH: a segment whose end is 1 nm above a
+    face (sqrt(fl(x²)) = x) has D = TOUCH exactly and takes the inside rows (d = each end's own
+    distance); 2 nm above it, the plane rows. END_T: a segment
+    touching a box's edge at t* = END_T or 1 − END_T exactly (the crossing (α_j − α_k)/(β_k − β_j)
+    of the +x and +y gaps is exact there) gives the FREE third row; at 4·END_T from an end, the
+    witness row."""
+    from qpsafe.barriers.capsule import END_T
+    from qpsafe.barriers.segment_box import TOUCH
+
+    rng = np.random.default_rng(13)
+    lo, hi = -np.ones(3), np.zeros(3)
+
+    def rows(a, b):
+        kin = _kin({1: a, 2: b}, rng)
+        cap = CapsuleKeepOut([CapsuleSpec("c", 1, 2, 0.01)], [("box", lo, hi)], margin=0.0)
+        G, d = _fill(cap, kin)
+        return G, d, segment_box(a[None], b[None], lo[None], hi[None])
+
+    for height, inside in ((TOUCH, True), (2 * TOUCH, False)):
+        # end a `height` above the +z face (the witness), end b up and beyond the box's +x edge:
+        # its own distance (inside rows) is not its distance to the witness plane z = 0 (plane rows)
+        a, b = np.array([-0.5, -0.5, height]), np.array([0.5, -0.5, 0.3])
+        G, d, r = rows(a, b)
+        assert r.distance[0] == height and r.t[0] == 0.0
+        own_b = float(np.hypot(0.5, 0.3))
+        assert d[0] == height and d[2] == FREE and not G[2].any()
+        assert d[1] == (pytest.approx(own_b, abs=1e-15) if inside else pytest.approx(0.3, abs=1e-15)), (height, d[1])
+    for t_star, free in ((END_T, True), (1.0 - END_T, True), (4 * END_T, False), (1.0 - 4 * END_T, False)):
+        a = np.array([-t_star, t_star, -0.5])           # the +x and +y gaps cross (both 0) at t = t_star
+        G, d, r = rows(a, a + np.array([1.0, -1.0, 0.0]))
+        assert r.distance[0] <= TOUCH and r.t[0] == t_star, (t_star, r.t[0], r.distance[0])
+        assert (d[2] == FREE and not G[2].any()) == free, t_star
