@@ -474,6 +474,8 @@ def test_capsule_rows_switch_at_touch_and_the_inside_witness_at_end_t():
     from qpsafe.barriers.capsule import END_T
     from qpsafe.barriers.segment_box import TOUCH
 
+    assert END_T == 1e-9 and TOUCH == 1e-9     # the docstrings' values (native/tick.cpp compiles the same)
+    END_T = 1e-9                               # the cases below at the documented value itself
     rng = np.random.default_rng(13)
     lo, hi = -np.ones(3), np.zeros(3)
 
