@@ -1213,8 +1213,10 @@ class Tick {
         }
       } else {  // qpsafe.barriers.capsule.CapsuleKeepOut.rows: a rows, b rows, third rows
         int P = b.pairs;
-        auto approach = [&](const double* nn, int r, auto&& jc) {   // G_(r, ·) = −n̂ᵀJ, x, y, z in order
-          for (int i = 0; i < n; ++i) G_(r, i) = -((nn[0] * jc(0, i) + nn[1] * jc(1, i)) + nn[2] * jc(2, i));
+        // capsule._along: n̂·v summed x, y, z in that order; a row's g is −n̂ᵀJ column by column
+        auto along = [](const double* nn, auto&& v) { return (nn[0] * v(0) + nn[1] * v(1)) + nn[2] * v(2); };
+        auto approach = [&](const double* nn, int r, auto&& jc) {
+          for (int i = 0; i < n; ++i) G_(r, i) = -along(nn, [&](int c) { return jc(c, i); });
         };
         for (int p = 0; p < P; ++p) {
           const double *lo = &b.lo[3 * p], *hi = &b.hi[3 * p];
@@ -1233,8 +1235,7 @@ class Tick {
             for (int e = 0; e < 2; ++e) {
               const double* x = e == 0 ? A : Bp;
               int r = b.row0 + e * P + p;
-              double xw[3] = {x[0] - sb.w[0], x[1] - sb.w[1], x[2] - sb.w[2]};
-              D_[r] = sb.distance + ((nn[0] * xw[0] + nn[1] * xw[1]) + nn[2] * xw[2]);
+              D_[r] = sb.distance + along(nn, [&](int c) { return x[c] - sb.w[c]; });
               approach(nn, r, e == 0 ? Ja : Jb);
             }
           } else {  // touching or inside: each end at its own normal, and the witness

@@ -61,10 +61,11 @@ FREE = CONSTANTS.d_abs_max   # d of the row that holds for every q̇ (g = 0)
 END_T = 1e-9                 # inside: a witness with t* ≤ END_T or ≥ 1 − END_T is that end
 
 
-def _approach(n: np.ndarray, J: np.ndarray) -> np.ndarray:
-    """−n̂ᵀJ per pair (P, n) from normals (P, 3) and Jacobians (P, 3, n), summed over x, y, z in
-    that order (native/tick.cpp writes the same sum)."""
-    return -((n[:, 0, None] * J[:, 0] + n[:, 1, None] * J[:, 1]) + n[:, 2, None] * J[:, 2])
+def _along(n: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """n̂·v per pair from normals (P, 3) and vectors (P, 3) or Jacobians (P, 3, n), summed over
+    x, y, z in that order (native/tick.cpp's rows write the same sums)."""
+    n = n.reshape(n.shape + (1,) * (v.ndim - 2))
+    return (n[:, 0] * v[:, 0] + n[:, 1] * v[:, 1]) + n[:, 2] * v[:, 2]
 
 
 class CapsuleSpec(NamedTuple):
@@ -114,9 +115,8 @@ class CapsuleKeepOut(Barrier):
         r = segment_box(a, b, self.lo, self.hi)
         P, n = len(self._ci), r.normal
         for k, (e, Je) in enumerate(((a, Ja), (b, Jb))):    # rows k·P … k·P + P − 1: end a, then end b
-            x = e - r.witness
-            out.d[k * P:(k + 1) * P] = r.distance + ((n[:, 0] * x[:, 0] + n[:, 1] * x[:, 1]) + n[:, 2] * x[:, 2])
-            out.G[k * P:(k + 1) * P] = _approach(n, Je)
+            out.d[k * P:(k + 1) * P] = r.distance + _along(n, e - r.witness)
+            out.G[k * P:(k + 1) * P] = -_along(n, Je)
         out.G[2 * P:] = 0.0
         out.d[2 * P:] = FREE
         inside = np.flatnonzero(r.distance <= TOUCH)        # touching or inside: recovery's rows (module docstring)
@@ -125,11 +125,11 @@ class CapsuleKeepOut(Barrier):
             own = segment_box(np.concatenate((a[i], b[i])), np.concatenate((a[i], b[i])),
                               np.concatenate((self.lo[i], self.lo[i])), np.concatenate((self.hi[i], self.hi[i])))
             k = len(i)
-            out.G[i], out.d[i] = _approach(own.normal[:k], Ja[i]), own.distance[:k]
-            out.G[P + i], out.d[P + i] = _approach(own.normal[k:], Jb[i]), own.distance[k:]
+            out.G[i], out.d[i] = -_along(own.normal[:k], Ja[i]), own.distance[:k]
+            out.G[P + i], out.d[P + i] = -_along(own.normal[k:], Jb[i]), own.distance[k:]
             mid = i[(r.t[i] > END_T) & (r.t[i] < 1.0 - END_T)]
             t = r.t[mid][:, None, None]
-            out.G[2 * P + mid] = _approach(n[mid], (1.0 - t) * Ja[mid] + t * Jb[mid])
+            out.G[2 * P + mid] = -_along(n[mid], (1.0 - t) * Ja[mid] + t * Jb[mid])
             out.d[2 * P + mid] = r.distance[mid]
 
     def clearance(self, kin: Kinematics) -> np.ndarray:
